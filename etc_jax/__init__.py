@@ -1,0 +1,38 @@
+"""etc-jax: JAX-vectorised Monte Carlo benchmarks for event-triggered consensus.
+
+    import etc_jax as ej
+    sc = ej.paper_scenario("G1", seed=0)
+    res = ej.simulate(sc, ej.AdaptiveETM(), T=30.0, dt=1e-3)
+"""
+
+from . import mechanisms
+from .dynamics import Pendulum
+from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario
+from .mechanisms import AdaptiveETM, ConstantThresholdETM, Continuous, Mechanism, OpenLoop
+from .scenario import Scenario, check_graph
+from .simulator import FinalState, SimulationResult, Trajectory, simulate
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AdaptiveETM",
+    "ConstantThresholdETM",
+    "Continuous",
+    "FinalState",
+    "G1",
+    "G2",
+    "G2_PRINTED",
+    "Mechanism",
+    "OpenLoop",
+    "PAPER_PINNING",
+    "Pendulum",
+    "Scenario",
+    "SimulationResult",
+    "Trajectory",
+    "check_graph",
+    "draw_initial_state",
+    "mechanisms",
+    "paper_graph",
+    "paper_scenario",
+    "simulate",
+]

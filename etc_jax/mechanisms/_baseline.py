@@ -1,0 +1,65 @@
+"""The baseline controller shared by the constant-threshold rule and its relatives.
+
+paper-notes.md, Mechanism 2 (the seed prints the neighbour sum with the wrong
+sign; this is the stable one):
+
+    u_i = -a sum_j L_ij (xhat_j + vhat_j) - a k_i ((x_i - x_0) + (v_i - v_0))
+
+Agents broadcast position and velocity. The coupling gain a needs centralized
+knowledge; its default is the sufficient condition of "Zhao 2017" with a margin:
+
+    a = margin * 2 rho_f / lambda_min(H + H^T),   rho_f = Lipschitz constant of f
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+
+from .base import relative_error
+
+# The default margin over the reference's sufficient gain condition (paper-notes.md).
+GAIN_MARGIN = 1.5
+
+
+class PositionVelocity(NamedTuple):
+    """Held values of a rule that broadcasts both position and velocity."""
+
+    x: Any
+    v: Any
+
+
+def spectral_gain(sc, margin):
+    """margin * 2 rho_f / lambda_min(H + H^T): centralized, needs the spectrum of H."""
+    h = sc.H
+    lam_min = jnp.linalg.eigvalsh(h + h.T)[0]
+    return margin * 2.0 * sc.dynamics.lipschitz / lam_min
+
+
+def bind_gain(mechanism, sc):
+    """The mechanism with gain=None replaced by the spectral default for `sc`."""
+    if mechanism.gain is not None:
+        return mechanism
+    return dataclasses.replace(mechanism, gain=spectral_gain(sc, mechanism.margin))
+
+
+def control(sc, s, gain):
+    held = s.held
+    neighbours = sc.laplacian @ (held.x + held.v)
+    leader = sc.pinning * ((s.x - s.leader_x) + (s.v - s.leader_v))
+    return -gain * (neighbours + leader)
+
+
+def sampled_errors(sc, s):
+    """(zx, zv): the relative sampled position and velocity errors of each agent."""
+    return (
+        relative_error(sc, s.held.x, s.leader_x),
+        relative_error(sc, s.held.v, s.leader_v),
+    )
+
+
+def measurement_error(s):
+    """(xhat_i - x_i)^2 + (vhat_i - v_i)^2."""
+    return (s.held.x - s.x) ** 2 + (s.held.v - s.v) ** 2

@@ -1,0 +1,102 @@
+"""The seed's fully distributed adaptive ETM (paper-notes.md, Mechanism 1).
+
+Each agent broadcasts only its position. With q_i the sampled relative position
+error, sum_j L_ij xhat_j + k_i (xhat_i - x_0(t)):
+
+    v_i' = f(x_i, v_i) - alpha c_i q_i - alpha w_i
+    w_i' = -gamma w_i - beta c_i q_i                       (velocity estimator)
+    c_i' = (beta - alpha) xt_i q_i + delta (beta^2 - alpha^2) / beta * w_i q_i
+    d_i' = -xi_i q_i^2                                     (adaptive threshold)
+
+and agent i broadcasts when (xhat_i - x_i)^2 >= |d_i| q_i^2 (the seed writes
+d_i sign(d_i)). xt_i is the seed's x~_i(t_k^i, t) = xhat_i - x_0(t) (gain_error =
+"held", the default) or the current x_i - x_0 (gain_error = "current"). Either way
+c_i' needs the leader's position x_0, which an agent without a leader link cannot
+know: the seed's gain law is not local for uninformed agents.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+
+from .._pytree import pytree_dataclass, static_field
+from .base import Mechanism, relative_error
+
+# The seed's xi for its six agents; paper-notes.md: 0.4 for every agent when N != 6.
+PAPER_XI = (0.5, 0.2, 0.4, 0.3, 0.5, 0.6)
+DEFAULT_XI = 0.4
+GAIN_ERRORS = ("held", "current")
+
+
+class AdaptiveState(NamedTuple):
+    w: Any  # velocity estimator
+    c: Any  # adaptive coupling gain
+    d: Any  # adaptive threshold
+
+
+class HeldPosition(NamedTuple):
+    x: Any
+
+
+@pytree_dataclass
+class AdaptiveETM(Mechanism):
+    """The seed's adaptive ETM; defaults are the seed's values."""
+
+    kind = "adaptive"
+    param_ndim = {"xi": 1}
+
+    alpha: Any = 1.0
+    beta: Any = 30.0
+    gamma: Any = 35.0
+    delta: Any = 13.67
+    xi: Any = None  # None: PAPER_XI for N = 6, DEFAULT_XI for each agent otherwise
+    c0: Any = 1.0  # not given by the seed (paper-notes.md)
+    d0: Any = 0.1  # not given by the seed
+    w0: Any = 0.0  # not given by the seed
+    gain_error: str = static_field("held")
+
+    def check(self):
+        self._require_choice("gain_error", GAIN_ERRORS)
+        for name in ("alpha", "beta", "gamma", "delta"):
+            self._require(name, lambda a: a > 0, "positive")
+        if self.xi is not None:
+            self._require("xi", lambda a: a > 0, "positive")
+        for name in ("c0", "d0", "w0"):
+            self._require(name, lambda a: True, "finite")
+
+    def for_agents(self, n_agents):
+        if self.xi is not None:
+            return self
+        xi = PAPER_XI if n_agents == len(PAPER_XI) else (DEFAULT_XI,) * n_agents
+        return dataclasses.replace(self, xi=jnp.asarray(xi))
+
+    def init(self, sc):
+        ones = jnp.ones_like(sc.x)
+        return AdaptiveState(w=self.w0 * ones, c=self.c0 * ones, d=self.d0 * ones)
+
+    def broadcast(self, x, v):
+        return HeldPosition(x)
+
+    def trigger_function(self, sc, s, since):
+        q = relative_error(sc, s.held.x, s.leader_x)
+        return (s.held.x - s.x) ** 2 - jnp.abs(s.state.d) * q**2
+
+    def derivatives(self, sc, s):
+        w, c, _ = s.state
+        q = relative_error(sc, s.held.x, s.leader_x)
+        own = s.held.x if self.gain_error == "held" else s.x
+        dc = (self.beta - self.alpha) * (own - s.leader_x) * q + self.delta * (
+            self.beta**2 - self.alpha**2
+        ) / self.beta * w * q
+        state_rate = AdaptiveState(
+            w=-self.gamma * w - self.beta * c * q,
+            c=dc,
+            d=-self.xi * q**2,
+        )
+        return -self.alpha * c * q - self.alpha * w, state_rate
+
+    def final_metrics(self, sc, state):
+        return {"c": state.c, "d": state.d}

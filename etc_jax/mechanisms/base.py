@@ -1,0 +1,195 @@
+"""The one interface every event-triggering mechanism implements.
+
+A mechanism is a frozen dataclass (see `etc_jax._pytree.pytree_dataclass`): its
+numeric fields are parameters (pytree leaves: scalars, per-agent vectors for the
+fields named in `param_ndim`, or either with one leading value per scenario), its
+string fields are static options. The simulator calls only these methods:
+
+    bind(sc)                        -> mech    constants computed once per scenario
+                                               (e.g. a spectral default gain)
+    init(sc)                        -> state   the mechanism's own continuous state,
+                                               a pytree of (N,) arrays (may be ())
+    broadcast(x, v)                 -> held    what an agent sends when it fires,
+                                               a pytree of (N,) arrays
+    trigger_function(sc, s, since)  -> (N,)    agent i fires where this is >= 0
+    derivatives(sc, s)              -> (u, dstate)
+                                               control input (N,) and d(state)/dt
+    coupling_gain(sc)               -> ()      the constant gain used (NaN if adaptive)
+    final_metrics(sc, state)        -> dict    extra per-agent metrics at t = T
+
+`s` is a `Snapshot` of time, states and held values; `since` is the time since
+each agent's last broadcast. Every method is pure and must be branch-free in
+traced values (use `jnp.where`), since it runs inside one `lax.scan` under `vmap`.
+
+A subclass that sets a class attribute `kind` is registered under that name, so
+sweep configs can name it. Adding a mechanism means adding one module to this
+folder.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, ClassVar, NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from .._pytree import concrete
+
+__all__ = ["Mechanism", "Snapshot", "relative_error", "registry"]
+
+_REGISTRY: dict[str, type] = {}
+
+
+class Snapshot(NamedTuple):
+    """What a mechanism may look at, at time t (or inside an RK stage)."""
+
+    t: Any
+    x: Any  # (N,) follower positions
+    v: Any  # (N,) follower velocities
+    leader_x: Any  # () leader position
+    leader_v: Any  # () leader velocity
+    held: Any  # last broadcast values, as returned by `broadcast`
+    state: Any  # the mechanism's own state
+
+
+def relative_error(sc, held_value, leader_value):
+    """sum_j L_ij hat_j + k_i (hat_i - leader): agent i's sampled relative error."""
+    return sc.laplacian @ held_value + sc.pinning * (held_value - leader_value)
+
+
+class Mechanism:
+    """Base class: defaults for the optional members, checks, registration."""
+
+    kind: ClassVar[str]
+    # Parameters that are not scalars per scenario, with their number of axes; the
+    # first axis is the agent axis (e.g. {"xi": 1} for one value per agent).
+    param_ndim: ClassVar[dict] = {}
+    # Whether every agent broadcasts at t = 0 (paper-notes.md); the open loop does not.
+    initial_broadcast: ClassVar[bool] = True
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        kind = cls.__dict__.get("kind")
+        if kind is not None:
+            if kind in _REGISTRY and _REGISTRY[kind].__qualname__ != cls.__qualname__:
+                raise ValueError(f"mechanism kind {kind!r} is already registered")
+            _REGISTRY[kind] = cls
+
+    def __post_init__(self):
+        # Lists and tuples would be pytree nodes, not leaves: store them as arrays.
+        for name, _ in self._param_ndims():
+            value = getattr(self, name)
+            if isinstance(value, (list, tuple)):
+                object.__setattr__(self, name, np.asarray(value, dtype=float))
+        self.check()
+
+    # -- the interface; subclasses override -------------------------------------------
+    def bind(self, sc) -> "Mechanism":
+        """Precompute scenario-dependent constants once, before the scan (traced)."""
+        return self
+
+    def init(self, sc):
+        return ()
+
+    def broadcast(self, x, v):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def trigger_function(self, sc, s: Snapshot, since):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def derivatives(self, sc, s: Snapshot):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def coupling_gain(self, sc):
+        return jnp.asarray(jnp.nan, sc.dtype)
+
+    def final_metrics(self, sc, state) -> dict:
+        return {}
+
+    # -- checks, before anything is compiled --------------------------------------------
+    def check(self):
+        """Raise ValueError for impossible parameter values (concrete values only)."""
+
+    def for_agents(self, n_agents: int) -> "Mechanism":
+        """This mechanism with any agent-count-dependent default filled in."""
+        return self
+
+    def _require(self, name, predicate, description):
+        value = concrete(getattr(self, name))
+        if value is None:
+            return
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"{type(self).__name__}.{name} has non-finite values")
+        if not np.all(predicate(value)):
+            raise ValueError(f"{type(self).__name__}.{name} must be {description}, got {value}")
+
+    def _require_choice(self, name, choices):
+        value = getattr(self, name)
+        if value not in choices:
+            raise ValueError(
+                f"{type(self).__name__}.{name} = {value!r} is not an option; "
+                f"choose one of {', '.join(map(repr, choices))}"
+            )
+
+    # -- batching ------------------------------------------------------------------------
+    def batch_size(self) -> int | None:
+        """Leading scenario axis of the parameters, or None when they are shared."""
+        sizes = {}
+        for name, base in self._param_ndims():
+            value = getattr(self, name)
+            ndim = np.ndim(value)
+            if ndim == base + 1:
+                sizes[name] = np.shape(value)[0]
+            elif ndim != base:
+                shape = f"{base}-dimensional (agents first), or that with a leading batch axis"
+                raise ValueError(
+                    f"{type(self).__name__}.{name} must be {shape}, got shape {np.shape(value)}"
+                )
+        if len(set(sizes.values())) > 1:
+            detail = ", ".join(f"{k} has {b}" for k, b in sizes.items())
+            raise ValueError(f"{type(self).__name__}: parameter batch sizes differ: {detail}")
+        return next(iter(sizes.values())) if sizes else None
+
+    def prepared(self, n_agents: int, dtype, batch: int | None) -> "Mechanism":
+        """Parameters cast to `dtype`, checked against N, broadcast to the batch."""
+        mech = self.for_agents(n_agents)
+        changes = {}
+        for name, base in mech._param_ndims():
+            value = jnp.asarray(getattr(mech, name), dtype)
+            shape = jnp.shape(value)[jnp.ndim(value) - base:]
+            if base and shape[0] != n_agents:
+                raise ValueError(
+                    f"{type(mech).__name__}.{name} has {shape[0]} values "
+                    f"but the scenario has {n_agents} agents"
+                )
+            if batch is not None:
+                if jnp.ndim(value) == base + 1 and jnp.shape(value)[0] != batch:
+                    raise ValueError(
+                        f"{type(mech).__name__}.{name} has {jnp.shape(value)[0]} values "
+                        f"but the batch has {batch} scenarios"
+                    )
+                value = jnp.broadcast_to(value, (batch,) + shape)
+            changes[name] = value
+        return dataclasses.replace(mech, **changes)
+
+    def _param_ndims(self):
+        """(name, ndim per scenario) of every numeric parameter that is set."""
+        return [
+            (f.name, self.param_ndim.get(f.name, 0))
+            for f in dataclasses.fields(self)
+            if not f.metadata.get("static", False) and getattr(self, f.name) is not None
+        ]
+
+
+def registry() -> dict[str, type]:
+    """kind name -> mechanism class, for every module in this folder."""
+    import importlib
+    import pkgutil
+
+    from . import __path__ as package_path
+
+    for info in pkgutil.iter_modules(package_path):
+        if not info.name.startswith("_") and info.name != "base":
+            importlib.import_module(f"{__package__}.{info.name}")
+    return dict(_REGISTRY)

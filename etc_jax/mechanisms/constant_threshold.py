@@ -1,0 +1,73 @@
+"""Constant-threshold ETM: our reconstruction of the "Zhao 2017" baseline.
+
+The text of that reference's triggering rule (its Eq. (7)) is not available to
+us; this is a reconstruction from the seed (paper-notes.md, Mechanism 2), and its
+form is an option. With zx_i, zv_i the sampled relative errors, agent i
+broadcasts (position and velocity) when
+
+    (xhat_i - x_i)^2 + (vhat_i - v_i)^2 >= rho_1 zx_i^2 + rho_2 zv_i^2   (form "relative")
+
+with rho_1 = 0.12 rho, rho_2 = 0.18 rho. Form "degree_normalised" divides the right
+side by (L_ii + k_i)^2. rho = 0 broadcasts at every step. The controller is the
+baseline controller of `_baseline.py`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax.numpy as jnp
+
+from .._pytree import pytree_dataclass, static_field
+from . import _baseline
+from .base import Mechanism
+
+FORMS = ("relative", "degree_normalised")
+# The seed's split of one rho into the position and velocity thresholds.
+POSITION_WEIGHT = 0.12
+VELOCITY_WEIGHT = 0.18
+
+
+@pytree_dataclass
+class ConstantThresholdETM(Mechanism):
+    """Constant relative threshold rho (reconstructed "Zhao 2017" rule)."""
+
+    kind = "constant_threshold"
+
+    rho: Any = 0.5
+    gain: Any = None  # None: margin * 2 rho_f / lambda_min(H + H^T)
+    margin: Any = _baseline.GAIN_MARGIN
+    position_weight: Any = POSITION_WEIGHT
+    velocity_weight: Any = VELOCITY_WEIGHT
+    form: str = static_field("relative")
+
+    def check(self):
+        self._require_choice("form", FORMS)
+        self._require("rho", lambda r: r >= 0, "nonnegative")
+        self._require("margin", lambda m: m > 0, "positive")
+        self._require("position_weight", lambda w: w >= 0, "nonnegative")
+        self._require("velocity_weight", lambda w: w >= 0, "nonnegative")
+        if self.gain is not None:
+            self._require("gain", lambda a: a > 0, "positive")
+
+    def broadcast(self, x, v):
+        return _baseline.PositionVelocity(x, v)
+
+    def threshold(self, sc, s):
+        zx, zv = _baseline.sampled_errors(sc, s)
+        rhs = self.rho * (self.position_weight * zx**2 + self.velocity_weight * zv**2)
+        if self.form == "degree_normalised":
+            rhs = rhs / (jnp.diagonal(sc.laplacian) + sc.pinning) ** 2
+        return rhs
+
+    def trigger_function(self, sc, s, since):
+        return _baseline.measurement_error(s) - self.threshold(sc, s)
+
+    def bind(self, sc):
+        return _baseline.bind_gain(self, sc)
+
+    def derivatives(self, sc, s):
+        return _baseline.control(sc, s, self.gain), ()
+
+    def coupling_gain(self, sc):
+        return self.gain

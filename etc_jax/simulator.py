@@ -1,0 +1,379 @@
+"""The fixed-step simulator: one `lax.scan` over steps, triggers as masks, `vmap` over a batch.
+
+Semantics (paper-notes.md, "How a fixed step works"). On the grid t_k = k dt,
+k = 0..n-1 with n = round(T / dt), at each t_k:
+
+1. every agent's trigger function is evaluated from the state at t_k and its held
+   values; at k = 0 every agent broadcasts (and that broadcast counts);
+2. where it fires, held values <- current values, the count and the inter-event
+   statistics are updated;
+3. all continuous states (followers, leader, the mechanism's own, and the control
+   energy integral) advance to t_{k+1} by one RK4 (or Euler) step, the held values
+   constant during the step;
+4. the metrics are updated at t_{k+1}.
+
+The simulator knows only the Mechanism interface (`etc_jax.mechanisms.base`) and
+the dynamics' `f(x, v)`; it imports no particular mechanism.
+
+Trade-offs taken:
+- Branch-free steps: `jnp.where` masks for triggers and for freezing a diverged
+  scenario. Under `vmap` a `lax.cond` would run both branches anyway.
+- Metrics live in the scan carry, so memory is O(B N) plus the Laplacians; a
+  trajectory is stored only when asked for, decimated by a nested scan.
+- A diverged scenario keeps its last finite state (it "stops advancing"): the step
+  is still computed, then discarded by a mask. Scenarios never share arithmetic,
+  so one blow-up cannot reach its neighbours in the batch.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from .mechanisms.base import Mechanism, Snapshot
+from .scenario import Scenario
+
+__all__ = [
+    "simulate",
+    "SimulationResult",
+    "FinalState",
+    "Trajectory",
+    "METHODS",
+    "SETTLING_TOLERANCE",
+    "DIVERGENCE_BOUND",
+]
+
+METHODS = ("rk4", "euler")
+# Settling: e(t) <= tol for the rest of the horizon (paper-notes.md, Metrics).
+SETTLING_TOLERANCE = 1e-2
+# A scenario has diverged when a state is non-finite or e(t) exceeds this bound.
+DIVERGENCE_BOUND = 1e6
+_NO_GAP = np.iinfo(np.int32).max
+
+
+class FinalState(NamedTuple):
+    x: Any
+    v: Any
+    leader_x: Any
+    leader_v: Any
+    mechanism: Any  # the mechanism's own state (e.g. AdaptiveState(w, c, d))
+
+
+class Trajectory(NamedTuple):
+    """Samples at t = 0, r dt, 2 r dt, ... and T (r = record_every).
+
+    `broadcasts[j]` counts each agent's broadcasts at grid times in
+    [time[j-1], time[j]) (0 for the first sample).
+    """
+
+    time: Any
+    x: Any
+    v: Any
+    leader_x: Any
+    leader_v: Any
+    mechanism: Any
+    error: Any
+    broadcasts: Any
+
+
+class SimulationResult(NamedTuple):
+    triggers: Any  # (N,) int32, broadcasts per agent including the one at t = 0
+    settling_time: Any  # first grid time after which e <= tol to T; NaN if not settled
+    settled: Any  # e(T) <= tol and not diverged
+    final_error: Any  # e(T); inf when diverged
+    max_error: Any  # max over the grid of e(t); inf when diverged
+    diverged: Any  # a state became non-finite or e > DIVERGENCE_BOUND
+    diverged_time: Any  # grid time of the step that diverged; NaN if none
+    min_inter_event: Any  # smallest gap between two broadcasts of one agent; inf if none
+    resolution_limited: Any  # (N,) broadcasts exactly one step after the previous one
+    control_energy: Any  # integral of sum_i u_i^2 dt
+    gain: Any  # the constant coupling gain used (NaN when adaptive)
+    final_state: FinalState
+    extra: dict  # the mechanism's own final metrics (per agent)
+    trajectory: Trajectory | None
+
+    @property
+    def triggers_total(self):
+        return self.triggers.sum(axis=-1)
+
+
+class _Ode(NamedTuple):
+    """Everything that evolves continuously between grid times."""
+
+    x: Any
+    v: Any
+    leader_x: Any
+    leader_v: Any
+    mechanism: Any
+    energy: Any
+
+
+class _Carry(NamedTuple):
+    step: Any
+    ode: _Ode
+    held: Any
+    triggers: Any
+    last_event: Any  # step of each agent's last broadcast, -1 before the first
+    min_gap: Any  # smallest gap in steps over agents, _NO_GAP if none yet
+    resolution_limited: Any
+    max_error: Any
+    last_unsettled: Any  # last grid index with e > tol, -1 if none
+    diverged: Any
+    diverged_step: Any
+
+
+def simulate(
+    scenario: Scenario,
+    mechanism: Mechanism,
+    T: float = 30.0,
+    dt: float = 1e-3,
+    *,
+    method: str = "rk4",
+    record_every: int | None = None,
+    tol: float = SETTLING_TOLERANCE,
+    divergence_bound: float = DIVERGENCE_BOUND,
+) -> SimulationResult:
+    """Simulate `mechanism` on `scenario` (or on a batch) over [0, T] with step dt.
+
+    A batched scenario, or mechanism parameters with one value per scenario, run as
+    one compiled call; every result field then gains a leading batch axis. Calling
+    again with other values of the same shapes does not recompile.
+    """
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    if not isinstance(mechanism, Mechanism):
+        raise ValueError(f"mechanism must be a Mechanism, got {type(mechanism).__name__}")
+    n_steps = _check_grid(T, dt)
+    if method not in METHODS:
+        raise ValueError(f"method={method!r} is not an option; choose one of {METHODS}")
+    if record_every is not None:
+        if isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer)):
+            raise ValueError(f"record_every must be None or a positive int, got {record_every!r}")
+        if record_every < 1:
+            raise ValueError(f"record_every must be a positive int, got {record_every}")
+        record_every = int(record_every)
+    for name, value in (("tol", tol), ("divergence_bound", divergence_bound)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be positive and finite, got {value}")
+
+    batch = _common_batch(scenario.batch_size, mechanism.batch_size())
+    if batch is not None and scenario.batch_size is None:
+        scenario = jax.tree_util.tree_map(
+            lambda a: jnp.broadcast_to(a, (batch,) + jnp.shape(a)), scenario
+        )
+    mechanism = mechanism.prepared(scenario.n_agents, scenario.dtype, batch)
+    constants = tuple(jnp.asarray(c, scenario.dtype) for c in (dt, tol, divergence_bound))
+    run = _run_batch if batch is not None else _run_single
+    return run(scenario, mechanism, *constants, n_steps=n_steps, method=method,
+               record_every=record_every)
+
+
+def _check_grid(T, dt) -> int:
+    for name, value in (("T", T), ("dt", dt)):
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+            raise ValueError(f"{name} must be a number, got {value!r}")
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be positive and finite, got {value}")
+    if dt > T:
+        raise ValueError(f"dt = {dt} is larger than T = {T}")
+    return max(1, int(round(T / dt)))
+
+
+def _common_batch(a, b):
+    if a is not None and b is not None and a != b:
+        raise ValueError(f"the scenario batch has {a} scenarios but the mechanism parameters have {b}")
+    return a if a is not None else b
+
+
+def _error(x, v, leader_x, leader_v):
+    """Tracking error e = sqrt(sum_i (x_i - x_0)^2 + (v_i - v_0)^2)."""
+    return jnp.sqrt(jnp.sum((x - leader_x) ** 2 + (v - leader_v) ** 2))
+
+
+def _rhs(sc, mech, t, y: _Ode, held) -> _Ode:
+    s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism)
+    u, mech_rate = mech.derivatives(sc, s)
+    f = sc.dynamics.f
+    return _Ode(
+        x=y.v,
+        v=f(y.x, y.v) + u,
+        leader_x=y.leader_v,
+        leader_v=f(y.leader_x, y.leader_v),
+        mechanism=mech_rate,
+        energy=jnp.sum(u**2),
+    )
+
+
+def _axpy(y, a, k):
+    return jax.tree_util.tree_map(lambda yi, ki: yi + a * ki, y, k)
+
+
+def _integrate(sc, mech, method, t, y, dt, held):
+    rhs = functools.partial(_rhs, sc, mech)
+    k1 = rhs(t, y, held)
+    if method == "euler":
+        return _axpy(y, dt, k1)
+    half = dt / 2
+    k2 = rhs(t + half, _axpy(y, half, k1), held)
+    k3 = rhs(t + half, _axpy(y, half, k2), held)
+    k4 = rhs(t + dt, _axpy(y, dt, k3), held)
+    return jax.tree_util.tree_map(
+        lambda yi, a, b, c, d: yi + dt / 6 * (a + 2 * b + 2 * c + d), y, k1, k2, k3, k4
+    )
+
+
+def _step(sc, mech, dt, tol, bound, method, carry: _Carry):
+    """One grid step t_k -> t_{k+1}; returns the new carry and who broadcast at t_k."""
+    k, y = carry.step, carry.ode
+    t = k * dt
+    s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, carry.held, y.mechanism)
+    since = (k - carry.last_event) * dt
+    fire = mech.trigger_function(sc, s, since) >= 0
+    if mech.initial_broadcast:
+        fire = fire | (k == 0)
+    fire = fire & ~carry.diverged
+
+    held = jax.tree_util.tree_map(
+        lambda new, old: jnp.where(fire, new, old), mech.broadcast(y.x, y.v), carry.held
+    )
+    had_previous = carry.last_event >= 0
+    gap = k - carry.last_event
+    refire = fire & had_previous
+    resolution_limited = carry.resolution_limited + (refire & (gap == 1))
+    min_gap = jnp.minimum(carry.min_gap, jnp.min(jnp.where(refire, gap, _NO_GAP)))
+
+    y_next = _integrate(sc, mech, method, t, y, dt, held)
+    e_next = _error(y_next.x, y_next.v, y_next.leader_x, y_next.leader_v)
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(y_next)]))
+    # `~(e <= bound)` is also true for a NaN error.
+    blew_up = ~carry.diverged & (~finite | ~(e_next <= bound))
+    diverged = carry.diverged | blew_up
+    y_next = jax.tree_util.tree_map(lambda new, old: jnp.where(diverged, old, new), y_next, y)
+
+    new = _Carry(
+        step=k + 1,
+        ode=y_next,
+        held=held,
+        triggers=carry.triggers + fire,
+        last_event=jnp.where(fire, k, carry.last_event),
+        min_gap=min_gap,
+        resolution_limited=resolution_limited,
+        max_error=jnp.where(diverged, carry.max_error, jnp.maximum(carry.max_error, e_next)),
+        last_unsettled=jnp.where(~diverged & (e_next > tol), k + 1, carry.last_unsettled),
+        diverged=diverged,
+        diverged_step=jnp.where(blew_up, k, carry.diverged_step),
+    )
+    return new, fire
+
+
+def _initial_carry(sc, mech, tol) -> _Carry:
+    n = sc.n_agents
+    zeros = jnp.zeros((n,), jnp.int32)
+    y = _Ode(sc.x, sc.v, sc.leader_x, sc.leader_v, mech.init(sc), jnp.zeros((), sc.dtype))
+    e0 = _error(sc.x, sc.v, sc.leader_x, sc.leader_v)
+    return _Carry(
+        step=jnp.zeros((), jnp.int32),
+        ode=y,
+        held=mech.broadcast(sc.x, sc.v),
+        triggers=zeros,
+        last_event=zeros - 1,
+        min_gap=jnp.asarray(_NO_GAP, jnp.int32),
+        resolution_limited=zeros,
+        max_error=e0,
+        last_unsettled=jnp.where(e0 > tol, 0, -1).astype(jnp.int32),
+        diverged=jnp.zeros((), bool),
+        diverged_step=jnp.asarray(-1, jnp.int32),
+    )
+
+
+def _run_steps(step, carry, length):
+    """`length` steps; also the broadcasts per agent over them."""
+
+    def body(state, _):
+        carry, count = state
+        carry, fire = step(carry)
+        return (carry, count + fire), None
+
+    count = jnp.zeros_like(carry.triggers)
+    (carry, count), _ = lax.scan(body, (carry, count), None, length=length)
+    return carry, count
+
+
+def _sample(carry, count, dt):
+    y = carry.ode
+    return Trajectory(
+        time=carry.step * dt,
+        x=y.x,
+        v=y.v,
+        leader_x=y.leader_x,
+        leader_v=y.leader_v,
+        mechanism=y.mechanism,
+        error=_error(y.x, y.v, y.leader_x, y.leader_v),
+        broadcasts=count,
+    )
+
+
+def _simulate_one(sc, mech, dt, tol, bound, *, n_steps, method, record_every):
+    mech = mech.bind(sc)
+    step = functools.partial(_step, sc, mech, dt, tol, bound, method)
+    carry = _initial_carry(sc, mech, tol)
+    trajectory = None
+    if record_every is None:
+        carry, _ = _run_steps(step, carry, n_steps)
+    else:
+        blocks, rest = divmod(n_steps, record_every)
+        samples = [jax.tree_util.tree_map(lambda a: a[None], _sample(carry, carry.triggers * 0, dt))]
+
+        def block(carry, _):
+            carry, count = _run_steps(step, carry, record_every)
+            return carry, _sample(carry, count, dt)
+
+        if blocks:
+            carry, ys = lax.scan(block, carry, None, length=blocks)
+            samples.append(ys)
+        if rest:
+            carry, count = _run_steps(step, carry, rest)
+            samples.append(jax.tree_util.tree_map(lambda a: a[None], _sample(carry, count, dt)))
+        trajectory = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *samples)
+    return _result(sc, mech, carry, dt, n_steps, trajectory)
+
+
+def _result(sc, mech, carry: _Carry, dt, n_steps, trajectory) -> SimulationResult:
+    y = carry.ode
+    diverged = carry.diverged
+    e_final = _error(y.x, y.v, y.leader_x, y.leader_v)
+    settled = ~diverged & (carry.last_unsettled < n_steps)
+    inf = jnp.asarray(jnp.inf, sc.dtype)
+    nan = jnp.asarray(jnp.nan, sc.dtype)
+    return SimulationResult(
+        triggers=carry.triggers,
+        settling_time=jnp.where(settled, (carry.last_unsettled + 1) * dt, nan),
+        settled=settled,
+        final_error=jnp.where(diverged, inf, e_final),
+        max_error=jnp.where(diverged, inf, carry.max_error),
+        diverged=diverged,
+        diverged_time=jnp.where(diverged, carry.diverged_step * dt, nan),
+        min_inter_event=jnp.where(carry.min_gap == _NO_GAP, inf, carry.min_gap * dt),
+        resolution_limited=carry.resolution_limited,
+        control_energy=y.energy,
+        gain=jnp.asarray(mech.coupling_gain(sc), sc.dtype),
+        final_state=FinalState(y.x, y.v, y.leader_x, y.leader_v, y.mechanism),
+        extra=mech.final_metrics(sc, y.mechanism),
+        trajectory=trajectory,
+    )
+
+
+_STATIC = ("n_steps", "method", "record_every")
+_run_single = jax.jit(_simulate_one, static_argnames=_STATIC)
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _run_batch(sc, mech, dt, tol, bound, *, n_steps, method, record_every):
+    one = functools.partial(_simulate_one, n_steps=n_steps, method=method, record_every=record_every)
+    return jax.vmap(one, in_axes=(0, 0, None, None, None))(sc, mech, dt, tol, bound)

@@ -1,0 +1,6 @@
+"""Tests run in float64 (x64 on) unless a test says otherwise: the reference
+comparisons need it. Tests of the float32 default switch x64 off locally."""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
