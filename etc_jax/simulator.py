@@ -150,6 +150,7 @@ def simulate(
     if not isinstance(mechanism, Mechanism):
         raise ValueError(f"mechanism must be a Mechanism, got {type(mechanism).__name__}")
     n_steps = _check_grid(T, dt)
+    mechanism.check_step(dt)
     if method not in METHODS:
         raise ValueError(f"method={method!r} is not an option; choose one of {METHODS}")
     if record_every is not None:

@@ -111,6 +111,10 @@ class Mechanism:
     def check(self):
         """Raise ValueError for impossible parameter values (concrete values only)."""
 
+    def check_step(self, dt: float):
+        """Raise ValueError if the rule cannot run on a grid of step dt (e.g. a period
+        that is not a multiple of dt); called by `simulate` before compiling."""
+
     def for_agents(self, n_agents: int) -> "Mechanism":
         """This mechanism with any agent-count-dependent default filled in."""
         return self
