@@ -1,0 +1,10 @@
+"""Monte Carlo sweeps: TOML config -> plan -> chunks of scenarios -> tables and plots.
+
+    from etc_jax.sweep import load_config, run_sweep
+    result = run_sweep(load_config("sweeps/default.toml"))
+"""
+
+from .config import ConfigError, SweepConfig, load_config, parse_config
+from .runner import SweepResult, config_hash, run_sweep
+
+__all__ = ["ConfigError", "SweepConfig", "SweepResult", "config_hash", "load_config", "parse_config", "run_sweep"]

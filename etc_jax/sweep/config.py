@@ -1,0 +1,412 @@
+"""Sweep configs: TOML files read with `tomllib`, checked key by key.
+
+Every problem (unknown key, wrong type, impossible value) raises `ConfigError`
+(a ValueError) naming the file and the key, e.g.
+``sweeps/x.toml: topology.agents must be a positive integer or a list of them, got 0``.
+The format is documented in the README ("Sweep configs").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from .. import mechanisms
+from ..dynamics import Pendulum
+from ..graphs import PAPER_INITIAL_RANGE
+from ..simulator import METHODS, SETTLING_TOLERANCE
+from ..topologies import FAMILIES, USES_P
+
+__all__ = ["ConfigError", "SweepConfig", "TopologySpec", "MechanismSpec", "Draw", "load_config", "parse_config"]
+
+PAPER_FAMILIES = ("paper:G1", "paper:G2")
+DTYPES = ("float32", "float64")
+DISTRIBUTIONS = ("uniform", "loguniform", "choice")
+DYNAMICS_MODELS = {"pendulum": Pendulum}
+
+
+class ConfigError(ValueError):
+    pass
+
+
+@dataclasses.dataclass(frozen=True)
+class Draw:
+    """A parameter drawn per replicate: uniform, loguniform or choice."""
+
+    distribution: str
+    values: tuple
+
+    def bounds(self):
+        return (min(self.values), max(self.values))
+
+    def describe(self):
+        return {self.distribution: list(self.values)}
+
+
+@dataclasses.dataclass(frozen=True)
+class TopologySpec:
+    family: str
+    agents: tuple[int, ...]
+    p: float = 0.5
+    neighbours: int = 4
+    weights: tuple[float, float] = (1.0, 5.0)
+    informed: float = 1  # a count (integer) or a fraction of the agents (0 < f < 1)
+    leader_weight: tuple[float, float] = (1.0, 5.0)
+    label: str = ""
+
+    @property
+    def is_paper(self):
+        return self.family in PAPER_FAMILIES
+
+    def informed_count(self, agents: int) -> int:
+        """Followers linked to the leader: the count, or the fraction rounded up."""
+        if isinstance(self.informed, int):
+            return self.informed
+        return max(1, math.ceil(self.informed * agents))
+
+    def name(self):
+        if self.label:
+            return self.label
+        if self.family in USES_P:
+            extra = f",k={self.neighbours}" if self.family == "small_world" else ""
+            return f"{self.family}(p={self.p:g}{extra})"
+        return self.family
+
+
+@dataclasses.dataclass(frozen=True)
+class MechanismSpec:
+    kind: str
+    label: str
+    fixed: dict  # parameter -> value (numbers, strings)
+    drawn: dict  # parameter -> Draw
+    grid: dict  # parameter -> tuple of values; cartesian product
+
+    @property
+    def cls(self):
+        return mechanisms.get(self.kind)
+
+    def grid_points(self) -> list[dict]:
+        points = [{}]
+        for name, values in self.grid.items():
+            points = [{**pt, name: v} for pt in points for v in values]
+        return points
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    name: str
+    seed: int
+    replicates: int
+    T: float
+    dt: tuple[float, ...]
+    dtype: str
+    chunk: int
+    method: str
+    tol: float
+    topologies: tuple[TopologySpec, ...]
+    initial_position: tuple[float, float]
+    initial_velocity: tuple[float, float]
+    dynamics_model: str
+    dynamics_fixed: dict
+    dynamics_drawn: dict
+    mechanisms: tuple[MechanismSpec, ...]
+    reference: str | None
+    description: str = ""
+    source: str = "<config>"
+
+    def with_overrides(self, **changes):
+        return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
+
+    def as_dict(self):
+        """A JSON-able description of the config as run."""
+        def plain(value):
+            if isinstance(value, Draw):
+                return value.describe()
+            if dataclasses.is_dataclass(value):
+                return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+            if isinstance(value, dict):
+                return {k: plain(v) for k, v in value.items()}
+            if isinstance(value, (list, tuple)):
+                return [plain(v) for v in value]
+            return value
+
+        out = plain(self)
+        out.pop("source")
+        return out
+
+
+def load_config(path) -> SweepConfig:
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such config file") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    return parse_config(data, source=str(path))
+
+
+def parse_config(data: dict, source: str = "<config>") -> SweepConfig:
+    return _Parser(source).config(data)
+
+
+class _Parser:
+    def __init__(self, source):
+        self.source = source
+
+    def fail(self, key, message):
+        raise ConfigError(f"{self.source}: {key} {message}")
+
+    # -- scalar readers -------------------------------------------------------------
+    def number(self, key, value, *, positive=False, nonnegative=False):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(key, f"must be a number, got {value!r}")
+        if not math.isfinite(value):
+            self.fail(key, f"must be finite, got {value!r}")
+        if positive and value <= 0:
+            self.fail(key, f"must be positive, got {value!r}")
+        if nonnegative and value < 0:
+            self.fail(key, f"must be nonnegative, got {value!r}")
+        return float(value)
+
+    def integer(self, key, value, *, minimum=None):
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(key, f"must be an integer, got {value!r}")
+        if minimum is not None and value < minimum:
+            self.fail(key, f"must be at least {minimum}, got {value!r}")
+        return value
+
+    def string(self, key, value, choices=None):
+        if not isinstance(value, str):
+            self.fail(key, f"must be a string, got {value!r}")
+        if choices is not None and value not in choices:
+            self.fail(key, f"must be one of {', '.join(map(repr, choices))}, got {value!r}")
+        return value
+
+    def interval(self, key, value):
+        if not (isinstance(value, list) and len(value) == 2):
+            self.fail(key, f"must be a range [low, high], got {value!r}")
+        low, high = (self.number(key, v) for v in value)
+        if low > high:
+            self.fail(key, f"must have low <= high, got {value!r}")
+        return (low, high)
+
+    def table(self, key, value):
+        if not isinstance(value, dict):
+            self.fail(key, f"must be a table, got {value!r}")
+        return value
+
+    def known(self, key, table, allowed):
+        for name in table:
+            if name not in allowed:
+                where = f"{key}.{name}" if key else name
+                self.fail(where, f"is not a known key; known keys here: {', '.join(sorted(allowed))}")
+
+    # -- sections -------------------------------------------------------------------
+    def config(self, data):
+        top = {"name", "description", "seed", "replicates", "T", "dt", "dtype", "chunk", "method",
+               "tol", "reference", "topology", "initial", "dynamics", "mechanism"}
+        self.known("", data, top)
+        for required in ("name", "mechanism"):
+            if required not in data:
+                self.fail(required, "is required")
+        name = self.string("name", data["name"])
+        if not name or any(c in name for c in "/\\") or name.startswith("."):
+            self.fail("name", f"must be a plain folder name, got {name!r}")
+        T = self.number("T", data.get("T", 30.0), positive=True)
+        dt_raw = data.get("dt", 1e-3)
+        dts = dt_raw if isinstance(dt_raw, list) else [dt_raw]
+        if not dts:
+            self.fail("dt", "must not be an empty list")
+        dt = tuple(self.number("dt", v, positive=True) for v in dts)
+        for v in dt:
+            if v > T:
+                self.fail("dt", f"= {v} is larger than T = {T}")
+        mechs = self.mechanisms(data["mechanism"])
+        labels = [m.label for m in mechs]
+        reference = data.get("reference")
+        if reference is not None:
+            reference = self.string("reference", reference, choices=labels)
+        else:
+            reference = next((m.label for m in mechs if m.kind == "adaptive"), None)
+        topo_raw = data.get("topology", {"family": "paper:G1"})
+        topo_list = topo_raw if isinstance(topo_raw, list) else [topo_raw]
+        topologies = tuple(
+            self.topology(f"topology[{i}]" if isinstance(topo_raw, list) else "topology", t)
+            for i, t in enumerate(topo_list)
+        )
+        names = [t.name() for t in topologies]
+        if len(set(names)) != len(names):
+            self.fail("topology", f"has two blocks named alike ({names}); give them distinct labels")
+        initial = self.table("initial", data.get("initial", {}))
+        self.known("initial", initial, {"position", "velocity"})
+        model, dyn_fixed, dyn_drawn = self.dynamics(data.get("dynamics", {}))
+        return SweepConfig(
+            name=name,
+            description=self.string("description", data.get("description", "")),
+            seed=self.integer("seed", data.get("seed", 0), minimum=0),
+            replicates=self.integer("replicates", data.get("replicates", 256), minimum=1),
+            T=T,
+            dt=dt,
+            dtype=self.string("dtype", data.get("dtype", "float32"), DTYPES),
+            chunk=self.integer("chunk", data.get("chunk", 1024), minimum=1),
+            method=self.string("method", data.get("method", "rk4"), METHODS),
+            tol=self.number("tol", data.get("tol", SETTLING_TOLERANCE), positive=True),
+            topologies=topologies,
+            initial_position=self.interval("initial.position", initial.get("position", list(PAPER_INITIAL_RANGE))),
+            initial_velocity=self.interval("initial.velocity", initial.get("velocity", list(PAPER_INITIAL_RANGE))),
+            dynamics_model=model,
+            dynamics_fixed=dyn_fixed,
+            dynamics_drawn=dyn_drawn,
+            mechanisms=mechs,
+            reference=reference,
+            source=self.source,
+        )
+
+    def topology(self, key, raw):
+        raw = self.table(key, raw)
+        allowed = {"family", "agents", "p", "neighbours", "weights", "informed", "leader_weight", "label"}
+        self.known(key, raw, allowed)
+        family = self.string(f"{key}.family", raw.get("family", "paper:G1"), FAMILIES + PAPER_FAMILIES)
+        agents_raw = raw.get("agents", 6)
+        agents_list = agents_raw if isinstance(agents_raw, list) else [agents_raw]
+        if not agents_list or any(isinstance(a, bool) or not isinstance(a, int) or a < 1 for a in agents_list):
+            self.fail(f"{key}.agents", f"must be a positive integer or a list of them, got {agents_raw!r}")
+        if family in PAPER_FAMILIES:
+            agents_list = [6]  # the seed's graphs have six followers; `agents` is ignored
+        spec = TopologySpec(
+            family=family,
+            agents=tuple(dict.fromkeys(agents_list)),
+            p=self.number(f"{key}.p", raw.get("p", 0.5), nonnegative=True),
+            neighbours=self.integer(f"{key}.neighbours", raw.get("neighbours", 4), minimum=2),
+            weights=self.interval(f"{key}.weights", raw.get("weights", [1.0, 5.0])),
+            informed=self.informed(f"{key}.informed", raw.get("informed", 1)),
+            leader_weight=self.interval(f"{key}.leader_weight", raw.get("leader_weight", [1.0, 5.0])),
+            label=self.string(f"{key}.label", raw.get("label", "")),
+        )
+        if not spec.is_paper:
+            if spec.weights[0] <= 0:
+                self.fail(f"{key}.weights", f"must be positive, got {list(spec.weights)}")
+            if spec.leader_weight[0] <= 0:
+                self.fail(f"{key}.leader_weight", f"must be positive, got {list(spec.leader_weight)}")
+            for n in spec.agents:
+                if spec.informed_count(n) > n:
+                    self.fail(f"{key}.informed", f"= {spec.informed} is more than agents = {n}")
+            if family == "geometric" and spec.p <= 0:
+                self.fail(f"{key}.p", "(the radius) must be positive for family 'geometric'")
+            if family in ("erdos_renyi", "small_world") and spec.p > 1:
+                self.fail(f"{key}.p", f"is a probability for family {family!r}, got {spec.p}")
+        return spec
+
+    def informed(self, key, value):
+        if isinstance(value, float) and not isinstance(value, bool):
+            if not 0 < value < 1:
+                self.fail(key, f"must be a count (integer >= 1) or a fraction in (0, 1), got {value!r}")
+            return value
+        return self.integer(key, value, minimum=1)
+
+    def value_or_draw(self, key, value):
+        """A fixed value, or a table {uniform|loguniform|choice = [...]} drawn per replicate."""
+        if isinstance(value, dict):
+            if len(value) != 1 or next(iter(value)) not in DISTRIBUTIONS:
+                self.fail(key, f"must be a value or one of {{{' | '.join(DISTRIBUTIONS)} = [...]}}, got {value!r}")
+            dist, values = next(iter(value.items()))
+            if dist == "choice":
+                if not isinstance(values, list) or not values:
+                    self.fail(f"{key}.choice", f"must be a non-empty list, got {values!r}")
+                values = tuple(self.number(f"{key}.choice", v) for v in values)
+            else:
+                low, high = self.interval(f"{key}.{dist}", values)
+                if dist == "loguniform" and low <= 0:
+                    self.fail(f"{key}.loguniform", f"needs a positive range, got {values!r}")
+                values = (low, high)
+            return Draw(dist, values)
+        if isinstance(value, (str, bool)):
+            return value
+        if isinstance(value, list):
+            return tuple(self.number(key, v) for v in value)
+        return self.number(key, value)
+
+    def mechanisms(self, raw):
+        if isinstance(raw, dict):
+            raw = [raw]
+        if not isinstance(raw, list) or not raw:
+            self.fail("mechanism", "must be one or more [[mechanism]] tables")
+        specs = []
+        for i, block in enumerate(raw):
+            key = f"mechanism[{i}]"
+            block = self.table(key, block)
+            if "kind" not in block:
+                self.fail(f"{key}.kind", "is required")
+            kind = self.string(f"{key}.kind", block["kind"])
+            try:
+                cls = mechanisms.get(kind)
+            except ValueError as err:
+                self.fail(f"{key}.kind", str(err))
+            label = self.string(f"{key}.label", block.get("label", kind))
+            grid_raw = self.table(f"{key}.grid", block.get("grid", {}))
+            grid = {}
+            for name, values in grid_raw.items():
+                if not isinstance(values, list) or not values:
+                    self.fail(f"{key}.grid.{name}", f"must be a non-empty list, got {values!r}")
+                grid[name] = tuple(self.number(f"{key}.grid.{name}", v) for v in values)
+            fixed, drawn = {}, {}
+            for name, value in block.items():
+                if name in ("kind", "label", "grid"):
+                    continue
+                if name in grid:
+                    self.fail(f"{key}.{name}", "is set and is also a grid axis")
+                parsed = self.value_or_draw(f"{key}.{name}", value)
+                (drawn if isinstance(parsed, Draw) else fixed)[name] = parsed
+            spec = MechanismSpec(kind=kind, label=label, fixed=fixed, drawn=drawn, grid=grid)
+            self.try_mechanism(key, cls, spec)
+            specs.append(spec)
+        labels = [s.label for s in specs]
+        for label in labels:
+            if labels.count(label) > 1:
+                self.fail("mechanism", f"has two blocks labelled {label!r}; give each a distinct label")
+        return tuple(specs)
+
+    def try_mechanism(self, key, cls, spec):
+        """Build the mechanism at every grid point and draw bound, so that a bad
+        option or value fails now, naming the block, not halfway through a sweep."""
+        statics = {f.name for f in dataclasses.fields(cls) if f.metadata.get("static", False)}
+        for name in spec.grid:
+            if name in statics:
+                self.fail(f"{key}.grid.{name}", "is a fixed option, not a number; use one block per value")
+        corners = [{}]
+        for name, draw in spec.drawn.items():
+            if name in statics:
+                self.fail(f"{key}.{name}", "is a fixed option and cannot be drawn")
+            corners = [{**c, name: v} for c in corners for v in draw.bounds()]
+        for point in spec.grid_points():
+            for corner in corners:
+                try:
+                    cls(**spec.fixed, **point, **corner)
+                except ValueError as err:
+                    self.fail(key, f"({spec.kind}): {err}")
+
+    def dynamics(self, raw):
+        raw = self.table("dynamics", raw)
+        model = self.string("dynamics.model", raw.get("model", "pendulum"), tuple(DYNAMICS_MODELS))
+        cls = DYNAMICS_MODELS[model]
+        names = {f.name for f in dataclasses.fields(cls)}
+        self.known("dynamics", raw, names | {"model"})
+        fixed, drawn = {}, {}
+        for name, value in raw.items():
+            if name == "model":
+                continue
+            parsed = self.value_or_draw(f"dynamics.{name}", value)
+            if isinstance(parsed, (str, tuple)):
+                self.fail(f"dynamics.{name}", f"must be a number or a draw, got {value!r}")
+            (drawn if isinstance(parsed, Draw) else fixed)[name] = parsed
+        for corner in [{}] + [{n: d.bounds()[0]} for n, d in drawn.items()] + [{n: d.bounds()[1]} for n, d in drawn.items()]:
+            try:
+                cls(**{**fixed, **corner}).check()
+            except ValueError as err:
+                self.fail("dynamics", str(err))
+        return model, fixed, drawn

@@ -1,0 +1,175 @@
+"""The plan of a sweep and the scenarios of its replicates.
+
+A sweep is a list of groups, one per (topology block, agent count, dt, mechanism
+block). A group's units are (grid point, replicate) pairs, replicate fastest;
+its units are cut into chunks of `chunk` scenarios, each one compiled call.
+
+Common random numbers: replicate r's scenario (topology, initial state, drawn
+dynamics) comes from `fold_in(key(seed), r)` alone, so it is the same for every
+mechanism and grid point and whatever the chunk size; differences between
+mechanisms are paired. A drawn mechanism parameter comes from the same key and
+the parameter's name, so two mechanisms that draw `gain` draw the same values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import zlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..graphs import draw_initial_state, paper_graph
+from ..scenario import Scenario
+from ..topologies import random_topologies
+from .config import DYNAMICS_MODELS, Draw, MechanismSpec, SweepConfig, TopologySpec
+
+__all__ = ["Group", "plan", "chunk_ranges", "sample_scenarios", "draw_parameters", "build_mechanism"]
+
+# Independent random streams of one replicate.
+_TOPOLOGY, _INITIAL, _MECHANISM, _DYNAMICS = 0, 1, 2, 3
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    index: int
+    topology: TopologySpec
+    agents: int
+    dt: float
+    mechanism: MechanismSpec
+    points: tuple  # grid points (dicts)
+
+    def units(self, replicates):
+        return len(self.points) * replicates
+
+
+def plan(config: SweepConfig) -> list[Group]:
+    groups = []
+    for topology in config.topologies:
+        for agents in topology.agents:
+            for dt in config.dt:
+                for mech in config.mechanisms:
+                    groups.append(Group(len(groups), topology, agents, dt, mech, tuple(mech.grid_points())))
+    return groups
+
+
+def chunk_ranges(n_units, chunk):
+    return [(start, min(start + chunk, n_units)) for start in range(0, n_units, chunk)]
+
+
+@jax.jit
+def _replicate_keys(seed, replicates, stream):
+    base = jax.random.key(seed)
+    return jax.vmap(lambda r: jax.random.fold_in(jax.random.fold_in(base, r), stream))(replicates)
+
+
+def replicate_keys(seed, replicates, stream):
+    """The key of each replicate's `stream`: fold_in(fold_in(key(seed), r), stream)."""
+    return _replicate_keys(seed, jnp.asarray(replicates, jnp.uint32), stream)
+
+
+@functools.partial(jax.jit, static_argnames=("agents",))
+def _initial_states(keys, agents, position, velocity):
+    return jax.vmap(lambda k: draw_initial_state(k, agents, position, velocity))(keys)
+
+
+@jax.jit
+def _salted(keys, salt):
+    return jax.vmap(lambda k: jax.random.fold_in(k, salt))(keys)
+
+
+def _named_keys(seed, replicates, stream, name):
+    return _salted(replicate_keys(seed, replicates, stream), jnp.uint32(zlib.crc32(name.encode())))
+
+
+@functools.partial(jax.jit, static_argnames=("distribution", "values", "shape"))
+def _draw_batch(keys, distribution, values, shape):
+    def one(key):
+        if distribution == "uniform":
+            return jax.random.uniform(key, shape, jnp.float32, *values)
+        if distribution == "loguniform":
+            low, high = np.log(values)
+            return jnp.exp(jax.random.uniform(key, shape, jnp.float32, low, high))
+        choices = jnp.asarray(values, jnp.float32)
+        return choices[jax.random.randint(key, shape, 0, len(values))]
+    return jax.vmap(one)(keys)
+
+
+def _draw(keys, draw: Draw, shape=()):
+    """One draw per key, in float32 (one seed, one value in both precisions)."""
+    return np.asarray(_draw_batch(keys, draw.distribution, draw.values, tuple(shape)))
+
+
+def draw_parameters(seed, replicates, drawn: dict, stream, shapes=None):
+    shapes = shapes or {}
+    return {
+        name: _draw(_named_keys(seed, replicates, stream, name), draw, shapes.get(name, ()))
+        for name, draw in drawn.items()
+    }
+
+
+def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, replicates):
+    """The scenarios of `replicates` (an int array) and facts about their graphs.
+
+    Returns (Scenario batch, info) where info holds numpy arrays: edges, informed,
+    lambda_min_H, redraws, repaired per scenario; degree, weighted_degree,
+    leader_weight per agent; and the drawn dynamics parameters ("dynamics").
+    """
+    replicates = np.asarray(replicates)
+    b = len(replicates)
+    if topology.is_paper:
+        lap, pin = paper_graph(topology.family.split(":")[1])
+        laplacian = np.broadcast_to(lap, (b,) + lap.shape)
+        pinning = np.broadcast_to(pin, (b,) + pin.shape)
+        redraws = np.zeros(b, int)
+        repaired = np.zeros(b, bool)
+    else:
+        topo = random_topologies(
+            replicate_keys(config.seed, replicates, _TOPOLOGY), topology.family, agents,
+            p=topology.p, neighbours=topology.neighbours, weights=topology.weights,
+            informed=topology.informed_count(agents), leader_weight=topology.leader_weight,
+        )
+        laplacian = np.asarray(topo.laplacian, np.float64)
+        # Rows were summed in float32; make them sum to zero in float64 too.
+        laplacian = laplacian - np.einsum("bi,ij->bij", laplacian.sum(axis=2), np.eye(agents))
+        pinning = np.asarray(topo.pinning, np.float64)
+        redraws = np.asarray(topo.redraws)
+        repaired = np.asarray(topo.repaired)
+
+    x, v, x0, v0 = _initial_states(replicate_keys(config.seed, replicates, _INITIAL), agents,
+                                   config.initial_position, config.initial_velocity)
+    drawn = draw_parameters(config.seed, replicates, config.dynamics_drawn, _DYNAMICS)
+    dynamics = DYNAMICS_MODELS[config.dynamics_model](**config.dynamics_fixed, **drawn)
+    sc = Scenario.from_arrays(laplacian=laplacian, pinning=pinning, x=np.asarray(x), v=np.asarray(v),
+                              leader_x=np.asarray(x0), leader_v=np.asarray(v0), dynamics=dynamics)
+
+    off_diagonal = laplacian * (1 - np.eye(agents))
+    h = laplacian + np.einsum("bi,ij->bij", pinning, np.eye(agents))
+    info = {
+        "edges": (off_diagonal < 0).sum(axis=(1, 2)) // 2,
+        "informed": (pinning > 0).sum(axis=1),
+        "lambda_min_H": np.linalg.eigvalsh(h).min(axis=1),
+        "redraws": redraws,
+        "repaired": repaired,
+        "degree": (off_diagonal < 0).sum(axis=2),
+        "weighted_degree": np.diagonal(laplacian, axis1=1, axis2=2).copy(),
+        "leader_weight": pinning.copy(),
+        "dynamics": drawn,
+    }
+    return sc, info
+
+
+def build_mechanism(config: SweepConfig, group: Group, point_index, replicates):
+    """The group's mechanism for a chunk: grid values and draws, one per unit."""
+    spec = group.mechanism
+    point_index = np.asarray(point_index)
+    cls = spec.cls
+    per_agent = getattr(cls, "param_ndim", {})
+    grid = {
+        name: np.asarray([group.points[i][name] for i in point_index], float) for name in spec.grid
+    }
+    shapes = {name: (group.agents,) * per_agent.get(name, 0) for name in spec.drawn}
+    drawn = draw_parameters(config.seed, replicates, spec.drawn, _MECHANISM, shapes)
+    return cls(**spec.fixed, **grid, **drawn), {**grid, **drawn}

@@ -1,0 +1,168 @@
+"""Long-format tables of a sweep: runs, agents, summary.
+
+`run_rows` and `agent_rows` turn one chunk's results into rows; `summarize`
+aggregates the runs table per mechanism, grid point and topology. The columns are
+documented in the README ("Sweep outputs").
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+__all__ = ["RUN_COLUMNS", "AGENT_COLUMNS", "run_rows", "agent_rows", "summarize", "BOOTSTRAP_RESAMPLES"]
+
+# The issue's columns, in order; parameter columns go after `mechanism`.
+RUN_COLUMNS = [
+    "sweep", "mechanism", "replicate", "topology", "agents", "edges", "informed", "lambda_min_H",
+    "gain", "triggers_total", "triggers_max_agent", "broadcast_rate", "min_inter_event",
+    "resolution_limited_fraction", "settled", "settling_time", "final_error", "max_error",
+    "diverged", "control_energy", "T", "dt", "dtype",
+    # added: what the mechanism is, how the topology was drawn, when a run blew up
+    "kind", "family", "redraws", "repaired", "diverged_time",
+]
+AGENT_COLUMNS = ["mechanism", "topology", "agents", "dt", "replicate", "agent", "triggers",
+                 "resolution_limited", "informed", "leader_weight", "degree", "weighted_degree", "diverged"]
+BOOTSTRAP_RESAMPLES = 1000
+
+
+def _params_frame(param_columns, params, n):
+    out = {}
+    for name in param_columns:
+        value = params.get(name)
+        if value is None:
+            out[name] = np.full(n, np.nan)
+        else:
+            value = np.asarray(value, float)
+            # Per-agent parameters are recorded as their mean over agents.
+            out[name] = value.reshape(n, -1).mean(axis=1) if value.ndim > 1 else value
+    return out
+
+
+def run_rows(*, sweep, label, kind, topology, family, dt, T, dtype, replicates, params,
+             param_columns, res, info) -> pd.DataFrame:
+    triggers = np.asarray(res.triggers)
+    n_agents = triggers.shape[1]
+    total = triggers.sum(axis=1)
+    limited = np.asarray(res.resolution_limited).sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        limited_fraction = np.where(total > 0, limited / np.maximum(total, 1), np.nan)
+    n = len(total)
+    data = {
+        "sweep": sweep,
+        "mechanism": label,
+        **_params_frame(param_columns, params, n),
+        "replicate": np.asarray(replicates),
+        "topology": topology,
+        "agents": n_agents,
+        "edges": info["edges"],
+        "informed": info["informed"],
+        "lambda_min_H": info["lambda_min_H"],
+        "gain": np.asarray(res.gain, float),
+        "triggers_total": total,
+        "triggers_max_agent": triggers.max(axis=1),
+        "broadcast_rate": total / (n_agents * T),
+        "min_inter_event": np.asarray(res.min_inter_event, float),
+        "resolution_limited_fraction": limited_fraction,
+        "settled": np.asarray(res.settled),
+        "settling_time": np.asarray(res.settling_time, float),
+        "final_error": np.asarray(res.final_error, float),
+        "max_error": np.asarray(res.max_error, float),
+        "diverged": np.asarray(res.diverged),
+        "control_energy": np.asarray(res.control_energy, float),
+        "T": T,
+        "dt": dt,
+        "dtype": dtype,
+        "kind": kind,
+        "family": family,
+        "redraws": info["redraws"],
+        "repaired": info["repaired"],
+        "diverged_time": np.asarray(res.diverged_time, float),
+    }
+    return pd.DataFrame(data)[RUN_COLUMNS[:2] + list(param_columns) + RUN_COLUMNS[2:]]
+
+
+def agent_rows(*, label, topology, dt, replicates, params, param_columns, res, info) -> pd.DataFrame:
+    triggers = np.asarray(res.triggers)
+    n, n_agents = triggers.shape
+    repeat = lambda a: np.repeat(np.asarray(a), n_agents)  # noqa: E731
+    params_per_run = _params_frame(param_columns, params, n)
+    data = {
+        "mechanism": label,
+        **{name: repeat(col) for name, col in params_per_run.items()},
+        "topology": topology,
+        "agents": n_agents,
+        "dt": dt,
+        "replicate": repeat(replicates),
+        "agent": np.tile(np.arange(1, n_agents + 1), n),
+        "triggers": triggers.ravel(),
+        "resolution_limited": np.asarray(res.resolution_limited).ravel(),
+        "informed": (info["leader_weight"] > 0).ravel(),
+        "leader_weight": info["leader_weight"].ravel(),
+        "degree": info["degree"].ravel(),
+        "weighted_degree": info["weighted_degree"].ravel(),
+        "diverged": repeat(res.diverged),
+    }
+    return pd.DataFrame(data)[AGENT_COLUMNS[:1] + list(param_columns) + AGENT_COLUMNS[1:]]
+
+
+def _bootstrap_median(values, rng):
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return np.nan, np.nan
+    idx = rng.integers(0, values.size, (BOOTSTRAP_RESAMPLES, values.size))
+    medians = np.median(values[idx], axis=1)
+    return tuple(np.percentile(medians, [2.5, 97.5]))
+
+
+def _describe(prefix, values, rng):
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        stats = dict.fromkeys(["mean", "median", "q25", "q75", "ci_low", "ci_high"], np.nan)
+    else:
+        low, high = _bootstrap_median(finite, rng)
+        stats = {
+            "mean": finite.mean(),
+            "median": np.median(finite),
+            "q25": np.percentile(finite, 25),
+            "q75": np.percentile(finite, 75),
+            "ci_low": low,
+            "ci_high": high,
+        }
+    return {f"{prefix}_{k}": v for k, v in stats.items()}
+
+
+def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int) -> pd.DataFrame:
+    """Per mechanism, grid point, topology, agent count and dt: rates, quantiles,
+    95% bootstrap intervals of the median (percentile method, seeded), and the
+    paired difference against `reference` on the same replicates."""
+    keys = ["mechanism", *grid_columns, "topology", "agents", "dt"]
+    pair_keys = ["topology", "agents", "dt", "replicate"]
+    ref = None
+    if reference is not None and (runs["mechanism"] == reference).any():
+        ref_runs = runs[runs["mechanism"] == reference]
+        # A reference with a grid is paired at its first grid point.
+        first = ref_runs.drop_duplicates(pair_keys)
+        ref = first[pair_keys + ["triggers_total", "settling_time"]]
+    rows = []
+    for i, (key, group) in enumerate(runs.groupby(keys, dropna=False, sort=False)):
+        rng = np.random.default_rng([seed, i])
+        row = dict(zip(keys, key))
+        row["count"] = len(group)
+        row["settled_rate"] = group["settled"].mean()
+        row["diverged_rate"] = group["diverged"].mean()
+        row.update(_describe("triggers", group["triggers_total"].to_numpy(float), rng))
+        row.update(_describe("settling_time", group["settling_time"].to_numpy(float), rng))
+        row["reference"] = reference
+        if ref is not None:
+            joined = group.merge(ref, on=pair_keys, how="left", suffixes=("", "_ref"))
+            d_trig = (joined["triggers_total"] - joined["triggers_total_ref"]).to_numpy(float)
+            d_settle = (joined["settling_time"] - joined["settling_time_ref"]).to_numpy(float)
+            row["paired_pairs"] = int(np.isfinite(d_trig).sum())
+            row["paired_triggers_median"] = np.nanmedian(d_trig) if np.isfinite(d_trig).any() else np.nan
+            row["paired_triggers_ci_low"], row["paired_triggers_ci_high"] = _bootstrap_median(d_trig, rng)
+            row["paired_settling_pairs"] = int(np.isfinite(d_settle).sum())
+            row["paired_settling_median"] = np.nanmedian(d_settle) if np.isfinite(d_settle).any() else np.nan
+            row["paired_settling_ci_low"], row["paired_settling_ci_high"] = _bootstrap_median(d_settle, rng)
+        rows.append(row)
+    return pd.DataFrame(rows)

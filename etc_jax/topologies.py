@@ -1,0 +1,198 @@
+"""Random follower topologies, drawn in JAX from `jax.random` keys, batched.
+
+Families (`FAMILIES`) and what their parameter `p` means:
+
+    erdos_renyi   each pair linked with probability p
+    geometric     agents uniform in the unit square, linked within distance p
+    small_world   ring lattice, each agent linked to its `neighbours` nearest
+                  (neighbours / 2 on each side), every edge rewired with probability p
+                  (Watts-Strogatz; a rewired edge landing on a self-loop or an
+                  existing edge is dropped)
+    ring, path    the cycle and the path 1 - 2 - ... - N
+    star          agent 1 linked to every other agent
+    random_tree   random recursive tree (agent i + 1 attaches to a uniform earlier
+                  agent), labels shuffled
+
+Every graph is made connected: `REDRAWS` candidates are drawn and the first
+connected one is kept; if none is, the last candidate is repaired by linking each
+other component's lowest-numbered agent to a random agent of agent 1's component.
+Both facts are returned (`redraws`, `repaired`) so that tables can record them.
+Edge weights are uniform in `weights`; `informed` followers, chosen uniformly,
+are linked to the leader with weights uniform in `leader_weight`.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["FAMILIES", "REDRAWS", "Topology", "random_topology", "random_topologies", "is_connected"]
+
+FAMILIES = ("erdos_renyi", "geometric", "small_world", "ring", "path", "star", "random_tree")
+# Families whose parameter p matters; the others ignore it.
+USES_P = ("erdos_renyi", "geometric", "small_world")
+# Candidates drawn before falling back to repairing a disconnected graph.
+REDRAWS = 8
+
+
+class Topology(NamedTuple):
+    laplacian: Any  # (N, N)
+    pinning: Any  # (N,)
+    adjacency: Any  # (N, N) 0/1, the unweighted edges
+    redraws: Any  # candidates rejected as disconnected before the one kept
+    repaired: Any  # True when no candidate was connected and edges were added
+
+
+def _symmetric(upper_mask):
+    m = jnp.triu(upper_mask, 1)
+    return (m | m.T).astype(jnp.float32)
+
+
+# Each builder turns a vector of uniforms into an adjacency matrix; `_UNIFORMS`
+# says how many it needs. Trade-off taken: every random number of a topology comes
+# from ONE `jax.random.uniform` call, sliced, because on CPU the compile time of
+# a threefry call dominates small sweeps (permutations are argsorts of uniforms).
+
+
+def _erdos_renyi(u, n, p, neighbours):
+    return _symmetric(u.reshape(n, n) < p)
+
+
+def _geometric(u, n, p, neighbours):
+    points = u.reshape(n, 2)
+    dist2 = jnp.sum((points[:, None, :] - points[None, :, :]) ** 2, axis=-1)
+    return _symmetric(dist2 < p**2)
+
+
+def _lattice_edges(n, neighbours):
+    i = jnp.arange(n)
+    offsets = jnp.arange(1, max(1, neighbours // 2) + 1)
+    src = jnp.repeat(i, offsets.size)
+    dst = (src + jnp.tile(offsets, n)) % n
+    return src, dst
+
+
+def _from_edges(n, src, dst):
+    adj = jnp.zeros((n, n), jnp.float32).at[src, dst].set(1.0)
+    adj = jnp.maximum(adj, adj.T)
+    return adj * (1.0 - jnp.eye(n, dtype=jnp.float32))
+
+
+def _small_world(u, n, p, neighbours):
+    src, dst = _lattice_edges(n, neighbours)
+    u_rewire, u_target = jnp.split(u, 2)
+    target = jnp.minimum(jnp.floor(u_target * n), n - 1).astype(jnp.int32)
+    return _from_edges(n, src, jnp.where(u_rewire < p, target, dst))
+
+
+def _ring(u, n, p, neighbours):
+    i = jnp.arange(n)
+    return _from_edges(n, i, (i + 1) % n)
+
+
+def _path(u, n, p, neighbours):
+    i = jnp.arange(n - 1)
+    return _from_edges(n, i, i + 1)
+
+
+def _star(u, n, p, neighbours):
+    i = jnp.arange(1, n)
+    return _from_edges(n, jnp.zeros_like(i), i)
+
+
+def _random_tree(u, n, p, neighbours):
+    u_parent, u_label = u[: n - 1], u[n - 1 :]
+    child = jnp.arange(1, n)
+    parent = jnp.floor(u_parent * child).astype(jnp.int32)
+    label = jnp.argsort(u_label)
+    return _from_edges(n, label[child], label[parent])
+
+
+_BUILDERS = {
+    "erdos_renyi": _erdos_renyi,
+    "geometric": _geometric,
+    "small_world": _small_world,
+    "ring": _ring,
+    "path": _path,
+    "star": _star,
+    "random_tree": _random_tree,
+}
+
+
+def _uniforms(family, n, neighbours):
+    if family == "erdos_renyi":
+        return n * n
+    if family == "geometric":
+        return 2 * n
+    if family == "small_world":
+        return 2 * n * max(1, neighbours // 2)
+    if family == "random_tree":
+        return 2 * n - 1
+    return 0
+
+
+def _reach(adj):
+    """reach[i, j]: agent j can be reached from agent i (repeated squaring)."""
+    n = adj.shape[0]
+    reach = ((adj + jnp.eye(n, dtype=adj.dtype)) > 0).astype(jnp.float32)
+    for _ in range(max(1, math.ceil(math.log2(max(n, 2))))):
+        reach = ((reach @ reach) > 0).astype(jnp.float32)
+    return reach > 0
+
+
+def is_connected(adj):
+    return jnp.all(_reach(adj)[0])
+
+
+def _repair(u, adj):
+    """Link each component's lowest agent to a random agent of agent 1's component."""
+    n = adj.shape[0]
+    reach = _reach(adj)
+    label = jnp.argmax(reach, axis=1)  # lowest-numbered agent of each agent's component
+    is_root = (label == jnp.arange(n)) & (label != 0)
+    anchor = jnp.argmax(jnp.where(label == 0, u, -1.0))
+    link = jnp.zeros((n, n), jnp.float32).at[:, anchor].set(is_root.astype(jnp.float32))
+    return jnp.maximum(adj, jnp.maximum(link, link.T))
+
+
+@functools.partial(jax.jit, static_argnames=("family", "n_agents", "informed", "neighbours"))
+def random_topology(key, family: str, n_agents: int, *, p=0.5, neighbours: int = 4,
+                    weights=(1.0, 1.0), informed: int = 1, leader_weight=(1.0, 1.0)) -> Topology:
+    """One random connected topology of `family` with `n_agents` followers."""
+    n = n_agents
+    per_candidate = _uniforms(family, n, neighbours)
+    sizes = [REDRAWS * per_candidate, n, n * n, n, informed]
+    u = jax.random.uniform(key, (sum(sizes),), jnp.float32)
+    u_graph, u_repair, u_weight, u_informed, u_leader = jnp.split(u, np.cumsum(sizes)[:-1])
+
+    build = _BUILDERS[family]
+    candidates = jax.vmap(lambda v: build(v, n, p, neighbours))(u_graph.reshape(REDRAWS, per_candidate))
+    connected = jax.vmap(is_connected)(candidates)
+    any_connected = jnp.any(connected)
+    first = jnp.argmax(connected)  # 0 when none is connected
+    chosen = jnp.where(any_connected, first, REDRAWS - 1)
+    adj = candidates[chosen]
+    adj = jnp.where(any_connected, adj, _repair(u_repair, adj))
+
+    w = jnp.triu(weights[0] + (weights[1] - weights[0]) * u_weight.reshape(n, n), 1)
+    weighted = adj * (w + w.T)
+    laplacian = jnp.diag(weighted.sum(axis=1)) - weighted
+
+    chosen_agents = jnp.argsort(u_informed)[:informed]
+    leader_w = leader_weight[0] + (leader_weight[1] - leader_weight[0]) * u_leader
+    pinning = jnp.zeros((n,), jnp.float32).at[chosen_agents].set(leader_w)
+    return Topology(laplacian, pinning, adj, jnp.where(any_connected, first, REDRAWS), ~any_connected)
+
+
+def random_topologies(keys, family: str, n_agents: int, *, p=0.5, neighbours: int = 4,
+                      weights=(1.0, 1.0), informed: int = 1, leader_weight=(1.0, 1.0)) -> Topology:
+    """A batch of random topologies, one per key (vmap of `random_topology`)."""
+    return jax.vmap(
+        lambda k: random_topology(k, family, n_agents, p=p, neighbours=neighbours, weights=weights,
+                                  informed=informed, leader_weight=leader_weight)
+    )(keys)

@@ -1,0 +1,314 @@
+"""The sweep runner: config errors, common random numbers, chunk-size invariance,
+resume after a crash (also after kill -9), tables and plots."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from etc_jax.sweep import ConfigError, load_config, parse_config, run_sweep
+from etc_jax.sweep.tables import AGENT_COLUMNS, RUN_COLUMNS
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TINY = {
+    "name": "tiny",
+    "seed": 3,
+    "replicates": 9,
+    "T": 0.3,
+    "dt": 0.01,
+    "chunk": 64,
+    "topology": [
+        {"family": "paper:G1"},
+        {"family": "erdos_renyi", "agents": 5, "p": 0.5, "informed": 2},
+    ],
+    "mechanism": [
+        {"kind": "adaptive", "c0": {"uniform": [0.5, 2.0]}},
+        {"kind": "constant_threshold", "grid": {"rho": [0.0, 0.3]}},
+        {"kind": "open_loop"},
+        {"kind": "open_loop", "label": "open_loop twin"},
+    ],
+}
+
+
+def tiny(**changes):
+    return parse_config({**TINY, **changes}, source="tiny.toml")
+
+
+def tables_of(out):
+    return {name: pd.read_csv(out / f"{name}.csv") for name in ("runs", "agents", "summary")}
+
+
+def assert_same_tables(a, b):
+    for name in ("runs", "agents", "summary"):
+        pd.testing.assert_frame_equal(a[name], b[name], check_exact=True, obj=name)
+
+
+# -- config ----------------------------------------------------------------------
+
+
+ISSUE_EXAMPLE = '''
+name = "rho_curve_g1"
+seed = 0
+replicates = 256          # Monte Carlo draws
+T = 30.0
+dt = 0.001
+dtype = "float32"         # or "float64"
+chunk = 1024              # scenarios per compiled call; bounds memory
+
+[topology]
+family = "paper:G1"       # paper:G1, paper:G2, erdos_renyi, geometric, small_world, ring, path, star, random_tree
+agents = 6                # ignored by paper:*; a list makes it a grid axis
+p = 0.4                   # the family's parameters
+weights = [1.0, 5.0]      # edge weights uniform in this range (paper:* keep theirs)
+informed = 1              # followers linked to the leader, chosen at random
+leader_weight = [1.0, 5.0]
+
+[initial]
+position = [-1.0, 1.0]
+velocity = [-1.0, 1.0]
+
+[dynamics]
+model = "pendulum"
+g = 9.8
+l = 4.0
+k = 0.1
+m = 1.0
+
+[[mechanism]]
+kind = "adaptive"                       # the seed's defaults
+c0 = { uniform = [0.5, 2.0] }           # any parameter may be drawn per replicate
+
+[[mechanism]]
+kind = "constant_threshold"
+grid = { rho = [0.0, 0.05, 0.1, 0.2, 0.5, 1.0] }   # cartesian product over all grid keys
+'''
+
+
+def test_the_issue_example_config_parses(tmp_path):
+    path = tmp_path / "example.toml"
+    path.write_text(ISSUE_EXAMPLE)
+    config = load_config(path)
+    assert config.name == "rho_curve_g1" and config.replicates == 256 and config.dt == (0.001,)
+    adaptive, baseline = config.mechanisms
+    assert adaptive.drawn["c0"].distribution == "uniform" and adaptive.drawn["c0"].values == (0.5, 2.0)
+    assert len(baseline.grid_points()) == 6
+    assert config.reference == "adaptive"
+    assert config.dynamics_fixed == {"g": 9.8, "l": 4.0, "k": 0.1, "m": 1.0}
+
+
+def test_every_shipped_config_parses():
+    for path in sorted((ROOT / "sweeps").glob("*.toml")):
+        load_config(path)
+
+
+@pytest.mark.parametrize(
+    "changes,message",
+    [
+        (dict(colour="red"), r"tiny.toml: colour is not a known key"),
+        (dict(T="long"), r"tiny.toml: T must be a number, got 'long'"),
+        (dict(T=-1.0), r"tiny.toml: T must be positive"),
+        (dict(dt=[0.01, 0.5]), r"tiny.toml: dt = 0.5 is larger than T = 0.3"),
+        (dict(replicates=0), r"tiny.toml: replicates must be at least 1"),
+        (dict(replicates=2.5), r"tiny.toml: replicates must be an integer"),
+        (dict(dtype="float16"), r"tiny.toml: dtype must be one of 'float32', 'float64'"),
+        (dict(method="rk45"), r"tiny.toml: method must be one of"),
+        (dict(name="../up"), r"tiny.toml: name must be a plain folder name"),
+        (dict(reference="zhao"), r"tiny.toml: reference must be one of 'adaptive'"),
+        (dict(topology={"family": "scale_free"}), r"tiny.toml: topology.family must be one of"),
+        (dict(topology={"family": "ring", "size": 5}), r"tiny.toml: topology.size is not a known key"),
+        (dict(topology={"family": "ring", "agents": 0}), r"topology.agents must be a positive integer"),
+        (dict(topology={"family": "ring", "agents": 4, "informed": 5}), r"topology.informed = 5 is more than agents = 4"),
+        (dict(topology={"family": "ring", "informed": 1.5}), r"topology.informed must be a count \(integer >= 1\) or a fraction"),
+        (dict(topology={"family": "ring", "weights": [5.0, 1.0]}), r"topology.weights must have low <= high"),
+        (dict(topology={"family": "erdos_renyi", "p": 1.5}), r"topology.p is a probability"),
+        (dict(initial={"position": [-1.0]}), r"initial.position must be a range"),
+        (dict(initial={"speed": [0, 1]}), r"initial.speed is not a known key"),
+        (dict(dynamics={"model": "cartpole"}), r"dynamics.model must be one of 'pendulum'"),
+        (dict(dynamics={"length": 2.0}), r"dynamics.length is not a known key"),
+        (dict(dynamics={"l": -2.0}), r"dynamics Pendulum.l must be positive"),
+        (dict(mechanism=[{"kind": "zhao"}]), r"mechanism\[0\].kind unknown mechanism kind 'zhao'"),
+        (dict(mechanism=[{"rho": 0.1}]), r"mechanism\[0\].kind is required"),
+        (dict(mechanism=[{"kind": "adaptive", "foo": 1.0}]), r"mechanism\[0\] \(adaptive\): AdaptiveETM has no option 'foo'"),
+        (dict(mechanism=[{"kind": "constant_threshold", "rho": -1.0}]), r"ConstantThresholdETM.rho must be nonnegative"),
+        (dict(mechanism=[{"kind": "constant_threshold", "grid": {"rho": [0.1, -0.2]}}]), r"rho must be nonnegative"),
+        (dict(mechanism=[{"kind": "constant_threshold", "grid": {"rho": []}}]), r"grid.rho must be a non-empty list"),
+        (dict(mechanism=[{"kind": "constant_threshold", "rho": 0.1, "grid": {"rho": [0.2]}}]), r"rho is set and is also a grid axis"),
+        (dict(mechanism=[{"kind": "constant_threshold", "grid": {"form": [1.0]}}]), r"grid.form is a fixed option"),
+        (dict(mechanism=[{"kind": "constant_threshold", "form": "absolute"}]), r"form = 'absolute' is not an option"),
+        (dict(mechanism=[{"kind": "adaptive", "c0": {"normal": [0, 1]}}]), r"mechanism\[0\].c0 must be a value or one of"),
+        (dict(mechanism=[{"kind": "adaptive", "beta": {"loguniform": [0.0, 1.0]}}]), r"beta.loguniform needs a positive range"),
+        (dict(mechanism=[{"kind": "adaptive"}, {"kind": "adaptive"}]), r"two blocks labelled 'adaptive'"),
+    ],
+)
+def test_config_errors_name_the_file_and_key(changes, message):
+    with pytest.raises(ConfigError, match=message):
+        tiny(**changes)
+
+
+def test_missing_and_broken_files(tmp_path):
+    with pytest.raises(ConfigError, match=r"no such config file"):
+        load_config(tmp_path / "nope.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = \n")
+    with pytest.raises(ConfigError, match=r"bad.toml: not valid TOML"):
+        load_config(bad)
+
+
+# -- running ---------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref")
+    return run_sweep(tiny(), out, progress=False)
+
+
+def test_tables_have_the_documented_columns_and_rows(reference_run):
+    runs, agents, summary = reference_run.runs, reference_run.agents, reference_run.summary
+    params = ["c0", "rho"]
+    assert list(runs.columns) == RUN_COLUMNS[:2] + params + RUN_COLUMNS[2:]
+    assert list(agents.columns) == AGENT_COLUMNS[:1] + params + AGENT_COLUMNS[1:]
+    # 2 topologies x (1 + 2 + 1 + 1 mechanism points) x 9 replicates
+    assert len(runs) == 2 * 5 * 9
+    assert len(agents) == 9 * 5 * (6 + 5)
+    assert len(summary) == 2 * 5
+    assert set(summary.columns) >= {"count", "settled_rate", "diverged_rate", "triggers_median",
+                                    "triggers_ci_low", "triggers_ci_high", "settling_time_median",
+                                    "paired_triggers_median"}
+    assert (summary["count"] == 9).all()
+    meta = json.loads((reference_run.out_dir / "meta.json").read_text())
+    for key in ("config", "versions", "devices", "dtype", "git_commit", "wall_seconds", "scenarios_per_second"):
+        assert key in meta
+    assert meta["scenarios"] == len(runs)
+
+
+def test_runs_agree_with_a_direct_simulation(reference_run):
+    # Replicate r of paper:G1 is ej.simulate on G1 with the initial state drawn
+    # from fold_in(key(seed), r), stream 1, as sweep/plan.py documents.
+    import jax
+
+    import etc_jax as ej
+
+    with jax.enable_x64(False):
+        r = 4
+        key = jax.random.fold_in(jax.random.fold_in(jax.random.key(3), r), 1)
+        x, v, x0, v0 = ej.draw_initial_state(key, 6)
+        L, k = ej.paper_graph("G1")
+        sc = ej.Scenario.from_arrays(laplacian=L, pinning=k, x=np.asarray(x), v=np.asarray(v),
+                                     leader_x=float(x0), leader_v=float(v0))
+        res = ej.simulate(sc, ej.ConstantThresholdETM(rho=0.3), T=0.3, dt=0.01)
+    runs = reference_run.runs
+    row = runs[(runs.mechanism == "constant_threshold") & (runs.rho == 0.3) & (runs.topology == "paper:G1")
+               & (runs.replicate == r)].iloc[0]
+    assert row.triggers_total == int(res.triggers.sum())
+    np.testing.assert_allclose(row.final_error, float(res.final_error), rtol=1e-6)
+    np.testing.assert_allclose(row.gain, float(res.gain), rtol=1e-6)
+    np.testing.assert_allclose(row.lambda_min_H, np.linalg.eigvalsh(L + np.diag(k)).min(), rtol=1e-12)
+
+
+def test_replicates_are_paired_across_mechanisms(reference_run):
+    runs = reference_run.runs
+    facts = ["edges", "informed", "lambda_min_H", "repaired"]
+    for _, group in runs.groupby(["topology", "replicate"]):
+        assert len(group[facts].drop_duplicates()) == 1
+    # Two open-loop blocks see the same initial states: identical results.
+    a = runs[runs.mechanism == "open_loop"].reset_index(drop=True)
+    b = runs[runs.mechanism == "open_loop twin"].reset_index(drop=True)
+    np.testing.assert_array_equal(a.final_error, b.final_error)
+    # Different replicates are different scenarios.
+    assert a.final_error.nunique() == len(a)
+    # Paired differences against the reference: the reference against itself is 0.
+    summary = reference_run.summary
+    assert (summary.loc[summary.mechanism == "adaptive", "paired_triggers_median"] == 0).all()
+
+
+def test_chunk_size_does_not_change_the_tables(reference_run, tmp_path):
+    small = run_sweep(tiny(chunk=7), tmp_path / "c7", progress=False)
+    assert small.meta["chunks"] > reference_run.meta["chunks"]
+    assert_same_tables(tables_of(reference_run.out_dir), tables_of(small.out_dir))
+
+
+def test_resume_after_a_crash_gives_the_same_tables(reference_run, tmp_path):
+    config = tiny(chunk=7)
+    calls = []
+
+    def crash(group, start, stop):
+        calls.append((group.index, start))
+        if len(calls) == 3:
+            raise KeyboardInterrupt("simulated crash")
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(config, tmp_path, progress=False, on_chunk=crash)
+    assert not (tmp_path / "runs.csv").exists()
+    resumed = run_sweep(config, tmp_path, progress=False)
+    assert resumed.meta["chunks_reused"] == 3
+    assert_same_tables(tables_of(reference_run.out_dir), tables_of(tmp_path))
+    again = run_sweep(config, tmp_path, progress=False)
+    assert again.meta["chunks_reused"] == again.meta["chunks"]
+    fresh = run_sweep(config, tmp_path, progress=False, resume=False)
+    assert fresh.meta["chunks_reused"] == 0
+
+
+def test_a_changed_config_never_mixes_with_old_chunks(tmp_path):
+    first = run_sweep(tiny(seed=5, mechanism=[{"kind": "open_loop"}]), tmp_path, progress=False)
+    second = run_sweep(tiny(seed=6, mechanism=[{"kind": "open_loop"}]), tmp_path, progress=False)
+    assert second.meta["chunks_reused"] == 0
+    assert first.meta["config_hash"] != second.meta["config_hash"]
+    assert not np.array_equal(first.runs.final_error, second.runs.final_error)
+
+
+def test_a_diverging_scenario_is_a_row_not_a_crash(tmp_path):
+    config = tiny(mechanism=[{"kind": "continuous", "grid": {"gain": [1.0, 1e6]}}], replicates=3)
+    result = run_sweep(config, tmp_path, progress=False)
+    runs = result.runs
+    assert len(runs) == 2 * 2 * 3
+    assert runs.loc[runs.gain == 1e6, "diverged"].all()
+    assert not runs.loc[runs.gain == 1.0, "diverged"].any()
+    assert np.isinf(runs.loc[runs.gain == 1e6, "final_error"]).all()
+
+
+def test_plots_are_written_and_non_empty(reference_run):
+    for name in ("rho_triggers.png", "rho_agent1_events.png", "rho_rates.png", "settling_time.png",
+                 "triggers_vs_settling.png"):
+        data = (reference_run.out_dir / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000, name
+    assert sorted(reference_run.meta["figures"]) == sorted(
+        ["rho_triggers.png", "rho_agent1_events.png", "rho_rates.png", "settling_time.png",
+         "triggers_vs_settling.png"])
+
+
+def test_kill_9_in_the_middle_then_resume(tmp_path):
+    """A real interrupted process: kill -9 once a chunk is on disk, rerun the same
+    command, and compare with an uninterrupted run."""
+    config = tmp_path / "k.toml"
+    config.write_text(
+        'name = "k"\nseed = 1\nreplicates = 40\nT = 2.0\ndt = 0.001\nchunk = 8\n'
+        '[topology]\nfamily = "paper:G2"\n'
+        '[[mechanism]]\nkind = "constant_threshold"\ngrid = { rho = [0.05, 0.1] }\n'
+    )
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "benchmarks.sweep", str(config), "--out", str(out), "--quiet"]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        if list(out.glob("chunks/*/*.runs.csv")):
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the sweep finished before it could be killed: " + proc.stderr.read().decode()
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = len(list(out.glob("chunks/*/*.runs.csv")))
+    assert 1 <= done < 10 and not (out / "runs.csv").exists()
+    subprocess.run(command, cwd=ROOT, env=env, check=True, capture_output=True)
+    fresh = tmp_path / "fresh"
+    subprocess.run(command[:5] + [str(fresh), "--quiet"], cwd=ROOT, env=env, check=True, capture_output=True)
+    assert_same_tables(tables_of(out), tables_of(fresh))
