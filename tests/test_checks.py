@@ -94,7 +94,7 @@ def test_simulate_checks(kwargs, message):
 @pytest.mark.parametrize(
     "make,message",
     [
-        (lambda: ej.AdaptiveETM(foo=1.0), r"AdaptiveETM has no option 'foo'; valid options are: alpha"),
+        (lambda: ej.AdaptiveETM(foo=1.0), r"AdaptiveETM has no option 'foo'; valid options are: absolute_floor_mu, absolute_floor_nu, alpha"),
         (lambda: ej.ConstantThresholdETM(form="absolute"), r"form = 'absolute' is not an option"),
         (lambda: ej.AdaptiveETM(gain_error="leader"), r"gain_error = 'leader' is not an option"),
         (lambda: ej.ConstantThresholdETM(rho=-0.1), r"ConstantThresholdETM.rho must be nonnegative"),

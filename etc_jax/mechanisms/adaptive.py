@@ -8,11 +8,15 @@ error, sum_j L_ij xhat_j + k_i (xhat_i - x_0(t)):
     c_i' = (beta - alpha) xt_i q_i + delta (beta^2 - alpha^2) / beta * w_i q_i
     d_i' = -xi_i q_i^2                                     (adaptive threshold)
 
-and agent i broadcasts when (xhat_i - x_i)^2 >= |d_i| q_i^2 (the seed writes
-d_i sign(d_i)). xt_i is the seed's x~_i(t_k^i, t) = xhat_i - x_0(t) (gain_error =
-"held", the default) or the current x_i - x_0 (gain_error = "current"). Either way
-c_i' needs the leader's position x_0, which an agent without a leader link cannot
-know: the seed's gain law is not local for uninformed agents.
+and agent i broadcasts when (xhat_i - x_i)^2 >= |d_i| q_i^2 + mu exp(-nu t) (the
+seed writes d_i sign(d_i); the absolute floor mu exp(-nu t) is ours, off by
+default, see `_absolute_floor`). xt_i is the seed's x~_i(t_k^i, t) = xhat_i - x_0(t)
+(gain_error = "held", the default) or the current x_i - x_0 (gain_error =
+"current"). Either way c_i' needs the leader's position x_0, which an agent
+without a leader link cannot know: the seed's gain law is not local for
+uninformed agents (`adaptive_local.py` is the variant whose law is).
+
+`AdaptiveProtocol` holds everything but the gain law, for both rules.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 
 from .._pytree import pytree_dataclass, static_field
+from . import _absolute_floor
 from .base import Mechanism, relative_error
 
 # The seed's xi for its six agents; paper-notes.md: 0.4 for every agent when N != 6.
@@ -41,31 +46,29 @@ class HeldPosition(NamedTuple):
     x: Any
 
 
-@pytree_dataclass
-class AdaptiveETM(Mechanism):
-    """The seed's adaptive ETM; defaults are the seed's values."""
+def position_error(sc, s):
+    """q_i = sum_j L_ij xhat_j + k_i (xhat_i - x_0): needs x_0 only where k_i > 0."""
+    return relative_error(sc, s.held.x, s.leader_x)
 
-    kind = "adaptive"
+
+class AdaptiveProtocol(Mechanism):
+    """The seed's controller, velocity estimator, threshold law and trigger.
+
+    Not a rule by itself (no `kind`): a subclass declares the fields alpha, beta,
+    gamma, xi, c0, d0, w0, absolute_floor_mu, absolute_floor_nu and implements
+    `gain_rate` (c_i') and, if its threshold is not |d_i|, `threshold_coefficient`.
+    """
+
     param_ndim = {"xi": 1}
 
-    alpha: Any = 1.0
-    beta: Any = 30.0
-    gamma: Any = 35.0
-    delta: Any = 13.67
-    xi: Any = None  # None: PAPER_XI for N = 6, DEFAULT_XI for each agent otherwise
-    c0: Any = 1.0  # not given by the seed (paper-notes.md)
-    d0: Any = 0.1  # not given by the seed
-    w0: Any = 0.0  # not given by the seed
-    gain_error: str = static_field("held")
-
     def check(self):
-        self._require_choice("gain_error", GAIN_ERRORS)
-        for name in ("alpha", "beta", "gamma", "delta"):
+        for name in ("alpha", "beta", "gamma"):
             self._require(name, lambda a: a > 0, "positive")
         if self.xi is not None:
             self._require("xi", lambda a: a > 0, "positive")
         for name in ("c0", "d0", "w0"):
             self._require(name, lambda a: True, "finite")
+        _absolute_floor.check(self)
 
     def for_agents(self, n_agents):
         if self.xi is not None:
@@ -80,23 +83,57 @@ class AdaptiveETM(Mechanism):
     def broadcast(self, x, v):
         return HeldPosition(x)
 
+    def threshold_coefficient(self, state):
+        """The factor of q_i^2 in the trigger: the seed's |d_i|."""
+        return jnp.abs(state.d)
+
+    def gain_rate(self, sc, s, q):  # pragma: no cover - interface
+        raise NotImplementedError
+
     def trigger_function(self, sc, s, since):
-        q = relative_error(sc, s.held.x, s.leader_x)
-        return (s.held.x - s.x) ** 2 - jnp.abs(s.state.d) * q**2
+        q = position_error(sc, s)
+        relative = (s.held.x - s.x) ** 2 - self.threshold_coefficient(s.state) * q**2
+        return _absolute_floor.subtract(self, relative, s.t)
 
     def derivatives(self, sc, s):
         w, c, _ = s.state
-        q = relative_error(sc, s.held.x, s.leader_x)
-        own = s.held.x if self.gain_error == "held" else s.x
-        dc = (self.beta - self.alpha) * (own - s.leader_x) * q + self.delta * (
-            self.beta**2 - self.alpha**2
-        ) / self.beta * w * q
+        q = position_error(sc, s)
         state_rate = AdaptiveState(
             w=-self.gamma * w - self.beta * c * q,
-            c=dc,
+            c=self.gain_rate(sc, s, q),
             d=-self.xi * q**2,
         )
         return -self.alpha * c * q - self.alpha * w, state_rate
 
     def final_metrics(self, sc, state):
         return {"c": state.c, "d": state.d}
+
+
+@pytree_dataclass
+class AdaptiveETM(AdaptiveProtocol):
+    """The seed's adaptive ETM; defaults are the seed's values."""
+
+    kind = "adaptive"
+
+    alpha: Any = 1.0
+    beta: Any = 30.0
+    gamma: Any = 35.0
+    delta: Any = 13.67
+    xi: Any = None  # None: PAPER_XI for N = 6, DEFAULT_XI for each agent otherwise
+    c0: Any = 1.0  # not given by the seed (paper-notes.md)
+    d0: Any = 0.1  # not given by the seed
+    w0: Any = 0.0  # not given by the seed
+    absolute_floor_mu: Any = 0.0  # ours, off by default (_absolute_floor.py)
+    absolute_floor_nu: Any = 0.0
+    gain_error: str = static_field("held")
+
+    def check(self):
+        self._require_choice("gain_error", GAIN_ERRORS)
+        super().check()
+        self._require("delta", lambda a: a > 0, "positive")
+
+    def gain_rate(self, sc, s, q):
+        own = s.held.x if self.gain_error == "held" else s.x
+        return (self.beta - self.alpha) * (own - s.leader_x) * q + self.delta * (
+            self.beta**2 - self.alpha**2
+        ) / self.beta * s.state.w * q

@@ -9,7 +9,8 @@ broadcasts (position and velocity) when
 
 with rho_1 = 0.12 rho, rho_2 = 0.18 rho. Form "degree_normalised" divides the right
 side by (L_ii + k_i)^2. rho = 0 broadcasts at every step. The controller is the
-baseline controller of `_baseline.py`.
+baseline controller of `_baseline.py`. The option absolute_floor (mu, nu) adds
+mu exp(-nu t) to the right side (ours, off by default; see `_absolute_floor`).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import Any
 import jax.numpy as jnp
 
 from .._pytree import pytree_dataclass, static_field
-from . import _baseline
+from . import _absolute_floor, _baseline
 from .base import Mechanism
 
 FORMS = ("relative", "degree_normalised")
@@ -39,6 +40,8 @@ class ConstantThresholdETM(Mechanism):
     margin: Any = _baseline.GAIN_MARGIN
     position_weight: Any = POSITION_WEIGHT
     velocity_weight: Any = VELOCITY_WEIGHT
+    absolute_floor_mu: Any = 0.0  # ours, off by default (_absolute_floor.py)
+    absolute_floor_nu: Any = 0.0
     form: str = static_field("relative")
 
     def check(self):
@@ -49,6 +52,7 @@ class ConstantThresholdETM(Mechanism):
         self._require("velocity_weight", lambda w: w >= 0, "nonnegative")
         if self.gain is not None:
             self._require("gain", lambda a: a > 0, "positive")
+        _absolute_floor.check(self)
 
     def broadcast(self, x, v):
         return _baseline.PositionVelocity(x, v)
@@ -61,7 +65,8 @@ class ConstantThresholdETM(Mechanism):
         return rhs
 
     def trigger_function(self, sc, s, since):
-        return _baseline.measurement_error(s) - self.threshold(sc, s)
+        relative = _baseline.measurement_error(s) - self.threshold(sc, s)
+        return _absolute_floor.subtract(self, relative, s.t)
 
     def bind(self, sc):
         return _baseline.bind_gain(self, sc)
