@@ -8,7 +8,17 @@
 from . import mechanisms
 from .dynamics import Pendulum
 from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario
-from .mechanisms import AdaptiveETM, ConstantThresholdETM, Continuous, Mechanism, OpenLoop
+from .mechanisms import (
+    AdaptiveETM,
+    AdaptiveLocalETM,
+    ConstantThresholdETM,
+    Continuous,
+    DynamicETM,
+    ExponentialETM,
+    Mechanism,
+    OpenLoop,
+    Periodic,
+)
 from .scenario import Scenario, check_graph
 from .simulator import FinalState, SimulationResult, Trajectory, simulate
 
@@ -16,8 +26,11 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AdaptiveETM",
+    "AdaptiveLocalETM",
     "ConstantThresholdETM",
     "Continuous",
+    "DynamicETM",
+    "ExponentialETM",
     "FinalState",
     "G1",
     "G2",
@@ -26,6 +39,7 @@ __all__ = [
     "OpenLoop",
     "PAPER_PINNING",
     "Pendulum",
+    "Periodic",
     "Scenario",
     "SimulationResult",
     "Trajectory",

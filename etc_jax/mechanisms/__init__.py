@@ -5,10 +5,14 @@ imports every module of this folder, so a new rule needs only its own file.
 """
 
 from .adaptive import AdaptiveETM
+from .adaptive_local import AdaptiveLocalETM
 from .base import Mechanism, Snapshot, registry, relative_error
 from .constant_threshold import ConstantThresholdETM
 from .continuous import Continuous
+from .dynamic import DynamicETM
+from .exponential import ExponentialETM
 from .open_loop import OpenLoop
+from .periodic import Periodic
 
 
 def get(kind: str) -> type:
@@ -21,9 +25,13 @@ def get(kind: str) -> type:
 
 __all__ = [
     "AdaptiveETM",
+    "AdaptiveLocalETM",
     "ConstantThresholdETM",
     "Continuous",
+    "DynamicETM",
+    "ExponentialETM",
     "OpenLoop",
+    "Periodic",
     "Mechanism",
     "Snapshot",
     "get",

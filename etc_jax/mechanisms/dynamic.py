@@ -1,0 +1,83 @@
+"""Dynamic triggering, after Girard, "Dynamic triggering mechanisms for
+event-triggered control", IEEE Trans. Automatic Control 60(7) (2015).
+
+Each agent keeps an internal variable eta_i >= 0 that accumulates the slack of
+the static relative rule e_i^2 <= sigma z_i^2 and lets the agent wait longer:
+
+    eta_i' = -rate eta_i + sigma z_i^2 - e_i^2,         eta_i(0) = eta0 > 0
+    broadcast when  eta_i + theta (sigma z_i^2 - e_i^2) <= 0
+
+with the baseline controller of `_baseline.py`. For the second-order agents
+
+    z_i^2 = zx_i^2 + zv_i^2                  (sampled relative errors, `_baseline.sampled_errors`)
+    e_i^2 = (xhat_i - x_i)^2 + (vhat_i - v_i)^2   (measurement error, `_baseline.measurement_error`)
+
+Between broadcasts the trigger condition gives sigma z_i^2 - e_i^2 > -eta_i / theta,
+so eta_i' > -(rate + 1 / theta) eta_i and eta_i stays positive; theta -> infinity
+is the static rule. On the grid the condition is checked at grid times only, so
+that argument holds up to one step.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+
+from .._pytree import pytree_dataclass
+from . import _baseline
+from .base import Mechanism
+
+
+class DynamicState(NamedTuple):
+    eta: Any  # the internal dynamic variable of each agent
+
+
+@pytree_dataclass
+class DynamicETM(Mechanism):
+    """Baseline controller; Girard's dynamic rule on the relative errors."""
+
+    kind = "dynamic"
+
+    sigma: Any = 0.01
+    theta: Any = 10.0
+    rate: Any = 0.3
+    eta0: Any = 0.01
+    gain: Any = None  # None: margin * 2 rho_f / lambda_min(H + H^T)
+    margin: Any = _baseline.GAIN_MARGIN
+
+    def check(self):
+        self._require("sigma", lambda a: a >= 0, "nonnegative")
+        self._require("theta", lambda a: a > 0, "positive")
+        self._require("rate", lambda a: a >= 0, "nonnegative")
+        self._require("eta0", lambda a: a > 0, "positive")
+        self._require("margin", lambda m: m > 0, "positive")
+        if self.gain is not None:
+            self._require("gain", lambda a: a > 0, "positive")
+
+    def slack(self, sc, s):
+        """sigma z_i^2 - e_i^2: positive while the static rule would stay silent."""
+        zx, zv = _baseline.sampled_errors(sc, s)
+        return self.sigma * (zx**2 + zv**2) - _baseline.measurement_error(s)
+
+    def init(self, sc):
+        return DynamicState(eta=self.eta0 * jnp.ones_like(sc.x))
+
+    def broadcast(self, x, v):
+        return _baseline.PositionVelocity(x, v)
+
+    def trigger_function(self, sc, s, since):
+        return -(s.state.eta + self.theta * self.slack(sc, s))
+
+    def bind(self, sc):
+        return _baseline.bind_gain(self, sc)
+
+    def derivatives(self, sc, s):
+        eta_rate = -self.rate * s.state.eta + self.slack(sc, s)
+        return _baseline.control(sc, s, self.gain), DynamicState(eta=eta_rate)
+
+    def coupling_gain(self, sc):
+        return self.gain
+
+    def final_metrics(self, sc, state):
+        return {"eta": state.eta}
