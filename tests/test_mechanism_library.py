@@ -91,7 +91,7 @@ def test_exponential_first_steps():
 
 
 def test_dynamic_first_steps():
-    p = {"sigma": 1e-4, "theta": 1.0, "rate": 1.0}
+    p = {"sigma": 1e-4, "theta": 2.0, "rate": 1.0}
     eta0 = 1e-3
     expected, log = run_reference(
         lambda z, h: ref.dynamic_rhs(L, K, GAIN, p, z, h),
@@ -108,7 +108,7 @@ def test_dynamic_first_steps():
 
 # (floor, mu): the threshold floor off and on, and the absolute floor; each changes
 # who fires on this case (asserted below), so each is tested.
-ADAPTIVE_LOCAL_CASES = [(0.0, 0.0), (5e-6, 0.0), (0.0, 1e-5)]
+ADAPTIVE_LOCAL_CASES = [(0.0, 0.0), (3e-6, 0.0), (0.0, 1e-5)]
 NU = 2.0
 
 
