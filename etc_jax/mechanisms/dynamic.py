@@ -15,7 +15,9 @@ with the baseline controller of `_baseline.py`. For the second-order agents
 Between broadcasts the trigger condition gives sigma z_i^2 - e_i^2 > -eta_i / theta,
 so eta_i' > -(rate + 1 / theta) eta_i and eta_i stays positive; theta -> infinity
 is the static rule. On the grid the condition is checked at grid times only, so
-that argument holds up to one step.
+that argument holds up to one step: where the rule fires at every step, a
+broadcast at t_k does not keep e_i at 0 until t_{k+1}, and as z_i -> 0 eta_i can
+become slightly negative (order (|v_i| dt)^2). It is not clipped.
 """
 
 from __future__ import annotations
