@@ -1,0 +1,50 @@
+"""Tune a mechanism's parameters with optax through the smoothed simulator, then
+check them in the exact simulator on fresh replicates.
+
+    python -m benchmarks.tune [CONFIG.toml] [--out DIR] [--quiet]
+
+With no config it runs sweeps/tune/constant_threshold.toml. Writes to
+results/tune/<name>/: history.csv (the optimisation), runs/agents/summary.csv and
+plots of the evaluation (defaults against tuned values, paired), tuned.toml (a
+[[mechanism]] block to paste into a sweep), tuning.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "sweeps" / "tune" / "constant_threshold.toml"
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.tune", description=__doc__.split("\n\n")[0])
+    parser.add_argument("config", nargs="?", type=Path, default=DEFAULT_CONFIG)
+    parser.add_argument("--out", type=Path, help="output folder (default: results/tune/<name>)")
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args(argv)
+
+    from etc_jax.sweep import ConfigError
+    from etc_jax.tune import load_tune_config, run_tuning
+
+    try:
+        config, settings = load_tune_config(args.config)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    tuned, result = run_tuning(config, settings, args.out, progress=not args.quiet)
+    summary = result.summary
+    columns = ["mechanism", "count", "settled_rate", "diverged_rate", "triggers_median", "triggers_ci_low",
+               "triggers_ci_high", "settling_time_median", "paired_triggers_median"]
+    runs = result.runs
+    by_target = (runs["settled"] & (runs["settling_time"] <= settings.target)).groupby(runs["mechanism"]).mean()
+    table = summary[columns].assign(settled_by_target=summary["mechanism"].map(by_target))
+    print("tuned:", ", ".join(f"{k} = {v:.4g}" for k, v in tuned.items()))
+    print(table.to_string(index=False))
+    print(f"-> {result.out_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
