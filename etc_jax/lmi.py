@@ -34,6 +34,7 @@ the search fixes varpi, which only fixes the scale.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Mapping
 
 import jax
@@ -259,17 +260,8 @@ def pendulum_constants(dynamics) -> dict:
 # -- the search -----------------------------------------------------------------------
 
 
-def minimise_max_eigenvalue(matrix_fn, init, *, steps=2000, learning_rate=0.05,
-                            temperature=SOFT_MAX_TEMPERATURE):
-    """Minimise lambda_max(matrix_fn(theta)) over unconstrained theta by Adam.
-
-    `matrix_fn(theta)` maps a pytree of unconstrained parameters to a symmetric
-    matrix; `init` is a pytree whose leaves carry a leading axis of starts (all
-    starts run at once under vmap). Adam follows the gradient of the smooth upper
-    bound s logsumexp(lambda / s) >= lambda_max (s = `temperature`), which is
-    differentiable where eigenvalues cross. Returns (theta of every start at its
-    best step, lambda_max there), "best" by the exact lambda_max.
-    """
+def _minimise(matrix_fn, init, steps, learning_rate, temperature):
+    """Adam on s logsumexp(lambda / s) >= lambda_max, every start at once (vmap)."""
 
     def surrogate(theta):
         lam = jnp.linalg.eigvalsh(matrix_fn(theta))
@@ -299,7 +291,55 @@ def minimise_max_eigenvalue(matrix_fn, init, *, steps=2000, learning_rate=0.05,
         (_, _, best_theta, best), _ = jax.lax.scan(body, carry, None, length=steps)
         return best_theta, best
 
-    return jax.jit(jax.vmap(run_one))(init)
+    return jax.vmap(run_one)(init)
+
+
+def minimise_max_eigenvalue(matrix_fn, init, *, steps=2000, learning_rate=0.05,
+                            temperature=SOFT_MAX_TEMPERATURE):
+    """Minimise lambda_max(matrix_fn(theta)) over unconstrained theta by Adam.
+
+    `matrix_fn(theta)` maps a pytree of unconstrained parameters to a symmetric
+    matrix; `init` is a pytree whose leaves carry a leading axis of starts (all
+    starts run at once under vmap). Adam follows the gradient of the smooth upper
+    bound s logsumexp(lambda / s) >= lambda_max (s = `temperature`), which stays
+    differentiable where eigenvalues cross. Returns (theta of every start at its
+    best step, lambda_max there), "best" by the exact lambda_max.
+    """
+    run = jax.jit(lambda theta: _minimise(matrix_fn, theta, steps, learning_rate, temperature))
+    return run(init)
+
+
+def _bounded(centre, theta, bound):
+    """centre * exp(b tanh(theta / b)): positive, within a factor e^b of centre."""
+    return centre * jnp.exp(bound * jnp.tanh(theta / bound))
+
+
+def _search_params(base, centre, free, tie, bound, theta):
+    """Every parameter of Pi from the unconstrained theta; fixed ones come from base.
+
+    Every searchable name is always present, and `free` (booleans) picks which
+    follow theta, so one compiled search serves every choice of free parameters.
+    """
+    p = dict(base)
+    for name, c in centre.items():
+        value = _bounded(c, theta[name], bound)
+        if name in _MATRICES:
+            value = jnp.diag(value)
+        p[name] = jnp.where(free[name], value, base[name])
+    p["eta"] = jnp.where(tie > 0, tie * p["varpi"], p["eta"])
+    return p
+
+
+@functools.partial(jax.jit, static_argnames=("steps",))
+def _search_core(H, base, centre, free, tie, bound, init, learning_rate, *, steps):
+    def matrix(theta):
+        return _pi(H, _search_params(base, centre, free, tie, bound, theta))
+
+    def masked(theta):  # non-free entries of theta stay at 0 (no gradient reaches them)
+        return {k: jnp.where(free[k], v, jax.lax.stop_gradient(v)) for k, v in theta.items()}
+
+    return _minimise(lambda th: matrix(masked(th)), init, steps, learning_rate,
+                     SOFT_MAX_TEMPERATURE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -338,11 +378,12 @@ def search(H, *, free=SEARCH_FREE, fixed=None, eta_over_varpi=None, starts=8, st
     h = _check_h(H)
     n = h.shape[0]
     free = tuple(free)
-    bad = sorted(set(free) - set(LYAPUNOV_NAMES) - set(GAIN_NAMES))
+    searchable = LYAPUNOV_NAMES + GAIN_NAMES
+    bad = sorted(set(free) - set(searchable))
     if bad:
         raise ValueError(
             f"cannot search over {', '.join(bad)}; free parameters are "
-            f"{', '.join(LYAPUNOV_NAMES + GAIN_NAMES)} (varsigma and rho are constants of f)"
+            f"{', '.join(searchable)} (varsigma and rho are constants of f)"
         )
     if eta_over_varpi is not None:
         if not (np.isfinite(eta_over_varpi) and eta_over_varpi > 0):
@@ -357,45 +398,42 @@ def search(H, *, free=SEARCH_FREE, fixed=None, eta_over_varpi=None, starts=8, st
     _check_params(base, n)
 
     with jax.enable_x64(True):
-        centre = {}  # each free parameter's start centre
-        for name in free:
+        dtype = jnp.float64
+        matrices = {
+            "c_hat": PAPER_C_HAT_SCALE * np.linalg.inv(h) if base["c_hat"] is None
+            else np.asarray(_as_matrix(base["c_hat"], n, dtype)),
+            "delta_d": np.asarray(_as_matrix(base["delta_d"], n, dtype)),
+        }
+        base_arrays = {k: jnp.asarray(matrices.get(k, v), dtype) for k, v in base.items()}
+        centre = {}  # each searchable parameter's start centre
+        for name in searchable:
             if name == "c_hat":
                 centre[name] = PAPER_C_HAT_SCALE / np.diag(h)
             elif name == "delta_d":
-                centre[name] = np.broadcast_to(np.asarray(base["delta_d"], float), (n,)).copy()
+                centre[name] = np.diag(matrices["delta_d"]).copy()
             else:
                 centre[name] = np.asarray(float(base[name]))
         key = jax.random.key(seed)
         init = {}
-        for index, name in enumerate(free):
+        for index, name in enumerate(searchable):
             noise = spread * jax.random.normal(
-                jax.random.fold_in(key, index), (starts,) + centre[name].shape
+                jax.random.fold_in(key, index), (starts,) + centre[name].shape, dtype
             )
-            init[name] = noise.at[0].set(0.0)
-        bound = float(np.log(box))
+            init[name] = jnp.where(name in free, noise.at[0].set(0.0), 0.0)
+        centre = {k: jnp.asarray(v, dtype) for k, v in centre.items()}
+        mask = {k: jnp.asarray(k in free) for k in searchable}
+        tie = jnp.asarray(0.0 if eta_over_varpi is None else eta_over_varpi, dtype)
+        bound = jnp.asarray(np.log(box), dtype)
 
-        def positive(name, theta):
-            return jnp.asarray(centre[name]) * jnp.exp(bound * jnp.tanh(theta / bound))
-
-        def full(theta):
-            p = dict(base)
-            for name in free:
-                p[name] = positive(name, theta[name])
-            if eta_over_varpi is not None:
-                p["eta"] = eta_over_varpi * p["varpi"]
-            return p
-
-        hj = jnp.asarray(h)
-        best, values = minimise_max_eigenvalue(
-            lambda theta: _pi(hj, full(theta)), init, steps=steps, learning_rate=learning_rate
-        )
+        best, values = _search_core(jnp.asarray(h), base_arrays, centre, mask, tie, bound, init,
+                                    jnp.asarray(learning_rate, dtype), steps=steps)
         i = int(np.argmin(np.asarray(values)))
-        params = {
-            name: (value.tolist() if np.ndim(value) else float(value))
-            for name, value in full({k: v[i] for k, v in best.items()}).items()
-            if name in free or name == "eta"
-        }
-    params = {**base, **params}
+        theta = {k: v[i] for k, v in best.items()}
+        found = {name: _bounded(centre[name], theta[name], bound) for name in free}
+    params = dict(base)
+    params.update({k: (np.asarray(v).tolist() if np.ndim(v) else float(v)) for k, v in found.items()})
+    if eta_over_varpi is not None:
+        params["eta"] = eta_over_varpi * float(params["varpi"])
     return SearchResult(
         # Re-evaluated through the checked public path: the verdict rests on pi_matrix.
         lambda_max=lambda_max(h, **params),

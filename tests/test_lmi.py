@@ -138,7 +138,7 @@ def test_search_finds_a_feasible_point_of_a_problem_built_to_have_one():
     known = hand_pi(H, H_sq, (0.01, 0.01), (0.5, 0.5), mu=0.01, eta=1.75, omega=700.0)
     assert np.linalg.eigvalsh(known)[-1] < 0
 
-    result = lmi.search(H, starts=3, steps=300, seed=1)
+    result = lmi.search(H, starts=3, steps=150, seed=1)
     assert result.success and result.lambda_max < 0
     p = result.params
     found = hand_pi(H, H_sq, p["c_hat"], p["delta_d"], mu=p["mu"], varpi=p["varpi"], eta=p["eta"],
@@ -149,5 +149,5 @@ def test_search_finds_a_feasible_point_of_a_problem_built_to_have_one():
 
 def test_search_reports_failure_when_no_point_exists():
     # Under the pendulum's own constants the (2,2) entry is positive for every parameter.
-    result = lmi.search(H2, fixed=lmi.pendulum_constants(ej.Pendulum()), starts=2, steps=100)
+    result = lmi.search(H2, fixed=lmi.pendulum_constants(ej.Pendulum()), starts=3, steps=150)
     assert not result.success and result.lambda_max > 0
