@@ -1,0 +1,116 @@
+"""Smoke test of `python -m benchmarks.paper` on a tiny setting, and of the report's pieces."""
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from benchmarks import paper
+from etc_jax.reports import paper_report, stats
+
+FIGURES = (
+    "fig1_positions.png",
+    "fig2_velocities.png",
+    "fig3_tracking_errors_G1.png",
+    "fig4_coupling_gains_G1.png",
+    "fig5_events_G1.png",
+    "fig6_rho_vs_events.png",
+    "fig7_threshold_d1.png",
+    "fig8_error_vs_open_loop.png",
+    "fig9_event_accumulation_G2.png",
+    "fig10_monte_carlo_final_error.png",
+)
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper")
+    paper.main(["--out", str(out), "--T", "0.2", "--replicates", "6", "--halving-replicates", "3",
+                "--rho-grid", "0", "0.5", "--halvings", "1", "--lmi-steps", "10", "--lmi-starts", "2"])
+    return out
+
+
+def test_command_writes_every_figure(tiny_run):
+    for name in FIGURES:
+        data = (tiny_run / name).read_bytes()
+        assert data.startswith(PNG_MAGIC), name
+        assert 5_000 < len(data) < 400_000, (name, len(data))
+
+
+def test_report_has_the_verdict_table(tiny_run):
+    text = (tiny_run / "REPORT.md").read_text()
+    assert "| # | claim of the seed | what we measured | verdict | why |" in text
+    verdicts = re.findall(r"^\| \d+ \|.*\| \*\*(.+?)\*\* \|", text, flags=re.M)
+    assert len(verdicts) >= 10
+    for v in verdicts:
+        for part in v.split("; "):
+            assert part.split(": ")[-1] in paper_report.VERDICTS, v
+    for name in FIGURES:
+        assert f"]({name})" in text
+    # The setting is printed: seed, T, dt and the dtype.
+    assert "T = 0.2 s, dt = 0.001 s" in text and "float64" in text
+
+
+def test_measurements_are_written_and_follow_the_setting(tiny_run):
+    m = json.loads((tiny_run / "measurements.json").read_text())
+    assert m["setting"]["T"] == 0.2 and m["setting"]["replicates"] == 6
+    summary = m["monte_carlo_summary"]["G1/adaptive_held"]
+    assert summary["replicates"] == 6
+    k, n, low, high = summary["consensus"]
+    assert n == 6 and 0 <= low <= k / n <= high <= 1
+    # Theorem 1 at the seed's point does not depend on the tiny setting.
+    assert m["lmi"]["graphs"]["G1"]["lambda_max"] == pytest.approx(9.3905, abs=1e-3)
+
+
+def test_wilson_interval_matches_the_closed_form():
+    # 0 of n: the upper end is z^2 / (n + z^2); 5 of 10 is symmetric about 1/2.
+    z = stats.Z_95
+    lo, hi = stats.wilson_interval(0, 20)
+    assert lo == 0 and hi == pytest.approx(z**2 / (20 + z**2))
+    assert stats.wilson_interval(20, 20) == (pytest.approx(20 / (20 + z**2)), 1.0)
+    lo, hi = stats.wilson_interval(5, 10)
+    assert lo + hi == pytest.approx(1.0)
+    assert (lo, hi) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+    with pytest.raises(ValueError, match="successes"):
+        stats.wilson_interval(11, 10)
+
+
+def test_burst_analysis_recognises_geometric_accumulation():
+    # Events approaching t* = 1 with gaps shrinking by 1 - 2 sqrt(0.1) (L_ii = 2, |d| = 0.1),
+    # cut off at the grid step dt as on a grid: the analysis must call it an accumulation.
+    factor = 1 - 2 * np.sqrt(0.1)
+
+    def run(dt):
+        times, t, gap = [0.0], 0.0, 0.5
+        while gap > dt:
+            t += gap
+            times.append(round(t / dt) * dt)
+            gap *= factor
+        times += [times[-1] + dt * k for k in (1, 2)]
+        return {"dt": dt, "times": [times], "d_at_events": [[0.1] * len(times)]}
+
+    m = {"burst": {"agent": 0, "degree_plus_pinning": 2.0,
+                   "runs": {f"{dt:g}": run(dt) for dt in (1e-3, 2.5e-4, 6.25e-5)}}}
+    result = paper_report.burst_analysis(m)
+    assert result["accumulates"]
+    assert result["predicted_in"] == pytest.approx(factor)
+    # Gaps that shrink too slowly are not the predicted accumulation.
+    for r in m["burst"]["runs"].values():
+        r["d_at_events"] = [[0.01] * len(r["times"][0])]
+    assert not paper_report.burst_analysis(m)["accumulates"]
+
+
+def test_monte_carlo_replicate_r_is_drawn_from_fold_in_of_the_seed():
+    import jax
+
+    import etc_jax as ej
+
+    sc = paper.mc_scenarios("G2", seed=3, replicates=4)
+    for r in (0, 3):
+        x, v, x0, v0 = ej.draw_initial_state(jax.random.fold_in(jax.random.key(3), r), 6)
+        np.testing.assert_array_equal(np.asarray(sc.x[r]), np.asarray(x, dtype=np.float64))
+        np.testing.assert_array_equal(np.asarray(sc.leader_v[r]), np.float64(v0))
+    laplacian, _ = ej.paper_graph("G2")
+    np.testing.assert_array_equal(np.asarray(sc.laplacian[1]), laplacian)
