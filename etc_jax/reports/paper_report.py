@@ -381,7 +381,8 @@ def claims(m) -> list[Claim]:
     out.append(Claim(
         "Fully distributed: only local information of neighbouring agents is used",
         "c_i' = (beta - alpha)(xhat_i - x_0) q_i + ... contains x_0(t) for every agent, also those with "
-        "k_i = 0 (no leader link); the gains must satisfy Pi < 0, which depends on H",
+        "k_i = 0 (no leader link); whether given parameters satisfy Pi < 0 depends on the spectrum "
+        "of H (the seed's point needs lambda_min(H) > 0.635, row 7)",
         "does not hold",
         "read off the equations of paper-notes.md; no simulation can change it"))
     return out
@@ -413,9 +414,14 @@ def _setting_section(m):
     a, pend = p["adaptive"], p["pendulum"]
     first = s["mc_baselines"][0]
     gains = {g: m["seed_runs"][f"{g}/baseline_{first[0]}_{first[1]:g}"]["gain"] for g in GRAPHS}
+    def matrix(rows):
+        return "[" + "; ".join(" ".join(_f(x) for x in row) for row in rows) + "]"
+
+    graphs = "; ".join(f"{g}: L = {matrix(p['graphs'][g]['laplacian'])}, k = "
+                       f"({', '.join(_f(x) for x in p['graphs'][g]['pinning'])})" for g in GRAPHS)
     rows = [
-        ("graphs", "G1 and G2 of the seed (G2 with entry (5,5) = 4, the printed 5 is a misprint); "
-                   "pinning k = (2,0,0,0,0,0) on G1, (0,0,5,0,0,0) on G2"),
+        ("graphs", "the seed's G1 and G2 (G2 with entry (5,5) = 4: the printed 5 makes row 5 sum "
+                   f"to 1); {graphs}"),
         ("self-dynamics", f"damped pendulum f(x, v) = -(g/l) sin x - (k/m) v, g = {_f(pend['g'])}, "
                           f"l = {_f(pend['l'])}, k = {_f(pend['k'])}, m = {_f(pend['m'])}"),
         ("adaptive ETM", f"alpha = {_f(a['alpha'])}, beta = {_f(a['beta'])}, gamma = {_f(a['gamma'])}, "
