@@ -9,6 +9,9 @@ Agents broadcast position and velocity. The coupling gain a needs centralized
 knowledge; its default is the sufficient condition of "Zhao 2017" with a margin:
 
     a = margin * 2 rho_f / lambda_min(H + H^T),   rho_f = Lipschitz constant of f
+
+`BaselineControlled` is the base class of every rule with this controller: such a
+rule declares the fields `gain` and `margin` and writes only its trigger.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from .base import relative_error
+from .base import Mechanism, relative_error
 
 # The default margin over the reference's sufficient gain condition (paper-notes.md).
 GAIN_MARGIN = 1.5
@@ -63,3 +66,28 @@ def sampled_errors(sc, s):
 def measurement_error(s):
     """(xhat_i - x_i)^2 + (vhat_i - v_i)^2."""
     return (s.held.x - s.x) ** 2 + (s.held.v - s.v) ** 2
+
+
+class BaselineControlled(Mechanism):
+    """A rule with the baseline controller (no `kind`: not a rule by itself).
+
+    A subclass declares the fields `gain: Any = None` (None: the spectral default)
+    and `margin: Any = GAIN_MARGIN`, and implements `trigger_function`.
+    """
+
+    def check(self):
+        self._require("margin", lambda m: m > 0, "positive")
+        if self.gain is not None:
+            self._require("gain", lambda a: a > 0, "positive")
+
+    def broadcast(self, x, v):
+        return PositionVelocity(x, v)
+
+    def bind(self, sc):
+        return bind_gain(self, sc)
+
+    def derivatives(self, sc, s):
+        return control(sc, s, self.gain), ()
+
+    def coupling_gain(self, sc):
+        return self.gain

@@ -21,7 +21,6 @@ import jax.numpy as jnp
 
 from .._pytree import pytree_dataclass, static_field
 from . import _absolute_floor, _baseline
-from .base import Mechanism
 
 FORMS = ("relative", "degree_normalised")
 # The seed's split of one rho into the position and velocity thresholds.
@@ -30,7 +29,7 @@ VELOCITY_WEIGHT = 0.18
 
 
 @pytree_dataclass
-class ConstantThresholdETM(Mechanism):
+class ConstantThresholdETM(_baseline.BaselineControlled):
     """Constant relative threshold rho (reconstructed "Zhao 2017" rule)."""
 
     kind = "constant_threshold"
@@ -47,15 +46,10 @@ class ConstantThresholdETM(Mechanism):
     def check(self):
         self._require_choice("form", FORMS)
         self._require("rho", lambda r: r >= 0, "nonnegative")
-        self._require("margin", lambda m: m > 0, "positive")
         self._require("position_weight", lambda w: w >= 0, "nonnegative")
         self._require("velocity_weight", lambda w: w >= 0, "nonnegative")
-        if self.gain is not None:
-            self._require("gain", lambda a: a > 0, "positive")
+        super().check()
         _absolute_floor.check(self)
-
-    def broadcast(self, x, v):
-        return _baseline.PositionVelocity(x, v)
 
     def threshold(self, sc, s):
         zx, zv = _baseline.sampled_errors(sc, s)
@@ -68,11 +62,3 @@ class ConstantThresholdETM(Mechanism):
         relative = _baseline.measurement_error(s) - self.threshold(sc, s)
         return _absolute_floor.subtract(self, relative, s.t)
 
-    def bind(self, sc):
-        return _baseline.bind_gain(self, sc)
-
-    def derivatives(self, sc, s):
-        return _baseline.control(sc, s, self.gain), ()
-
-    def coupling_gain(self, sc):
-        return self.gain

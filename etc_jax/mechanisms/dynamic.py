@@ -28,7 +28,6 @@ import jax.numpy as jnp
 
 from .._pytree import pytree_dataclass
 from . import _baseline
-from .base import Mechanism
 
 
 class DynamicState(NamedTuple):
@@ -36,7 +35,7 @@ class DynamicState(NamedTuple):
 
 
 @pytree_dataclass
-class DynamicETM(Mechanism):
+class DynamicETM(_baseline.BaselineControlled):
     """Baseline controller; Girard's dynamic rule on the relative errors."""
 
     kind = "dynamic"
@@ -53,9 +52,7 @@ class DynamicETM(Mechanism):
         self._require("theta", lambda a: a > 0, "positive")
         self._require("rate", lambda a: a >= 0, "nonnegative")
         self._require("eta0", lambda a: a > 0, "positive")
-        self._require("margin", lambda m: m > 0, "positive")
-        if self.gain is not None:
-            self._require("gain", lambda a: a > 0, "positive")
+        super().check()
 
     def slack(self, sc, s):
         """sigma z_i^2 - e_i^2: positive while the static rule would stay silent."""
@@ -65,21 +62,12 @@ class DynamicETM(Mechanism):
     def init(self, sc):
         return DynamicState(eta=self.eta0 * jnp.ones_like(sc.x))
 
-    def broadcast(self, x, v):
-        return _baseline.PositionVelocity(x, v)
-
     def trigger_function(self, sc, s, since):
         return -(s.state.eta + self.theta * self.slack(sc, s))
-
-    def bind(self, sc):
-        return _baseline.bind_gain(self, sc)
 
     def derivatives(self, sc, s):
         eta_rate = -self.rate * s.state.eta + self.slack(sc, s)
         return _baseline.control(sc, s, self.gain), DynamicState(eta=eta_rate)
-
-    def coupling_gain(self, sc):
-        return self.gain
 
     def final_metrics(self, sc, state):
         return {"eta": state.eta}

@@ -25,11 +25,10 @@ import jax.numpy as jnp
 
 from .._pytree import pytree_dataclass
 from . import _baseline
-from .base import Mechanism
 
 
 @pytree_dataclass
-class ExponentialETM(Mechanism):
+class ExponentialETM(_baseline.BaselineControlled):
     """Baseline controller; threshold c0 + c1 exp(-rate t) on the error norm."""
 
     kind = "exponential"
@@ -44,25 +43,12 @@ class ExponentialETM(Mechanism):
         self._require("c0", lambda c: c >= 0, "nonnegative")
         self._require("c1", lambda c: c >= 0, "nonnegative")
         self._require("rate", lambda r: r >= 0, "nonnegative")
-        self._require("margin", lambda m: m > 0, "positive")
-        if self.gain is not None:
-            self._require("gain", lambda a: a > 0, "positive")
+        super().check()
 
     def threshold(self, t):
         """c0 + c1 exp(-rate t), a bound on the norm of the measurement error."""
         return self.c0 + self.c1 * jnp.exp(-self.rate * t)
 
-    def broadcast(self, x, v):
-        return _baseline.PositionVelocity(x, v)
-
     def trigger_function(self, sc, s, since):
         return _baseline.measurement_error(s) - self.threshold(s.t) ** 2
 
-    def bind(self, sc):
-        return _baseline.bind_gain(self, sc)
-
-    def derivatives(self, sc, s):
-        return _baseline.control(sc, s, self.gain), ()
-
-    def coupling_gain(self, sc):
-        return self.gain

@@ -21,7 +21,6 @@ import numpy as np
 
 from .._pytree import concrete, pytree_dataclass
 from . import _baseline
-from .base import Mechanism
 
 # Periods of up to this many steps are exact: the tolerance below is then at most
 # half a step, and at least 5e-6 of the period, far above float32 rounding of
@@ -34,7 +33,7 @@ MULTIPLE_RTOL = 1e-9
 
 
 @pytree_dataclass
-class Periodic(Mechanism):
+class Periodic(_baseline.BaselineControlled):
     """Baseline controller, broadcasts every `period` seconds."""
 
     kind = "periodic"
@@ -45,9 +44,7 @@ class Periodic(Mechanism):
 
     def check(self):
         self._require("period", lambda p: p > 0, "positive")
-        self._require("margin", lambda m: m > 0, "positive")
-        if self.gain is not None:
-            self._require("gain", lambda a: a > 0, "positive")
+        super().check()
 
     def check_step(self, dt):
         period = concrete(self.period)
@@ -67,17 +64,6 @@ class Periodic(Mechanism):
                 f"dt = {dt}, got {np.max(period)}"
             )
 
-    def broadcast(self, x, v):
-        return _baseline.PositionVelocity(x, v)
-
     def trigger_function(self, sc, s, since):
         return since - (1.0 - PERIOD_TOLERANCE) * self.period
 
-    def bind(self, sc):
-        return _baseline.bind_gain(self, sc)
-
-    def derivatives(self, sc, s):
-        return _baseline.control(sc, s, self.gain), ()
-
-    def coupling_gain(self, sc):
-        return self.gain
