@@ -1,4 +1,4 @@
-"""The fixed-step simulator: one `lax.scan` over steps, triggers as masks, `vmap` over a batch.
+"""The fixed-step simulator: one `lax.scan` over steps, triggers as masks, a batch at once.
 
 Semantics (paper-notes.md, "How a fixed step works"). On the grid t_k = k dt,
 k = 0..n-1 with n = round(T / dt), at each t_k:
@@ -13,20 +13,32 @@ k = 0..n-1 with n = round(T / dt), at each t_k:
 4. the metrics are updated at t_{k+1}.
 
 The simulator knows only the Mechanism interface (`etc_jax.mechanisms.base`) and
-the dynamics' `f(x, v)`; it imports no particular mechanism.
+the dynamics' `f(x, v)`; it imports no particular mechanism. `_simulate_one` is
+written for one scenario; `_run_batch` runs it over a batch.
 
 Trade-offs taken:
 - Branch-free steps: `jnp.where` masks for triggers and for freezing a diverged
-  scenario. Under `vmap` a `lax.cond` would run both branches anyway.
+  scenario. Under a batch a `lax.cond` would run both branches anyway.
 - Metrics live in the scan carry, so memory is O(B N) plus the Laplacians; a
   trajectory is stored only when asked for, decimated by a nested scan.
 - A diverged scenario keeps its last finite state (it "stops advancing"): the step
   is still computed, then discarded by a mask. Scenarios never share arithmetic,
   so one blow-up cannot reach its neighbours in the batch.
+- The batch axis is the last (minor) axis of every array inside the scan, not the
+  first as `jax.vmap` would have it: with N = 6 agents the minor axis would
+  otherwise be 6 long, and XLA:CPU vectorises along the minor axis.
+  `etc_jax._batch_last.vmap_last` evaluates the one-scenario program that way
+  (and writes small matrix products and sums over agents out, so that they fuse).
+- Leaves shared by the batch (one Laplacian for all scenarios, as in a sweep over
+  initial states) are passed once, not once per scenario.
+- A single scenario runs as a batch of one, so single and batched runs go through
+  the same program. Batches are split over devices and chunks by
+  `etc_jax.sharding`; scenarios never interact, so neither changes any number.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from typing import Any, NamedTuple
@@ -36,6 +48,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from . import sharding
+from ._batch_last import vmap_last
 from .mechanisms.base import Mechanism, Snapshot
 from .scenario import Scenario
 
@@ -55,6 +69,15 @@ SETTLING_TOLERANCE = 1e-2
 # A scenario has diverged when a state is non-finite or e(t) exceeds this bound.
 DIVERGENCE_BOUND = 1e6
 _NO_GAP = np.iinfo(np.int32).max
+
+# Performance switches (README, "Performance"). None changes the semantics; each is
+# read at every call and is part of the compilation key, so the benchmark can
+# measure what each one is worth.
+# sin/cos from elementwise arithmetic, which vectorises, instead of libm calls
+# (`etc_jax._batch_last.vector_sin`): ~1 ulp apart from libm.
+VECTOR_MATH = True
+# `unroll` of the scan over steps.
+SCAN_UNROLL = 1
 
 
 class FinalState(NamedTuple):
@@ -138,12 +161,19 @@ def simulate(
     record_every: int | None = None,
     tol: float = SETTLING_TOLERANCE,
     divergence_bound: float = DIVERGENCE_BOUND,
+    max_batch: int | None = None,
+    devices=None,
 ) -> SimulationResult:
     """Simulate `mechanism` on `scenario` (or on a batch) over [0, T] with step dt.
 
     A batched scenario, or mechanism parameters with one value per scenario, run as
     one compiled call; every result field then gains a leading batch axis. Calling
     again with other values of the same shapes does not recompile.
+
+    Execution (the results do not depend on it): the batch is split over `devices`
+    (default: every local JAX device, see `etc_jax.sharding`) and run in chunks of
+    at most `max_batch` scenarios (default: what fits the memory budget
+    `sharding.MEMORY_BUDGET` and the cache-friendly `sharding.CHUNK_PER_DEVICE`).
     """
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
@@ -164,15 +194,29 @@ def simulate(
             raise ValueError(f"{name} must be positive and finite, got {value}")
 
     batch = _common_batch(scenario.batch_size, mechanism.batch_size())
-    if batch is not None and scenario.batch_size is None:
-        scenario = jax.tree_util.tree_map(
-            lambda a: jnp.broadcast_to(a, (batch,) + jnp.shape(a)), scenario
-        )
-    mechanism = mechanism.prepared(scenario.n_agents, scenario.dtype, batch)
+    size = 1 if batch is None else batch
+    if scenario.batch_size is None:
+        # A mechanism grid over one scenario: the scenario stays shared.
+        shared_sc = jax.tree_util.tree_map(lambda a: True, scenario)
+    else:
+        shared_sc = _shared_leaves(scenario)
+        scenario = jax.tree_util.tree_map(lambda a, f: a[0] if f else a, scenario, shared_sc)
+    mechanism = mechanism.prepared(scenario.n_agents, scenario.dtype, size)
+    if batch is None:
+        shared_sc = jax.tree_util.tree_map(lambda a: False, scenario)
+        scenario = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], scenario)
     constants = tuple(jnp.asarray(c, scenario.dtype) for c in (dt, tol, divergence_bound))
-    run = _run_batch if batch is not None else _run_single
-    return run(scenario, mechanism, *constants, n_steps=n_steps, method=method,
-               record_every=record_every)
+    static = dict(n_steps=n_steps, method=method, record_every=record_every,
+                  options=_options())
+    result = sharding.run_batched(
+        functools.partial(_run_batch, **static),
+        (scenario, shared_sc), mechanism, constants, size,
+        devices=devices, max_batch=max_batch,
+        bytes_per_scenario=_bytes_per_scenario(scenario, shared_sc, mechanism, n_steps, record_every),
+    )
+    if batch is None:
+        result = jax.tree_util.tree_map(lambda a: a[0], result)
+    return result
 
 
 def _check_grid(T, dt) -> int:
@@ -233,9 +277,7 @@ def _step(sc, mech, dt, tol, bound, method, carry: _Carry):
     """One grid step t_k -> t_{k+1}; returns the new carry and who broadcast at t_k."""
     k, y = carry.step, carry.ode
     t = k * dt
-    s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, carry.held, y.mechanism)
-    since = (k - carry.last_event) * dt
-    fire = mech.trigger_function(sc, s, since) >= 0
+    fire = _trigger(sc, mech, dt, k, y, carry.held, carry.last_event)
     if mech.initial_broadcast:
         fire = fire | (k == 0)
     fire = fire & ~carry.diverged
@@ -257,12 +299,13 @@ def _step(sc, mech, dt, tol, bound, method, carry: _Carry):
     diverged = carry.diverged | blew_up
     y_next = jax.tree_util.tree_map(lambda new, old: jnp.where(diverged, old, new), y_next, y)
 
+    last_event = jnp.where(fire, k, carry.last_event)
     new = _Carry(
         step=k + 1,
         ode=y_next,
         held=held,
         triggers=carry.triggers + fire,
-        last_event=jnp.where(fire, k, carry.last_event),
+        last_event=last_event,
         min_gap=min_gap,
         resolution_limited=resolution_limited,
         max_error=jnp.where(diverged, carry.max_error, jnp.maximum(carry.max_error, e_next)),
@@ -273,15 +316,24 @@ def _step(sc, mech, dt, tol, bound, method, carry: _Carry):
     return new, fire
 
 
-def _initial_carry(sc, mech, tol) -> _Carry:
+def _trigger(sc, mech, dt, k, y: _Ode, held, last_event):
+    """Who fires at t_k = k dt: trigger_function >= 0 (before the t = 0 and
+    divergence masks), from the state at t_k and the values held since t_{k-1}."""
+    s = Snapshot(k * dt, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism)
+    return mech.trigger_function(sc, s, (k - last_event) * dt) >= 0
+
+
+def _initial_carry(sc, mech, tol, dt) -> _Carry:
     n = sc.n_agents
     zeros = jnp.zeros((n,), jnp.int32)
     y = _Ode(sc.x, sc.v, sc.leader_x, sc.leader_v, mech.init(sc), jnp.zeros((), sc.dtype))
     e0 = _error(sc.x, sc.v, sc.leader_x, sc.leader_v)
+    held = mech.broadcast(sc.x, sc.v)
+    k0 = jnp.zeros((), jnp.int32)
     return _Carry(
-        step=jnp.zeros((), jnp.int32),
+        step=k0,
         ode=y,
-        held=mech.broadcast(sc.x, sc.v),
+        held=held,
         triggers=zeros,
         last_event=zeros - 1,
         min_gap=jnp.asarray(_NO_GAP, jnp.int32),
@@ -302,7 +354,7 @@ def _run_steps(step, carry, length):
         return (carry, count + fire), None
 
     count = jnp.zeros_like(carry.triggers)
-    (carry, count), _ = lax.scan(body, (carry, count), None, length=length)
+    (carry, count), _ = lax.scan(body, (carry, count), None, length=length, unroll=SCAN_UNROLL)
     return carry, count
 
 
@@ -323,7 +375,7 @@ def _sample(carry, count, dt):
 def _simulate_one(sc, mech, dt, tol, bound, *, n_steps, method, record_every):
     mech = mech.bind(sc)
     step = functools.partial(_step, sc, mech, dt, tol, bound, method)
-    carry = _initial_carry(sc, mech, tol)
+    carry = _initial_carry(sc, mech, tol, dt)
     trajectory = None
     if record_every is None:
         carry, _ = _run_steps(step, carry, n_steps)
@@ -370,11 +422,82 @@ def _result(sc, mech, carry: _Carry, dt, n_steps, trajectory) -> SimulationResul
     )
 
 
-_STATIC = ("n_steps", "method", "record_every")
-_run_single = jax.jit(_simulate_one, static_argnames=_STATIC)
+_STATIC = ("n_steps", "method", "record_every", "options", "devices")
+
+
+def _options():
+    """The tuning switches, as part of the compilation key."""
+    from . import _batch_last
+    return (VECTOR_MATH, SCAN_UNROLL, _batch_last.UNROLL_CONTRACTION)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _run_batch(sc, mech, dt, tol, bound, *, n_steps, method, record_every):
+def _run_batch(sc_batched, sc_shared, mech, constants, *, n_steps, method, record_every,
+               options, devices):
+    """The batch on `devices`: leaves of `sc_batched` and `mech` have the batch axis
+    first; `sc_shared` holds the scenario leaves shared by the whole batch."""
+    vector_math = options[0]
     one = functools.partial(_simulate_one, n_steps=n_steps, method=method, record_every=record_every)
-    return jax.vmap(one, in_axes=(0, 0, None, None, None))(sc, mech, dt, tol, bound)
+
+    def local(sc_b, mech, sc_s, constants):
+        leaves = jax.tree_util.tree_leaves((sc_b, mech))
+        size = leaves[0].shape[0]
+
+        def scenario(sc_b, mech):
+            return one(sharding.merge(sc_b, sc_s), mech, *constants)
+
+        last = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), (sc_b, mech))
+        out = vmap_last(scenario, size, vector_math=vector_math)(*last)
+        return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), out)
+
+    return sharding.shard_batch(local, devices, 2, 2)(sc_batched, mech, sc_shared, constants)
+
+
+def _shared_leaves(sc: Scenario):
+    """Which leaves of a batched scenario hold one value for the whole batch.
+
+    Only the graph (Laplacian, pinning) and the dynamics parameters are looked at:
+    a shared Laplacian is then one matrix times the batch of held values instead
+    of one matrix per scenario. Values under an outer trace count as batched.
+    """
+    def same(a):
+        try:
+            return bool(jnp.all(a == a[:1]))
+        except jax.errors.ConcretizationTypeError:
+            return False
+
+    flags = jax.tree_util.tree_map(lambda a: False, sc)
+    graph = {"laplacian": same(sc.laplacian), "pinning": same(sc.pinning),
+             "dynamics": jax.tree_util.tree_map(same, sc.dynamics)}
+    return _with(flags, **graph)
+
+
+def _with(obj, **fields):
+    new = object.__new__(type(obj))
+    for f in dataclasses.fields(obj):
+        object.__setattr__(new, f.name, fields.get(f.name, getattr(obj, f.name)))
+    return new
+
+
+def _bytes_per_scenario(sc: Scenario, shared, mech, n_steps: int, record_every: int | None) -> int:
+    """A generous estimate of the memory one scenario of a batch needs on its device."""
+    n = sc.n_agents
+    item = jnp.dtype(sc.dtype).itemsize
+    per_leaf = lambda a: int(np.prod(jnp.shape(a)[1:])) * jnp.dtype(a.dtype).itemsize  # noqa: E731
+    inputs = sum(per_leaf(a) for a, f in zip(jax.tree_util.tree_leaves(sc),
+                                            jax.tree_util.tree_leaves(shared)) if not f)
+    inputs += sum(per_leaf(a) for a in jax.tree_util.tree_leaves(mech))
+    # The Laplacian and a transposed copy (large N), and the step's temporaries.
+    work = (2 * n * n + _TEMPORARIES_PER_AGENT * n) * item
+    samples = 0
+    if record_every is not None:
+        n_samples = n_steps // record_every + 2
+        samples = n_samples * (_RECORDED_PER_AGENT * n + 4) * item
+    return int(inputs + work + samples)
+
+
+# Calibrated on the paper's mechanisms (peak memory against batch size, see
+# benchmarks/perf.py): arrays of N values per scenario alive at once in a step, and
+# per recorded sample (x, v, broadcasts and up to five mechanism states).
+_TEMPORARIES_PER_AGENT = 128
+_RECORDED_PER_AGENT = 8

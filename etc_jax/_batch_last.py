@@ -1,0 +1,483 @@
+"""Run a per-scenario function on a batch held in the *last* axis of every array.
+
+`vmap_last(fun, size)(*args)` means `jax.vmap(fun, in_axes=-1, out_axes=-1)`,
+except that every intermediate keeps the batch axis last as well. It traces `fun`
+on one scenario and evaluates the jaxpr primitive by primitive on batched values.
+
+Why not `jax.vmap`. The simulator's arrays are tiny per scenario (N = 6 agents),
+and XLA:CPU vectorises along the minor (last, contiguous) axis. `jax.vmap` puts
+the batch axis first, so the minor axis is the agent axis of 6 entries: vector
+lanes go half empty and every sum over agents is a horizontal reduction; asking
+vmap for a trailing batch axis only adds transposes, since its batching rules
+move the batch axis to the front. Evaluating the per-scenario jaxpr with the
+batch axis kept last makes every operation of the step an elementwise operation
+over the batch. Three rewrites are made on the way (all measured, see
+`benchmarks/perf.py`):
+
+- `dot_general` with a batched operand on each side (one Laplacian per scenario
+  times held values) and a small contraction (<= `UNROLL_CONTRACTION`) becomes an
+  unrolled sum of products over the contracted index, in index order; larger ones
+  become a batched `dot_general` (batch axis moved to the front and back). With a
+  shared operand (one Laplacian for the whole batch) it stays a `dot_general`,
+  which then is an ordinary matrix product over the batch.
+- `sin` and `cos` become `vector_sin` / `vector_cos` below when `vector_math` is
+  on: XLA:CPU lowers them to one scalar libm call per element, which makes them
+  ~20 times dearer than a multiply and stops the fused step from vectorising.
+- Nested `jit` and custom-derivative calls are inlined (their custom derivative
+  rules are not kept: this path is for forward simulation).
+
+Any other primitive with a batched operand falls back to `jax.vmap` of that one
+primitive (correct, just with transposes around it), so every JAX program runs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+from jax.extend import core as jcore
+from jax.extend.core import primitives as P
+
+__all__ = ["vmap_last", "vector_sin", "vector_cos", "UNROLL_CONTRACTION"]
+
+# Largest contraction written out as a sum of products (both operands batched).
+# Up to this size the unrolled sum fuses with its neighbours; above it, the number
+# of operations in the fused step grows as N^2 and a batched matrix product wins.
+UNROLL_CONTRACTION = 16
+
+_ELEMENTWISE = {
+    getattr(P, name + "_p")
+    for name in (
+        "abs acos acosh add and asin asinh atan atan2 atanh cbrt ceil clamp convert_element_type "
+        "copy cos cosh div eq erf erf_inv erfc exp exp2 expm1 floor ge gt imag integer_pow "
+        "is_finite le lgamma digamma log log1p logistic lt max min mul ne neg nextafter not or "
+        "pow real reduce_precision rem round rsqrt select_n shift_left shift_right_arithmetic "
+        "shift_right_logical sign sin sinh sqrt square sub tan tanh xor"
+    ).split()
+    if hasattr(P, name + "_p")
+}
+_REDUCTIONS = {
+    P.reduce_sum_p, P.reduce_max_p, P.reduce_min_p, P.reduce_prod_p, P.reduce_and_p,
+    P.reduce_or_p, P.reduce_xor_p, P.argmax_p, P.argmin_p,
+}
+_INLINE = {P.jit_p: "jaxpr", P.closed_call_p: "call_jaxpr", P.custom_jvp_call_p: "call_jaxpr",
+           P.custom_vjp_call_p: "call_jaxpr"}
+
+
+def vmap_last(fun, size: int, in_batched=True, *, vector_math: bool = True):
+    """`fun` over a batch of `size` scenarios stored in the last axis of each leaf.
+
+    `in_batched` says which arguments carry the batch axis: one bool for all, or a
+    tuple with one entry per argument, each a bool or a pytree of bools matching
+    that argument. Unbatched leaves are shared by every scenario. Every output is
+    batched (shape per scenario + (size,)).
+    """
+
+    def wrapped(*args):
+        flat, tree = jax.tree_util.tree_flatten(args)
+        flags = _flags(in_batched, args)
+        for leaf, batched in zip(flat, flags):
+            if batched and (jnp.ndim(leaf) == 0 or jnp.shape(leaf)[-1] != size):
+                raise ValueError(f"a batched leaf needs a last axis of {size}, got {jnp.shape(leaf)}")
+        per = [jax.ShapeDtypeStruct(jnp.shape(a)[:-1] if b else jnp.shape(a), jnp.result_type(a))
+               for a, b in zip(flat, flags)]
+        closed, out_shape = jax.make_jaxpr(lambda *f: fun(*jax.tree_util.tree_unflatten(tree, f)),
+                                           return_shape=True)(*per)
+        ev = _Evaluator(size, vector_math)
+        outs = ev.run(closed.jaxpr, closed.consts, list(zip(flat, flags)))
+        outs = [ev.batched(v, b, o.aval.shape) for (v, b), o in zip(outs, closed.jaxpr.outvars)]
+        return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(out_shape), outs)
+
+    return wrapped
+
+
+def _flags(in_batched, args):
+    if isinstance(in_batched, bool):
+        in_batched = (in_batched,) * len(args)
+    if len(in_batched) != len(args):
+        raise ValueError(f"in_batched has {len(in_batched)} entries for {len(args)} arguments")
+    flags = []
+    for spec, arg in zip(in_batched, args):
+        n = len(jax.tree_util.tree_leaves(arg))
+        if isinstance(spec, bool):
+            flags += [spec] * n
+        else:
+            leaves = jax.tree_util.tree_structure(arg).flatten_up_to(spec)
+            flags += [bool(f) for f in leaves]
+    return flags
+
+
+class _Evaluator:
+    def __init__(self, size, vector_math):
+        self.size = size
+        self.vector_math = vector_math
+
+    # -- helpers ------------------------------------------------------------------------
+    def batched(self, value, is_batched, shape):
+        """`value` (per-scenario shape `shape`) as a batched array of shape + (size,)."""
+        if is_batched:
+            if jnp.ndim(value) - 1 < len(shape):  # a batched scalar against a larger shape
+                return lax.broadcast_in_dim(value, tuple(shape) + (self.size,), (len(shape),))
+            return value
+        value = jnp.asarray(value)
+        dims = tuple(range(len(shape) - value.ndim, len(shape)))
+        return lax.broadcast_in_dim(value, tuple(shape) + (self.size,), dims)
+
+    def run(self, jaxpr, consts, args):
+        env = {}
+
+        def read(var):
+            if isinstance(var, jcore.Literal):
+                return var.val, False
+            return env[var]
+
+        for var, const in zip(jaxpr.constvars, consts):
+            env[var] = (const, False)
+        for var, arg in zip(jaxpr.invars, args):
+            env[var] = arg
+        for eqn in jaxpr.eqns:
+            ins = [read(v) for v in eqn.invars]
+            if any(b for _, b in ins):
+                outs = self.eqn(eqn, ins)
+            else:
+                outs = eqn.primitive.bind(*[v for v, _ in ins], **eqn.params)
+                outs = [(o, False) for o in (outs if eqn.primitive.multiple_results else [outs])]
+            for var, out in zip(eqn.outvars, outs):
+                if not isinstance(var, jcore.DropVar):
+                    env[var] = out
+        return [read(v) for v in jaxpr.outvars]
+
+    # -- one equation with at least one batched operand -----------------------------------
+    def eqn(self, eqn, ins):
+        prim, params = eqn.primitive, eqn.params
+        if prim in _ELEMENTWISE:
+            shape = eqn.outvars[0].aval.shape
+            vals = [self.batched(v, b, shape) for v, b in ins]
+            if self.vector_math and prim in (P.sin_p, P.cos_p):
+                fn = vector_sin if prim is P.sin_p else vector_cos
+                if jnp.result_type(vals[0]) in (jnp.float32, jnp.float64):
+                    return [(fn(vals[0]), True)]
+            return [(prim.bind(*vals, **params), True)]
+        if prim in _INLINE:
+            closed = params[_INLINE[prim]]
+            return self.run(closed.jaxpr, closed.consts, ins)
+        rule = _RULES.get(prim)
+        if rule is not None:
+            out = rule(self, eqn, ins)
+            if out is not None:
+                return out
+        return self.fallback(eqn, ins)
+
+    def fallback(self, eqn, ins):
+        """`jax.vmap` of this one primitive, batch axis moved to the front and back."""
+        vals = [jnp.moveaxis(v, -1, 0) if b else v for v, b in ins]
+        axes = [0 if b else None for _, b in ins]
+        prim = eqn.primitive
+        fn = jax.vmap(lambda *a: prim.bind(*a, **eqn.params), in_axes=axes, out_axes=-1,
+                      axis_size=self.size)
+        outs = fn(*vals)
+        return [(o, True) for o in (outs if prim.multiple_results else [outs])]
+
+
+# -- structural rules: the batch axis is appended, per-scenario axes keep their numbers ----
+def _broadcast_in_dim(ev, eqn, ins):
+    (x, _), *dyn = ins
+    if dyn:
+        return None
+    p = eqn.params
+    shape = tuple(p["shape"]) + (ev.size,)
+    dims = tuple(p["broadcast_dimensions"]) + (len(p["shape"]),)
+    return [(lax.broadcast_in_dim(x, shape, dims), True)]
+
+
+def _reshape(ev, eqn, ins):
+    (x, _), *dyn = ins
+    if dyn or eqn.params.get("dimensions") is not None:
+        return None
+    return [(lax.reshape(x, tuple(eqn.params["new_sizes"]) + (ev.size,)), True)]
+
+
+def _same_params(ev, eqn, ins):
+    # Reductions, squeeze, rev, cumulative ops: their axes refer to per-scenario axes,
+    # which keep their numbers when the batch axis is appended.
+    (x, _), = ins
+    return [(eqn.primitive.bind(x, **eqn.params), True)]
+
+
+_REDUCE_OPS = {P.reduce_sum_p: lax.add, P.reduce_max_p: lax.max, P.reduce_min_p: lax.min,
+               P.reduce_prod_p: lax.mul, P.reduce_and_p: lax.bitwise_and, P.reduce_or_p: lax.bitwise_or}
+
+
+def _reduce(ev, eqn, ins):
+    """A reduction over few entries (<= UNROLL_CONTRACTION, e.g. a sum over agents)
+    written out as elementwise operations in index order; larger ones stay reductions.
+
+    XLA:CPU gives a reduction a kernel of its own (and the one it uses for a short
+    axis that is not the minor one is slow); written out, it fuses with its
+    neighbours like any elementwise operation.
+    """
+    (x, _), = ins
+    axes = tuple(eqn.params["axes"])
+    shape = eqn.invars[0].aval.shape
+    count = math.prod(shape[a] for a in axes)
+    if count > UNROLL_CONTRACTION or count == 0 or eqn.primitive not in _REDUCE_OPS:
+        return _same_params(ev, eqn, ins)
+    kept = [d for d in range(len(shape)) if d not in axes]
+    xt = lax.transpose(x, tuple(axes) + tuple(kept) + (len(shape),))
+    xt = xt.reshape((count,) + tuple(shape[d] for d in kept) + (ev.size,))
+    op = _REDUCE_OPS[eqn.primitive]
+    acc = xt[0]
+    for i in range(1, count):
+        acc = op(acc, xt[i])
+    return [(acc, True)]
+
+
+def _transpose(ev, eqn, ins):
+    (x, _), = ins
+    perm = tuple(eqn.params["permutation"])
+    return [(lax.transpose(x, perm + (len(perm),)), True)]
+
+
+def _slice(ev, eqn, ins):
+    (x, _), = ins
+    p = eqn.params
+    strides = None if p["strides"] is None else tuple(p["strides"]) + (1,)
+    return [(lax.slice(x, tuple(p["start_indices"]) + (0,), tuple(p["limit_indices"]) + (ev.size,),
+                       strides), True)]
+
+
+def _concatenate(ev, eqn, ins):
+    vals = [ev.batched(v, b, var.aval.shape) for (v, b), var in zip(ins, eqn.invars)]
+    return [(lax.concatenate(vals, eqn.params["dimension"]), True)]
+
+
+def _stack(ev, eqn, ins):
+    axis = eqn.params.get("axis")
+    if set(eqn.params) != {"axis"}:
+        return None
+    vals = [ev.batched(v, b, var.aval.shape) for (v, b), var in zip(ins, eqn.invars)]
+    shape = eqn.outvars[0].aval.shape
+    parts = [lax.broadcast_in_dim(
+        v, shape[:axis] + (1,) + shape[axis + 1:] + (ev.size,),
+        tuple(d for d in range(len(shape) + 1) if d != axis)) for v in vals]
+    return [(lax.concatenate(parts, axis), True)]
+
+
+def _cond(ev, eqn, ins):
+    """A cond on an unbatched index (e.g. a platform switch) with batched operands."""
+    (index, index_batched), *ops = ins
+    if index_batched:
+        return None
+    batched_ops = [ev.batched(v, b, var.aval.shape) for (v, b), var in zip(ops, eqn.invars[1:])]
+
+    def branch(closed):
+        def run(*vals):
+            outs = ev.run(closed.jaxpr, closed.consts, [(v, True) for v in vals])
+            return [ev.batched(v, b, var.aval.shape) for (v, b), var in zip(outs, closed.jaxpr.outvars)]
+        return jax.make_jaxpr(run)(*batched_ops)
+
+    branches = tuple(branch(b) for b in eqn.params["branches"])
+    params = dict(eqn.params, branches=branches)
+    outs = eqn.primitive.bind(index, *batched_ops, **params)
+    return [(o, True) for o in outs]
+
+
+def _scan(ev, eqn, ins):
+    """A scan inside the function: its body is evaluated batch-last too.
+
+    A carry is batched if its initial value is, or if the body makes it so (found
+    by iterating to a fixed point, as `jax.vmap` does); the step counter of the
+    simulator stays one shared scalar.
+    """
+    p = eqn.params
+    if set(p) - {"reverse", "length", "num_consts", "num_carry", "unroll", "jaxpr", "linear",
+                 "_split_transpose"}:
+        return None
+    nc, nk = p["num_consts"], p["num_carry"]
+    consts, init, xs = ins[:nc], ins[nc:nc + nk], ins[nc + nk:]
+    body = p["jaxpr"]
+    carry_flags = [b for _, b in init]
+    x_flags = [b for _, b in xs]
+    carry_vars = eqn.invars[nc:nc + nk]
+
+    def make_body(carry_flags, found):
+        def step(carry, x):
+            outs = ev.run(body.jaxpr, body.consts,
+                          consts + list(zip(carry, carry_flags)) + list(zip(x, x_flags)))
+            found[:] = [b for _, b in outs]
+            new = [ev.batched(v, b, var.aval.shape) if f else v
+                   for (v, b), f, var in zip(outs[:nk], carry_flags, carry_vars)]
+            return new, [v for v, _ in outs[nk:]]
+        return step
+
+    def init_values(flags):
+        return [ev.batched(v, b, var.aval.shape) if f else v
+                for (v, b), f, var in zip(init, flags, carry_vars)]
+
+    x_avals = [jax.ShapeDtypeStruct(jnp.shape(v)[1:], jnp.result_type(v)) for v, _ in xs]
+    for _ in range(nk + 1):
+        found = []
+        jax.make_jaxpr(make_body(carry_flags, found))(init_values(carry_flags), x_avals)
+        grown = [a or b for a, b in zip(carry_flags, found[:nk])]
+        if grown == carry_flags:
+            break
+        carry_flags = grown
+    found = []
+    carry, ys = lax.scan(make_body(carry_flags, found), init_values(carry_flags),
+                         [v for v, _ in xs], length=p["length"], reverse=p["reverse"],
+                         unroll=p["unroll"])
+    return list(zip(carry, carry_flags)) + list(zip(ys, found[nk:]))
+
+
+def _dot_general(ev, eqn, ins):
+    (lhs, lhs_batched), (rhs, rhs_batched) = ins
+    (lc, rc), (lb, rb) = eqn.params["dimension_numbers"]
+    lhs_shape = eqn.invars[0].aval.shape
+    rhs_shape = eqn.invars[1].aval.shape
+    dtype = eqn.outvars[0].aval.dtype
+    if math.prod(lhs_shape[d] for d in lc) <= UNROLL_CONTRACTION:
+        # Small contraction (N <= 16 agents): a sum of products, in index order, the
+        # same whichever operand is shared, so shared and per-scenario Laplacians
+        # give the same numbers.
+        lhs_t, lhs_free = _canonical(lhs, lhs_shape, lb, lc, lhs_batched)
+        rhs_t, rhs_free = _canonical(rhs, rhs_shape, rb, rc, rhs_batched)
+        batch_shape = tuple(lhs_shape[d] for d in lb)
+        nb, nl, nr = len(lb), len(lhs_free), len(rhs_free)
+        full = batch_shape + lhs_free + rhs_free + (ev.size,)
+        last = (len(full) - 1,)
+        lhs_dims = tuple(range(nb + nl)) + (last if lhs_batched else ())
+        rhs_dims = tuple(range(nb)) + tuple(range(nb + nl, nb + nl + nr)) + (last if rhs_batched else ())
+        acc = None
+        for k in range(lhs_t.shape[nb + nl]):
+            a = lax.broadcast_in_dim(_take(lhs_t, nb + nl, k).astype(dtype), full, lhs_dims)
+            b = lax.broadcast_in_dim(_take(rhs_t, nb + nr, k).astype(dtype), full, rhs_dims)
+            acc = a * b if acc is None else acc + a * b
+        if acc is None:  # empty contraction
+            acc = jnp.zeros(full, dtype)
+        return [(acc, True)]
+    common = dict(precision=eqn.params.get("precision"),
+                  preferred_element_type=eqn.params.get("preferred_element_type"))
+    if lhs_batched and rhs_batched:
+        return None  # a batched matrix product, through the vmap fallback
+    if rhs_batched:
+        # A shared left operand: the batch axis is a free axis of the right one,
+        # and dot_general puts the right operand's free axes last.
+        return [(lax.dot_general(lhs, rhs, ((lc, rc), (lb, rb)), **common), True)]
+    out = lax.dot_general(rhs, lhs, ((rc, lc), (rb, lb)), **common)
+    nb = len(lb)
+    n_rfree = len(rhs_shape) - len(rc) - nb
+    n_lfree = len(lhs_shape) - len(lc) - nb
+    # out axes: batch, rhs free, lhs free, size -> batch, lhs free, rhs free, size
+    perm = (tuple(range(nb)) + tuple(range(nb + n_rfree, nb + n_rfree + n_lfree))
+            + tuple(range(nb, nb + n_rfree)) + (nb + n_rfree + n_lfree,))
+    return [(lax.transpose(out, perm), True)]
+
+
+def _canonical(x, shape, batch_dims, contract_dims, batched):
+    """x transposed to (batch..., free..., contracted (flattened)[, size])."""
+    n = len(shape)
+    free = [d for d in range(n) if d not in batch_dims and d not in contract_dims]
+    perm = tuple(batch_dims) + tuple(free) + tuple(contract_dims) + ((n,) if batched else ())
+    xt = lax.transpose(x, perm)
+    nb, nf = len(batch_dims), len(free)
+    k = math.prod(shape[d] for d in contract_dims)
+    new = tuple(xt.shape[:nb + nf]) + (k,) + ((xt.shape[-1],) if batched else ())
+    return xt.reshape(new), tuple(shape[d] for d in free)
+
+
+def _take(x, axis, k):
+    return lax.squeeze(lax.slice_in_dim(x, k, k + 1, axis=axis), (axis,))
+
+
+_RULES = {
+    P.broadcast_in_dim_p: _broadcast_in_dim,
+    P.reshape_p: _reshape,
+    P.squeeze_p: _same_params,
+    P.rev_p: _same_params,
+    P.transpose_p: _transpose,
+    P.slice_p: _slice,
+    P.concatenate_p: _concatenate,
+    P.cond_p: _cond,
+    P.scan_p: _scan,
+    P.dot_general_p: _dot_general,
+    **{p: _same_params for p in _REDUCTIONS},
+    **{p: _reduce for p in _REDUCE_OPS},
+}
+for _name in ("cumsum", "cumprod", "cummax", "cummin", "cumlogsumexp"):
+    if hasattr(P, _name + "_p"):
+        _RULES[getattr(P, _name + "_p")] = _same_params
+_STACK = next((p for p in [getattr(P, "stack_p", None)] if p is not None), None)
+
+
+def _find_stack():
+    # `jnp.stack` binds a `stack` primitive in recent JAX; it is not exported.
+    jaxpr = jax.make_jaxpr(lambda a, b: jnp.stack([a, b]))(1.0, 2.0).jaxpr
+    prims = [e.primitive for e in jaxpr.eqns]
+    return prims[0] if len(prims) == 1 and prims[0].name == "stack" else None
+
+
+_STACK = _STACK or _find_stack()
+
+
+def _find_barrier():
+    jaxpr = jax.make_jaxpr(lambda a: lax.optimization_barrier(a))(1.0).jaxpr
+    return jaxpr.eqns[0].primitive
+
+
+def _barrier(ev, eqn, ins):
+    # Values pass through unchanged, each keeping its batch axis (or none).
+    outs = eqn.primitive.bind(*[v for v, _ in ins], **eqn.params)
+    return [(o, b) for o, (_, b) in zip(outs, ins)]
+
+
+_RULES[_find_barrier()] = _barrier
+if _STACK is not None:
+    _RULES[_STACK] = _stack
+
+
+# -- sin and cos that vectorise --------------------------------------------------------------
+# Cephes' sinf/cosf (float32) and sin/cos (float64): reduction by n = round(x 2/pi)
+# with pi/2 split in three parts (Cody-Waite), then minimax polynomials on
+# [-pi/4, pi/4]. Accurate to ~1 ulp while |x| < 2^13 (float32) or 2^30 (float64);
+# beyond that the reduction loses digits (the float32 argument itself is then
+# uncertain by more than sin's period / 1000).
+_PIO2_F32 = (1.5703125, 4.837512969970703125e-4, 7.54978995489188216e-8)
+_SIN_F32 = (-1.9515295891e-4, 8.3321608736e-3, -1.6666654611e-1)
+_COS_F32 = (2.443315711809948e-5, -1.388731625493765e-3, 4.166664568298827e-2)
+_PIO2_F64 = (1.57079625129699707031e0, 7.54978941586159635335e-8, 5.39030285815811905290e-15)
+_SIN_F64 = (1.58962301576546568060e-10, -2.50507477628578072866e-8, 2.75573136213857245213e-6,
+            -1.98412698295895385996e-4, 8.33333333332211858878e-3, -1.66666666666666307295e-1)
+_COS_F64 = (-1.13585365213876817300e-11, 2.08757008419747316778e-9, -2.75573141792967388112e-7,
+            2.48015872888517045348e-5, -1.38888888888730564116e-3, 4.16666666666665929218e-2)
+
+
+def _sin_cos_reduced(x, quadrant_shift):
+    wide = jnp.result_type(x) == jnp.float64
+    pio2, sc, cc = (_PIO2_F64, _SIN_F64, _COS_F64) if wide else (_PIO2_F32, _SIN_F32, _COS_F32)
+    n = jnp.round(x * (2 / np.pi))
+    r = ((x - n * pio2[0]) - n * pio2[1]) - n * pio2[2]
+    z = r * r
+    ps = sc[0]
+    for c in sc[1:]:
+        ps = ps * z + c
+    pc = cc[0]
+    for c in cc[1:]:
+        pc = pc * z + c
+    sin_r = r + r * z * ps
+    cos_r = 1 - 0.5 * z + z * z * pc
+    q = (n.astype(jnp.int32) + quadrant_shift) & 3
+    value = jnp.where((q & 1) == 0, sin_r, cos_r)
+    return jnp.where(q >= 2, -value, value)
+
+
+def vector_sin(x):
+    """sin(x) from elementwise arithmetic only (vectorises on CPU); see above."""
+    return _sin_cos_reduced(x, 0)
+
+
+def vector_cos(x):
+    """cos(x) = sin(x + pi/2), by shifting the quadrant."""
+    return _sin_cos_reduced(x, 1)
