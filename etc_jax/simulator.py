@@ -76,6 +76,10 @@ _NO_GAP = np.iinfo(np.int32).max
 # sin/cos from elementwise arithmetic, which vectorises, instead of libm calls
 # (`etc_jax._batch_last.vector_sin`): ~1 ulp apart from libm.
 VECTOR_MATH = True
+# RK4's four stages as a loop of four iterations (`_rk4_loop`).
+STAGE_LOOP = True
+# The trigger of step k evaluated at the end of step k-1 (`_trigger`).
+TRIGGER_AHEAD = True
 # `unroll` of the scan over steps.
 SCAN_UNROLL = 1
 
@@ -149,6 +153,7 @@ class _Carry(NamedTuple):
     last_unsettled: Any  # last grid index with e > tol, -1 if none
     diverged: Any
     diverged_step: Any
+    fires: Any  # (N,) trigger_function >= 0 at this step's grid time (see _trigger)
 
 
 def simulate(
@@ -261,6 +266,8 @@ def _axpy(y, a, k):
 
 def _integrate(sc, mech, method, t, y, dt, held):
     rhs = functools.partial(_rhs, sc, mech)
+    if STAGE_LOOP and method == "rk4":
+        return _rk4_loop(rhs, t, y, dt, held)
     k1 = rhs(t, y, held)
     if method == "euler":
         return _axpy(y, dt, k1)
@@ -273,11 +280,39 @@ def _integrate(sc, mech, method, t, y, dt, held):
     )
 
 
+def _rk4_loop(rhs, t, y, dt, held):
+    """Classic RK4 with its four stages as a loop of four iterations.
+
+    Same arithmetic as the straight-line form: stage inputs y + (c dt) k with
+    c dt in {dt/2, dt/2, dt} exactly, and the weighted sum accumulated left to
+    right, ((k1 + 2 k2) + 2 k3) + k4.
+    """
+    dtype = jnp.result_type(dt)
+    c = jnp.asarray([0.0, 0.5, 0.5, 1.0], dtype)
+    w = jnp.asarray([1.0, 2.0, 2.0, 1.0], dtype)
+
+    def stage(state, cw):
+        k_prev, acc = state
+        ci, wi = cw
+        h = ci * dt
+        # Stage 1: y + 0 * 0 = y and 0 + 1 * k1 = k1 exactly.
+        k = rhs(t + h, _axpy(y, h, k_prev), held)
+        acc = jax.tree_util.tree_map(lambda s_, kk: s_ + wi * kk, acc, k)
+        return (k, acc), None
+
+    zeros = jax.tree_util.tree_map(jnp.zeros_like, y)
+    (_, acc), _ = lax.scan(stage, (zeros, zeros), (c, w))
+    return jax.tree_util.tree_map(lambda yi, a: yi + dt / 6 * a, y, acc)
+
+
 def _step(sc, mech, dt, tol, bound, method, carry: _Carry):
     """One grid step t_k -> t_{k+1}; returns the new carry and who broadcast at t_k."""
     k, y = carry.step, carry.ode
     t = k * dt
-    fire = _trigger(sc, mech, dt, k, y, carry.held, carry.last_event)
+    if TRIGGER_AHEAD:
+        fire = carry.fires
+    else:
+        fire = _trigger(sc, mech, dt, k, y, carry.held, carry.last_event)
     if mech.initial_broadcast:
         fire = fire | (k == 0)
     fire = fire & ~carry.diverged
@@ -300,6 +335,10 @@ def _step(sc, mech, dt, tol, bound, method, carry: _Carry):
     y_next = jax.tree_util.tree_map(lambda new, old: jnp.where(diverged, old, new), y_next, y)
 
     last_event = jnp.where(fire, k, carry.last_event)
+    if TRIGGER_AHEAD:
+        fires = _trigger(sc, mech, dt, k + 1, y_next, held, last_event)
+    else:
+        fires = carry.fires
     new = _Carry(
         step=k + 1,
         ode=y_next,
@@ -312,13 +351,23 @@ def _step(sc, mech, dt, tol, bound, method, carry: _Carry):
         last_unsettled=jnp.where(~diverged & (e_next > tol), k + 1, carry.last_unsettled),
         diverged=diverged,
         diverged_step=jnp.where(blew_up, k, carry.diverged_step),
+        fires=fires,
     )
     return new, fire
 
 
 def _trigger(sc, mech, dt, k, y: _Ode, held, last_event):
     """Who fires at t_k = k dt: trigger_function >= 0 (before the t = 0 and
-    divergence masks), from the state at t_k and the values held since t_{k-1}."""
+    divergence masks), from the state at t_k and the values held since t_{k-1}.
+
+    Trade-off taken: step k-1 already has everything this needs, so it evaluates
+    the trigger of step k and passes it on in the carry (TRIGGER_AHEAD). The values
+    are the same; what changes is that the decision crosses the loop boundary as one
+    stored array. Evaluated inside step k instead, XLA:CPU fuses the whole trigger
+    function into each of the five updates that use it (held values, counts, last
+    event, gaps, resolution limit), computing it five times; the price is one unused
+    evaluation at t_n.
+    """
     s = Snapshot(k * dt, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism)
     return mech.trigger_function(sc, s, (k - last_event) * dt) >= 0
 
@@ -342,6 +391,7 @@ def _initial_carry(sc, mech, tol, dt) -> _Carry:
         last_unsettled=jnp.where(e0 > tol, 0, -1).astype(jnp.int32),
         diverged=jnp.zeros((), bool),
         diverged_step=jnp.asarray(-1, jnp.int32),
+        fires=_trigger(sc, mech, dt, k0, y, held, zeros - 1),
     )
 
 
@@ -428,7 +478,7 @@ _STATIC = ("n_steps", "method", "record_every", "options", "devices")
 def _options():
     """The tuning switches, as part of the compilation key."""
     from . import _batch_last
-    return (VECTOR_MATH, SCAN_UNROLL, _batch_last.UNROLL_CONTRACTION)
+    return (VECTOR_MATH, STAGE_LOOP, TRIGGER_AHEAD, SCAN_UNROLL, _batch_last.UNROLL_CONTRACTION)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
