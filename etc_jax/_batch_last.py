@@ -441,9 +441,11 @@ if _STACK is not None:
 # -- sin and cos that vectorise --------------------------------------------------------------
 # Cephes' sinf/cosf (float32) and sin/cos (float64): reduction by n = round(x 2/pi)
 # with pi/2 split in three parts (Cody-Waite), then minimax polynomials on
-# [-pi/4, pi/4]. Accurate to ~1 ulp while |x| < 2^13 (float32) or 2^30 (float64);
-# beyond that the reduction loses digits (the float32 argument itself is then
-# uncertain by more than sin's period / 1000).
+# [-pi/4, pi/4]. Measured (tests/test_batch_last.py): within 2 ulp away from the
+# zeros of sin and cos, and within one machine epsilon in absolute terms (libm's
+# exact reduction keeps relative accuracy near the zeros too; this one does not).
+# Beyond |x| ~ 2^13 (float32) or 2^30 (float64) the reduction loses digits; a
+# float32 argument that large is uncertain by more than sin's period / 1000.
 _PIO2_F32 = (1.5703125, 4.837512969970703125e-4, 7.54978995489188216e-8)
 _SIN_F32 = (-1.9515295891e-4, 8.3321608736e-3, -1.6666654611e-1)
 _COS_F32 = (2.443315711809948e-5, -1.388731625493765e-3, 4.166664568298827e-2)
