@@ -5,12 +5,17 @@
     res = ej.simulate(sc, ej.AdaptiveETM(), T=30.0, dt=1e-3)
 """
 
-from . import mechanisms
-from .dynamics import Pendulum
-from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario
-from .mechanisms import AdaptiveETM, ConstantThresholdETM, Continuous, Mechanism, OpenLoop
-from .scenario import Scenario, check_graph
-from .simulator import FinalState, SimulationResult, Trajectory, simulate
+from . import sharding
+
+# One host device per core (before JAX's first computation; see etc_jax.sharding).
+sharding.use_default_host_devices()
+
+from . import mechanisms  # noqa: E402
+from .dynamics import Pendulum  # noqa: E402
+from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario  # noqa: E402
+from .mechanisms import AdaptiveETM, ConstantThresholdETM, Continuous, Mechanism, OpenLoop  # noqa: E402
+from .scenario import Scenario, check_graph  # noqa: E402
+from .simulator import FinalState, SimulationResult, Trajectory, simulate  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -34,5 +39,6 @@ __all__ = [
     "mechanisms",
     "paper_graph",
     "paper_scenario",
+    "sharding",
     "simulate",
 ]

@@ -11,15 +11,16 @@ lanes go half empty and every sum over agents is a horizontal reduction; asking
 vmap for a trailing batch axis only adds transposes, since its batching rules
 move the batch axis to the front. Evaluating the per-scenario jaxpr with the
 batch axis kept last makes every operation of the step an elementwise operation
-over the batch. Three rewrites are made on the way (all measured, see
+over the batch. These rewrites are made on the way (all measured, see
 `benchmarks/perf.py`):
 
-- `dot_general` with a batched operand on each side (one Laplacian per scenario
-  times held values) and a small contraction (<= `UNROLL_CONTRACTION`) becomes an
-  unrolled sum of products over the contracted index, in index order; larger ones
-  become a batched `dot_general` (batch axis moved to the front and back). With a
-  shared operand (one Laplacian for the whole batch) it stays a `dot_general`,
-  which then is an ordinary matrix product over the batch.
+- `dot_general` (a Laplacian times held values) with a small contraction
+  (<= `UNROLL_CONTRACTION`) becomes an unrolled sum of products in index order,
+  whichever operand is batched, so a shared and a per-scenario Laplacian give the
+  same numbers. A larger contraction stays a `dot_general` when one operand is
+  shared (an ordinary matrix product over the batch) and becomes products and a
+  sum over the contracted axis when both are batched.
+- Reductions over few entries (sums over agents) are written out the same way.
 - `sin` and `cos` become `vector_sin` / `vector_cos` below when `vector_math` is
   on: XLA:CPU lowers them to one scalar libm call per element, which makes them
   ~20 times dearer than a multiply and stops the fused step from vectorising.
@@ -361,7 +362,20 @@ def _dot_general(ev, eqn, ins):
     common = dict(precision=eqn.params.get("precision"),
                   preferred_element_type=eqn.params.get("preferred_element_type"))
     if lhs_batched and rhs_batched:
-        return None  # a batched matrix product, through the vmap fallback
+        # One matrix per scenario and a large contraction: products and a sum over
+        # the contracted axis, batch axis still last (measured ~15-25% faster at
+        # N = 64 than a batched dot_general with the batch moved to the front).
+        lhs_t, lhs_free = _canonical(lhs, lhs_shape, lb, lc, True)
+        rhs_t, rhs_free = _canonical(rhs, rhs_shape, rb, rc, True)
+        batch_shape = tuple(lhs_shape[d] for d in lb)
+        nb, nl, nr = len(lb), len(lhs_free), len(rhs_free)
+        kk = lhs_t.shape[nb + nl]
+        full = batch_shape + lhs_free + rhs_free + (kk, ev.size)
+        tail = (nb + nl + nr, nb + nl + nr + 1)
+        a = lax.broadcast_in_dim(lhs_t.astype(dtype), full, tuple(range(nb + nl)) + tail)
+        b = lax.broadcast_in_dim(rhs_t.astype(dtype), full,
+                                 tuple(range(nb)) + tuple(range(nb + nl, nb + nl + nr)) + tail)
+        return [(jnp.sum(a * b, axis=nb + nl + nr), True)]
     if rhs_batched:
         # A shared left operand: the batch axis is a free axis of the right one,
         # and dot_general puts the right operand's free axes last.

@@ -4,9 +4,10 @@ Scenarios never share arithmetic, so the batch axis is embarrassingly parallel:
 
 - **Devices.** The batch is split evenly over a 1-D `jax.sharding.Mesh` of devices
   (axis name `"batch"`) with `jax.shard_map`: each device runs the same program
-  on its slice, with no communication at all. The batch is padded to a multiple of
-  the device count with copies of its first scenario, and the padding is stripped.
-  Default: every local device (`jax.local_devices()`).
+  on its slice, with no communication at all. The batch is padded (with copies of
+  its first scenario) to whole shares of `LANES` scenarios per device, and the
+  padding is stripped. Default: every local device (`jax.local_devices()`), as
+  many as there are shares of LANES scenarios.
 - **Chunks.** A batch larger than `max_batch` runs as a Python loop of calls of
   `max_batch` scenarios (the last one padded, so one compilation serves all). The
   default is the smaller of what fits `MEMORY_BUDGET` and `CHUNK_PER_DEVICE` per
@@ -14,7 +15,10 @@ Scenarios never share arithmetic, so the batch axis is embarrassingly parallel:
 
 On CPU, XLA runs one computation's loop on one core (only some large kernels are
 split over threads), so a 2-core machine needs two host devices to use both
-cores: see `host_device_flag`.
+cores. Two host devices were measured to more than double the throughput on a
+2-core Xeon (benchmarks/perf.py), so importing etc_jax asks JAX for one host
+device per core, at most `MAX_HOST_DEVICES`, unless the user has chosen: see
+`default_host_devices` (ETC_JAX_HOST_DEVICES=off keeps JAX's single device).
 
 Several hosts: call `jax.distributed.initialize()` in each process and let each
 process simulate its own part of the Monte Carlo batch on its local devices (the
@@ -35,13 +39,15 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 __all__ = [
+    "LAST_PLAN",
     "MEMORY_BUDGET",
     "CHUNK_PER_DEVICE",
     "MAX_HOST_DEVICES",
     "batch_devices",
     "chunk_size",
     "run_batched",
-    "host_device_flag",
+    "default_host_devices",
+    "use_default_host_devices",
 ]
 
 # Bytes one call may use for the state of its batch (chunks beyond it). Override
@@ -51,9 +57,18 @@ MEMORY_BUDGET = int(os.environ.get("ETC_JAX_MEMORY_BUDGET", 2 * 2**30))
 # size, so that a chunk's state stays in the CPU's caches from step to step
 # (benchmarks/perf.py measures throughput against the chunk size).
 CHUNK_PER_DEVICE = int(os.environ.get("ETC_JAX_CHUNK_PER_DEVICE", 4096))
+# Each device's share of a call is a whole number of LANES scenarios (the batch is
+# padded). XLA:CPU computes a loop's last element in scalar code when the length
+# is one past a multiple of the vector width, and that code can round differently
+# (measured: 1 ulp in float64 at 5 or 9 scenarios); with whole vectors only, every
+# scenario gets the same instructions whatever the batch, chunk or device count.
+# A single scenario thus runs as 16: at that size a step costs its fixed overhead.
+LANES = 16
 # The most host (CPU) devices etc_jax asks XLA for by default.
 MAX_HOST_DEVICES = 8
 _AXIS = "batch"
+# How the last batch ran (batch, devices, chunk, chunks): a diagnostic.
+LAST_PLAN: dict = {}
 
 
 def batch_devices(devices=None) -> tuple:
@@ -73,17 +88,18 @@ def batch_devices(devices=None) -> tuple:
 
 
 def chunk_size(batch: int, n_devices: int, bytes_per_scenario: int, max_batch: int | None = None) -> int:
-    """Scenarios per call: a multiple of the device count, at most the padded batch."""
+    """Scenarios per call: `n_devices` shares of a multiple of LANES scenarios each,
+    covering the batch or limited by `max_batch` (rounded down to whole shares, but
+    at least one share) or by the memory budget and CHUNK_PER_DEVICE."""
     if max_batch is not None:
         if isinstance(max_batch, bool) or not isinstance(max_batch, (int, np.integer)) or max_batch < 1:
             raise ValueError(f"max_batch must be a positive int, got {max_batch!r}")
-        limit = int(max_batch)
+        limit = int(max_batch) // n_devices
     else:
-        by_memory = MEMORY_BUDGET // max(1, bytes_per_scenario)
-        limit = max(1, min(by_memory, CHUNK_PER_DEVICE * n_devices))
-    padded = math.ceil(batch / n_devices) * n_devices
-    per_device = max(1, min(limit, padded) // n_devices)
-    return per_device * n_devices
+        limit = min(MEMORY_BUDGET // max(1, bytes_per_scenario) // n_devices, CHUNK_PER_DEVICE)
+    limit = max(LANES, limit // LANES * LANES)
+    needed = math.ceil(math.ceil(batch / n_devices) / LANES) * LANES
+    return min(limit, needed) * n_devices
 
 
 def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: int, *,
@@ -96,11 +112,8 @@ def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: 
     """
     scenario, shared = scenario_and_shared
     devs = batch_devices(devices)
-    devs = devs[: max(1, min(len(devs), batch))]
+    devs = devs[: max(1, min(len(devs), math.ceil(batch / LANES)))]
     chunk = chunk_size(batch, len(devs), bytes_per_scenario, max_batch)
-    if chunk % len(devs):
-        # An explicit max_batch smaller than the device count, or not a multiple of it.
-        devs = devs[: math.gcd(chunk, len(devs))]
     sc_batched, sc_shared = _split(scenario, shared)
     n_chunks = math.ceil(batch / chunk)
     outs = []
@@ -114,6 +127,12 @@ def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: 
         out = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *outs)
     if n_chunks * chunk != batch:
         out = jax.tree_util.tree_map(lambda a: a[:batch], out)
+    if len(devs) > 1:
+        # Results come back on the first device, as from a one-device run: a result
+        # spread over several devices cannot be combined with arrays committed to
+        # one of them, and results (metrics per scenario) are small.
+        out = jax.device_put(out, devs[0])
+    LAST_PLAN.update(batch=batch, devices=len(devs), chunk=chunk, chunks=n_chunks)
     return out
 
 
@@ -152,17 +171,20 @@ def _padded(a, size):
     return jnp.concatenate([a, fill])
 
 
-def host_device_flag(environ=os.environ) -> str | None:
-    """The XLA flag etc_jax adds so that a multi-core CPU runs one host device per
-    core, or None to leave XLA alone.
+def default_host_devices(environ=os.environ) -> int | None:
+    """How many host (CPU) devices etc_jax asks JAX for when it is imported, or None
+    to leave JAX's default (one).
 
-    None when XLA_FLAGS already sets the host device count, when JAX will not run
-    on the CPU (JAX_PLATFORMS names another platform), or when ETC_JAX_HOST_DEVICES
-    is "0" or "off". ETC_JAX_HOST_DEVICES=n asks for n devices; unset, the count is
-    the number of cores this process may use, at most MAX_HOST_DEVICES, and 1 core
-    needs no flag.
+    None when the user has chosen already (XLA_FLAGS sets
+    --xla_force_host_platform_device_count, or JAX_NUM_CPU_DEVICES is set), when
+    JAX will not run on the CPU (JAX_PLATFORMS names other platforms only), or when
+    ETC_JAX_HOST_DEVICES is "0" or "off". ETC_JAX_HOST_DEVICES=n asks for n;
+    unset, the count is the number of cores this process may use, at most
+    MAX_HOST_DEVICES. One core needs no extra device.
     """
     if "xla_force_host_platform_device_count" in environ.get("XLA_FLAGS", ""):
+        return None
+    if environ.get("JAX_NUM_CPU_DEVICES"):
         return None
     platforms = environ.get("JAX_PLATFORMS", "")
     if platforms and "cpu" not in platforms.split(","):
@@ -178,6 +200,20 @@ def host_device_flag(environ=os.environ) -> str | None:
         except AttributeError:  # not on Linux
             cores = os.cpu_count() or 1
         count = min(cores, MAX_HOST_DEVICES)
-    if count <= 1:
+    return count if count > 1 else None
+
+
+def use_default_host_devices() -> int | None:
+    """Apply `default_host_devices()` through `jax.config` (jax_num_cpu_devices).
+
+    Called by `etc_jax/__init__.py`. It can only take effect before JAX has run its
+    first computation; after that it does nothing. Returns the count it set.
+    """
+    count = default_host_devices()
+    if count is None or jax.config.jax_num_cpu_devices != -1:
         return None
-    return f"--xla_force_host_platform_device_count={count}"
+    try:
+        jax.config.update("jax_num_cpu_devices", count)
+    except RuntimeError:  # JAX's backends already exist: too late, keep them
+        return None
+    return count

@@ -73,11 +73,17 @@ _NO_GAP = np.iinfo(np.int32).max
 # Performance switches (README, "Performance"). None changes the semantics; each is
 # read at every call and is part of the compilation key, so the benchmark can
 # measure what each one is worth.
+# Batch axis last inside the scan (`etc_jax._batch_last.vmap_last`); False: jax.vmap.
+BATCH_LAST = True
 # sin/cos from elementwise arithmetic, which vectorises, instead of libm calls
-# (`etc_jax._batch_last.vector_sin`): ~1 ulp apart from libm.
+# (`etc_jax._batch_last.vector_sin`; only with BATCH_LAST): ~1 ulp apart from libm.
 VECTOR_MATH = True
-# RK4's four stages as a loop of four iterations (`_rk4_loop`).
+# RK4's four stages as a loop of four iterations (`_rk4_loop`), for at most
+# STAGE_LOOP_MAX_AGENTS agents. Measured crossover on a 2-core Xeon: the loop wins
+# at N = 6 and loses from N = 8 on, where the Laplacian product, evaluated once per
+# step in straight-line code (XLA merges the four identical products), dominates.
 STAGE_LOOP = True
+STAGE_LOOP_MAX_AGENTS = 6
 # The trigger of step k evaluated at the end of step k-1 (`_trigger`).
 TRIGGER_AHEAD = True
 # `unroll` of the scan over steps.
@@ -266,7 +272,7 @@ def _axpy(y, a, k):
 
 def _integrate(sc, mech, method, t, y, dt, held):
     rhs = functools.partial(_rhs, sc, mech)
-    if STAGE_LOOP and method == "rk4":
+    if STAGE_LOOP and method == "rk4" and sc.n_agents <= STAGE_LOOP_MAX_AGENTS:
         return _rk4_loop(rhs, t, y, dt, held)
     k1 = rhs(t, y, held)
     if method == "euler":
@@ -475,10 +481,21 @@ def _result(sc, mech, carry: _Carry, dt, n_steps, trajectory) -> SimulationResul
 _STATIC = ("n_steps", "method", "record_every", "options", "devices")
 
 
-def _options():
-    """The tuning switches, as part of the compilation key."""
+class _Options(NamedTuple):
+    batch_last: bool
+    vector_math: bool
+    stage_loop: bool
+    stage_loop_max_agents: int
+    trigger_ahead: bool
+    scan_unroll: int
+    unroll_contraction: int
+
+
+def _options() -> _Options:
+    """The performance switches as they are now, as part of the compilation key."""
     from . import _batch_last
-    return (VECTOR_MATH, STAGE_LOOP, TRIGGER_AHEAD, SCAN_UNROLL, _batch_last.UNROLL_CONTRACTION)
+    return _Options(BATCH_LAST, VECTOR_MATH, STAGE_LOOP, STAGE_LOOP_MAX_AGENTS, TRIGGER_AHEAD, SCAN_UNROLL,
+                    _batch_last.UNROLL_CONTRACTION)
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
@@ -486,7 +503,6 @@ def _run_batch(sc_batched, sc_shared, mech, constants, *, n_steps, method, recor
                options, devices):
     """The batch on `devices`: leaves of `sc_batched` and `mech` have the batch axis
     first; `sc_shared` holds the scenario leaves shared by the whole batch."""
-    vector_math = options[0]
     one = functools.partial(_simulate_one, n_steps=n_steps, method=method, record_every=record_every)
 
     def local(sc_b, mech, sc_s, constants):
@@ -496,8 +512,10 @@ def _run_batch(sc_batched, sc_shared, mech, constants, *, n_steps, method, recor
         def scenario(sc_b, mech):
             return one(sharding.merge(sc_b, sc_s), mech, *constants)
 
+        if not options.batch_last:
+            return jax.vmap(scenario)(sc_b, mech)
         last = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), (sc_b, mech))
-        out = vmap_last(scenario, size, vector_math=vector_math)(*last)
+        out = vmap_last(scenario, size, vector_math=options.vector_math)(*last)
         return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), out)
 
     return sharding.shard_batch(local, devices, 2, 2)(sc_batched, mech, sc_shared, constants)

@@ -30,56 +30,67 @@ def assert_identical(a, b):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-@pytest.mark.parametrize("mech", [ej.AdaptiveETM(), ej.ConstantThresholdETM(rho=0.1)],
-                         ids=["adaptive", "constant_threshold"])
-def test_chunks_give_identical_results(mech):
-    sc = batch(10)
-    whole = ej.simulate(sc, mech, T=T, dt=DT, record_every=40)
-    chunked = ej.simulate(sc, mech, T=T, dt=DT, record_every=40, max_batch=4)  # 4 + 4 + 2 (padded)
-    assert whole.triggers.shape == (10, 6) and chunked.trajectory.x.shape == whole.trajectory.x.shape
+def test_chunks_give_identical_results():
+    mech = ej.ConstantThresholdETM(rho=0.1)
+    sc = batch(41)
+    whole = ej.simulate(sc, mech, T=T, dt=DT, record_every=40, devices=1)
+    chunked = ej.simulate(sc, mech, T=T, dt=DT, record_every=40, max_batch=16, devices=1)  # 16 + 16 + 9
+    assert sharding.LAST_PLAN == dict(batch=41, devices=1, chunk=16, chunks=3)
+    assert whole.triggers.shape == (41, 6) and chunked.trajectory.x.shape == whole.trajectory.x.shape
     assert_identical(whole, chunked)
+    alone = ej.simulate(sc.take(37), mech, T=T, dt=DT, record_every=40)
+    assert_identical(alone, jax.tree_util.tree_map(lambda a: a[37], whole))
 
 
-def test_chunk_size_is_a_multiple_of_the_devices_and_respects_the_budget():
-    assert sharding.chunk_size(10, 1, 100, max_batch=4) == 4
-    assert sharding.chunk_size(10, 2, 100, max_batch=5) == 4
-    assert sharding.chunk_size(3, 2, 100) == 4  # padded up to the device count
-    assert sharding.chunk_size(10**6, 2, sharding.MEMORY_BUDGET // 1000) == 1000
+def test_chunk_size_is_whole_shares_per_device_and_respects_the_budget():
+    lanes = sharding.LANES
+    assert sharding.chunk_size(10, 1, 100) == lanes  # padded to a whole share
+    assert sharding.chunk_size(40, 2, 100) == 2 * 2 * lanes
+    assert sharding.chunk_size(100, 1, 100, max_batch=40) == 2 * lanes  # rounded down to whole shares
+    assert sharding.chunk_size(100, 2, 100, max_batch=5) == 2 * lanes  # at least one share each
+    assert sharding.chunk_size(10**6, 2, sharding.MEMORY_BUDGET // 1024) == 1024
     assert sharding.chunk_size(10**6, 2, 1) == 2 * sharding.CHUNK_PER_DEVICE
     with pytest.raises(ValueError, match="max_batch"):
         sharding.chunk_size(10, 1, 100, max_batch=0)
 
 
-def test_host_device_flag():
-    flag = sharding.host_device_flag
-    assert flag({"ETC_JAX_HOST_DEVICES": "3"}) == "--xla_force_host_platform_device_count=3"
-    assert flag({"ETC_JAX_HOST_DEVICES": "off"}) is None
-    assert flag({"ETC_JAX_HOST_DEVICES": "1"}) is None
-    assert flag({"ETC_JAX_HOST_DEVICES": "4", "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}) is None
-    assert flag({"ETC_JAX_HOST_DEVICES": "4", "JAX_PLATFORMS": "cuda"}) is None
-    assert flag({"ETC_JAX_HOST_DEVICES": "4", "XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}) is not None
+def test_default_host_devices_respects_the_users_choice():
+    count = sharding.default_host_devices
+    assert count({"ETC_JAX_HOST_DEVICES": "3"}) == 3
+    assert count({"ETC_JAX_HOST_DEVICES": "off"}) is None
+    assert count({"ETC_JAX_HOST_DEVICES": "1"}) is None
+    assert count({"ETC_JAX_HOST_DEVICES": "4", "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}) is None
+    assert count({"ETC_JAX_HOST_DEVICES": "4", "JAX_NUM_CPU_DEVICES": "2"}) is None
+    assert count({"ETC_JAX_HOST_DEVICES": "4", "JAX_PLATFORMS": "cuda"}) is None
+    assert count({"ETC_JAX_HOST_DEVICES": "4", "XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}) == 4
+    cores = len(os.sched_getaffinity(0))
+    assert count({}) == (min(cores, sharding.MAX_HOST_DEVICES) if cores > 1 else None)
 
 
 _TWO_DEVICES = r"""
 import jax, numpy as np
 jax.config.update("jax_enable_x64", True)
 import etc_jax as ej
+from etc_jax import sharding
 assert len(jax.devices()) == 2, jax.devices()
 rng = np.random.default_rng(1)
-n = 7  # odd: the batch is padded to 8 for two devices
+n = 35  # two shares of 16 per device would be 64: the batch is padded
 graphs = [ej.paper_graph("G1" if i % 2 else "G2") for i in range(n)]
 sc = ej.Scenario.from_arrays(laplacian=np.stack([g[0] for g in graphs]), pinning=np.stack([g[1] for g in graphs]),
                              x=rng.uniform(-1, 1, (n, 6)), v=rng.uniform(-1, 1, (n, 6)),
                              leader_x=rng.uniform(-1, 1, n), leader_v=rng.uniform(-1, 1, n))
-for mech in (ej.AdaptiveETM(), ej.ConstantThresholdETM(rho=np.linspace(0, 0.3, n))):
-    one = ej.simulate(sc, mech, T=0.3, dt=2e-3, record_every=50, devices=1)
-    two = ej.simulate(sc, mech, T=0.3, dt=2e-3, record_every=50, devices=2)
-    assert len(two.triggers.sharding.device_set) == 2, two.triggers.sharding
-    for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(two)):
+rhos = np.linspace(0, 0.3, n)
+for make in (lambda r: ej.AdaptiveETM(d0=0.05 + r), lambda r: ej.ConstantThresholdETM(rho=r)):
+    run = lambda sc, r, **kw: ej.simulate(sc, make(r), T=0.3, dt=2e-3, record_every=50, **kw)
+    one = run(sc, rhos, devices=1)
+    assert sharding.LAST_PLAN == dict(batch=35, devices=1, chunk=48, chunks=1), sharding.LAST_PLAN
+    two = run(sc, rhos, devices=2)
+    assert sharding.LAST_PLAN == dict(batch=35, devices=2, chunk=64, chunks=1), sharding.LAST_PLAN
+    assert two.triggers.sharding.device_set == {jax.devices()[0]}  # results on the first device
+    alone = run(sc.take(20), rhos[20])
+    for a, b, c in zip(*(jax.tree_util.tree_leaves(r) for r in (one, two, alone))):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    alone = ej.simulate(sc.take(3), mech if mech.batch_size() is None else type(mech)(rho=mech.rho[3]),
-                        T=0.3, dt=2e-3, devices=2)
-    np.testing.assert_array_equal(np.asarray(alone.triggers), np.asarray(two.triggers)[3])
+        np.testing.assert_array_equal(np.asarray(a)[20], np.asarray(c))
 print("identical")
 """
 
