@@ -54,9 +54,11 @@ __all__ = [
 # with the environment variable ETC_JAX_MEMORY_BUDGET (bytes).
 MEMORY_BUDGET = int(os.environ.get("ETC_JAX_MEMORY_BUDGET", 2 * 2**30))
 # Scenarios per device and call, at most: larger batches run in chunks of this
-# size, so that a chunk's state stays in the CPU's caches from step to step
-# (benchmarks/perf.py measures throughput against the chunk size).
-CHUNK_PER_DEVICE = int(os.environ.get("ETC_JAX_CHUNK_PER_DEVICE", 4096))
+# size, so that a chunk's state stays in the CPU's caches from step to step.
+# Measured on a 2-core Xeon (benchmarks/perf.py, N = 6): throughput peaks from
+# about 512 to 2048 scenarios per device and falls by ~20-45% at 8192 per device;
+# 65536 scenarios in one call run at about half the rate of 2048-scenario chunks.
+CHUNK_PER_DEVICE = int(os.environ.get("ETC_JAX_CHUNK_PER_DEVICE", 2048))
 # Each device's share of a call is a whole number of LANES scenarios (the batch is
 # padded). XLA:CPU computes a loop's last element in scalar code when the length
 # is one past a multiple of the vector width, and that code can round differently
@@ -118,9 +120,12 @@ def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: 
     n_chunks = math.ceil(batch / chunk)
     outs = []
     for i in range(n_chunks):
-        part = lambda a: _padded(a[i * chunk:(i + 1) * chunk], chunk)  # noqa: E731
-        outs.append(fn(jax.tree_util.tree_map(part, sc_batched), sc_shared,
-                       jax.tree_util.tree_map(part, mechanism), constants, devices=devs))
+        if n_chunks == 1 and chunk == batch:
+            args = (sc_batched, mechanism)
+        else:
+            part = lambda a: _padded(a[i * chunk:(i + 1) * chunk], chunk)  # noqa: E731
+            args = jax.tree_util.tree_map(part, (sc_batched, mechanism))
+        outs.append(fn(args[0], sc_shared, args[1], constants, devices=devs))
     if n_chunks == 1:
         out = outs[0]
     else:

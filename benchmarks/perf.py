@@ -1,0 +1,685 @@
+"""Throughput of etc_jax against its peers, side by side; scaling in batch and agents.
+
+    python -m benchmarks.perf            # everything, ~10 minutes on 2 cores
+    python -m benchmarks.perf --quick    # the main table and a few scaling points, ~1.5 minutes
+
+Writes `perf.csv` (the side-by-side table, the ablation of the optimisations),
+`scaling.csv` (batch sizes, chunk sizes, agent counts, with peak memory) and three
+plots to `results/perf/` (`results/perf/quick/` with --quick), and prints a short
+table. Every measurement runs in a fresh subprocess, one at a time: that isolates
+its peak memory (`resource.getrusage(RUSAGE_SELF).ru_maxrss`, the process high-water
+mark, which includes the ~0.3 GB of an idle JAX process: see the `idle` row) and
+lets the XLA host device count (`XLA_FLAGS=--xla_force_host_platform_device_count`)
+and the precision differ between rows.
+
+The unit is the scenario-step: one scenario advanced by one grid step. The main
+workload is the issue's: N = 6 agents, B = 4096 scenarios, RK4, dt = 1e-3, the
+paper's two mechanisms (`AdaptiveETM()`, `ConstantThresholdETM(rho=0.1)`), the
+seed's graphs G1 and G2 alternating over the batch (one Laplacian per scenario),
+initial states uniform in [-1, 1]. Each grid implementation (etc_jax, numpy,
+numba) runs the same steps; after one warm-up call (which for etc_jax and numba
+includes compilation: `compile_s` = first call - median call), the median of
+several calls gives the rate. `solve_ivp` (scipy's RK45 with event location, the
+trigger functions as terminal events, held values updated at each event: what a
+researcher writes first) runs a few scenarios over the same horizon; its rate
+counts the horizon in dt-steps. The machine is recorded in every row (CPU, cores,
+load average at the start and end of the measurement, versions).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DT = 1e-3
+MAIN_BATCH, MAIN_AGENTS = 4096, 6
+MECHANISMS = ("adaptive", "constant_threshold")
+RHO = 0.1
+# The float32 matrix-product peak the issue quotes for this machine (flop/s); the
+# benchmark measures its own as well (`matmul` row).
+QUOTED_PEAK = 1.1e11
+
+
+# -- the workload ------------------------------------------------------------------------
+def workload(batch, agents, graph="per_scenario", seed=0):
+    """Arrays of the benchmark's scenarios (numpy, float64): the seed's G1/G2 for six
+    agents, otherwise a ring lattice (two neighbours each side) with N/4 random
+    chords per graph; leader link to agent 1 (weight 2)."""
+    rng = np.random.default_rng(seed)
+    count = 1 if graph == "shared" else batch
+    if agents == 6:
+        from etc_jax.graphs import G1, G2, PAPER_PINNING
+        laps = np.stack([(G1, G2)[i % 2] for i in range(count)])
+        pins = np.stack([PAPER_PINNING[("G1", "G2")[i % 2]] for i in range(count)])
+    else:
+        laps = np.stack([_ring_with_chords(agents, rng) for _ in range(count)])
+        pins = np.zeros((count, agents))
+        pins[:, 0] = 2.0
+    arrays = dict(laplacian=laps, pinning=pins)
+    if graph == "shared":
+        arrays = dict(laplacian=laps[0], pinning=pins[0])
+    arrays.update(x=rng.uniform(-1, 1, (batch, agents)), v=rng.uniform(-1, 1, (batch, agents)),
+                  leader_x=rng.uniform(-1, 1, batch), leader_v=rng.uniform(-1, 1, batch))
+    return arrays
+
+
+def _ring_with_chords(n, rng):
+    a = np.zeros((n, n))
+    for i in range(n):
+        for d in (1, 2):
+            a[i, (i + d) % n] = a[(i + d) % n, i] = 1.0
+    for _ in range(n // 4):
+        i, j = rng.integers(n, size=2)
+        if i != j:
+            a[i, j] = a[j, i] = 1.0
+    return np.diag(a.sum(axis=1)) - a
+
+
+# -- one measurement, in a worker process ----------------------------------------------------
+def run_worker(case):
+    load_start = os.getloadavg()[0]
+    impl = case["impl"]
+    out = dict(load_start=load_start)
+    out.update(_IMPLS[impl](case))
+    out["load_end"] = os.getloadavg()[0]
+    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return out
+
+
+def _timed(fn, runs):
+    t0 = time.perf_counter()
+    fn()
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return first, float(np.median(times)), float(np.min(times))
+
+
+def _etc_jax(case):
+    import jax
+
+    import etc_jax as ej
+    from etc_jax import sharding, simulator
+
+    for name, value in case.get("switches", {}).items():
+        setattr(simulator, name, value)
+    arrays = workload(case["batch"], case["agents"], case["graph"])
+    b, n = case["batch"], case["agents"]
+    arrays["laplacian"] = np.broadcast_to(arrays["laplacian"], (b, n, n))
+    arrays["pinning"] = np.broadcast_to(arrays["pinning"], (b, n))
+    sc = ej.Scenario.from_arrays(**arrays)
+    mech = ej.AdaptiveETM() if case["mechanism"] == "adaptive" else ej.ConstantThresholdETM(rho=RHO)
+    steps = case["steps"]
+    holder = {}
+
+    def call():
+        res = ej.simulate(sc, mech, T=steps * DT, dt=DT, max_batch=case.get("max_batch"))
+        holder["res"] = jax.block_until_ready(res)
+
+    first, median, best = _timed(call, case["runs"])
+    res = holder["res"]
+    dev = jax.devices()[0]
+    return dict(compile_s=first - median, run_s=median, run_min_s=best,
+                rate=b * steps / median, triggers_total=int(np.asarray(res.triggers).sum()),
+                diverged=int(np.asarray(res.diverged).sum()),
+                devices_used=sharding.LAST_PLAN.get("devices"),
+                device=f"{dev.platform} x{len(jax.devices())} ({platform.processor() or 'cpu'})")
+
+
+def _numpy(case):
+    from benchmarks import numpy_sim
+
+    arrays = workload(case["batch"], case["agents"], case["graph"])
+    steps, holder = case["steps"], {}
+
+    def call():
+        holder["res"] = numpy_sim.simulate(**arrays, mechanism=case["mechanism"], T=steps * DT, dt=DT,
+                                           params=_numpy_params(case), dtype=case["dtype"])
+
+    first, median, best = _timed(call, case["runs"])
+    res = holder["res"]
+    return dict(compile_s=0.0, run_s=median, run_min_s=best, rate=case["batch"] * steps / median,
+                triggers_total=int(res["triggers"].sum()), diverged=int(res["diverged"].sum()),
+                devices_used=1, device="cpu (numpy)")
+
+
+def _numpy_params(case):
+    return dict(rho=RHO) if case["mechanism"] == "constant_threshold" else None
+
+
+def _numba(case):
+    from benchmarks import numba_sim
+
+    if not numba_sim.available():
+        return dict(skipped="numba is not installed (pip install numba, or the bench extra)")
+    import numba
+
+    arrays = workload(case["batch"], case["agents"], case["graph"])
+    steps, holder = case["steps"], {}
+
+    def call():
+        holder["res"] = numba_sim.simulate(**arrays, mechanism=case["mechanism"], T=steps * DT, dt=DT,
+                                           rho=RHO, dtype=case["dtype"])
+
+    first, median, best = _timed(call, case["runs"])
+    res = holder["res"]
+    return dict(compile_s=first - median, run_s=median, run_min_s=best,
+                rate=case["batch"] * steps / median, triggers_total=int(res["triggers"].sum()),
+                diverged=int(res["diverged"].sum()), devices_used=numba.get_num_threads(),
+                device=f"cpu (numba, {numba.get_num_threads()} threads)")
+
+
+def _scipy(case):
+    arrays = workload(case["batch"], case["agents"], case["graph"])
+    steps = case["steps"]
+    _solve_ivp_scenario(arrays, 0, case["mechanism"], 10 * DT)  # imports, first calls
+    t0 = time.perf_counter()
+    total = 0
+    for b in range(case["batch"]):
+        total += _solve_ivp_scenario(arrays, b, case["mechanism"], steps * DT)
+    elapsed = time.perf_counter() - t0
+    return dict(compile_s=0.0, run_s=elapsed, run_min_s=elapsed, rate=case["batch"] * steps / elapsed,
+                triggers_total=int(total), diverged=0, devices_used=1, device="cpu (scipy)")
+
+
+def _solve_ivp_scenario(arrays, b, kind, horizon, max_events=20000):
+    """One scenario with scipy's solve_ivp (RK45, rtol 1e-6, atol 1e-9): the trigger
+    functions are terminal events; at each event the agents whose function reached
+    0 broadcast and the integration restarts. Returns the number of broadcasts."""
+    from scipy.integrate import solve_ivp
+
+    from benchmarks import numpy_sim as ns
+
+    lap = arrays["laplacian"] if arrays["laplacian"].ndim == 2 else arrays["laplacian"][b]
+    pin = arrays["pinning"] if arrays["pinning"].ndim == 1 else arrays["pinning"][b]
+    n = lap.shape[0]
+    x, v = arrays["x"][b], arrays["v"][b]
+    x0, v0 = arrays["leader_x"][b], arrays["leader_v"][b]
+    f = ns._f
+    if kind == "adaptive":
+        p = ns.ADAPTIVE
+        xi = np.asarray(p["xi"] if n == 6 else (p["xi_default"],) * n)
+        a, be, g, dl = p["alpha"], p["beta"], p["gamma"], p["delta"]
+        y = np.concatenate([x, v, np.zeros(n), np.ones(n), np.full(n, p["d0"]), [x0, v0]])
+        held = [x.copy()]
+
+        def rhs(t, y):
+            xx, vv, w, c, d = (y[i * n:(i + 1) * n] for i in range(5))
+            lx, lv = y[5 * n], y[5 * n + 1]
+            q = lap @ held[0] + pin * (held[0] - lx)
+            u = -a * c * q - a * w
+            return np.concatenate([vv, f(xx, vv) + u, -g * w - be * c * q,
+                                   (be - a) * (held[0] - lx) * q + dl * (be * be - a * a) / be * w * q,
+                                   -xi * q * q, [lv, f(lx, lv)]])
+
+        def trigger(i):
+            def g_i(t, y):
+                q = lap[i] @ held[0] + pin[i] * (held[0][i] - y[5 * n])
+                return (held[0][i] - y[i]) ** 2 - abs(y[4 * n + i]) * q * q
+            return g_i
+
+        def broadcast(i, y):
+            held[0][i] = y[i]
+    else:
+        p = ns.CONSTANT_THRESHOLD
+        h = lap + np.diag(pin)
+        gain = p["margin"] * 2 * (ns.G / ns.LENGTH) / np.linalg.eigvalsh(h + h.T)[0]
+        r1, r2 = RHO * p["position_weight"], RHO * p["velocity_weight"]
+        y = np.concatenate([x, v, [x0, v0]])
+        held = [x.copy(), v.copy()]
+
+        def rhs(t, y):
+            xx, vv, lx, lv = y[:n], y[n:2 * n], y[2 * n], y[2 * n + 1]
+            u = -gain * (lap @ (held[0] + held[1]) + pin * ((xx - lx) + (vv - lv)))
+            return np.concatenate([vv, f(xx, vv) + u, [lv, f(lx, lv)]])
+
+        def trigger(i):
+            def g_i(t, y):
+                lx, lv = y[2 * n], y[2 * n + 1]
+                zx = lap[i] @ held[0] + pin[i] * (held[0][i] - lx)
+                zv = lap[i] @ held[1] + pin[i] * (held[1][i] - lv)
+                return (held[0][i] - y[i]) ** 2 + (held[1][i] - y[n + i]) ** 2 - (r1 * zx * zx + r2 * zv * zv)
+            return g_i
+
+        def broadcast(i, y):
+            held[0][i], held[1][i] = y[i], y[n + i]
+
+    events = []
+    for i in range(n):
+        ev = trigger(i)
+        ev.terminal, ev.direction = True, 1
+        events.append(ev)
+    t, count = 0.0, n  # everyone broadcasts at t = 0
+    while t < horizon and count < max_events:
+        sol = solve_ivp(rhs, (t, horizon), y, events=events, rtol=1e-6, atol=1e-9)
+        t, y = sol.t[-1], sol.y[:, -1]
+        if sol.status != 1:
+            break
+        for i in range(n):
+            if len(sol.t_events[i]) or events[i](t, y) >= 0:
+                broadcast(i, y)
+                count += 1
+    return count
+
+
+def _flops(case):
+    """Floating-point operations of one scenario-step (the one-scenario jaxpr)."""
+    import jax
+    import jax.numpy as jnp
+
+    import etc_jax as ej
+    from etc_jax import simulator as S
+    from etc_jax._batch_last import vector_sin
+
+    sin_cost = _count(jax.make_jaxpr(vector_sin)(jnp.float32(0.5)).jaxpr, 1.0)["flops"]
+    out = dict(sin_flops=sin_cost)
+    for kind in MECHANISMS:
+        sc = ej.paper_scenario("G1", 0)
+        mech = (ej.AdaptiveETM() if kind == "adaptive" else ej.ConstantThresholdETM(rho=RHO))
+        mech = mech.prepared(6, sc.dtype, None).bind(sc)
+        carry = S._initial_carry(sc, mech, jnp.float32(1e-2), jnp.float32(DT))
+        consts = [jnp.float32(c) for c in (DT, 1e-2, 1e6)]
+        jaxpr = jax.make_jaxpr(lambda c: S._step(sc, mech, *consts, "rk4", c))(carry).jaxpr
+        out[kind] = _count(jaxpr, sin_cost)
+    return out
+
+
+_FLOP_PRIMS = {"add", "sub", "mul", "div", "neg", "max", "min", "abs", "sqrt", "rsqrt", "exp", "log",
+               "tanh", "pow", "round", "floor", "ceil", "sign", "exp2", "log1p", "expm1", "logistic"}
+
+
+def _count(jaxpr, sin_cost):
+    """flops: float arithmetic per element (integer_pow y: y - 1 products; sin/cos:
+    `sin_cost`, the operations of the vectorised sin that runs), dot_general
+    2 M N K, reductions n - 1; other: comparisons, selects, integer and logic ops."""
+    import jax.extend.core as jc
+
+    flops = other = 0.0
+    for eqn in jaxpr.eqns:
+        name = eqn.primitive.name
+        subs = [p for p in eqn.params.values() if isinstance(p, (jc.ClosedJaxpr, jc.Jaxpr))]
+        if name == "scan":
+            body = eqn.params["jaxpr"].jaxpr
+            c = _count(body, sin_cost)
+            flops += eqn.params["length"] * c["flops"]
+            other += eqn.params["length"] * c["other"]
+            continue
+        if name == "cond":
+            counts = [_count(b.jaxpr, sin_cost) for b in eqn.params["branches"]]
+            flops += max(c["flops"] for c in counts)
+            other += max(c["other"] for c in counts)
+            continue
+        if subs:
+            for s in subs:
+                c = _count(s.jaxpr if isinstance(s, jc.ClosedJaxpr) else s, sin_cost)
+                flops += c["flops"]
+                other += c["other"]
+            continue
+        out = eqn.outvars[0].aval
+        size = float(np.prod(out.shape)) if out.shape else 1.0
+        floating = np.issubdtype(np.dtype(out.dtype), np.floating)
+        if name == "dot_general":
+            (lc, _), _ = eqn.params["dimension_numbers"]
+            k = np.prod([eqn.invars[0].aval.shape[d] for d in lc])
+            flops += 2 * size * k
+        elif name in ("reduce_sum", "reduce_max", "reduce_min") and floating:
+            inp = float(np.prod(eqn.invars[0].aval.shape))
+            flops += inp - size
+        elif name in ("sin", "cos") and floating:
+            flops += sin_cost * size
+        elif name == "integer_pow" and floating:
+            flops += (abs(eqn.params["y"]) - 1) * size
+        elif name in _FLOP_PRIMS and floating:
+            flops += size
+        elif name not in ("broadcast_in_dim", "reshape", "squeeze", "convert_element_type", "copy",
+                          "slice", "concatenate", "transpose", "iota", "stack"):
+            other += size
+    return dict(flops=flops, other=other)
+
+
+def _matmul(case):
+    """The machine's float32 matrix-product rate: jnp.dot of two 4096 x 4096 matrices."""
+    import jax
+    import jax.numpy as jnp
+
+    a = jnp.asarray(np.random.default_rng(0).standard_normal((4096, 4096)), jnp.float32)
+    f = jax.jit(lambda a: a @ a)
+    first, median, best = _timed(lambda: f(a).block_until_ready(), case["runs"])
+    return dict(run_s=median, run_min_s=best, rate=2 * 4096**3 / best, device="cpu (XLA dot)")
+
+
+def _idle(case):
+    import jax
+
+    import etc_jax as ej
+
+    ej.simulate(ej.paper_scenario("G1", 0), ej.AdaptiveETM(), T=DT, dt=DT)
+    return dict(device=f"{jax.devices()[0].platform} (import and one tiny simulate)")
+
+
+_IMPLS = dict(etc_jax=_etc_jax, numpy=_numpy, numba=_numba, scipy=_scipy, flops=_flops,
+              matmul=_matmul, idle=_idle)
+
+
+def spawn(case, timeout=900):
+    env = dict(os.environ, ETC_JAX_HOST_DEVICES="off", JAX_PLATFORMS="cpu")
+    env.pop("XLA_FLAGS", None)
+    if case.get("devices", 1) > 1:
+        env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={case['devices']}"
+    env["JAX_ENABLE_X64"] = "1" if case.get("dtype") == "float64" else "0"
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    cmd = [sys.executable, "-m", "benchmarks.perf", "--worker", json.dumps(case)]
+    try:
+        proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return dict(case, error=f"timed out after {timeout} s")
+    if proc.returncode != 0:
+        return dict(case, error=proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "failed")
+    return dict(case, **json.loads(proc.stdout.strip().splitlines()[-1]))
+
+
+# -- the plan --------------------------------------------------------------------------------
+def main_cases(quick):
+    steps = 200 if quick else 1000
+    runs = 3 if quick else 5
+    base = dict(batch=MAIN_BATCH, agents=MAIN_AGENTS, graph="per_scenario", steps=steps, runs=runs)
+    cases = []
+    for mech in MECHANISMS:
+        for dtype in ("float32", "float64"):
+            for devices in (1, 2):
+                cases.append(dict(base, impl="etc_jax", mechanism=mech, dtype=dtype, devices=devices,
+                                  label=f"etc_jax, {devices} host device{'s' if devices > 1 else ''}"))
+            cases.append(dict(base, impl="numpy", mechanism=mech, dtype=dtype, label="numpy"))
+            if dtype == "float32" or not quick:
+                cases.append(dict(base, impl="numba", mechanism=mech, dtype=dtype, label="numba (parallel)"))
+        cases.append(dict(base, impl="scipy", mechanism=mech, dtype="float64", label="scipy solve_ivp",
+                          batch=2 if quick else 4, steps=200 if quick else 1000, runs=1))
+        if not quick:
+            for impl, label in (("etc_jax", "etc_jax, 2 host devices"), ("numpy", "numpy")):
+                cases.append(dict(base, impl=impl, mechanism=mech, dtype="float32", graph="shared",
+                                  devices=2 if impl == "etc_jax" else 1, label=label))
+    return cases
+
+
+# Cumulative: each row adds one optimisation to the one before (float32, two host
+# devices as by default; the last step, the RK4 stage loop, gives the default).
+ABLATION = [
+    ("jax.vmap (the core's program)", dict(BATCH_LAST=False, STAGE_LOOP=False, TRIGGER_AHEAD=False)),
+    ("+ batch axis last", dict(VECTOR_MATH=False, STAGE_LOOP=False, TRIGGER_AHEAD=False)),
+    ("+ vectorised sin", dict(STAGE_LOOP=False, TRIGGER_AHEAD=False)),
+    ("+ trigger one step ahead", dict(STAGE_LOOP=False)),
+]
+
+
+def ablation_cases(quick):
+    base = dict(impl="etc_jax", batch=MAIN_BATCH, agents=MAIN_AGENTS, graph="per_scenario",
+                steps=200 if quick else 1000, runs=3 if quick else 5, dtype="float32", devices=2)
+    return [dict(base, mechanism=m, switches=sw, label=label, table="ablation")
+            for label, sw in ABLATION for m in MECHANISMS]
+
+
+def scaling_cases(quick):
+    cases = []
+    batches = [1, 4096, 65536] if quick else [1, 4, 16, 64, 256, 1024, 4096, 16384, 65536]
+    base = dict(impl="etc_jax", agents=6, graph="per_scenario", dtype="float32", runs=3)
+    for b in batches:
+        steps = int(max(100, min(2000, 2**22 // b)))
+        for mech, devices in (("adaptive", 1), ("adaptive", 2), ("constant_threshold", 2)):
+            if quick and mech == "constant_threshold":
+                continue
+            cases.append(dict(base, mechanism=mech, batch=b, steps=steps, devices=devices, sweep="batch",
+                              label=f"etc_jax, {devices} host device{'s' if devices > 1 else ''}"))
+    big = batches[-1]
+    cases.append(dict(base, mechanism="adaptive", batch=big, steps=100, devices=2, max_batch=big,
+                      sweep="batch", label="etc_jax, 2 host devices, one chunk"))
+    if not quick:
+        for per_device in (1024, 2048, 4096, 8192):
+            for mech in MECHANISMS:
+                cases.append(dict(base, mechanism=mech, batch=16384, steps=500, devices=2,
+                                  max_batch=2 * per_device, sweep="chunk",
+                                  label=f"chunk {per_device} per device"))
+    agents = [6, 256] if quick else [6, 8, 16, 32, 64, 128, 256]
+    batch = 256 if quick else 1024
+    for n in agents:
+        for graph in ("shared", "per_scenario"):
+            steps = int(max(10, min(400, 2400 // n)))
+            cases.append(dict(base, mechanism="adaptive", batch=batch, agents=n, graph=graph, steps=steps,
+                              devices=2, sweep="agents", label=f"etc_jax, {graph.replace('_', '-')} graph"))
+    return cases
+
+
+# -- reporting -------------------------------------------------------------------------------
+def machine():
+    import jax
+    import jaxlib
+
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        cpu = platform.processor()
+    versions = dict(python=platform.python_version(), jax=jax.__version__, jaxlib=jaxlib.__version__,
+                    numpy=np.__version__)
+    for mod in ("scipy", "numba"):
+        try:
+            versions[mod] = __import__(mod).__version__
+        except ImportError:
+            versions[mod] = "not installed"
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                            text=True).stdout.strip()
+    return dict(cpu=cpu, cores=os.cpu_count(), os=platform.platform(), commit=commit,
+                date=datetime.datetime.now().isoformat(timespec="seconds"),
+                versions=" ".join(f"{k}={v}" for k, v in versions.items()))
+
+
+COLUMNS = ["table", "label", "impl", "mechanism", "dtype", "batch", "agents", "graph", "devices",
+           "devices_used", "max_batch", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate",
+           "ratio_vs_numpy", "ratio_vs_numba", "flops_per_step", "flop_rate", "peak_fraction",
+           "peak_rss_mb", "triggers_total", "diverged", "load_start", "load_end", "device", "cpu",
+           "cores", "versions", "commit", "date", "switches", "error", "skipped"]
+SCALING_COLUMNS = ["sweep"] + [c for c in COLUMNS if c not in ("table", "ratio_vs_numpy", "ratio_vs_numba")]
+
+
+def write_csv(path, rows, columns):
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=columns, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: _fmt(r.get(k)) for k in columns})
+
+
+def _fmt(v):
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, dict):
+        return " ".join(f"{k}={x}" for k, x in v.items())
+    return "" if v is None else v
+
+
+def add_ratios(rows, flops, peak):
+    ref = {}
+    for r in rows:
+        if r.get("rate") and r["impl"] in ("numpy", "numba"):
+            ref[(r["impl"], r["mechanism"], r["dtype"], r["graph"], r["batch"])] = r["rate"]
+    for r in rows:
+        if not r.get("rate"):
+            continue
+        key = (r["mechanism"], r["dtype"], r["graph"], r["batch"])
+        for impl in ("numpy", "numba"):
+            if (impl, *key) in ref and r["impl"] != impl:
+                r[f"ratio_vs_{impl}"] = r["rate"] / ref[(impl, *key)]
+        if flops and r["mechanism"] in flops and r.get("agents") == 6:
+            r["flops_per_step"] = flops[r["mechanism"]]["flops"]
+            r["flop_rate"] = r["rate"] * r["flops_per_step"]
+            r["peak_fraction"] = r["flop_rate"] / peak
+
+
+def print_table(rows):
+    print(f"\n{'implementation':32s} {'mechanism':18s} {'dtype':8s} {'rate (steps/s)':>15s} "
+          f"{'x numpy':>8s} {'x numba':>8s} {'compile s':>9s} {'load':>9s}")
+    for r in rows:
+        if r.get("error") or r.get("skipped"):
+            print(f"{r['label']:32s} {r['mechanism']:18s} {r['dtype']:8s}  "
+                  f"{r.get('error') or r.get('skipped')}")
+            continue
+        ratio = lambda k: f"{r[k]:8.1f}" if r.get(k) else f"{'':8s}"  # noqa: E731
+        label = r["label"] + (" [shared graph]" if r["graph"] == "shared" else "")
+        print(f"{label:32s} {r['mechanism']:18s} {r['dtype']:8s} {r['rate']:15.3g} {ratio('ratio_vs_numpy')} "
+              f"{ratio('ratio_vs_numba')} {r.get('compile_s', 0):9.2f} "
+              f"{r['load_start']:4.1f}-{r['load_end']:<4.1f}")
+
+
+def plots(out, main_rows, scaling_rows):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    # 1. side by side
+    rows = [r for r in main_rows if r.get("rate") and r.get("table") == "main" and r["graph"] != "shared"]
+    labels = []
+    for r in rows:
+        key = f"{r['label']} {r['dtype'].replace('float', 'f')}"
+        if key not in labels:
+            labels.append(key)
+    fig, ax = plt.subplots(figsize=(7, 0.32 * len(labels) + 1.2))
+    for j, mech in enumerate(MECHANISMS):
+        vals = []
+        for key in labels:
+            match = [r["rate"] for r in rows if r["mechanism"] == mech
+                     and f"{r['label']} {r['dtype'].replace('float', 'f')}" == key]
+            vals.append(match[0] if match else np.nan)
+        ax.barh(np.arange(len(labels)) + 0.4 * j, vals, height=0.4, label=mech.replace("_", " "))
+    ax.set_yticks(np.arange(len(labels)) + 0.2)
+    ax.set_yticklabels(labels, fontsize=8)
+    ax.set_xscale("log")
+    ax.invert_yaxis()
+    ax.set_xlabel("scenario-steps per second (N = 6, B = 4096, RK4)")
+    ax.legend(fontsize=8)
+    ax.grid(axis="x", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "perf.png", dpi=80)
+    plt.close(fig)
+
+    for sweep, xkey, xlabel in (("batch", "batch", "batch size B (N = 6)"),
+                                ("agents", "agents", "agents N (B = batch of the sweep)")):
+        sel = [r for r in scaling_rows if r.get("sweep") == sweep and r.get("rate")]
+        if not sel:
+            continue
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.4))
+        for label in dict.fromkeys(f"{r['label']}|{r['mechanism']}" for r in sel):
+            lab, mech = label.split("|")
+            pts = sorted((r[xkey], r["rate"], r["peak_rss_mb"]) for r in sel
+                         if r["label"] == lab and r["mechanism"] == mech)
+            if len(pts) < 2:
+                continue
+            xs, rate, mem = zip(*pts)
+            a1.plot(xs, rate, "o-", label=f"{lab} ({mech.replace('_', ' ')})", ms=3)
+            a2.plot(xs, mem, "o-", ms=3)
+        for a in (a1, a2):
+            a.set_xscale("log", base=2)
+            a.set_xlabel(xlabel)
+            a.grid(alpha=0.3)
+        a1.set_yscale("log")
+        a1.set_ylabel("scenario-steps per second")
+        a2.set_ylabel("peak RSS of the process (MB)")
+        a1.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / f"scaling_{sweep}.png", dpi=80)
+        plt.close(fig)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="fewer steps, runs and scaling points")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default results/perf)")
+    parser.add_argument("--only", default=None,
+                        help="comma-separated parts: main, ablation, scaling (default: all; --quick: main, scaling)")
+    parser.add_argument("--worker", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.worker:
+        print(json.dumps(run_worker(json.loads(args.worker))))
+        return
+    out = args.out or (ROOT / "results" / "perf" / ("quick" if args.quick else ""))
+    out.mkdir(parents=True, exist_ok=True)
+    parts = set((args.only or ("main,scaling" if args.quick else "main,ablation,scaling")).split(","))
+    info = machine()
+    print(f"{info['cpu']}, {info['cores']} cores; load average {os.getloadavg()[0]:.2f}; {info['versions']}")
+
+    t_start = time.time()
+    meta = [spawn(dict(impl="flops", label="flops per scenario-step", runs=1)),
+            spawn(dict(impl="matmul", label="float32 matrix product 4096^2", runs=3)),
+            spawn(dict(impl="idle", label="idle JAX process"))]
+    flops = meta[0] if "error" not in meta[0] else {}
+    peak = meta[1].get("rate") or QUOTED_PEAK
+    for m in MECHANISMS:
+        if m in flops:
+            print(f"flops per scenario-step, {m}: {flops[m]['flops']:.0f} "
+                  f"(+ {flops[m]['other']:.0f} comparisons/selects/integer ops; sin = {flops['sin_flops']:.0f})")
+    print(f"float32 matrix product: {peak:.3g} flop/s measured (the issue quotes {QUOTED_PEAK:.2g}); "
+          f"idle JAX process {meta[2].get('peak_rss_mb', float('nan')):.0f} MB")
+
+    main_rows = []
+    if "main" in parts:
+        for case in main_cases(args.quick):
+            main_rows.append(dict(spawn(case), table="main"))
+            print(".", end="", flush=True)
+    if "ablation" in parts:
+        for case in ablation_cases(args.quick):
+            main_rows.append(spawn(case))
+            print(".", end="", flush=True)
+    scaling_rows = []
+    if "scaling" in parts:
+        for case in scaling_cases(args.quick):
+            scaling_rows.append(spawn(case))
+            print(".", end="", flush=True)
+    print()
+    add_ratios(main_rows, flops, QUOTED_PEAK)
+    for m in meta:
+        m.update(table="meta", mechanism="", dtype="float32" if m["impl"] != "idle" else "", graph="",
+                 batch="", rate=m.get("rate"))
+    if "sin_flops" in flops:
+        meta[0]["flops_per_step"] = " ".join(f"{m}={flops[m]['flops']:.0f}" for m in MECHANISMS)
+    all_rows = meta + main_rows
+    for r in all_rows + scaling_rows:
+        r.update({k: info[k] for k in ("cpu", "cores", "versions", "commit", "date")})
+    write_csv(out / "perf.csv", all_rows, COLUMNS)
+    write_csv(out / "scaling.csv", scaling_rows, SCALING_COLUMNS)
+    print_table([r for r in main_rows if r.get("table") == "main"])
+    abl = [r for r in main_rows if r.get("table") == "ablation"]
+    if abl:
+        base = {r["mechanism"]: r for r in main_rows if r.get("table") == "main" and r["impl"] == "etc_jax"
+                and r["dtype"] == "float32" and r["devices"] == 2 and r["graph"] == "per_scenario"}
+        print("\nablation (float32, 2 host devices; each row adds one optimisation; the last is the default):")
+        for r in abl + [dict(base[m], label="+ RK4 stages as a loop (default)") for m in MECHANISMS if m in base]:
+            if r.get("rate"):
+                print(f"  {r['label']:34s} {r['mechanism']:18s} {r['rate']:10.3g}")
+    for r in main_rows:
+        if r.get("peak_fraction") and r["impl"] == "etc_jax" and r["dtype"] == "float32" \
+                and r.get("table") == "main" and r["graph"] == "per_scenario":
+            print(f"{r['label']}, {r['mechanism']}: {r['flop_rate']:.3g} flop/s = "
+                  f"{100 * r['peak_fraction']:.1f}% of {QUOTED_PEAK:.2g}")
+    plots(out, main_rows, scaling_rows)
+    print(f"wrote {out}/perf.csv, scaling.csv and plots in {time.time() - t_start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
