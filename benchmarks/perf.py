@@ -376,7 +376,7 @@ _IMPLS = dict(etc_jax=_etc_jax, numpy=_numpy, numba=_numba, scipy=_scipy, flops=
               matmul=_matmul, idle=_idle)
 
 
-def spawn(case, timeout=900):
+def spawn(case, timeout=300, retry=True):
     env = dict(os.environ, ETC_JAX_HOST_DEVICES="off", JAX_PLATFORMS="cpu")
     env.pop("XLA_FLAGS", None)
     if case.get("devices", 1) > 1:
@@ -387,6 +387,8 @@ def spawn(case, timeout=900):
     try:
         proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
+        if retry:  # a hung worker (see etc_jax.sharding on XLA:CPU's async dispatch)
+            return dict(spawn(case, timeout, retry=False), retried="after a timeout")
         return dict(case, error=f"timed out after {timeout} s")
     if proc.returncode != 0:
         return dict(case, error=proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else "failed")
@@ -494,7 +496,7 @@ COLUMNS = ["table", "label", "impl", "mechanism", "dtype", "batch", "agents", "g
            "devices_used", "max_batch", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate",
            "ratio_vs_numpy", "ratio_vs_numba", "flops_per_step", "flop_rate", "peak_fraction",
            "peak_rss_mb", "triggers_total", "diverged", "load_start", "load_end", "device", "cpu",
-           "cores", "versions", "commit", "date", "switches", "error", "skipped"]
+           "cores", "versions", "commit", "date", "switches", "retried", "error", "skipped"]
 SCALING_COLUMNS = ["sweep"] + [c for c in COLUMNS if c not in ("table", "ratio_vs_numpy", "ratio_vs_numba")]
 
 

@@ -126,6 +126,11 @@ def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: 
             part = lambda a: _padded(a[i * chunk:(i + 1) * chunk], chunk)  # noqa: E731
             args = jax.tree_util.tree_map(part, (sc_batched, mechanism))
         outs.append(fn(args[0], sc_shared, args[1], constants, devices=devs))
+        if n_chunks > 1:
+            # One chunk in flight at a time: with several host devices, many queued
+            # executions occasionally deadlocked XLA:CPU's asynchronous dispatch
+            # here (seen once at 16 chunks of 2 x 2048; cf. jax-ml/jax#25861).
+            jax.block_until_ready(outs[-1])
     if n_chunks == 1:
         out = outs[0]
     else:
