@@ -387,7 +387,7 @@ def spawn(case, timeout=300, retry=True):
     try:
         proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
-        if retry:  # a hung worker (see etc_jax.sharding on XLA:CPU's async dispatch)
+        if retry:  # a hung worker: rerun it once, and say so in the CSV
             return dict(spawn(case, timeout, retry=False), retried="after a timeout")
         return dict(case, error=f"timed out after {timeout} s")
     if proc.returncode != 0:

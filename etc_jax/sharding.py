@@ -116,7 +116,7 @@ def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: 
     devs = batch_devices(devices)
     devs = devs[: max(1, min(len(devs), math.ceil(batch / LANES)))]
     chunk = chunk_size(batch, len(devs), bytes_per_scenario, max_batch)
-    sc_batched, sc_shared = _split(scenario, shared)
+    sc_batched, sc_shared = split(scenario, shared)
     n_chunks = math.ceil(batch / chunk)
     outs = []
     for i in range(n_chunks):
@@ -126,11 +126,6 @@ def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: 
             part = lambda a: _padded(a[i * chunk:(i + 1) * chunk], chunk)  # noqa: E731
             args = jax.tree_util.tree_map(part, (sc_batched, mechanism))
         outs.append(fn(args[0], sc_shared, args[1], constants, devices=devs))
-        if n_chunks > 1:
-            # One chunk in flight at a time: with several host devices, many queued
-            # executions occasionally deadlocked XLA:CPU's asynchronous dispatch
-            # here (seen once at 16 chunks of 2 x 2048; cf. jax-ml/jax#25861).
-            jax.block_until_ready(outs[-1])
     if n_chunks == 1:
         out = outs[0]
     else:
@@ -158,14 +153,15 @@ def shard_batch(local: Callable, devices: Sequence, n_batched: int, n_shared: in
 
 
 def merge(batched, shared):
-    """Inverse of `_split`: one pytree from two with complementary `None` leaves."""
+    """Inverse of `split`: one pytree from two with complementary `None` leaves."""
     is_none = lambda x: x is None  # noqa: E731
     a, tree = jax.tree_util.tree_flatten(batched, is_leaf=is_none)
     b, _ = jax.tree_util.tree_flatten(shared, is_leaf=is_none)
     return jax.tree_util.tree_unflatten(tree, [y if x is None else x for x, y in zip(a, b)])
 
 
-def _split(tree, shared):
+def split(tree, shared):
+    """(batched, common): `tree` with its shared leaves, resp. the others, as None."""
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     flags = treedef.flatten_up_to(shared)
     batched = treedef.unflatten([None if f else a for a, f in zip(leaves, flags)])

@@ -216,6 +216,7 @@ def simulate(
     if batch is None:
         shared_sc = jax.tree_util.tree_map(lambda a: False, scenario)
         scenario = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], scenario)
+    mechanism = _bind_batch(*sharding.split(scenario, shared_sc), mechanism)
     constants = tuple(jnp.asarray(c, scenario.dtype) for c in (dt, tol, divergence_bound))
     static = dict(n_steps=n_steps, method=method, record_every=record_every,
                   options=_options())
@@ -429,7 +430,7 @@ def _sample(carry, count, dt):
 
 
 def _simulate_one(sc, mech, dt, tol, bound, *, n_steps, method, record_every):
-    mech = mech.bind(sc)
+    """One scenario; `mech` is bound to it already (`Mechanism.bind`, `_bind_batch`)."""
     step = functools.partial(_step, sc, mech, dt, tol, bound, method)
     carry = _initial_carry(sc, mech, tol, dt)
     trajectory = None
@@ -519,6 +520,22 @@ def _run_batch(sc_batched, sc_shared, mech, constants, *, n_steps, method, recor
         return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), out)
 
     return sharding.shard_batch(local, devices, 2, 2)(sc_batched, mech, sc_shared, constants)
+
+
+@jax.jit
+def _bind_batch(sc_batched, sc_shared, mech):
+    """`mech.bind(sc)` for every scenario (batch axis first), as its own computation
+    on one device, before the batch is split over devices.
+
+    Trade-off taken: binding inside the per-device program would save a dispatch,
+    but bind may call LAPACK (the constant-threshold rule's spectral gain is an
+    eigvalsh), and jaxlib's batched LAPACK kernels split their batch over XLA:CPU's
+    intra-op thread pool and block until it is done: with two host devices on two
+    cores, both pool threads could each block in such a kernel waiting for the
+    other (a deadlock seen in about 1 benchmark run in 15, found with gdb). Bound
+    here, no per-device program calls LAPACK.
+    """
+    return jax.vmap(lambda sc_b, m: m.bind(sharding.merge(sc_b, sc_shared)))(sc_batched, mech)
 
 
 def _shared_leaves(sc: Scenario):

@@ -102,3 +102,29 @@ def test_two_host_devices_give_identical_results():
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "identical" in out.stdout
+
+
+def test_importing_etc_jax_sets_up_host_devices():
+    code = "import jax, etc_jax; print(len(jax.devices()))"
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
+    for setting, expected in (("2", "2"), ("off", "1")):
+        out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                             env=dict(env, ETC_JAX_HOST_DEVICES=setting, JAX_PLATFORMS="cpu"), timeout=120)
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert out.stdout.strip() == expected, out.stdout
+
+
+def test_the_per_device_program_calls_no_lapack():
+    # jaxlib's batched LAPACK kernels block on XLA:CPU's intra-op pool; two devices
+    # running them at once on two cores could deadlock. The constant-threshold
+    # rule's spectral gain (an eigvalsh) is bound before the batch is split.
+    from etc_jax import simulator
+
+    sc = ej.paper_scenario("G1", 0)
+    mech = ej.ConstantThresholdETM(rho=0.1).prepared(6, sc.dtype, None)
+    assert "eigh" in str(jax.make_jaxpr(lambda s, m: m.bind(s))(sc, mech))
+    bound = mech.bind(sc)
+    consts = [np.float64(c) for c in (DT, 1e-2, 1e6)]
+    program = jax.make_jaxpr(lambda s, m: simulator._simulate_one(
+        s, m, *consts, n_steps=3, method="rk4", record_every=None))(sc, bound)
+    assert "eigh" not in str(program)
