@@ -1,7 +1,7 @@
 """Throughput of etc_jax against its peers, side by side; scaling in batch and agents.
 
     python -m benchmarks.perf            # everything, ~10 minutes on 2 cores
-    python -m benchmarks.perf --quick    # the main table and a few scaling points, ~1.5 minutes
+    python -m benchmarks.perf --quick    # the main table and a few scaling points, ~2 minutes
 
 Writes `perf.csv` (the side-by-side table, the ablation of the optimisations),
 `scaling.csv` (batch sizes, chunk sizes, agent counts, with peak memory) and three
@@ -431,8 +431,11 @@ ABLATION = [
 def ablation_cases(quick):
     base = dict(impl="etc_jax", batch=MAIN_BATCH, agents=MAIN_AGENTS, graph="per_scenario",
                 steps=200 if quick else 1000, runs=3 if quick else 5, dtype="float32", devices=2)
-    return [dict(base, mechanism=m, switches=sw, label=label, table="ablation")
-            for label, sw in ABLATION for m in MECHANISMS]
+    label, switches = ABLATION[0]
+    first = [dict(base, mechanism=m, switches=switches, devices=1, label=label + ", 1 host device",
+                  table="ablation") for m in MECHANISMS]
+    return first + [dict(base, mechanism=m, switches=sw, label=label, table="ablation")
+                    for label, sw in ABLATION for m in MECHANISMS]
 
 
 def scaling_cases(quick):
@@ -508,6 +511,20 @@ def write_csv(path, rows, columns):
             w.writerow({k: _fmt(r.get(k)) for k in columns})
 
 
+def read_csv(path):
+    """Rows of a CSV written by `write_csv`, numbers as numbers."""
+    def value(v):
+        try:
+            return int(v)
+        except ValueError:
+            try:
+                return float(v)
+            except ValueError:
+                return v or None
+    with open(path, newline="") as fh:
+        return [{k: value(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
 def _fmt(v):
     if isinstance(v, float):
         return f"{v:.4g}"
@@ -581,21 +598,21 @@ def plots(out, main_rows, scaling_rows):
     fig.savefig(out / "perf.png", dpi=80)
     plt.close(fig)
 
-    for sweep, xkey, xlabel in (("batch", "batch", "batch size B (N = 6)"),
-                                ("agents", "agents", "agents N (B = batch of the sweep)")):
+    for sweep, xkey in (("batch", "batch"), ("agents", "agents")):
         sel = [r for r in scaling_rows if r.get("sweep") == sweep and r.get("rate")]
         if not sel:
             continue
+        xlabel = ("batch size B (N = 6)" if sweep == "batch"
+                  else f"agents N (B = {sel[0]['batch']})")
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.4))
         for label in dict.fromkeys(f"{r['label']}|{r['mechanism']}" for r in sel):
             lab, mech = label.split("|")
             pts = sorted((r[xkey], r["rate"], r["peak_rss_mb"]) for r in sel
                          if r["label"] == lab and r["mechanism"] == mech)
-            if len(pts) < 2:
-                continue
             xs, rate, mem = zip(*pts)
-            a1.plot(xs, rate, "o-", label=f"{lab} ({mech.replace('_', ' ')})", ms=3)
-            a2.plot(xs, mem, "o-", ms=3)
+            style = "o-" if len(pts) > 1 else "x"
+            a1.plot(xs, rate, style, label=f"{lab} ({mech.replace('_', ' ')})", ms=3 if len(pts) > 1 else 8)
+            a2.plot(xs, mem, style, ms=3 if len(pts) > 1 else 8)
         for a in (a1, a2):
             a.set_xscale("log", base=2)
             a.set_xlabel(xlabel)
@@ -615,12 +632,16 @@ def main(argv=None):
     parser.add_argument("--out", type=Path, default=None, help="output folder (default results/perf)")
     parser.add_argument("--only", default=None,
                         help="comma-separated parts: main, ablation, scaling (default: all; --quick: main, scaling)")
+    parser.add_argument("--replot", action="store_true", help="redraw the plots from the CSV files")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker:
         print(json.dumps(run_worker(json.loads(args.worker))))
         return
     out = args.out or (ROOT / "results" / "perf" / ("quick" if args.quick else ""))
+    if args.replot:
+        plots(out, read_csv(out / "perf.csv"), read_csv(out / "scaling.csv"))
+        return
     out.mkdir(parents=True, exist_ok=True)
     parts = set((args.only or ("main,scaling" if args.quick else "main,ablation,scaling")).split(","))
     info = machine()
@@ -673,7 +694,7 @@ def main(argv=None):
         print("\nablation (float32, 2 host devices; each row adds one optimisation; the last is the default):")
         for r in abl + [dict(base[m], label="+ RK4 stages as a loop (default)") for m in MECHANISMS if m in base]:
             if r.get("rate"):
-                print(f"  {r['label']:34s} {r['mechanism']:18s} {r['rate']:10.3g}")
+                print(f"  {r['label']:48s} {r['mechanism']:18s} {r['rate']:10.3g}")
     for r in main_rows:
         if r.get("peak_fraction") and r["impl"] == "etc_jax" and r["dtype"] == "float32" \
                 and r.get("table") == "main" and r["graph"] == "per_scenario":

@@ -581,8 +581,9 @@ def _bytes_per_scenario(sc: Scenario, shared, mech, n_steps: int, record_every: 
     return int(inputs + work + samples)
 
 
-# Calibrated on the paper's mechanisms (peak memory against batch size, see
-# benchmarks/perf.py): arrays of N values per scenario alive at once in a step, and
-# per recorded sample (x, v, broadcasts and up to five mechanism states).
+# The estimate's constants: arrays of N values per scenario alive at once in a step,
+# and values per agent in a recorded sample (x, v, broadcasts, mechanism states).
+# At N = 256 with one Laplacian per scenario it gives ~0.9 MB per scenario, more
+# than the ~0.6 MB the benchmark's peak memory shows (results/perf/scaling.csv).
 _TEMPORARIES_PER_AGENT = 128
 _RECORDED_PER_AGENT = 8
