@@ -44,9 +44,10 @@ from jax.extend.core import primitives as P
 
 __all__ = ["vmap_last", "vector_sin", "vector_cos", "UNROLL_CONTRACTION"]
 
-# Largest contraction written out as a sum of products (both operands batched).
-# Up to this size the unrolled sum fuses with its neighbours; above it, the number
-# of operations in the fused step grows as N^2 and a batched matrix product wins.
+# Largest contraction (of a dot_general) or reduction written out as elementwise
+# sums. Written out, a Laplacian product or a sum over agents fuses with its
+# neighbours, but the operations per fused kernel grow as N^2. 16 is a guess:
+# written out was measured faster at N = 6 only; larger N were not measured with it.
 UNROLL_CONTRACTION = 16
 
 _ELEMENTWISE = {
