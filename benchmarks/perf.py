@@ -13,7 +13,7 @@ lets the XLA host device count (`XLA_FLAGS=--xla_force_host_platform_device_coun
 and the precision differ between rows.
 
 The unit is the scenario-step: one scenario advanced by one grid step. The main
-workload is the issue's: N = 6 agents, B = 4096 scenarios, RK4, dt = 1e-3, the
+workload is the target one: N = 6 agents, B = 4096 scenarios, RK4, dt = 1e-3, the
 paper's two mechanisms (`AdaptiveETM()`, `ConstantThresholdETM(rho=0.1)`), the
 seed's graphs G1 and G2 alternating over the batch (one Laplacian per scenario),
 initial states uniform in [-1, 1]. Each grid implementation (etc_jax, numpy,
@@ -47,7 +47,7 @@ DT = 1e-3
 MAIN_BATCH, MAIN_AGENTS = 4096, 6
 MECHANISMS = ("adaptive", "constant_threshold")
 RHO = 0.1
-# The float32 matrix-product peak the issue quotes for this machine (flop/s); the
+# The float32 matrix-product peak quoted for this machine (flop/s); the
 # benchmark measures its own as well (`matmul` row).
 QUOTED_PEAK = 1.1e11
 
@@ -657,7 +657,7 @@ def main(argv=None):
         if m in flops:
             print(f"flops per scenario-step, {m}: {flops[m]['flops']:.0f} "
                   f"(+ {flops[m]['other']:.0f} comparisons/selects/integer ops; sin = {flops['sin_flops']:.0f})")
-    print(f"float32 matrix product: {peak:.3g} flop/s measured (the issue quotes {QUOTED_PEAK:.2g}); "
+    print(f"float32 matrix product: {peak:.3g} flop/s measured (quoted for this machine: {QUOTED_PEAK:.2g}); "
           f"idle JAX process {meta[2].get('peak_rss_mb', float('nan')):.0f} MB")
 
     main_rows = []
