@@ -1,0 +1,225 @@
+"""How a batch is executed: split over devices, run in chunks. Results never depend on it.
+
+Scenarios never share arithmetic, so the batch axis is embarrassingly parallel:
+
+- **Devices.** The batch is split evenly over a 1-D `jax.sharding.Mesh` of devices
+  (axis name `"batch"`) with `jax.shard_map`: each device runs the same program
+  on its slice, with no communication at all. The batch is padded (with copies of
+  its first scenario) to whole shares of `LANES` scenarios per device, and the
+  padding is stripped. Default: every local device (`jax.local_devices()`), as
+  many as there are shares of LANES scenarios.
+- **Chunks.** A batch larger than `max_batch` runs as a Python loop of calls of
+  `max_batch` scenarios (the last one padded, so one compilation serves all). The
+  default is the smaller of what fits `MEMORY_BUDGET` and `CHUNK_PER_DEVICE` per
+  device, a size whose state stays in the CPU caches across the steps.
+
+On CPU, XLA runs one computation's loop on one core (only some large kernels are
+split over threads), so a 2-core machine needs two host devices to use both
+cores. Two host devices were measured to more than double the throughput on a
+2-core Xeon (benchmarks/perf.py), so importing etc_jax asks JAX for one host
+device per core, at most `MAX_HOST_DEVICES`, unless the user has chosen: see
+`default_host_devices` (ETC_JAX_HOST_DEVICES=off keeps JAX's single device).
+
+Several hosts: call `jax.distributed.initialize()` in each process and let each
+process simulate its own part of the Monte Carlo batch on its local devices (the
+default), e.g. with seeds offset by `jax.process_index()`; since scenarios are
+independent, nothing has to cross hosts until the result tables are gathered
+(`jax.experimental.multihost_utils.process_allgather`, or files).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
+
+__all__ = [
+    "LAST_PLAN",
+    "MEMORY_BUDGET",
+    "CHUNK_PER_DEVICE",
+    "MAX_HOST_DEVICES",
+    "batch_devices",
+    "chunk_size",
+    "run_batched",
+    "default_host_devices",
+    "use_default_host_devices",
+]
+
+# Bytes one call may use for the state of its batch (chunks beyond it). Override
+# with the environment variable ETC_JAX_MEMORY_BUDGET (bytes).
+MEMORY_BUDGET = int(os.environ.get("ETC_JAX_MEMORY_BUDGET", 2 * 2**30))
+# Scenarios per device and call, at most: larger batches run in chunks of this
+# size, so that a chunk's state stays in the CPU's caches from step to step.
+# Measured on a 2-core Xeon (benchmarks/perf.py, N = 6): throughput peaks from
+# about 512 to 2048 scenarios per device and falls by ~20-45% at 8192 per device;
+# 65536 scenarios in one call run at about half the rate of 2048-scenario chunks.
+CHUNK_PER_DEVICE = int(os.environ.get("ETC_JAX_CHUNK_PER_DEVICE", 2048))
+# Each device's share of a call is a whole number of LANES scenarios (the batch is
+# padded). XLA:CPU computes a loop's last element in scalar code when the length
+# is one past a multiple of the vector width, and that code can round differently
+# (measured: 1 ulp in float64 at 5 or 9 scenarios); with whole vectors only, every
+# scenario gets the same instructions whatever the batch, chunk or device count.
+# A single scenario thus runs as 16: at that size a step costs its fixed overhead.
+LANES = 16
+# The most host (CPU) devices etc_jax asks XLA for by default.
+MAX_HOST_DEVICES = 8
+_AXIS = "batch"
+# How the last batch ran (batch, devices, chunk, chunks): a diagnostic.
+LAST_PLAN: dict = {}
+
+
+def batch_devices(devices=None) -> tuple:
+    """The devices a batch is split over: `devices` (an int n: the first n local
+    devices; a sequence: those), or every local device of the default backend."""
+    local = jax.local_devices()
+    if devices is None:
+        return tuple(local)
+    if isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+        if not 1 <= devices <= len(local):
+            raise ValueError(f"devices={devices}: there are {len(local)} local devices")
+        return tuple(local[:devices])
+    devices = tuple(devices)
+    if not devices:
+        raise ValueError("devices is empty")
+    return devices
+
+
+def chunk_size(batch: int, n_devices: int, bytes_per_scenario: int, max_batch: int | None = None) -> int:
+    """Scenarios per call: `n_devices` shares of a multiple of LANES scenarios each,
+    covering the batch or limited by `max_batch` (rounded down to whole shares, but
+    at least one share) or by the memory budget and CHUNK_PER_DEVICE."""
+    if max_batch is not None:
+        if isinstance(max_batch, bool) or not isinstance(max_batch, (int, np.integer)) or max_batch < 1:
+            raise ValueError(f"max_batch must be a positive int, got {max_batch!r}")
+        limit = int(max_batch) // n_devices
+    else:
+        limit = min(MEMORY_BUDGET // max(1, bytes_per_scenario) // n_devices, CHUNK_PER_DEVICE)
+    limit = max(LANES, limit // LANES * LANES)
+    needed = math.ceil(math.ceil(batch / n_devices) / LANES) * LANES
+    return min(limit, needed) * n_devices
+
+
+def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: int, *,
+                devices=None, max_batch=None, bytes_per_scenario: int = 0):
+    """Run `fn(sc_batched, sc_shared, mechanism, constants, devices=...)` over a batch.
+
+    `scenario_and_shared` is (scenario, shared) with `shared` a matching pytree of
+    bools (True: one value for every scenario, passed unbatched). Every leaf of
+    `mechanism` and the batched leaves of the scenario have the batch axis first.
+    """
+    scenario, shared = scenario_and_shared
+    devs = batch_devices(devices)
+    devs = devs[: max(1, min(len(devs), math.ceil(batch / LANES)))]
+    chunk = chunk_size(batch, len(devs), bytes_per_scenario, max_batch)
+    sc_batched, sc_shared = split(scenario, shared)
+    n_chunks = math.ceil(batch / chunk)
+    outs = []
+    for i in range(n_chunks):
+        if n_chunks == 1 and chunk == batch:
+            args = (sc_batched, mechanism)
+        else:
+            part = lambda a: _padded(a[i * chunk:(i + 1) * chunk], chunk)  # noqa: E731
+            args = jax.tree_util.tree_map(part, (sc_batched, mechanism))
+        outs.append(fn(args[0], sc_shared, args[1], constants, devices=devs))
+    if n_chunks == 1:
+        out = outs[0]
+    else:
+        out = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *outs)
+    if n_chunks * chunk != batch:
+        out = jax.tree_util.tree_map(lambda a: a[:batch], out)
+    if len(devs) > 1:
+        # Results come back on the first device, as from a one-device run: a result
+        # spread over several devices cannot be combined with arrays committed to
+        # one of them, and results (metrics per scenario) are small.
+        out = jax.device_put(out, devs[0])
+    LAST_PLAN.update(batch=batch, devices=len(devs), chunk=chunk, chunks=n_chunks)
+    return out
+
+
+def shard_batch(local: Callable, devices: Sequence, n_batched: int, n_shared: int):
+    """`local` mapped over a mesh of `devices`: the first `n_batched` arguments are
+    split along axis 0, the next `n_shared` replicated; outputs split along axis 0."""
+    if len(devices) == 1:
+        return local
+    mesh = Mesh(np.array(devices), (_AXIS,))
+    specs = (PartitionSpec(_AXIS),) * n_batched + (PartitionSpec(),) * n_shared
+    return jax.shard_map(local, mesh=mesh, in_specs=specs, out_specs=PartitionSpec(_AXIS),
+                         check_vma=False)
+
+
+def merge(batched, shared):
+    """Inverse of `split`: one pytree from two with complementary `None` leaves."""
+    is_none = lambda x: x is None  # noqa: E731
+    a, tree = jax.tree_util.tree_flatten(batched, is_leaf=is_none)
+    b, _ = jax.tree_util.tree_flatten(shared, is_leaf=is_none)
+    return jax.tree_util.tree_unflatten(tree, [y if x is None else x for x, y in zip(a, b)])
+
+
+def split(tree, shared):
+    """(batched, common): `tree` with its shared leaves, resp. the others, as None."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    flags = treedef.flatten_up_to(shared)
+    batched = treedef.unflatten([None if f else a for a, f in zip(leaves, flags)])
+    common = treedef.unflatten([a if f else None for a, f in zip(leaves, flags)])
+    return batched, common
+
+
+def _padded(a, size):
+    n = a.shape[0]
+    if n == size:
+        return a
+    fill = jnp.broadcast_to(a[:1], (size - n,) + a.shape[1:])
+    return jnp.concatenate([a, fill])
+
+
+def default_host_devices(environ=os.environ) -> int | None:
+    """How many host (CPU) devices etc_jax asks JAX for when it is imported, or None
+    to leave JAX's default (one).
+
+    None when the user has chosen already (XLA_FLAGS sets
+    --xla_force_host_platform_device_count, or JAX_NUM_CPU_DEVICES is set), when
+    JAX will not run on the CPU (JAX_PLATFORMS names other platforms only), or when
+    ETC_JAX_HOST_DEVICES is "0" or "off". ETC_JAX_HOST_DEVICES=n asks for n;
+    unset, the count is the number of cores this process may use, at most
+    MAX_HOST_DEVICES. One core needs no extra device.
+    """
+    if "xla_force_host_platform_device_count" in environ.get("XLA_FLAGS", ""):
+        return None
+    if environ.get("JAX_NUM_CPU_DEVICES"):
+        return None
+    platforms = environ.get("JAX_PLATFORMS", "")
+    if platforms and "cpu" not in platforms.split(","):
+        return None
+    setting = environ.get("ETC_JAX_HOST_DEVICES", "").strip().lower()
+    if setting in ("0", "off", "false", "no"):
+        return None
+    if setting:
+        count = int(setting)
+    else:
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # not on Linux
+            cores = os.cpu_count() or 1
+        count = min(cores, MAX_HOST_DEVICES)
+    return count if count > 1 else None
+
+
+def use_default_host_devices() -> int | None:
+    """Apply `default_host_devices()` through `jax.config` (jax_num_cpu_devices).
+
+    Called by `etc_jax/__init__.py`. It can only take effect before JAX has run its
+    first computation; after that it does nothing. Returns the count it set.
+    """
+    count = default_host_devices()
+    if count is None or jax.config.jax_num_cpu_devices != -1:
+        return None
+    try:
+        jax.config.update("jax_num_cpu_devices", count)
+    except RuntimeError:  # JAX's backends already exist: too late, keep them
+        return None
+    return count

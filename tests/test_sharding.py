@@ -1,0 +1,130 @@
+"""Devices and chunks change how a batch runs, never a number in its results."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import etc_jax as ej
+from etc_jax import sharding
+
+ROOT = Path(__file__).resolve().parents[1]
+T, DT = 0.3, 2e-3
+
+
+def batch(n, seed=0):
+    rng = np.random.default_rng(seed)
+    graphs = [ej.paper_graph("G1" if i % 3 else "G2") for i in range(n)]
+    return ej.Scenario.from_arrays(
+        laplacian=np.stack([g[0] for g in graphs]), pinning=np.stack([g[1] for g in graphs]),
+        x=rng.uniform(-1, 1, (n, 6)), v=rng.uniform(-1, 1, (n, 6)),
+        leader_x=rng.uniform(-1, 1, n), leader_v=rng.uniform(-1, 1, n))
+
+
+def assert_identical(a, b):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_chunks_give_identical_results():
+    mech = ej.ConstantThresholdETM(rho=0.1)
+    sc = batch(41)
+    whole = ej.simulate(sc, mech, T=T, dt=DT, record_every=40, devices=1)
+    chunked = ej.simulate(sc, mech, T=T, dt=DT, record_every=40, max_batch=16, devices=1)  # 16 + 16 + 9
+    assert sharding.LAST_PLAN == dict(batch=41, devices=1, chunk=16, chunks=3)
+    assert whole.triggers.shape == (41, 6) and chunked.trajectory.x.shape == whole.trajectory.x.shape
+    assert_identical(whole, chunked)
+    alone = ej.simulate(sc.take(37), mech, T=T, dt=DT, record_every=40)
+    assert_identical(alone, jax.tree_util.tree_map(lambda a: a[37], whole))
+
+
+def test_chunk_size_is_whole_shares_per_device_and_respects_the_budget():
+    lanes = sharding.LANES
+    assert sharding.chunk_size(10, 1, 100) == lanes  # padded to a whole share
+    assert sharding.chunk_size(40, 2, 100) == 2 * 2 * lanes
+    assert sharding.chunk_size(100, 1, 100, max_batch=40) == 2 * lanes  # rounded down to whole shares
+    assert sharding.chunk_size(100, 2, 100, max_batch=5) == 2 * lanes  # at least one share each
+    assert sharding.chunk_size(10**6, 2, sharding.MEMORY_BUDGET // 1024) == 1024
+    assert sharding.chunk_size(10**6, 2, 1) == 2 * sharding.CHUNK_PER_DEVICE
+    with pytest.raises(ValueError, match="max_batch"):
+        sharding.chunk_size(10, 1, 100, max_batch=0)
+
+
+def test_default_host_devices_respects_the_users_choice():
+    count = sharding.default_host_devices
+    assert count({"ETC_JAX_HOST_DEVICES": "3"}) == 3
+    assert count({"ETC_JAX_HOST_DEVICES": "off"}) is None
+    assert count({"ETC_JAX_HOST_DEVICES": "1"}) is None
+    assert count({"ETC_JAX_HOST_DEVICES": "4", "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}) is None
+    assert count({"ETC_JAX_HOST_DEVICES": "4", "JAX_NUM_CPU_DEVICES": "2"}) is None
+    assert count({"ETC_JAX_HOST_DEVICES": "4", "JAX_PLATFORMS": "cuda"}) is None
+    assert count({"ETC_JAX_HOST_DEVICES": "4", "XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}) == 4
+    cores = len(os.sched_getaffinity(0))
+    assert count({}) == (min(cores, sharding.MAX_HOST_DEVICES) if cores > 1 else None)
+
+
+_TWO_DEVICES = r"""
+import jax, numpy as np
+jax.config.update("jax_enable_x64", True)
+import etc_jax as ej
+from etc_jax import sharding
+assert len(jax.devices()) == 2, jax.devices()
+rng = np.random.default_rng(1)
+n = 35  # two shares of 16 per device would be 64: the batch is padded
+graphs = [ej.paper_graph("G1" if i % 2 else "G2") for i in range(n)]
+sc = ej.Scenario.from_arrays(laplacian=np.stack([g[0] for g in graphs]), pinning=np.stack([g[1] for g in graphs]),
+                             x=rng.uniform(-1, 1, (n, 6)), v=rng.uniform(-1, 1, (n, 6)),
+                             leader_x=rng.uniform(-1, 1, n), leader_v=rng.uniform(-1, 1, n))
+rhos = np.linspace(0, 0.3, n)
+for make in (lambda r: ej.AdaptiveETM(d0=0.05 + r), lambda r: ej.ConstantThresholdETM(rho=r)):
+    run = lambda sc, r, **kw: ej.simulate(sc, make(r), T=0.3, dt=2e-3, record_every=50, **kw)
+    one = run(sc, rhos, devices=1)
+    assert sharding.LAST_PLAN == dict(batch=35, devices=1, chunk=48, chunks=1), sharding.LAST_PLAN
+    two = run(sc, rhos, devices=2)
+    assert sharding.LAST_PLAN == dict(batch=35, devices=2, chunk=64, chunks=1), sharding.LAST_PLAN
+    assert two.triggers.sharding.device_set == {jax.devices()[0]}  # results on the first device
+    alone = run(sc.take(20), rhos[20])
+    for a, b, c in zip(*(jax.tree_util.tree_leaves(r) for r in (one, two, alone))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_array_equal(np.asarray(a)[20], np.asarray(c))
+print("identical")
+"""
+
+
+def test_two_host_devices_give_identical_results():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               ETC_JAX_HOST_DEVICES="off", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", _TWO_DEVICES], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "identical" in out.stdout
+
+
+def test_importing_etc_jax_sets_up_host_devices():
+    code = "import jax, etc_jax; print(len(jax.devices()))"
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
+    for setting, expected in (("2", "2"), ("off", "1")):
+        out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                             env=dict(env, ETC_JAX_HOST_DEVICES=setting, JAX_PLATFORMS="cpu"), timeout=120)
+        assert out.returncode == 0, out.stderr[-2000:]
+        assert out.stdout.strip() == expected, out.stdout
+
+
+def test_the_per_device_program_calls_no_lapack():
+    # jaxlib's batched LAPACK kernels block on XLA:CPU's intra-op pool; two devices
+    # running them at once on two cores could deadlock. The constant-threshold
+    # rule's spectral gain (an eigvalsh) is bound before the batch is split.
+    from etc_jax import simulator
+
+    sc = ej.paper_scenario("G1", 0)
+    mech = ej.ConstantThresholdETM(rho=0.1).prepared(6, sc.dtype, None)
+    assert "eigh" in str(jax.make_jaxpr(lambda s, m: m.bind(s))(sc, mech))
+    bound = mech.bind(sc)
+    consts = [np.float64(c) for c in (DT, 1e-2, 1e6)]
+    program = jax.make_jaxpr(lambda s, m: simulator._simulate_one(
+        s, m, *consts, n_steps=3, method="rk4", record_every=None))(sc, bound)
+    assert "eigh" not in str(program)
