@@ -204,9 +204,11 @@ def test_runs_agree_with_a_direct_simulation(reference_run):
         L, k = ej.paper_graph("G1")
         sc = ej.Scenario.from_arrays(laplacian=L, pinning=k, x=np.asarray(x), v=np.asarray(v),
                                      leader_x=float(x0), leader_v=float(v0))
-        res = ej.simulate(sc, ej.ConstantThresholdETM(rho=0.3), T=0.3, dt=0.01)
+        # rho = 0: a stable run (at rho = 0.3 this one grows, and growth would
+        # amplify rounding differences between the two execution paths).
+        res = ej.simulate(sc, ej.ConstantThresholdETM(rho=0.0), T=0.3, dt=0.01)
     runs = reference_run.runs
-    row = runs[(runs.mechanism == "constant_threshold") & (runs.rho == 0.3) & (runs.topology == "paper:G1")
+    row = runs[(runs.mechanism == "constant_threshold") & (runs.rho == 0.0) & (runs.topology == "paper:G1")
                & (runs.replicate == r)].iloc[0]
     assert row.triggers_total == int(res.triggers.sum())
     np.testing.assert_allclose(row.final_error, float(res.final_error), rtol=1e-6)
