@@ -12,8 +12,9 @@ from a seed. The run has three parts, all in this file:
 2. Monte Carlo: the same claims over random initial states on each graph;
 3. Theorem 1: lambda_max(Pi) at the seed's point and an optax search.
 
-The verdicts and the report text come from `etc_jax.reports.paper_report`, the
-figures from `etc_jax.reports.figures`: neither simulates anything.
+The verdicts come from `etc_jax.reports.claims`, the report text from
+`etc_jax.reports.paper_report`, the figures from `etc_jax.reports.figures`: none
+of them simulates anything.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ import numpy as np  # noqa: E402
 
 import etc_jax as ej  # noqa: E402
 from etc_jax import lmi  # noqa: E402
-from etc_jax.reports import figures, paper_report  # noqa: E402
+from etc_jax.reports import claims, figures, paper_report  # noqa: E402
 
 GRAPHS = ("G1", "G2")
 READINGS = ("held", "current")  # AdaptiveETM(gain_error=...): the seed's x~_i, two readings
@@ -412,7 +413,7 @@ def write(measurements, traces, out: Path):
     (out / "REPORT.md").write_text(paper_report.render(measurements, list(made)))
     # Per-replicate Monte Carlo arrays are summarised, not kept: the file stays small.
     kept = {k: v for k, v in measurements.items() if k != "monte_carlo"}
-    kept["monte_carlo_summary"] = paper_report.monte_carlo_summary(measurements)
+    kept["monte_carlo_summary"] = claims.monte_carlo_summary(measurements)
     (out / "measurements.json").write_text(json.dumps(_jsonable(kept), indent=1))
     return sorted(made)
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from benchmarks import paper
-from etc_jax.reports import paper_report, stats
+from etc_jax.reports import claims, stats
 
 FIGURES = (
     "fig1_positions.png",
@@ -46,7 +46,7 @@ def test_report_has_the_verdict_table(tiny_run):
     assert len(verdicts) >= 10
     for v in verdicts:
         for part in v.split("; "):
-            assert part.split(": ")[-1] in paper_report.VERDICTS, v
+            assert part.split(": ")[-1] in claims.VERDICTS, v
     for name in FIGURES:
         assert f"]({name})" in text
     # The setting is printed: seed, T, dt and the dtype.
@@ -93,13 +93,13 @@ def test_burst_analysis_recognises_geometric_accumulation():
 
     m = {"burst": {"agent": 0, "degree_plus_pinning": 2.0,
                    "runs": {f"{dt:g}": run(dt) for dt in (1e-3, 2.5e-4, 6.25e-5)}}}
-    result = paper_report.burst_analysis(m)
+    result = claims.burst_analysis(m)
     assert result["accumulates"]
     assert result["predicted_in"] == pytest.approx(factor)
     # Gaps that shrink too slowly are not the predicted accumulation.
     for r in m["burst"]["runs"].values():
         r["d_at_events"] = [[0.01] * len(r["times"][0])]
-    assert not paper_report.burst_analysis(m)["accumulates"]
+    assert not claims.burst_analysis(m)["accumulates"]
 
 
 def test_monte_carlo_replicate_r_is_drawn_from_fold_in_of_the_seed():

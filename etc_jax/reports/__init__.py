@@ -2,9 +2,11 @@
 
 - `stats`: rates with 95 % Wilson intervals;
 - `figures`: one function per figure, arrays in, matplotlib Figures out;
-- `paper_report`: the claim verdicts and REPORT.md of `python -m benchmarks.paper`.
+- `claims`: the seed's claims and their verdicts, from measured numbers;
+- `paper_report`: the text of REPORT.md of `python -m benchmarks.paper`;
+- `markdown`: number formatting and tables for both.
 """
 
-from . import figures, paper_report, stats
+from . import claims, figures, markdown, paper_report, stats
 
-__all__ = ["figures", "paper_report", "stats"]
+__all__ = ["claims", "figures", "markdown", "paper_report", "stats"]
