@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -161,23 +160,14 @@ TUNE_KEYS = {"parameters", "target", "penalty", "steps", "learning_rate", "tempe
 def load_tune_config(path):
     """A sweep config with one topology, agent count, dt and mechanism block, plus a
     [tune] table. Returns (SweepConfig, TuneSettings)."""
-    import tomllib
-    from pathlib import Path
+    from .sweep.config import ConfigError, _Parser, parse_config, read_toml
 
-    from .sweep.config import ConfigError, _Parser, parse_config
-
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such config file") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not valid TOML: {err}") from None
+    data, source = read_toml(path)
     if "tune" not in data:
-        raise ConfigError(f"{path}: tune is required (a [tune] table)")
+        raise ConfigError(f"{source}: tune is required (a [tune] table)")
     raw = data.pop("tune")
-    config = parse_config(data, source=str(path))
-    p = _Parser(str(path))
+    config = parse_config(data, source=source)
+    p = _Parser(source)
     if len(config.topologies) != 1 or len(config.topologies[0].agents) != 1 or len(config.dt) != 1:
         p.fail("topology", "must be one block with one agent count, and dt one value, for tuning")
     if len(config.mechanisms) != 1:
@@ -262,7 +252,7 @@ def run_tuning(config, settings: TuneSettings, out_dir=None, *, progress=True):
                                drawn={}, grid={})
     evaluation = dataclasses.replace(config, mechanisms=(spec, tuned_spec), reference=spec.label)
     result = run_sweep(evaluation, out, progress=progress)
-    block = "\n".join([f'[[mechanism]]', f'kind = "{spec.kind}"', f'label = "{tuned_spec.label}"']
+    block = "\n".join(['[[mechanism]]', f'kind = "{spec.kind}"', f'label = "{tuned_spec.label}"']
                        + [f"{k} = {v!r}" if isinstance(v, str) else f"{k} = {v:.6g}"
                           for k, v in tuned_spec.fixed.items()])
     (out / "tuned.toml").write_text(f"# tuned by benchmarks.tune from {config.source}\n{block}\n")

@@ -3,7 +3,6 @@ and the absolute floor of the relative rules: hand-computed first steps against
 tests/reference.py, and trigger semantics on constructed cases."""
 
 import math
-from typing import Any
 
 import jax
 import numpy as np

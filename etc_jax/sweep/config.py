@@ -12,7 +12,6 @@ import dataclasses
 import math
 import tomllib
 from pathlib import Path
-from typing import Any
 
 from .. import mechanisms
 from ..dynamics import Pendulum
@@ -139,7 +138,13 @@ class SweepConfig:
 
 
 def load_config(path) -> SweepConfig:
-    path = Path(path)
+    data, source = read_toml(path)
+    return parse_config(data, source=source)
+
+
+def read_toml(path) -> tuple[dict, str]:
+    """The file's TOML table and the name messages give it; a clear error if unreadable."""
+    path = _shown(Path(path))
     try:
         with open(path, "rb") as f:
             data = tomllib.load(f)
@@ -147,7 +152,19 @@ def load_config(path) -> SweepConfig:
         raise ConfigError(f"{path}: no such config file") from None
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: not valid TOML: {err}") from None
-    return parse_config(data, source=str(path))
+    return data, str(path)
+
+
+def _shown(path: Path) -> Path:
+    """The path relative to the working directory when it lies below it.
+
+    Messages and meta.json then say `sweeps/default.toml`, not a path that only
+    exists on the machine that ran it.
+    """
+    try:
+        return path.resolve().relative_to(Path.cwd().resolve())
+    except ValueError:
+        return path
 
 
 def parse_config(data: dict, source: str = "<config>") -> SweepConfig:
