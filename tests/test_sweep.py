@@ -214,11 +214,12 @@ def test_runs_agree_with_a_direct_simulation(reference_run):
     np.testing.assert_allclose(row.final_error, float(res.final_error), rtol=1e-6)
     np.testing.assert_allclose(row.gain, float(res.gain), rtol=1e-6)
     np.testing.assert_allclose(row.lambda_min_H, np.linalg.eigvalsh(L + np.diag(k)).min(), rtol=1e-12)
+    np.testing.assert_allclose(row.lambda_max_H, np.linalg.eigvalsh(L + np.diag(k)).max(), rtol=1e-12)
 
 
 def test_replicates_are_paired_across_mechanisms(reference_run):
     runs = reference_run.runs
-    facts = ["edges", "informed", "lambda_min_H", "repaired"]
+    facts = ["edges", "informed", "lambda_min_H", "lambda_max_H", "repaired"]
     for _, group in runs.groupby(["topology", "replicate"]):
         assert len(group[facts].drop_duplicates()) == 1
     # Two open-loop blocks see the same initial states: identical results.

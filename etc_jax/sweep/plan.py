@@ -114,7 +114,7 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
     """The scenarios of `replicates` (an int array) and facts about their graphs.
 
     Returns (Scenario batch, info) where info holds numpy arrays: edges, informed,
-    lambda_min_H, redraws, repaired per scenario; degree, weighted_degree,
+    lambda_min_H, lambda_max_H, redraws, repaired per scenario; degree, weighted_degree,
     leader_weight per agent; and the drawn dynamics parameters ("dynamics").
     """
     replicates = np.asarray(replicates)
@@ -147,10 +147,12 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
 
     off_diagonal = laplacian * (1 - np.eye(agents))
     h = laplacian + np.einsum("bi,ij->bij", pinning, np.eye(agents))
+    spectrum = np.linalg.eigvalsh(h)  # ascending
     info = {
         "edges": (off_diagonal < 0).sum(axis=(1, 2)) // 2,
         "informed": (pinning > 0).sum(axis=1),
-        "lambda_min_H": np.linalg.eigvalsh(h).min(axis=1),
+        "lambda_min_H": spectrum[:, 0],
+        "lambda_max_H": spectrum[:, -1],
         "redraws": redraws,
         "repaired": repaired,
         "degree": (off_diagonal < 0).sum(axis=2),

@@ -18,8 +18,9 @@ RUN_COLUMNS = [
     "gain", "triggers_total", "triggers_max_agent", "broadcast_rate", "min_inter_event",
     "resolution_limited_fraction", "settled", "settling_time", "final_error", "max_error",
     "diverged", "control_energy", "T", "dt", "dtype",
-    # added: what the mechanism is, how the topology was drawn, when a run blew up
-    "kind", "family", "redraws", "repaired", "diverged_time",
+    # added: what the mechanism is, how the topology was drawn, when a run blew up,
+    # and the graph's fastest mode (whether dt resolves it: see the README, "Sweeps")
+    "kind", "family", "redraws", "repaired", "diverged_time", "lambda_max_H",
 ]
 AGENT_COLUMNS = ["mechanism", "topology", "agents", "dt", "replicate", "agent", "triggers",
                  "resolution_limited", "informed", "leader_weight", "degree", "weighted_degree", "diverged"]
@@ -58,6 +59,7 @@ def run_rows(*, sweep, label, kind, topology, family, dt, T, dtype, replicates, 
         "edges": info["edges"],
         "informed": info["informed"],
         "lambda_min_H": info["lambda_min_H"],
+        "lambda_max_H": info["lambda_max_H"],
         "gain": np.asarray(res.gain, float),
         "triggers_total": total,
         "triggers_max_agent": triggers.max(axis=1),
