@@ -166,7 +166,7 @@ class _Evaluator:
         if prim in _INLINE:
             closed = params[_INLINE[prim]]
             return self.run(closed.jaxpr, closed.consts, ins)
-        rule = _RULES.get(prim)
+        rule = _RULES.get(prim) or _RULES_BY_NAME.get(prim.name)
         if rule is not None:
             out = rule(self, eqn, ins)
             if out is not None:
@@ -424,22 +424,6 @@ _RULES = {
 for _name in ("cumsum", "cumprod", "cummax", "cummin", "cumlogsumexp"):
     if hasattr(P, _name + "_p"):
         _RULES[getattr(P, _name + "_p")] = _same_params
-_STACK = next((p for p in [getattr(P, "stack_p", None)] if p is not None), None)
-
-
-def _find_stack():
-    # `jnp.stack` binds a `stack` primitive in recent JAX; it is not exported.
-    jaxpr = jax.make_jaxpr(lambda a, b: jnp.stack([a, b]))(1.0, 2.0).jaxpr
-    prims = [e.primitive for e in jaxpr.eqns]
-    return prims[0] if len(prims) == 1 and prims[0].name == "stack" else None
-
-
-_STACK = _STACK or _find_stack()
-
-
-def _find_barrier():
-    jaxpr = jax.make_jaxpr(lambda a: lax.optimization_barrier(a))(1.0).jaxpr
-    return jaxpr.eqns[0].primitive
 
 
 def _barrier(ev, eqn, ins):
@@ -448,9 +432,9 @@ def _barrier(ev, eqn, ins):
     return [(o, b) for o, (_, b) in zip(outs, ins)]
 
 
-_RULES[_find_barrier()] = _barrier
-if _STACK is not None:
-    _RULES[_STACK] = _stack
+# Primitives that `jax.extend` does not export (`jnp.stack` binds a `stack`
+# primitive in recent JAX), found by name rather than by tracing at import.
+_RULES_BY_NAME = {"stack": _stack, "optimization_barrier": _barrier}
 
 
 # -- sin and cos that vectorise --------------------------------------------------------------
