@@ -38,7 +38,6 @@ Trade-offs taken:
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
 from typing import Any, NamedTuple
@@ -206,16 +205,17 @@ def simulate(
 
     batch = _common_batch(scenario.batch_size, mechanism.batch_size())
     size = 1 if batch is None else batch
-    if scenario.batch_size is None:
+    mechanism = mechanism.prepared(scenario.n_agents, scenario.dtype, size)
+    if batch is None:
+        # One scenario runs as a batch of one.
+        shared_sc = jax.tree_util.tree_map(lambda a: False, scenario)
+        scenario = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], scenario)
+    elif scenario.batch_size is None:
         # A mechanism grid over one scenario: the scenario stays shared.
         shared_sc = jax.tree_util.tree_map(lambda a: True, scenario)
     else:
         shared_sc = _shared_leaves(scenario)
         scenario = jax.tree_util.tree_map(lambda a, f: a[0] if f else a, scenario, shared_sc)
-    mechanism = mechanism.prepared(scenario.n_agents, scenario.dtype, size)
-    if batch is None:
-        shared_sc = jax.tree_util.tree_map(lambda a: False, scenario)
-        scenario = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], scenario)
     mechanism = _bind_batch(*sharding.split(scenario, shared_sc), mechanism)
     constants = tuple(jnp.asarray(c, scenario.dtype) for c in (dt, tol, divergence_bound))
     static = dict(n_steps=n_steps, method=method, record_every=record_every,
@@ -551,17 +551,10 @@ def _shared_leaves(sc: Scenario):
         except jax.errors.ConcretizationTypeError:
             return False
 
-    flags = jax.tree_util.tree_map(lambda a: False, sc)
-    graph = {"laplacian": same(sc.laplacian), "pinning": same(sc.pinning),
-             "dynamics": jax.tree_util.tree_map(same, sc.dynamics)}
-    return _with(flags, **graph)
+    def shared(path, a):
+        return path[0].name in ("laplacian", "pinning", "dynamics") and same(a)
 
-
-def _with(obj, **fields):
-    new = object.__new__(type(obj))
-    for f in dataclasses.fields(obj):
-        object.__setattr__(new, f.name, fields.get(f.name, getattr(obj, f.name)))
-    return new
+    return jax.tree_util.tree_map_with_path(shared, sc)
 
 
 def _bytes_per_scenario(sc: Scenario, shared, mech, n_steps: int, record_every: int | None) -> int:
