@@ -35,6 +35,7 @@ import numpy as np  # noqa: E402
 
 import etc_jax as ej  # noqa: E402
 from etc_jax import lmi  # noqa: E402
+from etc_jax.simulator import grid_steps  # noqa: E402
 from etc_jax.reports import claims, figures, paper_report  # noqa: E402
 
 GRAPHS = ("G1", "G2")
@@ -282,7 +283,7 @@ def mc_metrics(res, has_gain_trace=False):
 
 def mc_runs(s: Setting):
     out = {}
-    n_steps = int(round(s.T / s.dt))
+    n_steps = grid_steps(s.T, s.dt)
     record = max(1, n_steps // 6)
     for graph in GRAPHS:
         sc = mc_scenarios(graph, s.seed, s.replicates)

@@ -54,6 +54,7 @@ from .scenario import Scenario
 
 __all__ = [
     "simulate",
+    "grid_steps",
     "SimulationResult",
     "FinalState",
     "Trajectory",
@@ -189,7 +190,7 @@ def simulate(
         raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     if not isinstance(mechanism, Mechanism):
         raise ValueError(f"mechanism must be a Mechanism, got {type(mechanism).__name__}")
-    n_steps = _check_grid(T, dt)
+    n_steps = grid_steps(T, dt)
     mechanism.check_step(dt)
     if method not in METHODS:
         raise ValueError(f"method={method!r} is not an option; choose one of {METHODS}")
@@ -231,7 +232,9 @@ def simulate(
     return result
 
 
-def _check_grid(T, dt) -> int:
+def grid_steps(T, dt) -> int:
+    """The number of steps n = round(T / dt) (at least 1) of the grid t_k = k dt;
+    a clear error if T or dt is not a positive finite number or dt > T."""
     for name, value in (("T", T), ("dt", dt)):
         if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
             raise ValueError(f"{name} must be a number, got {value!r}")

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from .mechanisms.base import Snapshot
+from .simulator import _error as _tracking_error
 from .simulator import _integrate, _Ode
 
 __all__ = ["SmoothMetrics", "smooth_rollout"]
@@ -50,7 +51,7 @@ class SmoothMetrics(NamedTuple):
 
 
 def _error(y):
-    return jnp.sqrt(jnp.sum((y.x - y.leader_x) ** 2 + (y.v - y.leader_v) ** 2))
+    return _tracking_error(y.x, y.v, y.leader_x, y.leader_v)
 
 
 @functools.partial(jax.jit, static_argnames=("n_steps", "method", "frozen_gate"))

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .simulator import simulate
+from .simulator import grid_steps, simulate
 from .smooth import smooth_rollout
 
 __all__ = ["Box", "TuneSettings", "TRAIN_OFFSET", "fit"]
@@ -70,7 +70,7 @@ class TuneSettings:
 
 
 def _loss_fn(base, scenarios, settings: TuneSettings, *, T, dt, tol, method):
-    n_steps = max(1, int(round(T / dt)))
+    n_steps = grid_steps(T, dt)
     n = scenarios.n_agents
     batch = scenarios.batch_size
     names = list(settings.boxes)
@@ -102,7 +102,7 @@ def exact_objective(mechanism, scenarios, settings: TuneSettings, *, T, dt, tol,
 
     The tuning score is broadcast fraction + penalty * unsettled fraction."""
     res = simulate(scenarios, mechanism, T=T, dt=dt, method=method, tol=tol)
-    n_steps = max(1, int(round(T / dt)))
+    n_steps = grid_steps(T, dt)
     fraction = float(np.mean(np.asarray(res.triggers).sum(axis=-1)) / (scenarios.n_agents * n_steps))
     on_time = np.asarray(res.settled) & (np.asarray(res.settling_time) <= settings.target)
     return fraction, float(1.0 - on_time.mean())
