@@ -199,7 +199,11 @@ def default_host_devices(environ=os.environ) -> int | None:
     if setting in ("0", "off", "false", "no"):
         return None
     if setting:
-        count = int(setting)
+        try:
+            count = int(setting)
+        except ValueError:
+            raise ValueError(f"ETC_JAX_HOST_DEVICES must be off or a number of devices, "
+                             f"got {setting!r}") from None
     else:
         try:
             cores = len(os.sched_getaffinity(0))

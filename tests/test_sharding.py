@@ -65,6 +65,8 @@ def test_default_host_devices_respects_the_users_choice():
     assert count({"ETC_JAX_HOST_DEVICES": "4", "XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}) == 4
     cores = len(os.sched_getaffinity(0))
     assert count({}) == (min(cores, sharding.MAX_HOST_DEVICES) if cores > 1 else None)
+    with pytest.raises(ValueError, match="ETC_JAX_HOST_DEVICES must be off or a number of devices, got 'two'"):
+        count({"ETC_JAX_HOST_DEVICES": "two"})
 
 
 _TWO_DEVICES = r"""
