@@ -63,6 +63,23 @@ class Scenario:
         """H = L + diag(k): the matrix of leader-following consensus."""
         return self.laplacian + self.pinning[..., :, None] * jnp.eye(self.n_agents, dtype=self.dtype)
 
+    @property
+    def laplacian_diagonal(self):
+        """(N,) the diagonal L_ii: agent i's weighted in-degree."""
+        return jnp.diagonal(self.laplacian, axis1=-2, axis2=-1)
+
+    def apply_laplacian(self, own, received=None):
+        """L_ii own_i + sum_{j != i} L_ij received_j for every agent i.
+
+        The one place the Laplacian is applied: mechanisms call this and never read
+        `laplacian` themselves. `own` is what each agent holds of its own value,
+        `received` what it holds of its neighbours' (their last broadcasts as they
+        arrived); with `received=None` both are the same array and this is L @ own.
+        """
+        if received is None:
+            return self.laplacian @ own
+        return self.laplacian_diagonal * (own - received) + self.laplacian @ received
+
     def take(self, index) -> "Scenario":
         """Scenario `index` of a batch (all leaves indexed along axis 0)."""
         if self.batch_size is None:

@@ -256,8 +256,8 @@ def _error(x, v, leader_x, leader_v):
     return jnp.sqrt(jnp.sum((x - leader_x) ** 2 + (v - leader_v) ** 2))
 
 
-def _rhs(sc, mech, t, y: _Ode, held) -> _Ode:
-    s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism)
+def _rhs(sc, mech, dt, t, y: _Ode, held) -> _Ode:
+    s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
     u, mech_rate = mech.derivatives(sc, s)
     f = sc.dynamics.f
     return _Ode(
@@ -275,7 +275,7 @@ def _axpy(y, a, k):
 
 
 def _integrate(sc, mech, method, t, y, dt, held):
-    rhs = functools.partial(_rhs, sc, mech)
+    rhs = functools.partial(_rhs, sc, mech, dt)
     if STAGE_LOOP and method == "rk4" and sc.n_agents <= STAGE_LOOP_MAX_AGENTS:
         return _rk4_loop(rhs, t, y, dt, held)
     k1 = rhs(t, y, held)
@@ -378,7 +378,7 @@ def _trigger(sc, mech, dt, k, y: _Ode, held, last_event):
     event, gaps, resolution limit), computing it five times; the price is one unused
     evaluation at t_n.
     """
-    s = Snapshot(k * dt, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism)
+    s = Snapshot(k * dt, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
     return mech.trigger_function(sc, s, (k - last_event) * dt) >= 0
 
 

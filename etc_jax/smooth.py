@@ -82,7 +82,7 @@ def smooth_rollout(sc, mech, dt, temperature, target, tol, *, n_steps, method="r
         # The gate sees the state through stop_gradient: a parameter moves the gate
         # directly, and the gate moves the trajectory, but the gate's own
         # sensitivity to the state is dropped (see the module docstring).
-        s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism)
+        s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
         if frozen_gate:
             s = lax.stop_gradient(s)
         since = (k - last) * dt

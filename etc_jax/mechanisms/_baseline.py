@@ -50,7 +50,7 @@ def bind_gain(mechanism, sc):
 
 def control(sc, s, gain):
     held = s.held
-    neighbours = sc.laplacian @ (held.x + held.v)
+    neighbours = sc.apply_laplacian(held.x + held.v)
     leader = sc.pinning * ((s.x - s.leader_x) + (s.v - s.leader_v))
     return -gain * (neighbours + leader)
 

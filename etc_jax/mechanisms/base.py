@@ -51,11 +51,12 @@ class Snapshot(NamedTuple):
     leader_v: Any  # () leader velocity
     held: Any  # last broadcast values, as returned by `broadcast`
     state: Any  # the mechanism's own state
+    dt: Any = None  # the grid step of the simulation (the largest integration step)
 
 
 def relative_error(sc, held_value, leader_value):
     """sum_j L_ij hat_j + k_i (hat_i - leader): agent i's sampled relative error."""
-    return sc.laplacian @ held_value + sc.pinning * (held_value - leader_value)
+    return sc.apply_laplacian(held_value) + sc.pinning * (held_value - leader_value)
 
 
 class Mechanism:

@@ -55,7 +55,7 @@ class ConstantThresholdETM(_baseline.BaselineControlled):
         zx, zv = _baseline.sampled_errors(sc, s)
         rhs = self.rho * (self.position_weight * zx**2 + self.velocity_weight * zv**2)
         if self.form == "degree_normalised":
-            rhs = rhs / (jnp.diagonal(sc.laplacian) + sc.pinning) ** 2
+            rhs = rhs / (sc.laplacian_diagonal + sc.pinning) ** 2
         return rhs
 
     def trigger_function(self, sc, s, since):
