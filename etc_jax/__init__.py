@@ -24,7 +24,7 @@ from .mechanisms import (  # noqa: E402
     OpenLoop,
     Periodic,
 )
-from .scenario import Scenario, check_graph  # noqa: E402
+from .scenario import EdgeLaplacian, Scenario, check_graph  # noqa: E402
 from .simulator import FinalState, SimulationResult, Trajectory, simulate  # noqa: E402
 
 __version__ = "0.1.0"
@@ -35,6 +35,7 @@ __all__ = [
     "ConstantThresholdETM",
     "Continuous",
     "DynamicETM",
+    "EdgeLaplacian",
     "ExponentialETM",
     "FinalState",
     "G1",

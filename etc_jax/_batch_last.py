@@ -391,6 +391,49 @@ def _dot_general(ev, eqn, ins):
     return [(lax.transpose(out, perm), True)]
 
 
+def _gather(ev, eqn, ins):
+    """A gather (e.g. an edge-list Laplacian's `received[neighbours]`), batch axis last.
+
+    Batched operand, shared indices (one graph for the whole batch): the batch axis
+    becomes one more offset (slice) axis of full length, placed last in the output,
+    so each index fetches a contiguous row of `size` values. Batched indices (a graph
+    per scenario): the batch axis becomes a batching axis of both operands (moved in
+    front of the indices' index-vector axis, which jax requires last), then last in
+    the output. An unbatched operand with batched indices is broadcast first.
+    """
+    (operand, op_batched), (indices, idx_batched) = ins
+    p = eqn.params
+    dn = p["dimension_numbers"]
+    rank_op = len(eqn.invars[0].aval.shape)
+    rank_idx = len(eqn.invars[1].aval.shape)
+    rank_out = len(eqn.outvars[0].aval.shape)
+    if rank_idx == 0:
+        return None
+    if not idx_batched:
+        new = lax.GatherDimensionNumbers(
+            offset_dims=tuple(dn.offset_dims) + (rank_out,),
+            collapsed_slice_dims=dn.collapsed_slice_dims, start_index_map=dn.start_index_map,
+            operand_batching_dims=dn.operand_batching_dims,
+            start_indices_batching_dims=dn.start_indices_batching_dims)
+        out = lax.gather(operand, indices, new, tuple(p["slice_sizes"]) + (ev.size,),
+                         indices_are_sorted=p["indices_are_sorted"], unique_indices=p["unique_indices"],
+                         mode=p["mode"], fill_value=p["fill_value"])
+        return [(out, True)]
+    operand = ev.batched(operand, op_batched, eqn.invars[0].aval.shape)
+    indices = jnp.moveaxis(indices, -1, rank_idx - 1)  # (..., size, index vector)
+    new = lax.GatherDimensionNumbers(
+        offset_dims=dn.offset_dims, collapsed_slice_dims=dn.collapsed_slice_dims,
+        start_index_map=dn.start_index_map,
+        operand_batching_dims=tuple(dn.operand_batching_dims) + (rank_op,),
+        start_indices_batching_dims=tuple(dn.start_indices_batching_dims) + (rank_idx - 1,))
+    out = lax.gather(operand, indices, new, tuple(p["slice_sizes"]) + (1,),
+                     indices_are_sorted=p["indices_are_sorted"], unique_indices=p["unique_indices"],
+                     mode=p["mode"], fill_value=p["fill_value"])
+    # The batch axis is the last of the output's non-offset (index batch) axes.
+    position = max(d for d in range(rank_out + 1) if d not in dn.offset_dims)
+    return [(jnp.moveaxis(out, position, -1), True)]
+
+
 def _canonical(x, shape, batch_dims, contract_dims, batched):
     """x transposed to (batch..., free..., contracted (flattened)[, size])."""
     n = len(shape)
@@ -418,6 +461,7 @@ _RULES = {
     P.cond_p: _cond,
     P.scan_p: _scan,
     P.dot_general_p: _dot_general,
+    P.gather_p: _gather,
     **{p: _same_params for p in _REDUCTIONS},
     **{p: _reduce for p in _REDUCE_OPS},
 }

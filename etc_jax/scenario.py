@@ -8,6 +8,10 @@ positions and velocities of followers and leader, and the self-dynamics.
 that names it (which input, which scenario of a batch, which row), before anything
 is compiled. Agents are numbered from 1 in messages, as in the paper; arrays are
 indexed from 0.
+
+`Scenario.from_edges` is the way in for large sparse graphs: the Laplacian is then
+an `EdgeLaplacian` (a padded neighbour list) instead of an N x N matrix, checked
+and built without ever forming one. `Scenario.apply_laplacian` works on both.
 """
 
 from __future__ import annotations
@@ -17,11 +21,12 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
-from ._pytree import pytree_dataclass
+from ._pytree import pytree_dataclass, static_field
 from .dynamics import Pendulum, check_dynamics
 
-__all__ = ["Scenario", "check_graph", "default_float"]
+__all__ = ["Scenario", "EdgeLaplacian", "check_graph", "check_edges", "default_float"]
 
 
 def default_float():
@@ -30,11 +35,67 @@ def default_float():
 
 
 @pytree_dataclass
+class EdgeLaplacian:
+    """A weighted Laplacian as a padded neighbour list (the sparse representation).
+
+    Row i of `neighbours` lists the agents j that agent i receives from (each
+    neighbour of an undirected edge once per direction), in increasing order, and
+    row i of `weights` their weights w_ij = -L_ij > 0; rows shorter than the largest
+    in-degree D are padded with agent i itself and weight 0. `diagonal` holds L_ii =
+    sum_j w_ij. Shapes: neighbours and weights (N, D) or (B, N, D), diagonal (N,) or
+    (B, N). `directed` (static) says whether L may be asymmetric.
+
+    Trade-off taken: a padded list makes applying L a gather of N x D values and a
+    sum over the padded axis, elementwise over a batch held in the last axis; a
+    list of edges with a scatter-add would waste no slots on padding, but XLA:CPU's
+    scatter is serial. Padding costs D / mean degree (about 3 for Erdos-Renyi graphs
+    of mean degree 6 at N = 16384).
+    """
+
+    neighbours: Any
+    weights: Any
+    diagonal: Any
+    directed: bool = static_field(False)
+
+    @property
+    def n_agents(self) -> int:
+        return self.diagonal.shape[-1]
+
+    @property
+    def max_degree(self) -> int:
+        return self.neighbours.shape[-1]
+
+    def apply(self, own, received):
+        """L_ii own_i - sum_j w_ij received_j, one scenario (N,) at a time."""
+        # received[neighbours], as one gather (indices are in range by construction).
+        gathered = lax.gather(
+            received, self.neighbours[..., None],
+            lax.GatherDimensionNumbers(offset_dims=(), collapsed_slice_dims=(0,), start_index_map=(0,)),
+            slice_sizes=(1,), mode=lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+        return self.diagonal * own - jnp.sum(self.weights * gathered, axis=-1)
+
+    def dense(self):
+        """The N x N Laplacian (for tests and small graphs; never used by the simulator)."""
+        lead = self.diagonal.shape[:-1]
+        n = self.n_agents
+        flat = np.asarray(self.neighbours).reshape((-1,) + self.neighbours.shape[-2:])
+        w = np.asarray(self.weights, np.float64).reshape(flat.shape)
+        out = np.zeros((flat.shape[0], n, n))
+        rows = np.broadcast_to(np.arange(n)[:, None], flat.shape[1:])
+        for b in range(flat.shape[0]):
+            np.add.at(out[b], (rows, flat[b]), -w[b])
+        out += np.einsum("bi,ij->bij", np.asarray(self.diagonal, np.float64).reshape(-1, n), np.eye(n))
+        return out.reshape(lead + (n, n))
+
+
+@pytree_dataclass
 class Scenario:
     """One scenario, or a batch of them along a leading axis of every leaf.
 
     Shapes (B is the optional batch axis): laplacian (B, N, N), pinning (B, N),
     x and v (B, N), leader_x and leader_v (B,), dynamics leaves () or (B,).
+    `laplacian` may instead be an `EdgeLaplacian` (`from_edges`); which one is part
+    of the pytree's structure, so code dispatching on it is not a traced branch.
     """
 
     laplacian: Any
@@ -46,13 +107,30 @@ class Scenario:
     dynamics: Any = Pendulum()
 
     @property
+    def is_edge_list(self) -> bool:
+        """Whether the Laplacian is held as an `EdgeLaplacian` (sparse)."""
+        return isinstance(self.laplacian, EdgeLaplacian)
+
+    @property
     def n_agents(self) -> int:
+        if self.is_edge_list:
+            return self.laplacian.n_agents
         return self.laplacian.shape[-1]
 
     @property
     def batch_size(self) -> int | None:
         """Number of scenarios in the batch, or None for a single scenario."""
+        if self.is_edge_list:
+            d = self.laplacian.diagonal
+            return d.shape[0] if d.ndim == 2 else None
         return self.laplacian.shape[0] if self.laplacian.ndim == 3 else None
+
+    @property
+    def laplacian_entries(self) -> int:
+        """Stored entries of one scenario's Laplacian: N^2 dense, N D as an edge list."""
+        if self.is_edge_list:
+            return self.n_agents * self.laplacian.max_degree
+        return self.n_agents**2
 
     @property
     def dtype(self):
@@ -60,12 +138,17 @@ class Scenario:
 
     @property
     def H(self):
-        """H = L + diag(k): the matrix of leader-following consensus."""
+        """H = L + diag(k): the matrix of leader-following consensus (dense only)."""
+        if self.is_edge_list:
+            raise ValueError("Scenario.H is an N x N matrix; a scenario built by from_edges has none "
+                             "(apply it with apply_laplacian(v) + pinning * v)")
         return self.laplacian + self.pinning[..., :, None] * jnp.eye(self.n_agents, dtype=self.dtype)
 
     @property
     def laplacian_diagonal(self):
         """(N,) the diagonal L_ii: agent i's weighted in-degree."""
+        if self.is_edge_list:
+            return self.laplacian.diagonal
         return jnp.diagonal(self.laplacian, axis1=-2, axis2=-1)
 
     def apply_laplacian(self, own, received=None):
@@ -76,6 +159,8 @@ class Scenario:
         `received` what it holds of its neighbours' (their last broadcasts as they
         arrived); with `received=None` both are the same array and this is L @ own.
         """
+        if self.is_edge_list:
+            return self.laplacian.apply(own, own if received is None else received)
         if received is None:
             return self.laplacian @ own
         return self.laplacian_diagonal * (own - received) + self.laplacian @ received
@@ -125,6 +210,244 @@ class Scenario:
         )
         _check_dynamics_batch(dyn, batch)
         return cls(dynamics=dyn, **out)
+
+
+    @classmethod
+    def from_edges(cls, *, edges, weights, pinning, x, v, leader_x, leader_v, directed=False,
+                   dynamics=None):
+        """Check the inputs and build a Scenario whose Laplacian is an `EdgeLaplacian`.
+
+        `edges` is an (E, 2) integer array of agent pairs numbered from 0, `weights`
+        (E,) their positive weights. Undirected (the default): each edge once, in
+        either order; L_ij = L_ji = -w. Directed: edge (i, j) means agent i receives
+        from agent j, L_ij = -w. The number of agents N is the length of `pinning`,
+        `x` and `v`. Batching as in `from_arrays`: any input may carry one leading
+        batch axis, so (B, E, 2) edges and (B, E) weights are B graphs with E edges
+        each; an unbatched graph is shared by the batch.
+
+        Checks (with messages that name the row of `edges`, agents numbered from 0 as
+        in `edges`): integer agents in range, no self loops, no duplicate edges (an
+        undirected edge given twice, in either order, is a duplicate: it is refused,
+        not summed), positive finite weights, nonnegative pinning, and every follower
+        reached from the leader (undirected: the graph is connected and some follower
+        is pinned; directed: a path leader -> ... -> i for every i). No N x N array
+        is formed.
+        """
+        dynamics = Pendulum() if dynamics is None else dynamics
+        check_dynamics(dynamics)
+        edge_array = _as_edge_array(edges)
+        arrays = {
+            "weights": weights,
+            "pinning": pinning,
+            "x": x,
+            "v": v,
+            "leader_x": leader_x,
+            "leader_v": leader_v,
+        }
+        arrays = {name: _as_float_array(name, value) for name, value in arrays.items()}
+        batch = _check_edge_shapes(edge_array, arrays)
+        n = arrays["pinning"].shape[-1]
+        lead = () if batch is None else (batch,)
+        e = edge_array.shape[-2]
+        edge3 = np.broadcast_to(edge_array, lead + (e, 2)).reshape(-1, e, 2)
+        w2 = np.broadcast_to(arrays["weights"], lead + (e,)).reshape(-1, e)
+        pin2 = np.broadcast_to(arrays["pinning"], lead + (n,)).reshape(-1, n)
+        check_edges(edge3, w2, pin2, directed=bool(directed), batched=batch is not None)
+        neighbours, nweights, diagonal = _neighbour_lists(edge3, w2, n, bool(directed))
+
+        dtype = default_float()
+        per_scenario = {"pinning": (n,), "x": (n,), "v": (n,), "leader_x": (), "leader_v": ()}
+        out = {
+            name: jnp.asarray(np.broadcast_to(arrays[name], lead + shape), dtype=dtype)
+            for name, shape in per_scenario.items()
+        }
+        d = neighbours.shape[-1]
+        if batch is not None and neighbours.shape[0] == 1:
+            neighbours, nweights, diagonal = (np.broadcast_to(a, (batch,) + a.shape[1:])
+                                              for a in (neighbours, nweights, diagonal))
+        shape = lead + (n, d)
+        laplacian = EdgeLaplacian(
+            neighbours=jnp.asarray(neighbours.reshape(shape), dtype=jnp.int32),
+            weights=jnp.asarray(nweights.reshape(shape), dtype=dtype),
+            diagonal=jnp.asarray(diagonal.reshape(lead + (n,)), dtype=dtype),
+            directed=bool(directed),
+        )
+        dyn = jax.tree_util.tree_map(
+            lambda leaf: jnp.broadcast_to(jnp.asarray(leaf, dtype=dtype), lead)
+            if batch is not None
+            else jnp.asarray(leaf, dtype=dtype),
+            dynamics,
+        )
+        _check_dynamics_batch(dyn, batch)
+        return cls(laplacian=laplacian, dynamics=dyn, **out)
+
+
+def _as_edge_array(edges):
+    try:
+        array = np.asarray(edges)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"edges must be an integer array of shape (E, 2) or (B, E, 2): {err}") from None
+    if array.size == 0 and array.dtype.kind == "f":
+        array = array.astype(np.int64)
+    if array.dtype.kind not in "iu":
+        raise ValueError(f"edges must hold integer agent numbers (from 0), got dtype {array.dtype}")
+    if array.ndim not in (2, 3) or array.shape[-1] != 2:
+        raise ValueError(f"edges must have shape (E, 2) or (B, E, 2), got {array.shape}")
+    return array.astype(np.int64)
+
+
+def _check_edge_shapes(edges, arrays) -> int | None:
+    pin = arrays["pinning"]
+    if pin.ndim not in (1, 2):
+        raise ValueError(f"pinning must have shape (N,) or (B, N), got {pin.shape}")
+    n = pin.shape[-1]
+    if n < 1:
+        raise ValueError("pinning must have at least one agent")
+    w = arrays["weights"]
+    if w.ndim not in (1, 2):
+        raise ValueError(f"weights must have shape (E,) or (B, E), got {w.shape}")
+    if w.shape[-1] != edges.shape[-2]:
+        raise ValueError(f"weights has {w.shape[-1]} entries but edges has {edges.shape[-2]} edges")
+    batches = {"edges": edges.shape[0]} if edges.ndim == 3 else {}
+    if w.ndim == 2:
+        batches["weights"] = w.shape[0]
+    if pin.ndim == 2:
+        batches["pinning"] = pin.shape[0]
+    for name in ("x", "v"):
+        a = arrays[name]
+        if a.ndim not in (1, 2):
+            raise ValueError(f"{name} must have shape (N,) or (B, N), got {a.shape}")
+        if a.shape[-1] != n:
+            raise ValueError(f"{name} has {a.shape[-1]} agents but pinning has {n}")
+        if a.ndim == 2:
+            batches[name] = a.shape[0]
+    for name in ("leader_x", "leader_v"):
+        a = arrays[name]
+        if a.ndim not in (0, 1):
+            raise ValueError(f"{name} must be a scalar or have shape (B,), got {a.shape}")
+        if a.ndim == 1:
+            batches[name] = a.shape[0]
+    sizes = set(batches.values())
+    if len(sizes) > 1:
+        detail = ", ".join(f"{k} has {b}" for k, b in batches.items())
+        raise ValueError(f"batch sizes differ: {detail}")
+    return sizes.pop() if sizes else None
+
+
+def check_edges(edges, weights, pinning, *, directed=False, batched=True):
+    """Check edge lists (G, E, 2), weights (G, E) and pinning (G, N); raise ValueError.
+
+    Checks, in order: agents in range, no self loops, no duplicate edges, weights
+    positive, pinning nonnegative, every follower reached from the leader. Work and
+    memory are O(G (N + E)): duplicates by sorting edge keys, reachability by
+    scipy's connected components / breadth-first search on a sparse graph holding
+    all G graphs as blocks.
+    """
+    import scipy.sparse as sp
+    from scipy.sparse import csgraph
+
+    g, e = edges.shape[:2]
+    n = pinning.shape[-1]
+
+    def where(b):
+        return f"scenario {b}: " if batched else ""
+
+    out_of_range = (edges < 0) | (edges >= n)
+    if out_of_range.any():
+        b, row, _ = np.argwhere(out_of_range)[0]
+        raise ValueError(f"{where(b)}edges row {row} = {tuple(edges[b, row].tolist())} names an agent "
+                         f"outside 0..{n - 1} (agents numbered from 0; N = {n} from pinning)")
+    loops = edges[..., 0] == edges[..., 1]
+    if loops.any():
+        b, row = np.argwhere(loops)[0]
+        raise ValueError(f"{where(b)}edges row {row} = {tuple(edges[b, row].tolist())} is a self loop")
+    a, c = edges[..., 0], edges[..., 1]
+    if not directed:
+        a, c = np.minimum(a, c), np.maximum(a, c)
+    keys = a * n + c
+    order = np.argsort(keys, axis=1, kind="stable")
+    sorted_keys = np.take_along_axis(keys, order, axis=1)
+    repeated = sorted_keys[:, 1:] == sorted_keys[:, :-1]
+    if repeated.any():
+        b, k = np.argwhere(repeated)[0]
+        first, second = sorted(order[b, k:k + 2].tolist())
+        kind = "the same edge" if directed else "the same undirected edge"
+        raise ValueError(f"{where(b)}edges rows {first} and {second} are {kind} "
+                         f"{tuple(edges[b, second].tolist())}: give each edge once")
+    nonpositive = ~(weights > 0)
+    if nonpositive.any():
+        b, row = np.argwhere(nonpositive)[0]
+        raise ValueError(f"{where(b)}weight of edges row {row} = {tuple(edges[b, row].tolist())} is "
+                         f"{weights[b, row]:g}; edge weights must be positive")
+    negative = pinning < 0
+    if negative.any():
+        b, i = np.argwhere(negative)[0]
+        raise ValueError(f"{where(b)}pinning weight of agent {i} (numbered from 0) is negative "
+                         f"({pinning[b, i]:g})")
+    uninformed = ~(pinning > 0).any(axis=1)
+    if uninformed.any():
+        b = int(np.argwhere(uninformed)[0, 0])
+        raise ValueError(f"{where(b)}no follower is linked to the leader: every pinning weight is 0")
+    offset = (np.arange(g) * n)[:, None]
+    if not directed:
+        graph = sp.coo_matrix((np.ones(g * e), ((a + offset).ravel(), (c + offset).ravel())),
+                              shape=(g * n, g * n)).tocsr()
+        _, labels = csgraph.connected_components(graph, directed=False)
+        labels = labels.reshape(g, n)
+        reached = labels == labels[:, :1]
+        if not reached.all():
+            b = int(np.argwhere(~reached.all(axis=1))[0, 0])
+            missing = np.flatnonzero(~reached[b])
+            raise ValueError(f"{where(b)}follower graph is not connected: agents {_few(missing)} "
+                             "(numbered from 0) cannot be reached from agent 0")
+        return
+    # Directed: information flows from j to i along edge (i, j), and from the leader
+    # (node g N) to each pinned follower; every follower must be reached from it.
+    leader = g * n
+    pinned_b, pinned_i = np.nonzero(pinning > 0)
+    src = np.concatenate([(c + offset).ravel(), np.full(pinned_b.size, leader)])
+    dst = np.concatenate([(a + offset).ravel(), pinned_b * n + pinned_i])
+    graph = sp.coo_matrix((np.ones(src.size), (src, dst)), shape=(leader + 1, leader + 1)).tocsr()
+    order = csgraph.breadth_first_order(graph, leader, directed=True, return_predecessors=False)
+    reached = np.zeros(leader + 1, bool)
+    reached[order] = True
+    reached = reached[:leader].reshape(g, n)
+    if not reached.all():
+        b = int(np.argwhere(~reached.all(axis=1))[0, 0])
+        missing = np.flatnonzero(~reached[b])
+        raise ValueError(f"{where(b)}agents {_few(missing)} (numbered from 0) receive nothing that "
+                         "started at the leader: no directed path leader -> ... -> agent "
+                         "(edge (i, j) means i receives from j)")
+
+
+def _few(agents, limit=10):
+    listed = agents[:limit].tolist()
+    return f"{listed}" if agents.size <= limit else f"{listed[:-1] + ['...']} ({agents.size} in all)"
+
+
+def _neighbour_lists(edges, weights, n, directed):
+    """Padded in-neighbour lists of G graphs: (neighbours (G, N, D), weights (G, N, D),
+    diagonal (G, N)); rows sorted by neighbour, padded with the agent itself, weight 0."""
+    g = edges.shape[0]
+    receiver, sender = edges[..., 0], edges[..., 1]
+    if not directed:
+        receiver, sender = (np.concatenate([receiver, sender], axis=1),
+                            np.concatenate([sender, receiver], axis=1))
+        weights = np.concatenate([weights, weights], axis=1)
+    order = np.argsort(receiver * n + sender, axis=1, kind="stable")
+    receiver, sender, weights = (np.take_along_axis(a, order, axis=1) for a in (receiver, sender, weights))
+    flat_row = (np.arange(g)[:, None] * n + receiver).ravel()
+    degree = np.bincount(flat_row, minlength=g * n).reshape(g, n)
+    start = np.cumsum(degree.ravel()) - degree.ravel()  # first slot of each (graph, agent)
+    position = np.arange(flat_row.size) - start[flat_row]
+    width = max(1, int(degree.max(initial=0)))
+    neighbours = np.broadcast_to(np.arange(n)[None, :, None], (g, n, width)).copy()
+    padded = np.zeros((g, n, width))
+    graph = np.repeat(np.arange(g), receiver.shape[1])
+    neighbours[graph, receiver.ravel(), position] = sender.ravel()
+    padded[graph, receiver.ravel(), position] = weights.ravel()
+    diagonal = np.bincount(flat_row, weights=weights.ravel(), minlength=g * n).reshape(g, n)
+    return neighbours, padded, diagonal
 
 
 def _as_float_array(name, value):

@@ -568,8 +568,9 @@ def _bytes_per_scenario(sc: Scenario, shared, mech, n_steps: int, record_every: 
     inputs = sum(per_leaf(a) for a, f in zip(jax.tree_util.tree_leaves(sc),
                                             jax.tree_util.tree_leaves(shared)) if not f)
     inputs += sum(per_leaf(a) for a in jax.tree_util.tree_leaves(mech))
-    # The Laplacian and a transposed copy (large N), and the step's temporaries.
-    work = (2 * n * n + _TEMPORARIES_PER_AGENT * n) * item
+    # The Laplacian and a transposed copy (large N; an edge list: its gathered
+    # neighbour values), and the step's temporaries.
+    work = (2 * sc.laplacian_entries + _TEMPORARIES_PER_AGENT * n) * item
     samples = 0
     if record_every is not None:
         n_samples = n_steps // record_every + 2

@@ -21,6 +21,7 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
+from .. import _spectrum
 from .base import Mechanism, relative_error
 
 # The default margin over the reference's sufficient gain condition (paper-notes.md).
@@ -35,7 +36,14 @@ class PositionVelocity(NamedTuple):
 
 
 def spectral_gain(sc, margin):
-    """margin * 2 rho_f / lambda_min(H + H^T): centralized, needs the spectrum of H."""
+    """margin * 2 rho_f / lambda_min(H + H^T): centralized, needs the spectrum of H.
+
+    Dense scenarios: eigvalsh. Edge-list scenarios (`Scenario.from_edges`): an
+    iterative lower-bound estimate (`etc_jax._spectrum`), NaN (so a NaN gain) where
+    it does not converge; pass `gain` then.
+    """
+    if sc.is_edge_list:
+        return margin * 2.0 * sc.dynamics.lipschitz / _spectrum.lambda_min_sym_of(sc)
     h = sc.H
     lam_min = jnp.linalg.eigvalsh(h + h.T)[0]
     return margin * 2.0 * sc.dynamics.lipschitz / lam_min

@@ -1,0 +1,222 @@
+"""Edge-list scenarios (`Scenario.from_edges`): the same results as dense Laplacians
+built by hand from the same edges, every mechanism; the input checks; the iterative
+estimate of lambda_min(H + H^T) against eigvalsh."""
+
+import numpy as np
+import pytest
+
+import etc_jax as ej
+from etc_jax import _batch_last, _spectrum, simulator
+from etc_jax.mechanisms import registry
+
+T, DT = 0.5, 1e-3
+GAIN = 2.0
+
+
+def random_edges(rng, n, extra, directed=False):
+    """A ring 0-1-...-(n-1)-0 plus `extra` distinct chords, shuffled; (E, 2), (E,)."""
+    pairs = {(i, (i + 1) % n) for i in range(n)}
+    while len(pairs) < n + extra:
+        i, j = (int(a) for a in rng.choice(n, 2, replace=False))
+        if directed or ((j, i) not in pairs):
+            pairs.add((i, j))
+    edges = np.array(sorted(pairs))[rng.permutation(len(pairs))]
+    return edges, rng.uniform(0.5, 2.0, len(edges))
+
+
+def dense_laplacian(n, edges, weights, directed=False):
+    """The N x N Laplacian by hand: L_ij = -w for edge (i, j) (and L_ji if undirected)."""
+    lap = np.zeros((n, n))
+    for (i, j), w in zip(edges, weights):
+        lap[i, j] -= w
+        if not directed:
+            lap[j, i] -= w
+    lap -= np.diag(lap.sum(axis=1))
+    return lap
+
+
+def states(rng, b, n):
+    return dict(x=rng.uniform(-1, 1, (b, n)), v=rng.uniform(-1, 1, (b, n)),
+                leader_x=rng.uniform(-1, 1, b), leader_v=rng.uniform(-1, 1, b))
+
+
+def pair(seed=0, n=7, b=3, extra=4, shared=False):
+    """An edge-list batch and the same batch with dense Laplacians (B graphs of equal E)."""
+    rng = np.random.default_rng(seed)
+    graphs = [random_edges(rng, n, extra) for _ in range(1 if shared else b)]
+    edges = np.stack([g[0] for g in graphs])
+    weights = np.stack([g[1] for g in graphs])
+    pinning = np.zeros((len(graphs), n))
+    pinning[:, 0] = 1.5
+    pinning[:, n // 2] = 0.7
+    st = states(rng, b, n)
+    laps = np.stack([dense_laplacian(n, e, w) for e, w in zip(edges, weights)])
+    if shared:
+        edges, weights, pinning, laps = edges[0], weights[0], pinning[0], laps[0]
+    sparse = ej.Scenario.from_edges(edges=edges, weights=weights, pinning=pinning, **st)
+    dense = ej.Scenario.from_arrays(laplacian=laps, pinning=pinning, **st)
+    return sparse, dense
+
+
+def mechanism(kind, gain=GAIN):
+    cls = registry()[kind]
+    fields = {f for f in cls.__dataclass_fields__}
+    return cls(gain=gain) if "gain" in fields and gain is not None else cls()
+
+
+def assert_same(a, b, rtol=1e-10):
+    np.testing.assert_array_equal(np.asarray(a.triggers), np.asarray(b.triggers))
+    for name in ("x", "v"):
+        np.testing.assert_allclose(np.asarray(getattr(a.final_state, name)),
+                                   np.asarray(getattr(b.final_state, name)), rtol=rtol, atol=rtol / 100)
+    np.testing.assert_allclose(np.asarray(a.control_energy), np.asarray(b.control_energy), rtol=rtol)
+
+
+def test_apply_laplacian_matches_hand_built_matrix():
+    rng = np.random.default_rng(3)
+    for directed in (False, True):
+        n = 9
+        edges, weights = random_edges(rng, n, 6, directed)
+        lap = dense_laplacian(n, edges, weights, directed)
+        pinning = np.eye(n)[0]
+        sc = ej.Scenario.from_edges(edges=edges, weights=weights, pinning=pinning, x=np.zeros(n),
+                                    v=np.zeros(n), leader_x=0.0, leader_v=0.0, directed=directed)
+        own, received = rng.normal(size=n), rng.normal(size=n)
+        np.testing.assert_allclose(sc.apply_laplacian(own), lap @ own, rtol=1e-13, atol=1e-13)
+        expected = np.diag(lap) * own + (lap - np.diag(np.diag(lap))) @ received
+        np.testing.assert_allclose(sc.apply_laplacian(own, received), expected, rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(sc.laplacian_diagonal, np.diag(lap), rtol=1e-15)
+        np.testing.assert_allclose(sc.laplacian.dense(), lap, rtol=1e-15)
+
+
+@pytest.mark.parametrize("kind", sorted(registry()))
+def test_every_mechanism_matches_dense(kind):
+    sparse, dense = pair(seed=1)
+    mech = mechanism(kind)
+    assert_same(ej.simulate(sparse, mech, T=T, dt=DT), ej.simulate(dense, mech, T=T, dt=DT))
+
+
+def test_shared_graph_and_vmap_path_match_dense(monkeypatch):
+    sparse, dense = pair(seed=2, shared=True, b=4)
+    mech = ej.AdaptiveETM()
+    reference = ej.simulate(dense, mech, T=T, dt=DT)
+    assert_same(ej.simulate(sparse, mech, T=T, dt=DT), reference)
+    monkeypatch.setattr(simulator, "BATCH_LAST", False)
+    assert_same(ej.simulate(sparse, mech, T=T, dt=DT), reference)
+
+
+def test_batch_last_gather_rule_not_fallback(monkeypatch):
+    """The edge-list product goes through the evaluator's gather rule, not its
+    generic jax.vmap fallback, with a shared graph and with one per scenario."""
+    seen = []
+    original = _batch_last._Evaluator.fallback
+
+    def counting(self, eqn, ins):
+        seen.append(eqn.primitive.name)
+        return original(self, eqn, ins)
+
+    monkeypatch.setattr(_batch_last._Evaluator, "fallback", counting)
+    for shared in (True, False):
+        sparse, _ = pair(seed=4, shared=shared)
+        simulator._run_batch.clear_cache() if hasattr(simulator._run_batch, "clear_cache") else None
+        ej.simulate(sparse, ej.ConstantThresholdETM(rho=0.1, gain=GAIN), T=0.01, dt=DT)
+    assert "gather" not in seen
+
+
+def test_directed_matches_dense_matrix():
+    """Directed edges (i receives from j) against the same asymmetric Laplacian held
+    densely (a Scenario built directly: the dense path's checks take symmetric ones)."""
+    rng = np.random.default_rng(5)
+    n, b = 8, 3
+    edges, weights = random_edges(rng, n, 5, directed=True)
+    pinning = np.eye(n)[0] * 2.0
+    st = states(rng, b, n)
+    sparse = ej.Scenario.from_edges(edges=edges, weights=weights, pinning=pinning, directed=True, **st)
+    lap = dense_laplacian(n, edges, weights, directed=True)
+    bb = lambda a: np.broadcast_to(a, (b,) + a.shape)  # noqa: E731
+    dense = ej.Scenario(laplacian=bb(lap), pinning=bb(pinning), x=st["x"], v=st["v"],
+                        leader_x=st["leader_x"], leader_v=st["leader_v"],
+                        dynamics=sparse.dynamics)
+    for mech in (ej.AdaptiveETM(), ej.ConstantThresholdETM(rho=0.1, gain=GAIN)):
+        assert_same(ej.simulate(sparse, mech, T=T, dt=DT), ej.simulate(dense, mech, T=T, dt=DT))
+
+
+def test_default_gain_close_to_dense_and_not_above_sufficient():
+    sparse, dense = pair(seed=6)
+    mech = ej.ConstantThresholdETM(rho=0.1)
+    a, b = ej.simulate(sparse, mech, T=T, dt=DT), ej.simulate(dense, mech, T=T, dt=DT)
+    # The estimate of lambda_min is a lower bound: the gain is at least the dense one.
+    assert np.all(np.asarray(a.gain) >= np.asarray(b.gain) * (1 - 1e-15))
+    np.testing.assert_allclose(np.asarray(a.gain), np.asarray(b.gain), rtol=1e-9)
+    # Gains ~1e-12 apart move the states by more than rounding over 500 steps.
+    assert_same(a, b, rtol=1e-7)
+
+
+@pytest.mark.parametrize("n, extra, directed", [(6, 3, False), (40, 30, False), (300, 600, False),
+                                                 (30, 20, True)])
+def test_lambda_min_estimate_against_eigvalsh(n, extra, directed):
+    rng = np.random.default_rng(n)
+    edges, weights = random_edges(rng, n, extra, directed)
+    pinning = np.zeros(n)
+    pinning[rng.choice(n, 2, replace=False)] = [1.0, 0.3]
+    sc = ej.Scenario.from_edges(edges=edges, weights=weights, pinning=pinning, x=np.zeros(n),
+                                v=np.zeros(n), leader_x=0.0, leader_v=0.0, directed=directed)
+    h = dense_laplacian(n, edges, weights, directed) + np.diag(pinning)
+    exact = np.linalg.eigvalsh(h + h.T)[0]
+    lap = sc.laplacian
+    estimate = _spectrum.lambda_min_sym(lap.neighbours, lap.weights, lap.diagonal, pinning, directed)
+    assert estimate <= exact
+    assert abs(estimate - exact) <= _spectrum.RTOL * abs(exact)
+
+
+def test_lambda_min_estimate_nan_when_not_converged():
+    n = 400  # a ring pinned at one agent: lambda_min ~ 1 / N^2, clustered spectrum
+    edges = np.stack([np.arange(n), (np.arange(n) + 1) % n], axis=1)
+    sc = ej.Scenario.from_edges(edges=edges, weights=np.ones(n), pinning=np.eye(n)[0], x=np.zeros(n),
+                                v=np.zeros(n), leader_x=0.0, leader_v=0.0)
+    lap = sc.laplacian
+    value = _spectrum.lambda_min_sym(lap.neighbours, lap.weights, lap.diagonal, np.eye(n)[0],
+                                     max_steps=20)
+    assert np.isnan(value)
+
+
+def _base():
+    return dict(edges=[[0, 1], [1, 2]], weights=[1.0, 2.0], pinning=[1.0, 0.0, 0.0],
+                x=[0.0, 0.0, 0.0], v=[0.0, 0.0, 0.0], leader_x=0.0, leader_v=0.0)
+
+
+@pytest.mark.parametrize("change, message", [
+    (dict(edges=[[0, 1], [1, 3]]), r"edges row 1 = \(1, 3\) names an agent outside 0..2"),
+    (dict(edges=[[0, 1], [-1, 2]]), r"names an agent outside"),
+    (dict(edges=[[0, 1], [2, 2]]), r"edges row 1 = \(2, 2\) is a self loop"),
+    (dict(edges=[[0, 1], [1, 0]]), r"edges rows 0 and 1 are the same undirected edge"),
+    (dict(edges=[[0.0, 1.0], [1.0, 2.0]]), r"edges must hold integer agent numbers"),
+    (dict(edges=[0, 1]), r"edges must have shape \(E, 2\)"),
+    (dict(weights=[1.0, 0.0]), r"weight of edges row 1 = \(1, 2\) is 0; edge weights must be positive"),
+    (dict(weights=[1.0, np.nan]), r"weights has non-finite entries"),
+    (dict(weights=[1.0]), r"weights has 1 entries but edges has 2 edges"),
+    (dict(edges=[[0, 1], [0, 2]], weights=[1.0, 1.0], pinning=[1.0, 0.0, 0.0, 0.0],
+          x=[0.0] * 4, v=[0.0] * 4), r"x has 4|not connected: agents \[3\]"),
+    (dict(pinning=[0.0, 0.0, 0.0]), r"no follower is linked to the leader"),
+    (dict(pinning=[1.0, -1.0, 0.0]), r"pinning weight of agent 1 \(numbered from 0\) is negative"),
+    (dict(x=[0.0, 0.0]), r"x has 2 agents but pinning has 3"),
+    (dict(edges=[[0, 1]], weights=[1.0]), r"not connected: agents \[2\] \(numbered from 0\)"),
+])
+def test_input_checks(change, message):
+    with pytest.raises(ValueError, match=message):
+        ej.Scenario.from_edges(**{**_base(), **change})
+
+
+def test_input_checks_batched_and_directed():
+    base = _base()
+    edges = np.array([[[0, 1], [1, 2]], [[0, 1], [0, 1]]])
+    with pytest.raises(ValueError, match=r"scenario 1: edges rows 0 and 1 are the same"):
+        ej.Scenario.from_edges(**{**base, "edges": edges, "weights": [[1.0, 1.0], [1.0, 1.0]]})
+    with pytest.raises(ValueError, match=r"batch sizes differ: edges has 2, x has 3"):
+        ej.Scenario.from_edges(**{**base, "edges": np.array([[[0, 1], [1, 2]]] * 2),
+                                  "x": np.zeros((3, 3))})
+    # Directed: (1, 0) and (0, 1) are two edges; 2 receives from 1 but nobody from 2.
+    ok = dict(base, edges=[[1, 0], [0, 1], [2, 1]], weights=[1.0, 1.0, 1.0], directed=True)
+    ej.Scenario.from_edges(**ok)
+    with pytest.raises(ValueError, match=r"agents \[2\] \(numbered from 0\) receive nothing"):
+        ej.Scenario.from_edges(**dict(ok, edges=[[1, 0], [0, 1], [1, 2]]))
