@@ -2,6 +2,7 @@
 
     python -m benchmarks.perf            # everything, ~10 minutes on 2 cores
     python -m benchmarks.perf --quick    # the main table and a few scaling points, ~2 minutes
+    python -m benchmarks.perf --only sparse   # edge-list scenarios against N (sparse.csv)
 
 Writes `perf.csv` (the side-by-side table, the ablation of the optimisations),
 `scaling.csv` (batch sizes, chunk sizes, agent counts, with peak memory) and three
@@ -85,6 +86,118 @@ def _ring_with_chords(n, rng):
         if i != j:
             a[i, j] = a[j, i] = 1.0
     return np.diag(a.sum(axis=1)) - a
+
+
+# -- the sparse workload (Scenario.from_edges) --------------------------------------------
+SPARSE_FAMILIES = ("ring_chords", "erdos_renyi")
+SPARSE_MEAN_DEGREE = 6
+
+
+def sparse_edges(family, n, rng):
+    """(E, 2) edges of a connected graph on n agents, numbered from 0, never an N x N array.
+
+    ring_chords: the ring lattice of `workload` (two neighbours each side) with n/4
+    random chords (duplicates and self loops dropped). erdos_renyi: n * mean_degree / 2
+    distinct uniform pairs (a G(n, m) graph of mean degree ~6), each component other
+    than agent 0's linked to a uniform agent of agent 0's (scipy's connected components).
+    """
+    import scipy.sparse as sp
+    from scipy.sparse import csgraph
+
+    if family == "ring_chords":
+        i = np.arange(n)
+        pairs = [np.stack([i, (i + d) % n], 1) for d in (1, 2)] + [rng.integers(n, size=(n // 4, 2))]
+    elif family == "erdos_renyi":
+        pairs = [rng.integers(n, size=(int(1.1 * n * SPARSE_MEAN_DEGREE / 2), 2))]
+    else:
+        raise ValueError(f"unknown sparse family {family!r}; choose one of {SPARSE_FAMILIES}")
+    e = np.concatenate(pairs)
+    e = np.unique(np.sort(e[e[:, 0] != e[:, 1]], axis=1), axis=0)
+    if family == "erdos_renyi":
+        e = e[rng.permutation(len(e))[: n * SPARSE_MEAN_DEGREE // 2]]
+        graph = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+        _, label = csgraph.connected_components(graph, directed=False)
+        main = np.flatnonzero(label == label[0])
+        roots = [np.flatnonzero(label == c)[0] for c in np.unique(label) if c != label[0]]
+        links = np.stack([roots, rng.choice(main, len(roots))], 1) if roots else np.zeros((0, 2), int)
+        e = np.concatenate([e, links])
+    return e
+
+
+def _with_more_edges(edges, count, n, rng):
+    """`edges` with distinct uniform random edges added until there are `count`."""
+    have = set(map(tuple, np.sort(edges, axis=1).tolist()))
+    extra = []
+    while len(have) < count:
+        i, j = sorted(rng.integers(n, size=2).tolist())
+        if i != j and (i, j) not in have:
+            have.add((i, j))
+            extra.append((i, j))
+    return np.concatenate([edges, np.array(extra, int).reshape(-1, 2)])
+
+
+def sparse_workload(batch, agents, family, graph="shared", seed=0):
+    """Arrays for `Scenario.from_edges`: one graph shared by the batch (or one per
+    scenario, E made equal by adding random edges up to the largest), unit weights, leader link to
+    agent 0 (weight 2), initial states uniform in [-1, 1]."""
+    rng = np.random.default_rng(seed)
+    count = 1 if graph == "shared" else batch
+    graphs = [sparse_edges(family, agents, rng) for _ in range(count)]
+    e = max(len(g) for g in graphs)
+    edges = np.stack([_with_more_edges(g, e, agents, rng) for g in graphs]) if count > 1 else graphs[0]
+    pinning = np.zeros(agents)
+    pinning[0] = 2.0
+    return dict(edges=edges, weights=np.ones(edges.shape[:-1]), pinning=pinning,
+                x=rng.uniform(-1, 1, (batch, agents)), v=rng.uniform(-1, 1, (batch, agents)),
+                leader_x=rng.uniform(-1, 1, batch), leader_v=rng.uniform(-1, 1, batch))
+
+
+def _etc_jax_sparse(case):
+    """One etc_jax measurement on a sparse workload, as an edge list or (layout
+    "dense") as the same graph's N x N Laplacian."""
+    import jax
+
+    import etc_jax as ej
+    from etc_jax import sharding
+
+    arrays = sparse_workload(case["batch"], case["agents"], case["family"], case["graph"])
+    n_edges = int(arrays["edges"].shape[-2])
+    t0 = time.perf_counter()
+    if case["layout"] == "dense":
+        n = case["agents"]
+        edges, w = arrays.pop("edges"), arrays.pop("weights")
+        e3 = edges.reshape((-1,) + edges.shape[-2:])
+        w2 = w.reshape(-1, edges.shape[-2])
+        lap = np.zeros((len(e3), n, n))
+        for b in range(len(e3)):
+            np.add.at(lap[b], (e3[b, :, 0], e3[b, :, 1]), -w2[b])
+            np.add.at(lap[b], (e3[b, :, 1], e3[b, :, 0]), -w2[b])
+        lap -= np.einsum("bi,ij->bij", lap.sum(axis=2), np.eye(n))
+        lap = np.broadcast_to(lap, (case["batch"], n, n))
+        sc = ej.Scenario.from_arrays(laplacian=lap, pinning=np.broadcast_to(arrays.pop("pinning"),
+                                     (case["batch"], n)), **arrays)
+    else:
+        sc = ej.Scenario.from_edges(**arrays)
+    build_s = time.perf_counter() - t0
+    mech = ej.AdaptiveETM() if case["mechanism"] == "adaptive" else ej.ConstantThresholdETM(rho=RHO)
+    steps = case["steps"]
+    holder = {}
+
+    def call():
+        res = ej.simulate(sc, mech, T=steps * DT, dt=DT, max_batch=case.get("max_batch"))
+        holder["res"] = jax.block_until_ready(res)
+
+    first, median, best = _timed(call, case["runs"])
+    res = holder["res"]
+    b, n = case["batch"], case["agents"]
+    return dict(compile_s=first - median, run_s=median, run_min_s=best, build_s=build_s,
+                rate=b * steps / median, agent_rate=b * n * steps / median,
+                edges=n_edges,
+                max_degree=sc.laplacian.max_degree if sc.is_edge_list else None,
+                triggers_total=int(np.asarray(res.triggers).sum()),
+                diverged=int(np.asarray(res.diverged).sum()),
+                devices_used=sharding.LAST_PLAN.get("devices"),
+                device=f"{jax.devices()[0].platform} x{len(jax.devices())}")
 
 
 # -- one measurement, in a worker process ----------------------------------------------------
@@ -373,7 +486,7 @@ def _idle(case):
 
 
 _IMPLS = dict(etc_jax=_etc_jax, numpy=_numpy, numba=_numba, scipy=_scipy, flops=_flops,
-              matmul=_matmul, idle=_idle)
+              matmul=_matmul, idle=_idle, etc_jax_sparse=_etc_jax_sparse)
 
 
 def spawn(case, timeout=300, retry=True):
@@ -466,6 +579,93 @@ def scaling_cases(quick):
             cases.append(dict(base, mechanism="adaptive", batch=batch, agents=n, graph=graph, steps=steps,
                               devices=2, sweep="agents", label=f"etc_jax, {graph.replace('_', '-')} graph"))
     return cases
+
+
+SPARSE_AGENTS = (64, 256, 1024, 4096, 16384)
+SPARSE_BATCHES = (8, 256)
+# The largest N with a dense row beside the sparse one (one N x N Laplacian shared
+# by the batch: its product costs N^2 B per step).
+DENSE_MAX_AGENTS = 1024
+CROSSOVER_AGENTS = (16, 32, 64, 128)
+
+
+def _sparse_steps(batch, agents):
+    # About 2e7 agent-steps per call (a second at the target rate), 10 steps at least.
+    return int(max(10, min(1000, 2 * 10**7 // (batch * agents))))
+
+
+def sparse_cases(quick):
+    """Rows of sparse.csv: agent-steps/s and peak memory against N (edge list, and
+    the dense Laplacian beside it where it fits), and the dense/sparse crossover at
+    small N with one graph per scenario (as in a sweep)."""
+    base = dict(impl="etc_jax_sparse", mechanism="adaptive", dtype="float32", devices=2,
+                runs=2 if quick else 3)
+    cases = []
+    agents = (256, 4096, 16384) if quick else SPARSE_AGENTS
+    for family in SPARSE_FAMILIES:
+        for b in SPARSE_BATCHES:
+            for n in agents:
+                for layout in ("sparse", "dense"):
+                    if layout == "dense" and n > DENSE_MAX_AGENTS:
+                        continue
+                    cases.append(dict(base, family=family, batch=b, agents=n, graph="shared", layout=layout,
+                                      steps=_sparse_steps(b, n), sweep="agents",
+                                      label=f"{layout}, {family}, B = {b}"))
+    for family in SPARSE_FAMILIES:
+        for n in CROSSOVER_AGENTS:
+            for layout in ("sparse", "dense"):
+                cases.append(dict(base, family=family, batch=256, agents=n, graph="per_scenario",
+                                  layout=layout, steps=200 if quick else 400, sweep="crossover",
+                                  label=f"{layout}, {family}, one graph per scenario"))
+    return cases
+
+
+SPARSE_COLUMNS = ["sweep", "label", "layout", "family", "graph", "mechanism", "dtype", "batch", "agents",
+                  "edges", "max_degree", "devices", "devices_used", "steps", "runs", "build_s", "compile_s",
+                  "run_s", "run_min_s", "rate", "agent_rate", "peak_rss_mb", "triggers_total", "diverged",
+                  "load_start", "load_end", "device", "cpu", "cores", "versions", "commit", "date",
+                  "retried", "error"]
+
+
+def run_sparse(out, quick, info):
+    """The sparse section: spawn its cases, write sparse.csv and sparse.png, print them."""
+    rows = []
+    for case in sparse_cases(quick):
+        row = spawn(case, timeout=600)
+        rows.append(dict(row, **{k: info[k] for k in ("cpu", "cores", "versions", "commit", "date")}))
+        r = rows[-1]
+        print(f"  {r['label']:44s} N = {r['agents']:6d}: " + (
+            f"{r['agent_rate']:.3g} agent-steps/s, {r['rate']:.3g} scenario-steps/s, "
+            f"{r['peak_rss_mb']:.0f} MB, load {r['load_start']:.1f}-{r['load_end']:.1f}"
+            if r.get("agent_rate") else f"error: {r.get('error')}"), flush=True)
+    write_csv(out / "sparse.csv", rows, SPARSE_COLUMNS)
+    sparse_plot(out, rows)
+    return rows
+
+
+def sparse_plot(out, rows):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    for label in dict.fromkeys(r["label"] for r in rows if r.get("sweep") == "agents"):
+        pts = sorted((r["agents"], r["agent_rate"], r["peak_rss_mb"]) for r in rows
+                     if r.get("label") == label and r.get("sweep") == "agents" and r.get("agent_rate"))
+        if pts:
+            style = "-" if label.startswith("sparse") else "--"
+            a1.plot([p[0] for p in pts], [p[1] for p in pts], style, marker="o", label=label)
+            a2.plot([p[0] for p in pts], [p[2] for p in pts], style, marker="o", label=label)
+    for ax in (a1, a2):
+        ax.set_xscale("log", base=2)
+        ax.set_xlabel("agents N (one graph shared by the batch)")
+        ax.set_yscale("log")
+    a1.set_ylabel("agent-steps per second (float32, AdaptiveETM)")
+    a2.set_ylabel("peak RSS of the process (MB)")
+    a1.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(out / "sparse.png", dpi=80)
+    plt.close(fig)
 
 
 # -- reporting -------------------------------------------------------------------------------
@@ -631,7 +831,8 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="fewer steps, runs and scaling points")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default results/perf)")
     parser.add_argument("--only", default=None,
-                        help="comma-separated parts: main, ablation, scaling (default: all; --quick: main, scaling)")
+                        help="comma-separated parts: main, ablation, scaling, sparse "
+                             "(default: main, ablation, scaling; --quick: main, scaling)")
     parser.add_argument("--replot", action="store_true", help="redraw the plots from the CSV files")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -646,6 +847,9 @@ def main(argv=None):
     parts = set((args.only or ("main,scaling" if args.quick else "main,ablation,scaling")).split(","))
     info = machine()
     print(f"{info['cpu']}, {info['cores']} cores; load average {os.getloadavg()[0]:.2f}; {info['versions']}")
+    if parts == {"sparse"}:
+        run_sparse(out, args.quick, info)
+        return
 
     t_start = time.time()
     meta = [spawn(dict(impl="flops", label="flops per scenario-step", runs=1)),
@@ -675,6 +879,8 @@ def main(argv=None):
             scaling_rows.append(spawn(case))
             print(".", end="", flush=True)
     print()
+    if "sparse" in parts:
+        run_sparse(out, args.quick, info)
     add_ratios(main_rows, flops, QUOTED_PEAK)
     for m in meta:
         m.update(table="meta", mechanism="", dtype="float32" if m["impl"] != "idle" else "", graph="",

@@ -66,13 +66,22 @@ class EdgeLaplacian:
         return self.neighbours.shape[-1]
 
     def apply(self, own, received):
-        """L_ii own_i - sum_j w_ij received_j, one scenario (N,) at a time."""
-        # received[neighbours], as one gather (indices are in range by construction).
-        gathered = lax.gather(
-            received, self.neighbours[..., None],
-            lax.GatherDimensionNumbers(offset_dims=(), collapsed_slice_dims=(0,), start_index_map=(0,)),
-            slice_sizes=(1,), mode=lax.GatherScatterMode.PROMISE_IN_BOUNDS)
-        return self.diagonal * own - jnp.sum(self.weights * gathered, axis=-1)
+        """L_ii own_i - sum_j w_ij received_j, one scenario (N,) at a time.
+
+        One gather per padded slot d (received[neighbours[:, d]], N values), summed
+        in slot order, i.e. in increasing neighbour order. Trade-off taken: one
+        gather of all N x D values and a sum over the padded axis is one operation
+        instead of D, but under the batch-last evaluator (a row of B values per
+        index) it was measured ~36 times slower at N = 4096, D = 17, B = 256.
+        """
+        dims = lax.GatherDimensionNumbers(offset_dims=(), collapsed_slice_dims=(0,), start_index_map=(0,))
+        out = self.diagonal * own
+        for d in range(self.max_degree):
+            # Indices are in range by construction (no bounds handling needed).
+            neighbour = lax.gather(received, self.neighbours[:, d, None], dims, slice_sizes=(1,),
+                                   mode=lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+            out = out - self.weights[:, d] * neighbour
+        return out
 
     def dense(self):
         """The N x N Laplacian (for tests and small graphs; never used by the simulator)."""
@@ -249,10 +258,13 @@ class Scenario:
         n = arrays["pinning"].shape[-1]
         lead = () if batch is None else (batch,)
         e = edge_array.shape[-2]
-        edge3 = np.broadcast_to(edge_array, lead + (e, 2)).reshape(-1, e, 2)
-        w2 = np.broadcast_to(arrays["weights"], lead + (e,)).reshape(-1, e)
-        pin2 = np.broadcast_to(arrays["pinning"], lead + (n,)).reshape(-1, n)
-        check_edges(edge3, w2, pin2, directed=bool(directed), batched=batch is not None)
+        # One graph shared by the batch is checked and built once.
+        per_graph = edge_array.ndim == 3 or arrays["weights"].ndim == 2 or arrays["pinning"].ndim == 2
+        graphs = (batch,) if per_graph and batch is not None else (1,)
+        edge3 = np.broadcast_to(edge_array, graphs + (e, 2))
+        w2 = np.broadcast_to(arrays["weights"], graphs + (e,))
+        pin2 = np.broadcast_to(arrays["pinning"], graphs + (n,))
+        check_edges(edge3, w2, pin2, directed=bool(directed), batched=graphs[0] > 1)
         neighbours, nweights, diagonal = _neighbour_lists(edge3, w2, n, bool(directed))
 
         dtype = default_float()
