@@ -16,6 +16,7 @@ and built without ever forming one. `Scenario.apply_laplacian` works on both.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import jax
@@ -173,6 +174,14 @@ class Scenario:
         if received is None:
             return self.laplacian @ own
         return self.laplacian_diagonal * (own - received) + self.laplacian @ received
+
+    def with_edge_list(self, width: int = 1) -> "Scenario":
+        """The same scenario with its Laplacian held as an `EdgeLaplacian` (same stored
+        values; results agree with the dense ones to rounding), padded to at least
+        `width` neighbour slots (so that batches of other graphs keep one shape)."""
+        if self.is_edge_list:
+            return self
+        return dataclasses.replace(self, laplacian=edge_list_of(self.laplacian, width))
 
     def take(self, index) -> "Scenario":
         """Scenario `index` of a batch (all leaves indexed along axis 0)."""
@@ -438,28 +447,57 @@ def _few(agents, limit=10):
 
 
 def _neighbour_lists(edges, weights, n, directed):
-    """Padded in-neighbour lists of G graphs: (neighbours (G, N, D), weights (G, N, D),
-    diagonal (G, N)); rows sorted by neighbour, padded with the agent itself, weight 0."""
-    g = edges.shape[0]
+    """Padded in-neighbour lists of G graphs with E edges each: (neighbours (G, N, D),
+    weights (G, N, D), diagonal (G, N)); see `_pack`."""
+    g, e = edges.shape[:2]
     receiver, sender = edges[..., 0], edges[..., 1]
     if not directed:
         receiver, sender = (np.concatenate([receiver, sender], axis=1),
                             np.concatenate([sender, receiver], axis=1))
         weights = np.concatenate([weights, weights], axis=1)
-    order = np.argsort(receiver * n + sender, axis=1, kind="stable")
-    receiver, sender, weights = (np.take_along_axis(a, order, axis=1) for a in (receiver, sender, weights))
-    flat_row = (np.arange(g)[:, None] * n + receiver).ravel()
-    degree = np.bincount(flat_row, minlength=g * n).reshape(g, n)
-    start = np.cumsum(degree.ravel()) - degree.ravel()  # first slot of each (graph, agent)
+    graph = np.repeat(np.arange(g), receiver.shape[1])
+    neighbours, padded = _pack(graph, receiver.ravel(), sender.ravel(), weights.ravel(), g, n)
+    return neighbours, padded, padded.sum(axis=2)
+
+
+def _pack(graph, receiver, sender, weights, g, n, width=1):
+    """Entries (graph, receiver i, sender j, w_ij) as padded lists (G, N, D): row i
+    sorted by j, padded with i itself and weight 0; D the largest in-degree, at
+    least `width`."""
+    order = np.lexsort((sender, receiver, graph))
+    graph, receiver, sender, weights = (a[order] for a in (graph, receiver, sender, weights))
+    flat_row = graph * n + receiver
+    degree = np.bincount(flat_row, minlength=g * n)
+    start = np.cumsum(degree) - degree  # first slot of each (graph, agent)
     position = np.arange(flat_row.size) - start[flat_row]
-    width = max(1, int(degree.max(initial=0)))
+    width = max(1, width, int(degree.max(initial=0)))
     neighbours = np.broadcast_to(np.arange(n)[None, :, None], (g, n, width)).copy()
     padded = np.zeros((g, n, width))
-    graph = np.repeat(np.arange(g), receiver.shape[1])
-    neighbours[graph, receiver.ravel(), position] = sender.ravel()
-    padded[graph, receiver.ravel(), position] = weights.ravel()
-    diagonal = np.bincount(flat_row, weights=weights.ravel(), minlength=g * n).reshape(g, n)
-    return neighbours, padded, diagonal
+    neighbours[graph, receiver, position] = sender
+    padded[graph, receiver, position] = weights
+    return neighbours, padded
+
+
+def edge_list_of(laplacian, width=1):
+    """An `EdgeLaplacian` holding the same Laplacian(s) as dense (N, N) or (B, N, N)
+    arrays (checked already, e.g. by `Scenario.from_arrays`), with the same stored
+    values: w_ij = -L_ij for every nonzero off-diagonal entry and L_ii as given;
+    padded to at least `width` slots. `directed` is set when some L is not symmetric."""
+    lap = np.asarray(laplacian)
+    lead, n = lap.shape[:-2], lap.shape[-1]
+    lap3 = lap.reshape((-1, n, n))
+    off = lap3 * (1 - np.eye(n, dtype=lap3.dtype))
+    graph, receiver, sender = np.nonzero(off)
+    neighbours, padded = _pack(graph, receiver, sender, -off[graph, receiver, sender], lap3.shape[0], n,
+                               width)
+    d = neighbours.shape[-1]
+    dtype = lap.dtype
+    return EdgeLaplacian(
+        neighbours=jnp.asarray(neighbours.reshape(lead + (n, d)), dtype=jnp.int32),
+        weights=jnp.asarray(padded.reshape(lead + (n, d)), dtype=dtype),
+        diagonal=jnp.asarray(np.diagonal(lap3, axis1=1, axis2=2).reshape(lead + (n,)), dtype=dtype),
+        directed=bool(np.any(lap3 != np.swapaxes(lap3, 1, 2))),
+    )
 
 
 def _as_float_array(name, value):

@@ -31,13 +31,29 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["FAMILIES", "REDRAWS", "Topology", "random_topology", "random_topologies", "is_connected"]
+__all__ = ["FAMILIES", "REDRAWS", "Topology", "random_topology", "random_topologies", "is_connected",
+           "prefers_edge_list", "EDGE_LIST_MIN_AGENTS", "EDGE_LIST_MAX_DENSITY"]
 
 FAMILIES = ("erdos_renyi", "geometric", "small_world", "ring", "path", "star", "random_tree")
 # Families whose parameter p matters; the others ignore it.
 USES_P = ("erdos_renyi", "geometric", "small_world")
 # Candidates drawn before falling back to repairing a disconnected graph.
 REDRAWS = 8
+
+# When a sweep simulates its random graphs as edge lists (`Scenario.with_edge_list`)
+# instead of dense Laplacians: from EDGE_LIST_MIN_AGENTS agents on, and only if the
+# largest in-degree D of the chunk is at most N / EDGE_LIST_MAX_DENSITY (an edge
+# list costs ~D gathers per agent, a dense Laplacian ~N multiply-adds, and a gather
+# of one scenario's own graph costs several multiply-adds). Measured with one graph
+# per scenario, B = 256, float32 (README, "Large networks"): see there for the rows.
+EDGE_LIST_MIN_AGENTS = 128
+EDGE_LIST_MAX_DENSITY = 8
+
+
+def prefers_edge_list(n_agents: int, max_degree: int) -> bool:
+    """Whether random graphs of `n_agents` with largest degree `max_degree` run
+    faster as edge lists than as dense Laplacians (the measured rule above)."""
+    return n_agents >= EDGE_LIST_MIN_AGENTS and max_degree * EDGE_LIST_MAX_DENSITY <= n_agents
 
 
 class Topology(NamedTuple):

@@ -220,3 +220,26 @@ def test_input_checks_batched_and_directed():
     ej.Scenario.from_edges(**ok)
     with pytest.raises(ValueError, match=r"agents \[2\] \(numbered from 0\) receive nothing"):
         ej.Scenario.from_edges(**dict(ok, edges=[[1, 0], [0, 1], [1, 2]]))
+
+
+def test_with_edge_list_matches_dense_for_graphs_of_different_sizes():
+    """Random graphs of unequal edge counts (a sweep's chunk), converted from dense."""
+    rng = np.random.default_rng(7)
+    n, b = 9, 3
+    laps = np.stack([dense_laplacian(n, *random_edges(rng, n, extra)) for extra in (1, 4, 9)])
+    pinning = np.zeros((b, n))
+    pinning[:, 2] = 1.0
+    dense = ej.Scenario.from_arrays(laplacian=laps, pinning=pinning, **states(rng, b, n))
+    sparse = dense.with_edge_list(width=16)
+    assert sparse.is_edge_list and sparse.laplacian.max_degree == 16
+    np.testing.assert_allclose(sparse.laplacian.dense(), laps, rtol=1e-15)
+    for mech in (ej.AdaptiveETM(), ej.DynamicETM(gain=GAIN)):
+        assert_same(ej.simulate(sparse, mech, T=T, dt=DT), ej.simulate(dense, mech, T=T, dt=DT))
+
+
+def test_sweep_uses_edge_lists_only_from_the_measured_size():
+    from etc_jax.topologies import EDGE_LIST_MIN_AGENTS, prefers_edge_list
+
+    assert not prefers_edge_list(50, 6)  # the Monte Carlo's sizes stay dense
+    assert prefers_edge_list(EDGE_LIST_MIN_AGENTS, 6)
+    assert not prefers_edge_list(EDGE_LIST_MIN_AGENTS, EDGE_LIST_MIN_AGENTS // 2)  # dense graphs

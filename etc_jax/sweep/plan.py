@@ -23,7 +23,7 @@ import numpy as np
 
 from ..graphs import draw_initial_state, paper_graph
 from ..scenario import Scenario
-from ..topologies import random_topologies
+from ..topologies import prefers_edge_list, random_topologies
 from .config import DYNAMICS_MODELS, Draw, MechanismSpec, SweepConfig, TopologySpec
 
 __all__ = ["Group", "plan", "chunk_ranges", "sample_scenarios", "draw_parameters", "build_mechanism"]
@@ -146,6 +146,11 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
                               leader_x=np.asarray(x0), leader_v=np.asarray(v0), dynamics=dynamics)
 
     off_diagonal = laplacian * (1 - np.eye(agents))
+    max_degree = int((off_diagonal < 0).sum(axis=2).max())
+    if not topology.is_paper and prefers_edge_list(agents, max_degree):
+        # Same stored values, cheaper to apply at this size. Slots rounded up to a
+        # power of two, so that chunks of other graphs rarely need a new compilation.
+        sc = sc.with_edge_list(width=1 << (max_degree - 1).bit_length())
     h = laplacian + np.einsum("bi,ij->bij", pinning, np.eye(agents))
     spectrum = np.linalg.eigvalsh(h)  # ascending
     info = {
