@@ -36,7 +36,7 @@ __all__ = ["lambda_min_sym", "MAX_STEPS", "RTOL"]
 
 # Lanczos steps at most, and the relative accuracy (r + allowance) / theta to stop at.
 MAX_STEPS = 300
-RTOL = 1e-3
+RTOL = 1e-6
 # Steps between convergence checks (each check solves the small tridiagonal problem).
 _CHECK_EVERY = 10
 

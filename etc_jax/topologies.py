@@ -42,12 +42,13 @@ REDRAWS = 8
 
 # When a sweep simulates its random graphs as edge lists (`Scenario.with_edge_list`)
 # instead of dense Laplacians: from EDGE_LIST_MIN_AGENTS agents on, and only if the
-# largest in-degree D of the chunk is at most N / EDGE_LIST_MAX_DENSITY (an edge
-# list costs ~D gathers per agent, a dense Laplacian ~N multiply-adds, and a gather
-# of one scenario's own graph costs several multiply-adds). Measured with one graph
-# per scenario, B = 256, float32 (README, "Large networks"): see there for the rows.
-EDGE_LIST_MIN_AGENTS = 128
-EDGE_LIST_MAX_DENSITY = 8
+# largest degree D of the chunk is at most N / EDGE_LIST_MAX_DENSITY. Measured with
+# one graph per scenario (as in a sweep), B = 256, float32, AdaptiveETM (README,
+# "Large networks"): at N = 16 the two are even on rings with chords (D ~ 7) and the
+# edge list is 1.7x faster on Erdos-Renyi graphs of mean degree 6 (D ~ 11); from
+# N = 32 on the edge list wins on both (1.5-1.7x at 32, 3.6x at 64, 9x at 128).
+EDGE_LIST_MIN_AGENTS = 24
+EDGE_LIST_MAX_DENSITY = 2
 
 
 def prefers_edge_list(n_agents: int, max_degree: int) -> bool:

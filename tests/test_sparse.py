@@ -240,6 +240,51 @@ def test_with_edge_list_matches_dense_for_graphs_of_different_sizes():
 def test_sweep_uses_edge_lists_only_from_the_measured_size():
     from etc_jax.topologies import EDGE_LIST_MIN_AGENTS, prefers_edge_list
 
-    assert not prefers_edge_list(50, 6)  # the Monte Carlo's sizes stay dense
+    assert not prefers_edge_list(12, 3)  # small graphs stay dense
     assert prefers_edge_list(EDGE_LIST_MIN_AGENTS, 6)
-    assert not prefers_edge_list(EDGE_LIST_MIN_AGENTS, EDGE_LIST_MIN_AGENTS // 2)  # dense graphs
+    assert not prefers_edge_list(50, 30)  # dense graphs stay dense
+
+
+def test_sweep_tables_with_edge_lists_equal_dense_ones(tmp_path, monkeypatch):
+    """A sweep whose graphs are large enough for edge lists gives the tables the dense
+    path gives: counts equal, continuous columns to rounding (float64; the spectral
+    gain's iterative estimate is within RTOL of eigvalsh, and the states follow)."""
+    import pandas as pd
+
+    from etc_jax import topologies
+    from etc_jax.sweep import parse_config, run_sweep
+
+    config = parse_config({
+        "name": "sparse", "seed": 1, "replicates": 4, "T": 0.2, "dt": 0.01, "chunk": 64,
+        "dtype": "float64",
+        "topology": [{"family": "small_world", "agents": 32, "p": 0.1, "informed": 2}],
+        "mechanism": [{"kind": "adaptive"}, {"kind": "constant_threshold", "rho": 0.1}],
+    }, source="sparse.toml")
+    from etc_jax.sweep import plan as plan_module
+
+    seen = []
+    original = plan_module.sample_scenarios
+
+    def spy(*args, **kwargs):
+        sc, info = original(*args, **kwargs)
+        seen.append(sc.is_edge_list)
+        return sc, info
+
+    monkeypatch.setattr(plan_module, "sample_scenarios", spy)
+    import etc_jax.sweep.runner as runner
+    monkeypatch.setattr(runner, "sample_scenarios", spy)
+    run_sweep(config, tmp_path / "sparse", progress=False)
+    assert seen and all(seen)
+    monkeypatch.setattr(topologies, "EDGE_LIST_MIN_AGENTS", 10**9)
+    seen.clear()
+    run_sweep(config, tmp_path / "dense", progress=False)
+    assert seen and not any(seen)
+    for name in ("runs", "agents"):
+        a = pd.read_csv(tmp_path / "sparse" / f"{name}.csv")
+        b = pd.read_csv(tmp_path / "dense" / f"{name}.csv")
+        assert list(a.columns) == list(b.columns)
+        for column in a.columns:
+            if pd.api.types.is_float_dtype(a[column]):
+                np.testing.assert_allclose(a[column], b[column], rtol=1e-6, atol=1e-9, err_msg=column)
+            else:
+                assert a[column].equals(b[column]), column
