@@ -93,7 +93,7 @@ SPARSE_FAMILIES = ("ring_chords", "erdos_renyi")
 SPARSE_MEAN_DEGREE = 6
 
 
-def sparse_edges(family, n, rng):
+def sparse_edges(family, n, rng, mean_degree=SPARSE_MEAN_DEGREE):
     """(E, 2) edges of a connected graph on n agents, numbered from 0, never an N x N array.
 
     ring_chords: the ring lattice of `workload` (two neighbours each side) with n/4
@@ -108,13 +108,13 @@ def sparse_edges(family, n, rng):
         i = np.arange(n)
         pairs = [np.stack([i, (i + d) % n], 1) for d in (1, 2)] + [rng.integers(n, size=(n // 4, 2))]
     elif family == "erdos_renyi":
-        pairs = [rng.integers(n, size=(int(1.1 * n * SPARSE_MEAN_DEGREE / 2), 2))]
+        pairs = [rng.integers(n, size=(int(1.1 * n * mean_degree / 2), 2))]
     else:
         raise ValueError(f"unknown sparse family {family!r}; choose one of {SPARSE_FAMILIES}")
     e = np.concatenate(pairs)
     e = np.unique(np.sort(e[e[:, 0] != e[:, 1]], axis=1), axis=0)
     if family == "erdos_renyi":
-        e = e[rng.permutation(len(e))[: n * SPARSE_MEAN_DEGREE // 2]]
+        e = e[rng.permutation(len(e))[: n * mean_degree // 2]]
         graph = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
         _, label = csgraph.connected_components(graph, directed=False)
         main = np.flatnonzero(label == label[0])
@@ -136,13 +136,13 @@ def _with_more_edges(edges, count, n, rng):
     return np.concatenate([edges, np.array(extra, int).reshape(-1, 2)])
 
 
-def sparse_workload(batch, agents, family, graph="shared", seed=0):
+def sparse_workload(batch, agents, family, graph="shared", seed=0, mean_degree=SPARSE_MEAN_DEGREE):
     """Arrays for `Scenario.from_edges`: one graph shared by the batch (or one per
     scenario, E made equal by adding random edges up to the largest), unit weights, leader link to
     agent 0 (weight 2), initial states uniform in [-1, 1]."""
     rng = np.random.default_rng(seed)
     count = 1 if graph == "shared" else batch
-    graphs = [sparse_edges(family, agents, rng) for _ in range(count)]
+    graphs = [sparse_edges(family, agents, rng, mean_degree) for _ in range(count)]
     e = max(len(g) for g in graphs)
     edges = np.stack([_with_more_edges(g, e, agents, rng) for g in graphs]) if count > 1 else graphs[0]
     pinning = np.zeros(agents)
@@ -160,7 +160,8 @@ def _etc_jax_sparse(case):
     import etc_jax as ej
     from etc_jax import sharding
 
-    arrays = sparse_workload(case["batch"], case["agents"], case["family"], case["graph"])
+    arrays = sparse_workload(case["batch"], case["agents"], case["family"], case["graph"],
+                             mean_degree=case.get("mean_degree", SPARSE_MEAN_DEGREE))
     n_edges = int(arrays["edges"].shape[-2])
     t0 = time.perf_counter()
     if case["layout"] == "dense":
@@ -587,6 +588,8 @@ SPARSE_BATCHES = (8, 256)
 # by the batch: its product costs N^2 B per step).
 DENSE_MAX_AGENTS = 1024
 CROSSOVER_AGENTS = (16, 32, 64, 128)
+# Mean degrees of the cost-against-edges rows (N = 4096, B = 256).
+SPARSE_DEGREES = (3, 6, 12, 24)
 
 
 def _sparse_steps(batch, agents):
@@ -596,8 +599,9 @@ def _sparse_steps(batch, agents):
 
 def sparse_cases(quick):
     """Rows of sparse.csv: agent-steps/s and peak memory against N (edge list, and
-    the dense Laplacian beside it where it fits), and the dense/sparse crossover at
-    small N with one graph per scenario (as in a sweep)."""
+    the dense Laplacian beside it where it fits), against the mean degree at N = 4096,
+    and the dense/sparse crossover at small N with one graph per scenario (as in a
+    sweep)."""
     base = dict(impl="etc_jax_sparse", mechanism="adaptive", dtype="float32", devices=2,
                 runs=2 if quick else 3)
     cases = []
@@ -611,6 +615,10 @@ def sparse_cases(quick):
                     cases.append(dict(base, family=family, batch=b, agents=n, graph="shared", layout=layout,
                                       steps=_sparse_steps(b, n), sweep="agents",
                                       label=f"{layout}, {family}, B = {b}"))
+    for degree in SPARSE_DEGREES:
+        cases.append(dict(base, family="erdos_renyi", batch=256, agents=4096, graph="shared", layout="sparse",
+                          mean_degree=degree, steps=_sparse_steps(256, 4096), sweep="degree",
+                          label=f"sparse, erdos_renyi, mean degree {degree}"))
     for family in SPARSE_FAMILIES:
         for n in CROSSOVER_AGENTS:
             for layout in ("sparse", "dense"):
@@ -621,7 +629,7 @@ def sparse_cases(quick):
 
 
 SPARSE_COLUMNS = ["sweep", "label", "layout", "family", "graph", "mechanism", "dtype", "batch", "agents",
-                  "edges", "max_degree", "devices", "devices_used", "steps", "runs", "build_s", "compile_s",
+                  "mean_degree", "edges", "max_degree", "devices", "devices_used", "steps", "runs", "build_s", "compile_s",
                   "run_s", "run_min_s", "rate", "agent_rate", "peak_rss_mb", "triggers_total", "diverged",
                   "load_start", "load_end", "device", "cpu", "cores", "versions", "commit", "date",
                   "retried", "error"]
