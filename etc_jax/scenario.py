@@ -442,8 +442,9 @@ def check_edges(edges, weights, pinning, *, directed=False, batched=True):
 
 
 def _few(agents, limit=10):
-    listed = agents[:limit].tolist()
-    return f"{listed}" if agents.size <= limit else f"{listed[:-1] + ['...']} ({agents.size} in all)"
+    """`[a, b, c]`, or the first `limit` and a count when there are more."""
+    listed = ", ".join(str(a) for a in agents[:limit].tolist())
+    return f"[{listed}]" if agents.size <= limit else f"[{listed}, ...] ({agents.size} in all)"
 
 
 def _neighbour_lists(edges, weights, n, directed):

@@ -288,3 +288,20 @@ def test_sweep_tables_with_edge_lists_equal_dense_ones(tmp_path, monkeypatch):
                 np.testing.assert_allclose(a[column], b[column], rtol=1e-6, atol=1e-9, err_msg=column)
             else:
                 assert a[column].equals(b[column]), column
+
+
+@pytest.mark.parametrize("operand_batched, indices_batched", [(True, False), (True, True), (False, True)])
+def test_batch_last_gather_against_vmap(operand_batched, indices_batched):
+    """The evaluator's gather rule against jax.vmap, for row and element gathers."""
+    import jax
+
+    rng = np.random.default_rng(8)
+    size = 5
+    for shape in ((7,), (7, 3)):
+        operand = jax.numpy.asarray(rng.normal(size=shape + ((size,) if operand_batched else ())))
+        indices = rng.integers(0, 7, (6, 2) + ((size,) if indices_batched else ())).astype(np.int32)
+        fun = lambda a, i: a[i]  # noqa: E731
+        got = _batch_last.vmap_last(fun, size, (operand_batched, indices_batched))(operand, indices)
+        want = jax.vmap(fun, in_axes=(-1 if operand_batched else None, -1 if indices_batched else None),
+                        out_axes=-1, axis_size=size)(operand, indices)
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
