@@ -9,6 +9,10 @@ Trade-off taken: `jax.tree_util.register_dataclass` rebuilds objects through
 `__init__`, which would run our input checks on tracers and on the placeholder
 objects JAX puts in trees. We register by hand and rebuild with `object.__new__`,
 so `__init__` (and its checks) runs only when a user constructs an object.
+
+`Mechanism` and `Dynamics` subclasses get this treatment from their base class
+(`__init_subclass__`), so a user never needs the decorator; applying it to a class
+that already has it is a no-op, so decorated classes keep working.
 """
 
 from __future__ import annotations
@@ -19,7 +23,10 @@ import functools
 import jax
 import numpy as np
 
-__all__ = ["pytree_dataclass", "static_field", "concrete", "field_names"]
+__all__ = ["pytree_dataclass", "static_field", "concrete", "field_names", "is_static", "check_numeric"]
+
+# Set in the class's own namespace once it is a registered pytree dataclass.
+_MARK = "__etc_jax_pytree__"
 
 
 def static_field(default=dataclasses.MISSING, **kwargs):
@@ -32,13 +39,23 @@ def field_names(cls) -> tuple[str, ...]:
     return tuple(f.name for f in dataclasses.fields(cls))
 
 
-def pytree_dataclass(cls):
+def is_static(field) -> bool:
+    return field.metadata.get("static", False)
+
+
+def pytree_dataclass(cls=None, *, kw_only=False):
     """Make `cls` a frozen dataclass and register it as a pytree.
 
     Unknown keyword arguments raise `ValueError` naming the option and listing the
-    valid ones, instead of the `TypeError` a plain dataclass gives.
+    valid ones, instead of the `TypeError` a plain dataclass gives. Idempotent: a
+    class that is already one is returned unchanged.
     """
-    cls = dataclasses.dataclass(frozen=True)(cls)
+    if cls is None:
+        return functools.partial(pytree_dataclass, kw_only=kw_only)
+    if cls.__dict__.get(_MARK, False):
+        return cls
+    cls = dataclasses.dataclass(frozen=True, kw_only=kw_only)(cls)
+    setattr(cls, _MARK, True)
     fields = dataclasses.fields(cls)
     data = tuple(f.name for f in fields if not f.metadata.get("static", False))
     meta = tuple(f.name for f in fields if f.metadata.get("static", False))
@@ -75,6 +92,46 @@ def pytree_dataclass(cls):
 
     cls.__init__ = __init__
     return cls
+
+
+def check_numeric(obj):
+    """Every numeric (non-static) field of `obj` a number, an array or None.
+
+    Lists and tuples become float arrays (as pytree nodes they would not be leaves).
+    Anything else (a string, a dict) raises a one-line ValueError naming the class
+    and the field, at construction, instead of an error inside a trace. Static
+    fields must be hashable (they are part of the jit cache key).
+    """
+    name_of = type(obj).__name__
+    for field in dataclasses.fields(obj):
+        value = getattr(obj, field.name)
+        if is_static(field):
+            try:
+                hash(value)
+            except TypeError:
+                raise ValueError(
+                    f"{name_of}.{field.name} is a fixed option and must be hashable "
+                    f"(a string, number or flag), got {value!r}"
+                ) from None
+            continue
+        if value is None or isinstance(value, jax.Array):  # tracers are jax.Arrays
+            continue
+        if isinstance(value, (list, tuple)):
+            try:
+                value = np.asarray(value, dtype=float)
+            except (TypeError, ValueError):
+                value = None
+            if value is not None:
+                object.__setattr__(obj, field.name, value)
+                continue
+        elif isinstance(value, (bool, int, float, np.number, np.bool_)):
+            continue
+        elif isinstance(value, np.ndarray) and value.dtype.kind in "biuf":
+            continue
+        raise ValueError(
+            f"{name_of}.{field.name} must be a number or an array of numbers, "
+            f"got {getattr(obj, field.name)!r}"
+        )
 
 
 def concrete(value):

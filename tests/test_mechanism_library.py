@@ -188,11 +188,25 @@ def test_periodic_fires_at_multiples_of_the_period_below_T(x64):
         np.testing.assert_allclose(time[b][steps], period * np.arange(count), atol=1e-6)
 
 
-@pytest.mark.parametrize("period", [0.0015, 0.0005, [0.01, 0.0125], 200.0])
+@pytest.mark.parametrize("period", [0.0015, 0.0005, [0.01, 0.0125]])
 def test_periodic_rejects_a_period_that_is_not_a_multiple_of_dt(period):
-    message = r"at most 100000 steps" if period == 200.0 else r"Periodic.period must be a multiple of the step dt = 0.001"
+    message = r"Periodic.period must be a multiple of the step dt = 0.001"
     with pytest.raises(ValueError, match=message):
         ej.simulate(scenario(), ej.Periodic(period=period), T=300.0, dt=1e-3)
+
+
+def test_periodic_long_period_fires_exactly_at_the_period_in_float32():
+    # The trigger reads the step from the snapshot: it fires within half a step of
+    # the period, however many steps a period has (here 200000 steps of 1e-3).
+    dt, steps = 1e-3, 200_000
+    mech = ej.Periodic(period=steps * dt)
+    sc = scenario()
+    snap = ej.mechanisms.Snapshot(0.0, sc.x, sc.v, sc.leader_x, sc.leader_v, None, (), dt)
+    for k, fires in [(steps - 1, False), (steps, True)]:
+        # `since` as the float32 simulator computes it: t_k - t_last.
+        since = np.float32(np.float32(k) * np.float32(dt)) - np.float32(0.0)
+        assert (float(mech.trigger_function(sc, snap, since)) >= 0) == fires
+    ej.simulate(sc, mech, T=2 * dt, dt=dt)  # accepted: no limit on the number of steps
 
 
 # -- exponential -----------------------------------------------------------------------------

@@ -1,6 +1,6 @@
 """The baseline controller shared by the constant-threshold rule and its relatives.
 
-paper-notes.md, Mechanism 2 (the seed prints the neighbour sum with the wrong
+paper-notes.md, Mechanism 2 (the paper prints the neighbour sum with the wrong
 sign; this is the stable one):
 
     u_i = -a sum_j L_ij (xhat_j + vhat_j) - a k_i ((x_i - x_0) + (v_i - v_0))
@@ -10,8 +10,8 @@ knowledge; its default is the sufficient condition of "Zhao 2017" with a margin:
 
     a = margin * 2 rho_f / lambda_min(H + H^T),   rho_f = Lipschitz constant of f
 
-`BaselineControlled` is the base class of every rule with this controller: such a
-rule declares the fields `gain` and `margin` and writes only its trigger.
+`BaselineControlled` is the base class of every rule with this controller: it
+declares the fields `gain` and `margin`, so such a rule writes only its trigger.
 """
 
 from __future__ import annotations
@@ -71,11 +71,15 @@ def measurement_error(s):
 class BaselineControlled(Mechanism):
     """A rule with the baseline controller (no `kind`: not a rule by itself).
 
-    A subclass declares the fields `gain: Any = None` (None: the spectral default)
-    and `margin: Any = GAIN_MARGIN`, and implements `trigger_function`.
+    A subclass inherits the fields `gain` and `margin` and implements
+    `trigger_function` (and may add fields of its own).
     """
 
+    gain: Any = None  # None: margin * 2 rho_f / lambda_min(H + H^T)
+    margin: Any = GAIN_MARGIN
+
     def check(self):
+        super().check()
         self._require("margin", lambda m: m > 0, "positive")
         if self.gain is not None:
             self._require("gain", lambda a: a > 0, "positive")

@@ -1,6 +1,6 @@
-"""The seed's adaptive ETM with a local gain law and a floor on the threshold.
+"""The paper's adaptive ETM with a local gain law and a floor on the threshold.
 
-Everything is the seed's protocol (`adaptive.AdaptiveProtocol`: controller,
+Everything is the paper's protocol (`adaptive.AdaptiveProtocol`: controller,
 velocity estimator w_i, threshold law d_i' = -xi_i q_i^2) except two changes:
 
     c_i' = kappa q_i^2                                  (gain law)
@@ -11,7 +11,7 @@ node-based adaptive law of fully distributed consensus (e.g. Li, Ren, Liu, Fu,
 "Consensus of multi-agent systems with general linear and Lipschitz nonlinear
 dynamics using distributed adaptive protocols", IEEE TAC 58(7), 2013): c_i is
 nondecreasing, and an agent with k_i = 0 computes it from broadcast positions
-only, with no knowledge of the leader, unlike the seed's law. The floor keeps the
+only, with no knowledge of the leader, unlike the paper's law. The floor keeps the
 relative threshold from collapsing where d_i crosses zero (d_i decreases from d0
 and changes sign). The absolute floor mu exp(-nu t) is off by default.
 """
@@ -22,32 +22,21 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from .._pytree import pytree_dataclass
 from .adaptive import AdaptiveProtocol
 
 
-@pytree_dataclass
 class AdaptiveLocalETM(AdaptiveProtocol):
-    """Seed's adaptive ETM, local gain law c_i' = kappa q_i^2, threshold floor."""
+    """The paper's adaptive ETM, local gain law c_i' = kappa q_i^2, threshold floor."""
 
     kind = "adaptive_local"
 
     kappa: Any = 1.0
     floor: Any = 0.01
-    alpha: Any = 1.0
-    beta: Any = 30.0
-    gamma: Any = 35.0
-    xi: Any = None  # None: the seed's xi for N = 6, 0.4 for each agent otherwise
-    c0: Any = 1.0
-    d0: Any = 0.1
-    w0: Any = 0.0
-    absolute_floor_mu: Any = 0.0  # off by default (_absolute_floor.py)
-    absolute_floor_nu: Any = 0.0
 
     def check(self):
+        super().check()
         self._require("kappa", lambda a: a >= 0, "nonnegative")
         self._require("floor", lambda a: a >= 0, "nonnegative")
-        super().check()
 
     def threshold_coefficient(self, state):
         return jnp.maximum(jnp.abs(state.d), self.floor)

@@ -1,9 +1,12 @@
 """The one interface every event-triggering mechanism implements.
 
-A mechanism is a frozen dataclass (see `etc_jax._pytree.pytree_dataclass`): its
-numeric fields are parameters (pytree leaves: scalars, per-agent vectors for the
-fields named in `param_ndim`, or either with one leading value per scenario), its
-string fields are static options. The simulator calls only these methods:
+A mechanism is a subclass of `Mechanism`; the base class makes every subclass a
+frozen dataclass and a JAX pytree (no decorator needed): its numeric fields are
+parameters (pytree leaves: scalars, per-agent vectors for the fields named in
+`param_ndim`, or either with one leading value per scenario), its
+`static_field(...)` fields (strings, flags) are static options. Fields are
+keyword-only, so a subclass may add fields after inherited ones with defaults.
+The simulator calls only these methods:
 
     bind(sc)                        -> mech    constants computed once per scenario
                                                (e.g. a spectral default gain)
@@ -21,24 +24,33 @@ string fields are static options. The simulator calls only these methods:
 each agent's last broadcast. Every method is pure and must be branch-free in
 traced values (use `jnp.where`), since it runs inside one `lax.scan` under `vmap`.
 
-A subclass that sets a class attribute `kind` is registered under that name, so
-sweep configs can name it. Adding a mechanism means adding one module to this
-folder.
+A subclass that sets a class attribute `kind` is a rule: it is registered under
+that name (sweep configs name it, or name any class by import path,
+"my_module:MyRule"), and it must implement `broadcast`, `trigger_function` and
+`derivatives` (inheriting them counts), else a TypeError at class definition names
+what is missing. A subclass without `kind` is a base for other rules (like
+`BaselineControlled`); constructing one that still lacks a member is the same
+TypeError.
 """
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 from typing import Any, ClassVar, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
 
-from .._pytree import concrete
+from .._pytree import check_numeric, concrete, pytree_dataclass
 
-__all__ = ["Mechanism", "Snapshot", "relative_error", "registry"]
+__all__ = ["Mechanism", "Snapshot", "relative_error", "registry", "missing_members"]
+
+# Class-level settings of a rule, never dataclass fields (even when annotated).
+_CLASS_SETTINGS = ("kind", "param_ndim", "initial_broadcast")
 
 _REGISTRY: dict[str, type] = {}
+_MISSING: dict[type, tuple] = {}  # class -> its unimplemented members (a cache)
 
 
 class Snapshot(NamedTuple):
@@ -71,18 +83,33 @@ class Mechanism:
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
+        annotations = cls.__dict__.get("__annotations__", {})
+        for name in _CLASS_SETTINGS:
+            annotations.pop(name, None)
+        pytree_dataclass(cls, kw_only=True)
         kind = cls.__dict__.get("kind")
-        if kind is not None:
-            if kind in _REGISTRY and _REGISTRY[kind].__qualname__ != cls.__qualname__:
-                raise ValueError(f"mechanism kind {kind!r} is already registered")
-            _REGISTRY[kind] = cls
+        if kind is None:
+            return
+        if not isinstance(kind, str) or not kind:
+            raise TypeError(f"{cls.__qualname__}.kind must be a non-empty string, got {kind!r}")
+        missing = missing_members(cls)
+        if missing:
+            raise TypeError(
+                f"mechanism {cls.__qualname__} (kind {kind!r}) must implement {', '.join(missing)}"
+            )
+        known = _REGISTRY.get(kind)
+        if known is not None and known.__qualname__ != cls.__qualname__:
+            raise ValueError(
+                f"mechanism kind {kind!r} of {cls.__qualname__} is already registered "
+                f"by {known.__module__}.{known.__qualname__}"
+            )
+        _REGISTRY[kind] = cls
 
     def __post_init__(self):
-        # Lists and tuples would be pytree nodes, not leaves: store them as arrays.
-        for name, _ in self._param_ndims():
-            value = getattr(self, name)
-            if isinstance(value, (list, tuple)):
-                object.__setattr__(self, name, np.asarray(value, dtype=float))
+        missing = missing_members(type(self))
+        if missing:
+            raise TypeError(f"mechanism {type(self).__qualname__} must implement {', '.join(missing)}")
+        check_numeric(self)
         self.check()
 
     # -- the interface; subclasses override -------------------------------------------
@@ -93,14 +120,17 @@ class Mechanism:
     def init(self, sc):
         return ()
 
+    @abc.abstractmethod
     def broadcast(self, x, v):  # pragma: no cover - interface
-        raise NotImplementedError
+        """What an agent sends when it fires (a pytree of (N,) arrays)."""
 
+    @abc.abstractmethod
     def trigger_function(self, sc, s: Snapshot, since):  # pragma: no cover - interface
-        raise NotImplementedError
+        """(N,): agent i fires where this is >= 0."""
 
+    @abc.abstractmethod
     def derivatives(self, sc, s: Snapshot):  # pragma: no cover - interface
-        raise NotImplementedError
+        """(u, dstate): the control input (N,) and the rate of the mechanism's state."""
 
     def coupling_gain(self, sc):
         return jnp.asarray(jnp.nan, sc.dtype)
@@ -182,13 +212,37 @@ class Mechanism:
         """(name, ndim per scenario) of every numeric parameter that is set."""
         return [
             (f.name, self.param_ndim.get(f.name, 0))
-            for f in dataclasses.fields(self)
+            for f in _own_fields_first(type(self))
             if not f.metadata.get("static", False) and getattr(self, f.name) is not None
         ]
 
 
+def _own_fields_first(cls):
+    """The dataclass fields of `cls`, the class's own first, then its bases' (in MRO
+    order), so that messages name a rule's own parameters before inherited ones."""
+    mro = cls.__mro__
+
+    def depth(field):
+        return next(i for i, c in enumerate(mro) if field.name in c.__dict__.get("__annotations__", {}))
+
+    return sorted(dataclasses.fields(cls), key=depth)
+
+
+def missing_members(cls) -> tuple[str, ...]:
+    """The members marked `abc.abstractmethod` that `cls` does not implement."""
+    missing = _MISSING.get(cls)
+    if missing is None:
+        fields = getattr(cls, "__dataclass_fields__", {})
+        missing = _MISSING[cls] = tuple(sorted(
+            name for name in dir(cls)
+            if name not in fields and getattr(getattr(cls, name, None), "__isabstractmethod__", False)
+        ))
+    return missing
+
+
 def registry() -> dict[str, type]:
-    """kind name -> mechanism class, for every module in this folder."""
+    """kind name -> mechanism class, for every module in this folder (and any rule
+    with a `kind` defined elsewhere and already imported)."""
     import importlib
     import pkgutil
 

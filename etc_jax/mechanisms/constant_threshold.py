@@ -1,7 +1,7 @@
 """Constant-threshold ETM: our reconstruction of the "Zhao 2017" baseline.
 
 The text of that reference's triggering rule (its Eq. (7)) is not available to
-us; this is a reconstruction from the seed (paper-notes.md, Mechanism 2), and its
+us; this is a reconstruction from the paper (paper-notes.md, Mechanism 2), and its
 form is an option. With zx_i, zv_i the sampled relative errors, agent i
 broadcasts (position and velocity) when
 
@@ -19,28 +19,24 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from .._pytree import pytree_dataclass, static_field
-from . import _absolute_floor, _baseline
+from .._pytree import static_field
+from . import _baseline
+from ._absolute_floor import AbsoluteFloor
 
 FORMS = ("relative", "degree_normalised")
-# The seed's split of one rho into the position and velocity thresholds.
+# The paper's split of one rho into the position and velocity thresholds.
 POSITION_WEIGHT = 0.12
 VELOCITY_WEIGHT = 0.18
 
 
-@pytree_dataclass
-class ConstantThresholdETM(_baseline.BaselineControlled):
+class ConstantThresholdETM(AbsoluteFloor, _baseline.BaselineControlled):
     """Constant relative threshold rho (reconstructed "Zhao 2017" rule)."""
 
     kind = "constant_threshold"
 
     rho: Any = 0.5
-    gain: Any = None  # None: margin * 2 rho_f / lambda_min(H + H^T)
-    margin: Any = _baseline.GAIN_MARGIN
     position_weight: Any = POSITION_WEIGHT
     velocity_weight: Any = VELOCITY_WEIGHT
-    absolute_floor_mu: Any = 0.0  # ours, off by default (_absolute_floor.py)
-    absolute_floor_nu: Any = 0.0
     form: str = static_field("relative")
 
     def check(self):
@@ -49,7 +45,6 @@ class ConstantThresholdETM(_baseline.BaselineControlled):
         self._require("position_weight", lambda w: w >= 0, "nonnegative")
         self._require("velocity_weight", lambda w: w >= 0, "nonnegative")
         super().check()
-        _absolute_floor.check(self)
 
     def threshold(self, sc, s):
         zx, zv = _baseline.sampled_errors(sc, s)
@@ -60,5 +55,5 @@ class ConstantThresholdETM(_baseline.BaselineControlled):
 
     def trigger_function(self, sc, s, since):
         relative = _baseline.measurement_error(s) - self.threshold(sc, s)
-        return _absolute_floor.subtract(self, relative, s.t)
+        return self.subtract_floor(relative, s.t)
 

@@ -26,7 +26,6 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from .._pytree import pytree_dataclass
 from . import _baseline
 
 
@@ -34,7 +33,6 @@ class DynamicState(NamedTuple):
     eta: Any  # the internal dynamic variable of each agent
 
 
-@pytree_dataclass
 class DynamicETM(_baseline.BaselineControlled):
     """Baseline controller; Girard's dynamic rule on the relative errors."""
 
@@ -44,8 +42,6 @@ class DynamicETM(_baseline.BaselineControlled):
     theta: Any = 10.0
     rate: Any = 0.3
     eta0: Any = 0.01
-    gain: Any = None  # None: margin * 2 rho_f / lambda_min(H + H^T)
-    margin: Any = _baseline.GAIN_MARGIN
 
     def check(self):
         self._require("sigma", lambda a: a >= 0, "nonnegative")

@@ -23,11 +23,9 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from .._pytree import pytree_dataclass
 from . import _baseline
 
 
-@pytree_dataclass
 class ExponentialETM(_baseline.BaselineControlled):
     """Baseline controller; threshold c0 + c1 exp(-rate t) on the error norm."""
 
@@ -36,8 +34,6 @@ class ExponentialETM(_baseline.BaselineControlled):
     c0: Any = 3e-3
     c1: Any = 0.1
     rate: Any = 0.5
-    gain: Any = None  # None: margin * 2 rho_f / lambda_min(H + H^T)
-    margin: Any = _baseline.GAIN_MARGIN
 
     def check(self):
         self._require("c0", lambda c: c >= 0, "nonnegative")

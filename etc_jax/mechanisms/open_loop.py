@@ -1,6 +1,6 @@
 """Open loop: no control and no communication, the null baseline.
 
-The seed's pendulum is damped (time constant about 20 s), so every state decays
+The paper's pendulum is damped (time constant about 20 s), so every state decays
 toward 0 without any control. A mechanism's "convergence" is evidence of control
 only when it happens well before the open loop gets there.
 """
@@ -9,11 +9,9 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .._pytree import pytree_dataclass
 from .base import Mechanism
 
 
-@pytree_dataclass
 class OpenLoop(Mechanism):
     """u = 0; nobody ever broadcasts (not even at t = 0)."""
 
