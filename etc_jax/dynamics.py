@@ -1,50 +1,107 @@
 """Self-dynamics f(x, v) of leader and followers.
 
-A dynamics model is a small frozen dataclass of parameters (pytree leaves, so they
-can differ per scenario in a batch) with two members:
+A dynamics model is a subclass of `Dynamics`; the base class makes it a frozen
+dataclass and a pytree (no decorator needed), whose fields are parameters (pytree
+leaves, so they can differ per scenario in a batch). It has two members, both
+required (a TypeError names a missing one when the class is defined):
 
 - ``f(x, v)``: the drift of the velocity, elementwise over agents;
 - ``lipschitz``: a Lipschitz constant of the position part of ``f``, which the
   constant-threshold baseline needs for its spectral default gain.
 
-To plug in another model, write such a class and pass it as
-``Scenario.from_arrays(..., dynamics=MyModel(...))``.
+Pass a model as ``Scenario.from_arrays(..., dynamics=MyModel(...))``. A class
+attribute ``name`` registers it under that name for sweep configs
+(``[dynamics] model = "pendulum"``); a model outside the package is named there by
+import path, ``model = "my_module:MyModel"``.
 """
 
 from __future__ import annotations
 
+import abc
+
 import jax.numpy as jnp
 import numpy as np
 
-from ._pytree import concrete, pytree_dataclass
+from . import plugins
+from ._pytree import check_numeric, concrete, pytree_dataclass
 
-__all__ = ["Pendulum", "Dynamics", "check_dynamics"]
+__all__ = ["Pendulum", "Dynamics", "check_dynamics", "registry", "get"]
+
+_REGISTRY: dict[str, type] = {}
 
 
 class Dynamics:
-    """Base class of self-dynamics models (documentation of the interface)."""
+    """Base class of self-dynamics models: subclasses are frozen pytree dataclasses."""
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        cls.__dict__.get("__annotations__", {}).pop("name", None)
+        pytree_dataclass(cls)
+        fields = cls.__dataclass_fields__
+        missing = sorted(
+            member for member in ("f", "lipschitz")
+            if member not in fields and getattr(getattr(cls, member), "__isabstractmethod__", False)
+        )
+        if missing:
+            raise TypeError(f"dynamics {cls.__name__} must implement {', '.join(missing)}")
+        name = cls.__dict__.get("name")
+        if name is None:
+            return
+        if not isinstance(name, str) or not name:
+            raise TypeError(f"{cls.__name__}.name must be a non-empty string, got {name!r}")
+        known = _REGISTRY.get(name)
+        if known is not None and known.__qualname__ != cls.__qualname__:
+            raise ValueError(
+                f"dynamics name {name!r} of {cls.__qualname__} is already registered "
+                f"by {known.__module__}.{known.__qualname__}"
+            )
+        _REGISTRY[name] = cls
+
+    def __post_init__(self):
+        check_numeric(self)
+
+    @abc.abstractmethod
     def f(self, x, v):  # pragma: no cover - interface
-        raise NotImplementedError
+        """The drift of the velocity, elementwise over agents."""
 
     @property
+    @abc.abstractmethod
     def lipschitz(self):  # pragma: no cover - interface
-        raise NotImplementedError
+        """A Lipschitz constant of the position part of f."""
 
     def check(self):
         """Raise ValueError for impossible parameter values; called before compiling."""
 
 
-@pytree_dataclass
-class Pendulum(Dynamics):
-    """Damped pendulum of the seed: f(x, v) = -(g/l) sin x - (k/m) v.
+def registry() -> dict[str, type]:
+    """name -> dynamics class, for every registered model."""
+    return dict(_REGISTRY)
 
-    Defaults are the seed's g = 9.8, l = 4, k = 0.1, m = 1. Note the damping: with
+
+def get(model: str) -> type:
+    """The dynamics class registered under `model`, or named by "module:Class"."""
+    if plugins.is_import_path(model):
+        cls = plugins.load(model)
+        if not (isinstance(cls, type) and issubclass(cls, Dynamics)):
+            raise ValueError(f"{model!r} is not a Dynamics subclass (got {cls!r})")
+        return cls
+    if model not in _REGISTRY:
+        raise ValueError(f"unknown dynamics model {model!r}; known models: {', '.join(sorted(_REGISTRY))} "
+                         "(or name a class by import path, 'my_module:MyModel')")
+    return _REGISTRY[model]
+
+
+class Pendulum(Dynamics):
+    """Damped pendulum of the paper: f(x, v) = -(g/l) sin x - (k/m) v.
+
+    Defaults are the paper's g = 9.8, l = 4, k = 0.1, m = 1. Note the damping: with
     no control every state decays with time constant about 2 m / k = 20 s.
     """
 
+    name = "pendulum"
+
     g: float = 9.8
-    l: float = 4.0  # noqa: E741 - the seed's name for the length
+    l: float = 4.0  # noqa: E741 - the paper's name for the length
     k: float = 0.1
     m: float = 1.0
 

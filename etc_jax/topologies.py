@@ -19,6 +19,21 @@ other component's lowest-numbered agent to a random agent of agent 1's component
 Both facts are returned (`redraws`, `repaired`) so that tables can record them.
 Edge weights are uniform in `weights`; `informed` followers, chosen uniformly,
 are linked to the leader with weights uniform in `leader_weight`.
+
+A family of one's own is a builder function named by import path
+("my_module:my_builder", e.g. ``[[topology]] family = ...`` in a sweep config).
+Its contract:
+
+    my_builder(key, n_agents, p, neighbours) -> (N, N) adjacency
+
+`key` is a `jax.random` key, the builder's only source of randomness; `n_agents`
+and `neighbours` are Python ints, `p` is the config's `p` (a traced scalar). It runs traced (under
+`jit` and `vmap`), so it is written in `jax.numpy` without Python branches on
+traced values. Entries > 0 are edges; the graph is made undirected (A or A^T)
+and the diagonal ignored. Everything else is as for the built-in families:
+`REDRAWS` candidates (one key each, split from the topology's key), the first
+connected one kept or the last repaired, then edge weights, informed agents and
+leader weights.
 """
 
 from __future__ import annotations
@@ -31,7 +46,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["FAMILIES", "REDRAWS", "Topology", "random_topology", "random_topologies", "is_connected"]
+from . import plugins
+
+__all__ = ["FAMILIES", "REDRAWS", "Topology", "random_topology", "random_topologies", "is_connected",
+           "check_builder"]
 
 FAMILIES = ("erdos_renyi", "geometric", "small_world", "ring", "path", "star", "random_tree")
 # Families whose parameter p matters; the others ignore it.
@@ -124,7 +142,39 @@ _BUILDERS = {
 }
 
 
+def _plugin_builder(family):
+    """The builder named by import path, as a callable; a ValueError if it is not one."""
+    builder = plugins.load(family)
+    if not callable(builder):
+        raise ValueError(f"{family!r} is not a callable topology builder (got {builder!r})")
+    return builder
+
+
+def _plugin_candidates(family, key, n, p, neighbours):
+    """REDRAWS adjacency candidates of a plugin family, made undirected and 0/1."""
+    build = _plugin_builder(family)
+    keys = jax.random.split(key, REDRAWS)
+    raw = jax.vmap(lambda k: jnp.asarray(build(k, n, p, neighbours)))(keys)
+    return jax.vmap(lambda a: _symmetric((a > 0) | (a.T > 0)))(raw)
+
+
+def check_builder(family, n_agents, p, neighbours):
+    """Trace a plugin builder once (no compute) and check what it returns."""
+    build = _plugin_builder(family)
+    try:
+        out = jax.eval_shape(lambda k: jnp.asarray(build(k, n_agents, p, neighbours)), jax.random.key(0))
+    except Exception as err:  # noqa: BLE001 - any failure of user code, reported in one line
+        raise ValueError(f"{family!r} failed for {n_agents} agents: {type(err).__name__}: {err}") from None
+    if out.shape != (n_agents, n_agents):
+        raise ValueError(
+            f"{family!r} must return an ({n_agents}, {n_agents}) adjacency for {n_agents} agents, "
+            f"got shape {out.shape}"
+        )
+
+
 def _uniforms(family, n, neighbours):
+    if plugins.is_import_path(family):
+        return 0  # a plugin draws its candidates from keys of its own
     if family == "erdos_renyi":
         return n * n
     if family == "geometric":
@@ -170,8 +220,12 @@ def random_topology(key, family: str, n_agents: int, *, p=0.5, neighbours: int =
     u = jax.random.uniform(key, (sum(sizes),), jnp.float32)
     u_graph, u_repair, u_weight, u_informed, u_leader = jnp.split(u, np.cumsum(sizes)[:-1])
 
-    build = _BUILDERS[family]
-    candidates = jax.vmap(lambda v: build(v, n, p, neighbours))(u_graph.reshape(REDRAWS, per_candidate))
+    if plugins.is_import_path(family):
+        # Keys of their own, so that the built-in families' streams stay as they were.
+        candidates = _plugin_candidates(family, jax.random.fold_in(key, 1), n, p, neighbours)
+    else:
+        build = _BUILDERS[family]
+        candidates = jax.vmap(lambda v: build(v, n, p, neighbours))(u_graph.reshape(REDRAWS, per_candidate))
     connected = jax.vmap(is_connected)(candidates)
     any_connected = jnp.any(connected)
     first = jnp.argmax(connected)  # 0 when none is connected

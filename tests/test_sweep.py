@@ -174,8 +174,10 @@ def reference_run(tmp_path_factory):
 def test_tables_have_the_documented_columns_and_rows(reference_run):
     runs, agents, summary = reference_run.runs, reference_run.agents, reference_run.summary
     params = ["c0", "rho"]
-    assert list(runs.columns) == RUN_COLUMNS[:2] + params + RUN_COLUMNS[2:]
-    assert list(agents.columns) == AGENT_COLUMNS[:1] + params + AGENT_COLUMNS[1:]
+    # The adaptive ETM's final c_i and d_i (its `final_metrics`) come last.
+    final = [f"final_{m}_{s}" for m in ("c", "d") for s in ("min", "mean", "max")]
+    assert list(runs.columns) == RUN_COLUMNS[:2] + params + RUN_COLUMNS[2:] + final
+    assert list(agents.columns) == AGENT_COLUMNS[:1] + params + AGENT_COLUMNS[1:] + ["final_c", "final_d"]
     # 2 topologies x (1 + 2 + 1 + 1 mechanism points) x 9 replicates
     assert len(runs) == 2 * 5 * 9
     assert len(agents) == 9 * 5 * (6 + 5)

@@ -91,11 +91,11 @@ class Mechanism:
         if kind is None:
             return
         if not isinstance(kind, str) or not kind:
-            raise TypeError(f"{cls.__qualname__}.kind must be a non-empty string, got {kind!r}")
+            raise TypeError(f"{cls.__name__}.kind must be a non-empty string, got {kind!r}")
         missing = missing_members(cls)
         if missing:
             raise TypeError(
-                f"mechanism {cls.__qualname__} (kind {kind!r}) must implement {', '.join(missing)}"
+                f"mechanism {cls.__name__} (kind {kind!r}) must implement {', '.join(missing)}"
             )
         known = _REGISTRY.get(kind)
         if known is not None and known.__qualname__ != cls.__qualname__:
@@ -108,7 +108,7 @@ class Mechanism:
     def __post_init__(self):
         missing = missing_members(type(self))
         if missing:
-            raise TypeError(f"mechanism {type(self).__qualname__} must implement {', '.join(missing)}")
+            raise TypeError(f"mechanism {type(self).__name__} must implement {', '.join(missing)}")
         check_numeric(self)
         self.check()
 

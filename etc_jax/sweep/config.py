@@ -13,18 +13,17 @@ import math
 import tomllib
 from pathlib import Path
 
-from .. import mechanisms
-from ..dynamics import Pendulum
+from .. import dynamics as dynamics_models
+from .. import mechanisms, plugins
 from ..graphs import PAPER_INITIAL_RANGE
 from ..simulator import METHODS, SETTLING_TOLERANCE
-from ..topologies import FAMILIES, USES_P
+from ..topologies import FAMILIES, USES_P, check_builder
 
 __all__ = ["ConfigError", "SweepConfig", "TopologySpec", "MechanismSpec", "Draw", "load_config", "parse_config"]
 
 PAPER_FAMILIES = ("paper:G1", "paper:G2")
 DTYPES = ("float32", "float64")
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
-DYNAMICS_MODELS = {"pendulum": Pendulum}
 
 
 class ConfigError(ValueError):
@@ -59,6 +58,11 @@ class TopologySpec:
     @property
     def is_paper(self):
         return self.family in PAPER_FAMILIES
+
+    @property
+    def is_plugin(self):
+        """The family is a builder named by import path ("module:function")."""
+        return plugins.is_import_path(self.family)
 
     def informed_count(self, agents: int) -> int:
         """Followers linked to the leader: the count, or the fraction rounded up."""
@@ -115,6 +119,11 @@ class SweepConfig:
     reference: str | None
     description: str = ""
     source: str = "<config>"
+
+    def plugins(self) -> tuple[str, ...]:
+        """Every import path the config names (mechanisms, dynamics, topologies)."""
+        names = [m.kind for m in self.mechanisms] + [self.dynamics_model] + [t.family for t in self.topologies]
+        return tuple(dict.fromkeys(n for n in names if plugins.is_import_path(n)))
 
     def with_overrides(self, **changes):
         return dataclasses.replace(self, **{k: v for k, v in changes.items() if v is not None})
@@ -288,7 +297,10 @@ class _Parser:
         raw = self.table(key, raw)
         allowed = {"family", "agents", "p", "neighbours", "weights", "informed", "leader_weight", "label"}
         self.known(key, raw, allowed)
-        family = self.string(f"{key}.family", raw.get("family", "paper:G1"), FAMILIES + PAPER_FAMILIES)
+        family = self.string(f"{key}.family", raw.get("family", "paper:G1"))
+        if not plugins.is_import_path(family) and family not in FAMILIES + PAPER_FAMILIES:
+            self.fail(f"{key}.family", f"must be one of {', '.join(map(repr, FAMILIES + PAPER_FAMILIES))} "
+                      f"or a builder named by import path ('my_module:my_builder'), got {family!r}")
         agents_raw = raw.get("agents", 6)
         agents_list = agents_raw if isinstance(agents_raw, list) else [agents_raw]
         if not agents_list or any(isinstance(a, bool) or not isinstance(a, int) or a < 1 for a in agents_list):
@@ -313,6 +325,12 @@ class _Parser:
             for n in spec.agents:
                 if spec.informed_count(n) > n:
                     self.fail(f"{key}.informed", f"= {spec.informed} is more than agents = {n}")
+            if spec.is_plugin:
+                for n in spec.agents:
+                    try:
+                        check_builder(family, n, spec.p, spec.neighbours)
+                    except ValueError as err:
+                        self.fail(f"{key}.family", str(err))
             if family == "geometric" and spec.p <= 0:
                 self.fail(f"{key}.p", "(the radius) must be positive for family 'geometric'")
             if family in ("erdos_renyi", "small_world") and spec.p > 1:
@@ -404,13 +422,20 @@ class _Parser:
             for corner in corners:
                 try:
                     cls(**spec.fixed, **point, **corner)
-                except ValueError as err:
+                except (TypeError, ValueError) as err:
                     self.fail(key, f"({spec.kind}): {err}")
 
     def dynamics(self, raw):
         raw = self.table("dynamics", raw)
-        model = self.string("dynamics.model", raw.get("model", "pendulum"), tuple(DYNAMICS_MODELS))
-        cls = DYNAMICS_MODELS[model]
+        model = self.string("dynamics.model", raw.get("model", "pendulum"))
+        known = dynamics_models.registry()
+        if not plugins.is_import_path(model) and model not in known:
+            self.fail("dynamics.model", f"must be one of {', '.join(map(repr, sorted(known)))} "
+                      f"or a class named by import path ('my_module:MyModel'), got {model!r}")
+        try:
+            cls = dynamics_models.get(model)
+        except ValueError as err:
+            self.fail("dynamics.model", str(err))
         names = {f.name for f in dataclasses.fields(cls)}
         self.known("dynamics", raw, names | {"model"})
         fixed, drawn = {}, {}
@@ -424,6 +449,6 @@ class _Parser:
         for corner in [{}] + [{n: d.bounds()[0]} for n, d in drawn.items()] + [{n: d.bounds()[1]} for n, d in drawn.items()]:
             try:
                 cls(**{**fixed, **corner}).check()
-            except ValueError as err:
+            except (TypeError, ValueError) as err:
                 self.fail("dynamics", str(err))
         return model, fixed, drawn

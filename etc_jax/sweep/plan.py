@@ -21,10 +21,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import dynamics as dynamics_models
 from ..graphs import draw_initial_state, paper_graph
 from ..scenario import Scenario
 from ..topologies import random_topologies
-from .config import DYNAMICS_MODELS, Draw, MechanismSpec, SweepConfig, TopologySpec
+from .config import Draw, MechanismSpec, SweepConfig, TopologySpec
 
 __all__ = ["Group", "plan", "chunk_ranges", "sample_scenarios", "draw_parameters", "build_mechanism"]
 
@@ -141,7 +142,7 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
     x, v, x0, v0 = _initial_states(replicate_keys(config.seed, replicates, _INITIAL), agents,
                                    config.initial_position, config.initial_velocity)
     drawn = draw_parameters(config.seed, replicates, config.dynamics_drawn, _DYNAMICS)
-    dynamics = DYNAMICS_MODELS[config.dynamics_model](**config.dynamics_fixed, **drawn)
+    dynamics = dynamics_models.get(config.dynamics_model)(**config.dynamics_fixed, **drawn)
     sc = Scenario.from_arrays(laplacian=laplacian, pinning=pinning, x=np.asarray(x), v=np.asarray(v),
                               leader_x=np.asarray(x0), leader_v=np.asarray(v0), dynamics=dynamics)
 

@@ -2,7 +2,8 @@
 
 Each finished chunk is written atomically (a temporary file, then `os.replace`)
 under ``<out>/chunks/<hash>/``, where the hash covers the config as run (with
-command-line overrides), the chunk size and the source of etc_jax itself. A rerun
+command-line overrides), the chunk size, the source of etc_jax itself and the
+source file of every plugin the config names by import path. A rerun
 skips finished chunks; a changed config or code gets a new hash and never mixes
 with old chunks. The final tables are always assembled from the chunk files, so
 an interrupted and resumed sweep gives the same tables as an uninterrupted one.
@@ -26,6 +27,7 @@ import jax
 import numpy as np
 import pandas as pd
 
+from .. import plugins
 from ..simulator import simulate
 from . import plots, tables
 from .config import SweepConfig
@@ -53,8 +55,22 @@ def _source_digest():
     return digest.hexdigest()
 
 
+def _plugin_digests(config: SweepConfig) -> dict:
+    """import path -> sha256 of the source file that defines it (None if it has none)."""
+    out = {}
+    for path in config.plugins():
+        source = plugins.source_file(plugins.load(path))
+        out[path] = hashlib.sha256(source.read_bytes()).hexdigest() if source is not None else None
+    return out
+
+
 def config_hash(config: SweepConfig) -> str:
-    text = json.dumps({"config": config.as_dict(), "source": _source_digest()}, sort_keys=True)
+    """Covers the config as run, the package's source and every plugin's source file."""
+    content = {"config": config.as_dict(), "source": _source_digest()}
+    plugin_digests = _plugin_digests(config)
+    if plugin_digests:  # absent otherwise, so that configs without plugins keep their hash
+        content["plugins"] = plugin_digests
+    text = json.dumps(content, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

@@ -25,6 +25,37 @@ RUN_COLUMNS = [
 AGENT_COLUMNS = ["mechanism", "topology", "agents", "dt", "replicate", "agent", "triggers",
                  "resolution_limited", "informed", "leader_weight", "degree", "weighted_degree", "diverged"]
 BOOTSTRAP_RESAMPLES = 1000
+# A mechanism's own final metrics (`Mechanism.final_metrics`, e.g. the adaptive
+# ETM's c and d) go after these columns: in runs.csv as final_<name>_min, _mean and
+# _max over agents, in agents.csv as final_<name> (a metric with one value per run
+# is final_<name> in runs.csv only). Rows of mechanisms without the metric are empty.
+FINAL_PREFIX = "final_"
+
+
+def _final_metrics(res, n):
+    """name -> (n, N) per-agent or (n,) per-run values of the mechanism's final metrics."""
+    out = {}
+    for name in sorted(getattr(res, "extra", None) or {}):
+        value = np.asarray(res.extra[name], float)
+        out[name] = value.reshape(n, -1) if value.ndim > 1 else value.reshape(n)
+    return out
+
+
+def _final_run_columns(metrics):
+    out = {}
+    for name, value in metrics.items():
+        if value.ndim == 1:
+            out[f"{FINAL_PREFIX}{name}"] = value
+        else:
+            out[f"{FINAL_PREFIX}{name}_min"] = value.min(axis=1)
+            out[f"{FINAL_PREFIX}{name}_mean"] = value.mean(axis=1)
+            out[f"{FINAL_PREFIX}{name}_max"] = value.max(axis=1)
+    return out
+
+
+def _final_agent_columns(metrics, n_agents):
+    return {f"{FINAL_PREFIX}{name}": value.ravel() for name, value in metrics.items()
+            if value.ndim == 2 and value.shape[1] == n_agents}
 
 
 def _params_frame(param_columns, params, n):
@@ -81,7 +112,9 @@ def run_rows(*, sweep, label, kind, topology, family, dt, T, dtype, replicates, 
         "repaired": info["repaired"],
         "diverged_time": np.asarray(res.diverged_time, float),
     }
-    return pd.DataFrame(data)[RUN_COLUMNS[:2] + list(param_columns) + RUN_COLUMNS[2:]]
+    final = _final_run_columns(_final_metrics(res, n))
+    frame = pd.DataFrame({**data, **final})
+    return frame[RUN_COLUMNS[:2] + list(param_columns) + RUN_COLUMNS[2:] + list(final)]
 
 
 def agent_rows(*, label, topology, dt, replicates, params, param_columns, res, info) -> pd.DataFrame:
@@ -105,7 +138,9 @@ def agent_rows(*, label, topology, dt, replicates, params, param_columns, res, i
         "weighted_degree": info["weighted_degree"].ravel(),
         "diverged": repeat(res.diverged),
     }
-    return pd.DataFrame(data)[AGENT_COLUMNS[:1] + list(param_columns) + AGENT_COLUMNS[1:]]
+    final = _final_agent_columns(_final_metrics(res, n), n_agents)
+    frame = pd.DataFrame({**data, **final})
+    return frame[AGENT_COLUMNS[:1] + list(param_columns) + AGENT_COLUMNS[1:] + list(final)]
 
 
 def _bootstrap_median(values, rng):
