@@ -34,6 +34,9 @@ def load(path: str):
         module = importlib.import_module(module_name)
     except ImportError as err:
         raise ValueError(f"{path!r}: cannot import module {module_name!r} ({err})") from None
+    except Exception as err:  # noqa: BLE001 - the plugin's own error (e.g. a rule without a trigger)
+        raise ValueError(f"{path!r}: importing module {module_name!r} failed: "
+                         f"{type(err).__name__}: {err}") from None
     obj = module
     for part in attribute.split("."):
         if not hasattr(obj, part):

@@ -188,9 +188,10 @@ def test_a_sweep_of_plugins_runs_and_reports_final_metrics(tmp_path):
     assert (runs["topology"] == "plugins.models:complete_minus_one").all()
     assert (runs["edges"] == 6 - 2).all()  # K4 less two edges of one agent
     assert runs["dynamics_stiffness"].between(1.0, 3.0).all()
-    # The spectral gain uses the plugin's Lipschitz constant, the drawn stiffness.
+    # The spectral gain 1.5 * 2 rho_f / lambda_min(H + H^T), H symmetric, with the
+    # plugin's Lipschitz constant rho_f = the drawn stiffness.
     mine = runs[runs["kind"] == PLUGIN]
-    np.testing.assert_allclose(mine["gain"], 1.5 * 2 * mine["dynamics_stiffness"] / mine["lambda_min_H"],
+    np.testing.assert_allclose(mine["gain"], 1.5 * mine["dynamics_stiffness"] / mine["lambda_min_H"],
                                rtol=1e-5)
     # final_metrics: the adaptive ETM's final c and d, per run and per agent.
     adaptive = runs[runs["kind"] == "adaptive"]
@@ -284,6 +285,9 @@ def test_dynamics_subclass_is_a_pytree_and_needs_f_and_lipschitz():
          r"plugins.toml: mechanism\[0\].kind 'no_such_module_xyz:Rule': cannot import module 'no_such_module_xyz'"),
         (dict(mechanism=[{"kind": "plugins.relative_position:Nope"}]),
          r"mechanism\[0\].kind 'plugins.relative_position:Nope': module 'plugins.relative_position' has no attribute 'Nope'"),
+        (dict(mechanism=[{"kind": "plugins.broken_rule:Broken"}]),
+         r"mechanism\[0\].kind 'plugins.broken_rule:Broken': importing module 'plugins.broken_rule' failed: "
+         r"TypeError: mechanism Broken \(kind 'broken_rule'\) must implement trigger_function"),
         (dict(mechanism=[{"kind": "plugins.models:Spring"}]),
          r"mechanism\[0\].kind 'plugins.models:Spring' is not a Mechanism subclass"),
         (dict(mechanism=[{"kind": PLUGIN, "sigma": "big"}]),
