@@ -25,6 +25,7 @@ from .mechanisms import (  # noqa: E402
     Periodic,
 )
 from .scenario import Scenario, check_graph  # noqa: E402
+from .options import ExecutionOptions  # noqa: E402
 from .simulator import FinalState, SimulationResult, Trajectory, simulate  # noqa: E402
 
 __version__ = "0.1.0"
@@ -35,6 +36,7 @@ __all__ = [
     "ConstantThresholdETM",
     "Continuous",
     "DynamicETM",
+    "ExecutionOptions",
     "ExponentialETM",
     "FinalState",
     "G1",

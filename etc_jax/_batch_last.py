@@ -15,7 +15,7 @@ over the batch. These rewrites are made on the way (all measured, see
 `benchmarks/perf.py`):
 
 - `dot_general` (a Laplacian times held values) with a small contraction
-  (<= `UNROLL_CONTRACTION`) becomes an unrolled sum of products in index order,
+  (<= `unroll_contraction`, default `DEFAULT_UNROLL_CONTRACTION`) becomes an unrolled sum of products in index order,
   whichever operand is batched, so a shared and a per-scenario Laplacian give the
   same numbers. A larger contraction stays a `dot_general` when one operand is
   shared (an ordinary matrix product over the batch) and becomes products and a
@@ -29,6 +29,10 @@ over the batch. These rewrites are made on the way (all measured, see
 
 Any other primitive with a batched operand falls back to `jax.vmap` of that one
 primitive (correct, just with transposes around it), so every JAX program runs.
+A fallback is where the speed goes, silently: with `strict=True` it raises
+`BatchLastFallback` (naming the primitive) instead, which is how the tests check
+that the simulator's programs never take it (a JAX release that renames or adds a
+primitive would otherwise only show as a slower benchmark).
 """
 
 from __future__ import annotations
@@ -42,13 +46,18 @@ from jax import lax
 from jax.extend import core as jcore
 from jax.extend.core import primitives as P
 
-__all__ = ["vmap_last", "vector_sin", "vector_cos", "UNROLL_CONTRACTION"]
+__all__ = ["vmap_last", "vector_sin", "vector_cos", "BatchLastFallback", "DEFAULT_UNROLL_CONTRACTION"]
 
-# Largest contraction (of a dot_general) or reduction written out as elementwise
-# sums. Written out, a Laplacian product or a sum over agents fuses with its
-# neighbours, but the operations per fused kernel grow as N^2. 16 is a guess:
-# written out was measured faster at N = 6 only; larger N were not measured with it.
-UNROLL_CONTRACTION = 16
+# Default for the largest contraction (of a dot_general) or reduction written out
+# as elementwise sums (`vmap_last(unroll_contraction=...)`). Written out, a
+# Laplacian product or a sum over agents fuses with its neighbours, but the
+# operations per fused kernel grow as N^2. 16 is a guess: written out was measured
+# faster at N = 6 only; larger N were not measured with it.
+DEFAULT_UNROLL_CONTRACTION = 16
+
+
+class BatchLastFallback(NotImplementedError):
+    """A primitive with a batched operand had no batch-last rule (strict mode)."""
 
 _ELEMENTWISE = {
     getattr(P, name + "_p")
@@ -69,13 +78,17 @@ _INLINE = {P.jit_p: "jaxpr", P.closed_call_p: "call_jaxpr", P.custom_jvp_call_p:
            P.custom_vjp_call_p: "call_jaxpr"}
 
 
-def vmap_last(fun, size: int, in_batched=True, *, vector_math: bool = True):
+def vmap_last(fun, size: int, in_batched=True, *, vector_math: bool = True,
+              unroll_contraction: int = DEFAULT_UNROLL_CONTRACTION, strict: bool = False):
     """`fun` over a batch of `size` scenarios stored in the last axis of each leaf.
 
     `in_batched` says which arguments carry the batch axis: one bool for all, or a
     tuple with one entry per argument, each a bool or a pytree of bools matching
     that argument. Unbatched leaves are shared by every scenario. Every output is
-    batched (shape per scenario + (size,)).
+    batched (shape per scenario + (size,)). `vector_math`: sin/cos by `vector_sin`;
+    `unroll_contraction`: the largest contraction or reduction written out;
+    `strict`: raise `BatchLastFallback` where a primitive would fall back to
+    `jax.vmap` (see the module docstring).
     """
 
     def wrapped(*args):
@@ -88,7 +101,7 @@ def vmap_last(fun, size: int, in_batched=True, *, vector_math: bool = True):
                for a, b in zip(flat, flags)]
         closed, out_shape = jax.make_jaxpr(lambda *f: fun(*jax.tree_util.tree_unflatten(tree, f)),
                                            return_shape=True)(*per)
-        ev = _Evaluator(size, vector_math)
+        ev = _Evaluator(size, vector_math, unroll_contraction, strict)
         outs = ev.run(closed.jaxpr, closed.consts, list(zip(flat, flags)))
         outs = [ev.batched(v, b, o.aval.shape) for (v, b), o in zip(outs, closed.jaxpr.outvars)]
         return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(out_shape), outs)
@@ -113,9 +126,11 @@ def _flags(in_batched, args):
 
 
 class _Evaluator:
-    def __init__(self, size, vector_math):
+    def __init__(self, size, vector_math, unroll_contraction=DEFAULT_UNROLL_CONTRACTION, strict=False):
         self.size = size
         self.vector_math = vector_math
+        self.unroll_contraction = unroll_contraction
+        self.strict = strict
 
     # -- helpers ------------------------------------------------------------------------
     def batched(self, value, is_batched, shape):
@@ -175,6 +190,10 @@ class _Evaluator:
 
     def fallback(self, eqn, ins):
         """`jax.vmap` of this one primitive, batch axis moved to the front and back."""
+        if self.strict:
+            raise BatchLastFallback(
+                f"vmap_last has no batch-last rule for the primitive {eqn.primitive.name!r} "
+                f"(params {sorted(eqn.params)}); it would fall back to jax.vmap")
         vals = [jnp.moveaxis(v, -1, 0) if b else v for v, b in ins]
         axes = [0 if b else None for _, b in ins]
         prim = eqn.primitive
@@ -214,7 +233,7 @@ _REDUCE_OPS = {P.reduce_sum_p: lax.add, P.reduce_max_p: lax.max, P.reduce_min_p:
 
 
 def _reduce(ev, eqn, ins):
-    """A reduction over few entries (<= UNROLL_CONTRACTION, e.g. a sum over agents)
+    """A reduction over few entries (<= unroll_contraction, e.g. a sum over agents)
     written out as elementwise operations in index order; larger ones stay reductions.
 
     XLA:CPU gives a reduction a kernel of its own (and the one it uses for a short
@@ -225,7 +244,7 @@ def _reduce(ev, eqn, ins):
     axes = tuple(eqn.params["axes"])
     shape = eqn.invars[0].aval.shape
     count = math.prod(shape[a] for a in axes)
-    if count > UNROLL_CONTRACTION or count == 0 or eqn.primitive not in _REDUCE_OPS:
+    if count > ev.unroll_contraction or count == 0 or eqn.primitive not in _REDUCE_OPS:
         return _same_params(ev, eqn, ins)
     kept = [d for d in range(len(shape)) if d not in axes]
     xt = lax.transpose(x, tuple(axes) + tuple(kept) + (len(shape),))
@@ -340,7 +359,7 @@ def _dot_general(ev, eqn, ins):
     lhs_shape = eqn.invars[0].aval.shape
     rhs_shape = eqn.invars[1].aval.shape
     dtype = eqn.outvars[0].aval.dtype
-    if math.prod(lhs_shape[d] for d in lc) <= UNROLL_CONTRACTION:
+    if math.prod(lhs_shape[d] for d in lc) <= ev.unroll_contraction:
         # Small contraction (N <= 16 agents): a sum of products, in index order, the
         # same whichever operand is shared, so shared and per-scenario Laplacians
         # give the same numbers.

@@ -9,8 +9,11 @@ gradient. Here agent i's broadcast at t_k is soft: with w = sigmoid(E_i / tau)
 so the held values leak toward the current ones in proportion to how close the
 trigger is to firing. As tau -> 0 this is the exact rule; annealing tau from large
 to small trades smooth gradients early for fidelity late. At t = 0 every agent
-broadcasts fully, as in the exact simulator. The continuous states advance with
-the simulator's own RK4/Euler step.
+broadcasts fully, as in the exact simulator. The step is the exact simulator's
+own (`etc_jax.step.grid_step`) with a `SigmoidGate` in place of the hard mask, so
+the triggers, held values, RK4/Euler integration and divergence freeze have one
+definition; only the metrics (`SoftBroadcasts`, `LateExcess`) and the freeze bound
+differ.
 
 What it returns is what a tuning loss needs, not the exact simulator's metrics:
 the soft broadcast count per agent and how far the tracking error stays above
@@ -31,9 +34,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from .mechanisms.base import Snapshot
-from .simulator import _error as _tracking_error
-from .simulator import _integrate, _Ode
+from .options import ExecutionOptions
+from .step import End, SigmoidGate, grid_step, initial_carry, ode_error
 
 __all__ = ["SmoothMetrics", "smooth_rollout"]
 
@@ -41,6 +43,10 @@ __all__ = ["SmoothMetrics", "smooth_rollout"]
 # A scenario whose error passes this bound is frozen (as in the simulator, but
 # earlier, so that no inf ever enters the backward pass: 0 * inf would be NaN).
 FREEZE_BOUND = 1e3
+# The gate is evaluated inside its own step (not one step ahead): under
+# `jax.checkpoint` per step the forward work is recomputed anyway, and the value
+# is the same.
+_OPTIONS = ExecutionOptions(trigger_ahead=False)
 
 
 class SmoothMetrics(NamedTuple):
@@ -50,8 +56,39 @@ class SmoothMetrics(NamedTuple):
     diverged: Any  # the error passed FREEZE_BOUND
 
 
-def _error(y):
-    return _tracking_error(y.x, y.v, y.leader_x, y.leader_v)
+class SoftBroadcasts(NamedTuple):
+    """`broadcasts`: the soft broadcast count, sum over steps of the gate's weight
+    (0 from the step a scenario diverges)."""
+
+    def init(self, start):
+        return jnp.zeros_like(start.sc.x)
+
+    def update(self, count, info):
+        return count + jnp.where(info.diverged, 0.0, info.fire)
+
+    def finalize(self, count, end):
+        return dict(broadcasts=count)
+
+
+class LateExcess(NamedTuple):
+    """`late_excess`: mean over grid times t >= target of log1p(relu(e(t) / tol - 1)),
+    a diverged scenario counting e = FREEZE_BOUND."""
+
+    target: Any
+    tol: Any
+    dt: Any
+
+    def init(self, start):
+        return jnp.zeros((), start.sc.dtype)
+
+    def update(self, excess, info):
+        late = (info.k + 1) * self.dt >= self.target
+        e = jnp.where(info.diverged, FREEZE_BOUND, ode_error(info.ode))
+        return excess + jnp.where(late, jnp.log1p(jax.nn.relu(e / self.tol - 1.0)), 0.0)
+
+    def finalize(self, excess, end):
+        n_late = jnp.maximum(1, end.n_steps - jnp.ceil(self.target / end.dt))
+        return dict(late_excess=excess / n_late)
 
 
 @functools.partial(jax.jit, static_argnames=("n_steps", "method", "frozen_gate"))
@@ -71,38 +108,20 @@ def smooth_rollout(sc, mech, dt, temperature, target, tol, *, n_steps, method="r
     settling penalty (through the trajectory).
     """
     mech = mech.bind(sc)
-    y0 = _Ode(sc.x, sc.v, sc.leader_x, sc.leader_v, mech.init(sc), jnp.zeros((), sc.dtype))
-    held0 = mech.broadcast(sc.x, sc.v)
-    n_late = jnp.maximum(1, n_steps - jnp.ceil(target / dt))
-
-    @jax.checkpoint
-    def step(carry, k):
-        y, held, count, last, excess, diverged = carry
-        t = k * dt
-        # The gate sees the state through stop_gradient: a parameter moves the gate
-        # directly, and the gate moves the trajectory, but the gate's own
-        # sensitivity to the state is dropped (see the module docstring).
-        s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
-        if frozen_gate:
-            s = lax.stop_gradient(s)
-        since = (k - last) * dt
-        w = jax.nn.sigmoid(mech.trigger_function(sc, s, since) / temperature)
-        w = jnp.where(k == 0, 1.0, w) if mech.initial_broadcast else w
-        held = jax.tree_util.tree_map(lambda new, old: old + w * (new - old), mech.broadcast(y.x, y.v), held)
-        # The time since the last broadcast becomes soft too: it restarts in
-        # proportion to w (only periodic rules look at it).
-        last = last + w * (k - last)
-        y_next = _integrate(sc, mech, method, t, y, dt, held)
-        diverged = diverged | ~(_error(y_next) <= FREEZE_BOUND)
-        y = jax.tree_util.tree_map(lambda new, old: jnp.where(diverged, old, new), y_next, y)
-        late = (k + 1) * dt >= target
-        e = jnp.where(diverged, FREEZE_BOUND, _error(y))
-        excess = excess + jnp.where(late, jnp.log1p(jax.nn.relu(e / tol - 1.0)), 0.0)
-        count = count + jnp.where(diverged, 0.0, w)
-        return (y, held, count, last, excess, diverged), None
-
+    gate = SigmoidGate(temperature, frozen=frozen_gate)
+    metrics = (SoftBroadcasts(), LateExcess(target, tol, dt))
+    # The gate sees the state through stop_gradient (frozen_gate): a parameter moves
+    # the gate directly, and the gate moves the trajectory, but the gate's own
+    # sensitivity to the state is dropped (see the module docstring). The time since
+    # the last broadcast becomes soft too: it restarts in proportion to the weight
+    # (only periodic rules look at it).
+    step = jax.checkpoint(functools.partial(grid_step, sc, mech, gate, metrics, dt, FREEZE_BOUND, method,
+                                            _OPTIONS))
     zeros = jnp.zeros_like(sc.x)
-    carry = (y0, held0, zeros, zeros - 1.0, jnp.zeros((), sc.dtype), jnp.zeros((), bool))
-    (y, _, count, _, excess, diverged), _ = lax.scan(step, carry, jnp.arange(n_steps, dtype=sc.dtype))
-    return SmoothMetrics(broadcasts=count, late_excess=excess / n_late, final_error=_error(y),
-                         diverged=diverged)
+    carry = initial_carry(sc, mech, gate, metrics, dt, jnp.zeros((), sc.dtype), zeros - 1.0)
+    carry, _ = lax.scan(lambda c, _: step(c), carry, None, length=n_steps)
+    end = End(sc, mech, carry.ode, carry.diverged, dt, n_steps)
+    fields = {}
+    for m, state in zip(metrics, carry.metrics):
+        fields.update(m.finalize(state, end))
+    return SmoothMetrics(**fields, final_error=ode_error(carry.ode), diverged=carry.diverged)

@@ -1,0 +1,63 @@
+"""How a simulation is executed: `ExecutionOptions`, passed as `simulate(..., options=...)`.
+
+None of these changes the semantics: every switch gives the same trigger counts and
+states equal up to rounding (tests/test_options.py), and the defaults are what the
+benchmarks measured fastest (README, "Performance"; benchmarks/perf.py measures
+each switch). They are an argument, not module settings, so that two calls in one
+process can differ and nothing is read from global state while tracing; the
+options object is hashable and part of the compilation key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from ._batch_last import DEFAULT_UNROLL_CONTRACTION
+
+__all__ = ["ExecutionOptions"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ExecutionOptions:
+    """Execution switches of the simulator (defaults: the fastest measured).
+
+    - `batch_last`: the batch axis is the last axis inside the scan
+      (`etc_jax._batch_last.vmap_last`); False: `jax.vmap` (batch axis first).
+    - `vector_math`: sin/cos from elementwise arithmetic, which vectorises, instead
+      of libm calls (`etc_jax._batch_last.vector_sin`; only with `batch_last`):
+      about 1 ulp apart from libm.
+    - `stage_loop`: RK4's four stages as a loop of four iterations, for at most
+      `stage_loop_max_agents` agents. Measured crossover on a 2-core Xeon: the loop
+      wins at N = 6 and loses from N = 8 on, where the Laplacian product, evaluated
+      once per step in straight-line code (XLA merges the four identical
+      products), dominates.
+    - `trigger_ahead`: the trigger of step k evaluated at the end of step k-1
+      (`etc_jax.step.exact_step`): the same values, computed once per step.
+    - `scan_unroll`: `unroll` of the scan over steps.
+    - `unroll_contraction`: the largest Laplacian contraction or sum over agents
+      that the batch-last evaluator writes out as elementwise sums.
+    - `strict_batch_last`: raise `etc_jax._batch_last.BatchLastFallback` where a
+      primitive has no batch-last rule instead of falling back to `jax.vmap`
+      (a diagnostic: a fallback is correct, only slower).
+    """
+
+    batch_last: bool = True
+    vector_math: bool = True
+    stage_loop: bool = True
+    stage_loop_max_agents: int = 6
+    trigger_ahead: bool = True
+    scan_unroll: int = 1
+    unroll_contraction: int = DEFAULT_UNROLL_CONTRACTION
+    strict_batch_last: bool = False
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.type == "bool":
+                if not isinstance(value, bool):
+                    raise ValueError(f"ExecutionOptions.{f.name} must be True or False, got {value!r}")
+            elif isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"ExecutionOptions.{f.name} must be an int, got {value!r}")
+        for name, low in (("stage_loop_max_agents", 0), ("scan_unroll", 1), ("unroll_contraction", 0)):
+            if getattr(self, name) < low:
+                raise ValueError(f"ExecutionOptions.{name} must be >= {low}, got {getattr(self, name)}")

@@ -1,0 +1,324 @@
+"""The one definition of a grid step, shared by the exact and the smoothed simulator.
+
+Semantics (README, "How a fixed step works"). On the grid t_k = k dt, at each t_k:
+
+1. `gate_value`: every agent's trigger function is evaluated from the state at
+   t_k and its held values, and the gate turns it into a broadcast weight: the
+   exact simulator's `HardGate` fires where trigger_function >= 0 (a bool mask),
+   the smoothed simulator's `SigmoidGate` gives w = sigmoid(E / temperature) in
+   (0, 1). At k = 0 every agent broadcasts (`Mechanism.initial_broadcast`), and a
+   diverged scenario broadcasts no more.
+2. `fire`: held values move to the current ones by that weight (all the way where
+   the hard gate fires), and the time of the last broadcast restarts.
+3. `integrate`: every continuous state (followers, leader, the mechanism's own,
+   the control energy integral) advances over [t, t + h] by one RK4 (or Euler)
+   step, the held values constant during it; `advance` does it for a grid step and
+   freezes a scenario that diverged (a non-finite state or an error above the
+   bound) at its last finite state.
+4. every metric (`etc_jax.metrics.Metric`) is updated from a `StepInfo`.
+
+`grid_step` composes these; the exact simulator (`etc_jax.simulator`) and the
+smoothed one (`etc_jax.smooth`) differ only in the gate and in their metrics.
+
+Seams for what is planned on top of this core (not built yet):
+- Located events: an inner bounded loop inside one grid step (find the earliest
+  root of a trigger function in the step, `integrate` to it over a sub-interval,
+  `fire` the agents whose trigger crossed, re-evaluate for a cascade, go on to the
+  step's end) replaces the single fire-then-integrate of `grid_step`, reusing
+  `gate_value`, `fire` and `integrate(h=...)` unchanged: `integrate` takes the
+  sub-interval length `h` separately from the grid step `dt` that triggers see.
+- An imperfect channel: what a broadcast changes becomes two things, what the
+  sender holds and what its neighbours received (delayed, dropped, quantised);
+  `fire` is the one place held values are written, and the channel's state (a
+  ring buffer of delayed broadcasts, a PRNG key) becomes new fields of
+  `StepCarry`, a NamedTuple that metrics and rollouts read by name.
+
+Trade-offs taken:
+- Branch-free: masks (`jnp.where`) for triggers and for freezing a diverged
+  scenario; under a batch a `lax.cond` would run both branches anyway.
+- `ExecutionOptions.trigger_ahead`: the gate of step k is evaluated at the end of
+  step k-1, which has everything it needs, and passed on in the carry. The values
+  are the same; evaluated inside step k instead, XLA:CPU fuses the whole trigger
+  function into each of the updates that use the mask (held values, counts, last
+  event, gaps, resolution limit), computing it five times; the price is one
+  unused evaluation at t_n.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from .mechanisms.base import Snapshot
+from .options import ExecutionOptions
+
+__all__ = [
+    "Ode",
+    "StepCarry",
+    "StepInfo",
+    "HardGate",
+    "SigmoidGate",
+    "tracking_error",
+    "initial_ode",
+    "rhs",
+    "integrate",
+    "gate_value",
+    "fire",
+    "advance",
+    "Start",
+    "End",
+    "initial_carry",
+    "grid_step",
+]
+
+
+class Ode(NamedTuple):
+    """Everything that evolves continuously between grid times."""
+
+    x: Any
+    v: Any
+    leader_x: Any
+    leader_v: Any
+    mechanism: Any
+    energy: Any  # integral of sum_i u_i^2 dt
+
+
+class StepCarry(NamedTuple):
+    """What one grid step hands to the next (fields may be added, e.g. a channel's state)."""
+
+    step: Any  # k: the grid index of this step's start (int32; a float in the smoothed rollout)
+    ode: Ode
+    held: Any  # the mechanism's held broadcast values
+    last_event: Any  # step of each agent's last broadcast, -1 before the first
+    diverged: Any
+    ahead: Any  # (N,) the gate at this step's grid time, when evaluated one step ahead
+    metrics: tuple  # one state per metric, in the order of the metrics given
+
+
+class StepInfo(NamedTuple):
+    """What a metric sees of one step t_k -> t_{k+1}."""
+
+    k: Any
+    fire: Any  # (N,) the gate's weight at t_k (bool for the hard gate)
+    last_event: Any  # each agent's last broadcast step before t_k
+    ode: Any  # the state at t_{k+1} (the last finite one when diverged)
+    error: Any  # e(t_{k+1}) of the advanced state, before the divergence freeze
+    diverged: Any  # diverged at or before this step
+    blew_up: Any  # diverged in this step
+
+
+class HardGate(NamedTuple):
+    """The exact rule: agent i broadcasts where trigger_function_i >= 0."""
+
+    def weight(self, value):
+        return value >= 0
+
+    def force(self, w, where):
+        return w | where
+
+    def stop(self, w, where):
+        return w & ~where
+
+    def blend(self, w, new, old):
+        return jnp.where(w, new, old)
+
+
+class SigmoidGate(NamedTuple):
+    """The smoothed rule: weight sigmoid(trigger_function / temperature) in (0, 1).
+
+    `frozen`: the gate reads the state through `lax.stop_gradient` (see
+    `etc_jax.smooth.smooth_rollout` for why).
+    """
+
+    temperature: Any
+    frozen: bool = True
+
+    def weight(self, value):
+        return jax.nn.sigmoid(value / self.temperature)
+
+    def force(self, w, where):
+        return jnp.where(where, 1.0, w)
+
+    def stop(self, w, where):
+        return jnp.where(where, 0.0, w)
+
+    def blend(self, w, new, old):
+        return old + w * (new - old)
+
+
+def tracking_error(x, v, leader_x, leader_v):
+    """Tracking error e = sqrt(sum_i (x_i - x_0)^2 + (v_i - v_0)^2)."""
+    return jnp.sqrt(jnp.sum((x - leader_x) ** 2 + (v - leader_v) ** 2))
+
+
+def ode_error(y: Ode):
+    return tracking_error(y.x, y.v, y.leader_x, y.leader_v)
+
+
+def initial_ode(sc, mech) -> Ode:
+    return Ode(sc.x, sc.v, sc.leader_x, sc.leader_v, mech.init(sc), jnp.zeros((), sc.dtype))
+
+
+def rhs(sc, mech, dt, t, y: Ode, held) -> Ode:
+    """Time derivatives of every continuous state at time t, held values fixed."""
+    s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
+    u, mech_rate = mech.derivatives(sc, s)
+    f = sc.dynamics.f
+    return Ode(
+        x=y.v,
+        v=f(y.x, y.v) + u,
+        leader_x=y.leader_v,
+        leader_v=f(y.leader_x, y.leader_v),
+        mechanism=mech_rate,
+        energy=jnp.sum(u**2),
+    )
+
+
+def _axpy(y, a, k):
+    return jax.tree_util.tree_map(lambda yi, ki: yi + a * ki, y, k)
+
+
+def integrate(sc, mech, method, t, y: Ode, h, held, options: ExecutionOptions, dt=None) -> Ode:
+    """y at t + h from y at t by one RK4 (or Euler) step, held values constant.
+
+    `dt` is the grid step that the mechanism sees (`Snapshot.dt`); default h. A
+    sub-interval of a grid step (located events) passes h < dt.
+    """
+    rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt)
+    if options.stage_loop and method == "rk4" and sc.n_agents <= options.stage_loop_max_agents:
+        return _rk4_loop(rhs_, t, y, h, held)
+    k1 = rhs_(t, y, held)
+    if method == "euler":
+        return _axpy(y, h, k1)
+    half = h / 2
+    k2 = rhs_(t + half, _axpy(y, half, k1), held)
+    k3 = rhs_(t + half, _axpy(y, half, k2), held)
+    k4 = rhs_(t + h, _axpy(y, h, k3), held)
+    return jax.tree_util.tree_map(
+        lambda yi, a, b, c, d: yi + h / 6 * (a + 2 * b + 2 * c + d), y, k1, k2, k3, k4
+    )
+
+
+def _rk4_loop(rhs_, t, y, h, held):
+    """Classic RK4 with its four stages as a loop of four iterations.
+
+    Same arithmetic as the straight-line form: stage inputs y + (c h) k with
+    c h in {h/2, h/2, h} exactly, and the weighted sum accumulated left to
+    right, ((k1 + 2 k2) + 2 k3) + k4.
+    """
+    dtype = jnp.result_type(h)
+    c = jnp.asarray([0.0, 0.5, 0.5, 1.0], dtype)
+    w = jnp.asarray([1.0, 2.0, 2.0, 1.0], dtype)
+
+    def stage(state, cw):
+        k_prev, acc = state
+        ci, wi = cw
+        hi = ci * h
+        # Stage 1: y + 0 * 0 = y and 0 + 1 * k1 = k1 exactly.
+        k = rhs_(t + hi, _axpy(y, hi, k_prev), held)
+        acc = jax.tree_util.tree_map(lambda s_, kk: s_ + wi * kk, acc, k)
+        return (k, acc), None
+
+    zeros = jax.tree_util.tree_map(jnp.zeros_like, y)
+    (_, acc), _ = lax.scan(stage, (zeros, zeros), (c, w))
+    return jax.tree_util.tree_map(lambda yi, a: yi + h / 6 * a, y, acc)
+
+
+def gate_value(sc, mech, gate, dt, k, y: Ode, held, last_event):
+    """The gate's weight at t_k = k dt, from the state at t_k and the values held
+    since t_{k-1} (before the t = 0 and divergence masks)."""
+    s = Snapshot(k * dt, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
+    if getattr(gate, "frozen", False):
+        s = lax.stop_gradient(s)
+    return gate.weight(mech.trigger_function(sc, s, (k - last_event) * dt))
+
+
+def fire(mech, gate, w, k, y: Ode, held, last_event):
+    """Broadcast with weight w at step k: (held values, last broadcast step)."""
+    held = jax.tree_util.tree_map(lambda new, old: gate.blend(w, new, old), mech.broadcast(y.x, y.v), held)
+    return held, gate.blend(w, k, last_event)
+
+
+def advance(sc, mech, method, t, y: Ode, dt, held, bound, diverged, options):
+    """One grid step of the continuous states with the divergence freeze.
+
+    Returns (state at t + dt, its error before the freeze, diverged, blew_up): a
+    scenario whose advanced state is non-finite or whose error exceeds `bound`
+    keeps its last finite state (the step is computed, then discarded by a mask).
+    """
+    y_next = integrate(sc, mech, method, t, y, dt, held, options)
+    e_next = ode_error(y_next)
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(y_next)]))
+    # `~(e <= bound)` is also true for a NaN error.
+    blew_up = ~diverged & (~finite | ~(e_next <= bound))
+    diverged = diverged | blew_up
+    y_next = jax.tree_util.tree_map(lambda new, old: jnp.where(diverged, old, new), y_next, y)
+    return y_next, e_next, diverged, blew_up
+
+
+class Start(NamedTuple):
+    """What a metric sees at t = 0 (`Metric.init`)."""
+
+    sc: Any
+    mech: Any
+    ode: Any  # the state at t = 0
+    error: Any  # e(0)
+
+
+class End(NamedTuple):
+    """What a metric sees at the end (`Metric.finalize`)."""
+
+    sc: Any
+    mech: Any
+    ode: Any  # the final state (the last finite one when diverged)
+    diverged: Any
+    dt: Any
+    n_steps: int
+
+
+def initial_carry(sc, mech, gate, metrics, dt, k0, last_event) -> StepCarry:
+    """The carry at t_0: held values are the initial broadcast values; each metric
+    starts from `Start`."""
+    y = initial_ode(sc, mech)
+    held = mech.broadcast(sc.x, sc.v)
+    start = Start(sc, mech, y, ode_error(y))
+    return StepCarry(
+        step=k0,
+        ode=y,
+        held=held,
+        last_event=last_event,
+        diverged=jnp.zeros((), bool),
+        ahead=gate_value(sc, mech, gate, dt, k0, y, held, last_event),
+        metrics=tuple(m.init(start) for m in metrics),
+    )
+
+
+def grid_step(sc, mech, gate, metrics, dt, bound, method, options: ExecutionOptions, carry: StepCarry):
+    """One grid step t_k -> t_{k+1}; returns the new carry and the gate's weights at t_k."""
+    k, y = carry.step, carry.ode
+    t = k * dt
+    if options.trigger_ahead:
+        w = carry.ahead
+    else:
+        w = gate_value(sc, mech, gate, dt, k, y, carry.held, carry.last_event)
+    if mech.initial_broadcast:
+        w = gate.force(w, k == 0)
+    w = gate.stop(w, carry.diverged)
+
+    held, last_event = fire(mech, gate, w, k, y, carry.held, carry.last_event)
+    y_next, e_next, diverged, blew_up = advance(sc, mech, method, t, y, dt, held, bound, carry.diverged,
+                                                options)
+    if options.trigger_ahead:
+        ahead = gate_value(sc, mech, gate, dt, k + 1, y_next, held, last_event)
+    else:
+        ahead = carry.ahead
+    info = StepInfo(k=k, fire=w, last_event=carry.last_event, ode=y_next, error=e_next,
+                    diverged=diverged, blew_up=blew_up)
+    states = tuple(m.update(s, info) for m, s in zip(metrics, carry.metrics))
+    new = StepCarry(step=k + 1, ode=y_next, held=held, last_event=last_event, diverged=diverged,
+                    ahead=ahead, metrics=states)
+    return new, w
