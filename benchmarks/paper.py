@@ -449,6 +449,7 @@ def parse(argv=None):
 
 def main(argv=None):
     out, setting = parse(argv)
+    ej.use_host_devices()  # one host device per core, before JAX's first computation
     t0 = time.perf_counter()
     measurements, traces = measure(setting)
     measurements["timings"]["total"] = time.perf_counter() - t0

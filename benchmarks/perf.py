@@ -114,10 +114,9 @@ def _etc_jax(case):
     import jax
 
     import etc_jax as ej
-    from etc_jax import sharding, simulator
+    from etc_jax import sharding
 
-    for name, value in case.get("switches", {}).items():
-        setattr(simulator, name, value)
+    options = ej.ExecutionOptions(**case.get("switches", {}))
     arrays = workload(case["batch"], case["agents"], case["graph"])
     b, n = case["batch"], case["agents"]
     arrays["laplacian"] = np.broadcast_to(arrays["laplacian"], (b, n, n))
@@ -128,7 +127,7 @@ def _etc_jax(case):
     holder = {}
 
     def call():
-        res = ej.simulate(sc, mech, T=steps * DT, dt=DT, max_batch=case.get("max_batch"))
+        res = ej.simulate(sc, mech, T=steps * DT, dt=DT, max_batch=case.get("max_batch"), options=options)
         holder["res"] = jax.block_until_ready(res)
 
     first, median, best = _timed(call, case["runs"])
@@ -283,7 +282,7 @@ def _flops(case):
     import jax.numpy as jnp
 
     import etc_jax as ej
-    from etc_jax import simulator as S
+    from etc_jax import metrics, step
     from etc_jax._batch_last import vector_sin
 
     sin_cost = _count(jax.make_jaxpr(vector_sin)(jnp.float32(0.5)).jaxpr, 1.0)["flops"]
@@ -292,9 +291,12 @@ def _flops(case):
         sc = ej.paper_scenario("G1", 0)
         mech = (ej.AdaptiveETM() if kind == "adaptive" else ej.ConstantThresholdETM(rho=RHO))
         mech = mech.prepared(6, sc.dtype, None).bind(sc)
-        carry = S._initial_carry(sc, mech, jnp.float32(1e-2), jnp.float32(DT))
-        consts = [jnp.float32(c) for c in (DT, 1e-2, 1e6)]
-        jaxpr = jax.make_jaxpr(lambda c: S._step(sc, mech, *consts, "rk4", c))(carry).jaxpr
+        dt, tol, bound = (jnp.float32(c) for c in (DT, 1e-2, 1e6))
+        gate, metrics_ = step.HardGate(), metrics.exact_metrics(tol)
+        no_event = jnp.zeros(sc.x.shape, jnp.int32) - 1
+        carry = step.initial_carry(sc, mech, gate, metrics_, dt, jnp.zeros((), jnp.int32), no_event)
+        jaxpr = jax.make_jaxpr(lambda c: step.grid_step(sc, mech, gate, metrics_, dt, bound, "rk4",
+                                                        ej.ExecutionOptions(), c))(carry).jaxpr
         out[kind] = _count(jaxpr, sin_cost)
     return out
 
@@ -421,10 +423,10 @@ def main_cases(quick):
 # Cumulative: each row adds one optimisation to the one before (float32, two host
 # devices as by default; the last step, the RK4 stage loop, gives the default).
 ABLATION = [
-    ("jax.vmap (the core's program)", dict(BATCH_LAST=False, STAGE_LOOP=False, TRIGGER_AHEAD=False)),
-    ("+ batch axis last", dict(VECTOR_MATH=False, STAGE_LOOP=False, TRIGGER_AHEAD=False)),
-    ("+ vectorised sin", dict(STAGE_LOOP=False, TRIGGER_AHEAD=False)),
-    ("+ trigger one step ahead", dict(STAGE_LOOP=False)),
+    ("jax.vmap (the core's program)", dict(batch_last=False, stage_loop=False, trigger_ahead=False)),
+    ("+ batch axis last", dict(vector_math=False, stage_loop=False, trigger_ahead=False)),
+    ("+ vectorised sin", dict(stage_loop=False, trigger_ahead=False)),
+    ("+ trigger one step ahead", dict(stage_loop=False)),
 ]
 
 
@@ -635,6 +637,10 @@ def main(argv=None):
     parser.add_argument("--replot", action="store_true", help="redraw the plots from the CSV files")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    from etc_jax import sharding
+
+    # Each worker's device count comes from its XLA_FLAGS (`_run_case`), which this keeps.
+    sharding.use_host_devices()
     if args.worker:
         print(json.dumps(run_worker(json.loads(args.worker))))
         return

@@ -27,7 +27,10 @@ def main(argv=None):
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
 
+    import etc_jax
     from etc_jax.sweep import ConfigError, load_config, run_sweep
+
+    etc_jax.use_host_devices()  # one host device per core, before JAX's first computation
 
     for name, value in (("--replicates", args.replicates), ("--chunk", args.chunk)):
         if value is not None and value < 1:

@@ -25,8 +25,11 @@ def main(argv=None):
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)
 
+    import etc_jax
     from etc_jax.sweep import ConfigError
     from etc_jax.tune import load_tune_config, run_tuning
+
+    etc_jax.use_host_devices()  # one host device per core, before JAX's first computation
 
     try:
         config, settings = load_tune_config(args.config)

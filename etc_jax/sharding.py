@@ -16,9 +16,13 @@ Scenarios never share arithmetic, so the batch axis is embarrassingly parallel:
 On CPU, XLA runs one computation's loop on one core (only some large kernels are
 split over threads), so a 2-core machine needs two host devices to use both
 cores. Two host devices were measured to more than double the throughput on a
-2-core Xeon (benchmarks/perf.py), so importing etc_jax asks JAX for one host
-device per core, at most `MAX_HOST_DEVICES`, unless the user has chosen: see
-`default_host_devices` (ETC_JAX_HOST_DEVICES=off keeps JAX's single device).
+2-core Xeon (benchmarks/perf.py). The number of host devices is a process-wide
+JAX setting, fixed at JAX's first computation, so importing etc_jax leaves it
+alone (as libraries such as optax do); `use_host_devices()` is the one explicit
+call that asks JAX for one host device per core, at most `MAX_HOST_DEVICES`,
+unless the user has chosen (see `default_host_devices`). The command lines
+(`python -m benchmarks.sweep`, `.paper`, `.tune`, `.perf`) make it at start, and
+`simulate` warns once per process when a multi-core CPU runs on one device.
 
 Several hosts: call `jax.distributed.initialize()` in each process and let each
 process simulate its own part of the Monte Carlo batch on its local devices (the
@@ -47,7 +51,7 @@ __all__ = [
     "chunk_size",
     "run_batched",
     "default_host_devices",
-    "use_default_host_devices",
+    "use_host_devices",
 ]
 
 # Bytes one call may use for the state of its batch (chunks beyond it). Override
@@ -178,8 +182,8 @@ def _padded(a, size):
 
 
 def default_host_devices(environ=os.environ) -> int | None:
-    """How many host (CPU) devices etc_jax asks JAX for when it is imported, or None
-    to leave JAX's default (one).
+    """How many host (CPU) devices `use_host_devices()` asks JAX for, or None to
+    leave JAX's default (one).
 
     None when the user has chosen already (XLA_FLAGS sets
     --xla_force_host_platform_device_count, or JAX_NUM_CPU_DEVICES is set), when
@@ -213,17 +217,49 @@ def default_host_devices(environ=os.environ) -> int | None:
     return count if count > 1 else None
 
 
-def use_default_host_devices() -> int | None:
-    """Apply `default_host_devices()` through `jax.config` (jax_num_cpu_devices).
+def use_host_devices(n: int | None = None) -> int | None:
+    """Ask JAX for `n` host (CPU) devices; call it before JAX's first computation.
 
-    Called by `etc_jax/__init__.py`. It can only take effect before JAX has run its
-    first computation; after that it does nothing. Returns the count it set.
+        import etc_jax
+        etc_jax.use_host_devices()  # one host device per core, at most MAX_HOST_DEVICES
+
+    n=None: `default_host_devices()`, which keeps the user's own choice
+    (XLA_FLAGS=--xla_force_host_platform_device_count, JAX_NUM_CPU_DEVICES, a
+    JAX_PLATFORMS without cpu, ETC_JAX_HOST_DEVICES=off or a count) and asks for
+    nothing on one core. An int n >= 1 asks for exactly n. Returns the count set,
+    or None when nothing was changed. Raises RuntimeError when called after JAX
+    has run a computation (the device count is then fixed for the process) and
+    the count would change; calling it twice with the same count is harmless.
+    Results never depend on the device count, only the speed does.
     """
-    count = default_host_devices()
-    if count is None or jax.config.jax_num_cpu_devices != -1:
+    if n is not None:
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"use_host_devices: n must be None or a positive int, got {n!r}")
+        count = int(n)
+    else:
+        count = default_host_devices()
+        if count is None:
+            return None
+    current = jax.config.jax_num_cpu_devices
+    if current == count or (n is None and current != -1):  # the same, or set by the user already
         return None
     try:
         jax.config.update("jax_num_cpu_devices", count)
-    except RuntimeError:  # JAX's backends already exist: too late, keep them
-        return None
+    except RuntimeError:  # JAX's backends exist already
+        have = len(jax.devices("cpu")) if _has_cpu() else 0
+        if have == count:
+            return None
+        raise RuntimeError(
+            f"etc_jax.use_host_devices({'' if n is None else n}) must run before JAX's first "
+            f"computation: JAX is already running with {have} CPU device(s) and cannot switch to "
+            f"{count}. Call it right after the imports, or set ETC_JAX_HOST_DEVICES=off to "
+            f"keep one device.") from None
     return count
+
+
+def _has_cpu() -> bool:
+    try:
+        jax.devices("cpu")
+        return True
+    except RuntimeError:
+        return False

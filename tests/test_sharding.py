@@ -106,14 +106,56 @@ def test_two_host_devices_give_identical_results():
     assert "identical" in out.stdout
 
 
-def test_importing_etc_jax_sets_up_host_devices():
-    code = "import jax, etc_jax; print(len(jax.devices()))"
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
-    for setting, expected in (("2", "2"), ("off", "1")):
-        out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
-                             env=dict(env, ETC_JAX_HOST_DEVICES=setting, JAX_PLATFORMS="cpu"), timeout=120)
-        assert out.returncode == 0, out.stderr[-2000:]
+def _devices_in_subprocess(code, **env):
+    base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
+    out = subprocess.run([sys.executable, "-W", "always", "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, env=dict(base, JAX_PLATFORMS="cpu", **env), timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return out
+
+
+def test_importing_etc_jax_changes_no_jax_setting():
+    out = _devices_in_subprocess("import jax, etc_jax; print(len(jax.devices()))", ETC_JAX_HOST_DEVICES="2")
+    assert out.stdout.strip() == "1", out.stdout
+
+
+def test_use_host_devices_sets_them_before_the_first_computation():
+    code = "import jax, etc_jax; print(etc_jax.use_host_devices(), len(jax.devices()))"
+    for setting, expected in (("2", "2 2"), ("off", "None 1")):
+        out = _devices_in_subprocess(code, ETC_JAX_HOST_DEVICES=setting)
         assert out.stdout.strip() == expected, out.stdout
+    out = _devices_in_subprocess("import jax, etc_jax; etc_jax.use_host_devices(3); print(len(jax.devices()))",
+                                 ETC_JAX_HOST_DEVICES="off")
+    assert out.stdout.strip() == "3", out.stdout
+
+
+def test_use_host_devices_too_late_is_a_clear_error():
+    code = """
+import jax, jax.numpy as jnp, etc_jax
+jnp.zeros(2).block_until_ready()
+try:
+    etc_jax.use_host_devices(2)
+except RuntimeError as e:
+    print("error:", e)
+"""
+    out = _devices_in_subprocess(code, ETC_JAX_HOST_DEVICES="off")
+    assert "must run before JAX's first computation" in out.stdout, out.stdout + out.stderr[-2000:]
+    with pytest.raises(ValueError, match="n must be None or a positive int"):
+        sharding.use_host_devices(0)
+
+
+def test_simulate_hints_once_at_a_single_device_on_several_cores():
+    code = """
+import warnings, etc_jax as ej
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("default")
+    for _ in range(2):
+        ej.simulate(ej.paper_scenario("G1", 0), ej.OpenLoop(), T=0.01, dt=1e-3)
+print(sum(issubclass(w.category, ej.simulator.HostDevicesHint) for w in caught))
+"""
+    cores = len(os.sched_getaffinity(0))
+    out = _devices_in_subprocess(code, ETC_JAX_HOST_DEVICES="off")
+    assert out.stdout.strip() == ("1" if cores > 1 else "0"), out.stdout
 
 
 def test_the_per_device_program_calls_no_lapack():
