@@ -1,6 +1,6 @@
 """The fixed-step simulator: one `lax.scan` over steps, triggers as masks, a batch at once.
 
-Semantics (README, "How a fixed step works"): one grid step is
+Semantics (README, Modelling choices, "Fixed-step semantics"): one grid step is
 `etc_jax.step.grid_step` with the exact `HardGate` (fire where the trigger
 function is >= 0), shared with the smoothed simulator (`etc_jax.smooth`), and the
 metrics of `SimulationResult` are the small objects of `etc_jax.metrics`, updated

@@ -1,6 +1,7 @@
 """The one definition of a grid step, shared by the exact and the smoothed simulator.
 
-Semantics (README, "How a fixed step works"). On the grid t_k = k dt, at each t_k:
+Semantics (README, Modelling choices, "Fixed-step semantics"). On the grid t_k = k dt,
+at each t_k:
 
 1. `gate_value`: every agent's trigger function is evaluated from the state at
    t_k and its held values, and the gate turns it into a broadcast weight: the
