@@ -59,6 +59,15 @@ DEFAULT_UNROLL_CONTRACTION = 16
 class BatchLastFallback(NotImplementedError):
     """A primitive with a batched operand had no batch-last rule (strict mode)."""
 
+# `jax.extend.core.DropVar` is missing in JAX 0.8.0 and older (it is there in 0.10.2);
+# there only the type's name tells.
+_DROP_VAR = getattr(jcore, "DropVar", None)
+
+
+def _is_drop_var(var) -> bool:
+    return isinstance(var, _DROP_VAR) if _DROP_VAR is not None else type(var).__name__ == "DropVar"
+
+
 _ELEMENTWISE = {
     getattr(P, name + "_p")
     for name in (
@@ -163,7 +172,7 @@ class _Evaluator:
                 outs = eqn.primitive.bind(*[v for v, _ in ins], **eqn.params)
                 outs = [(o, False) for o in (outs if eqn.primitive.multiple_results else [outs])]
             for var, out in zip(eqn.outvars, outs):
-                if not isinstance(var, jcore.DropVar):
+                if not _is_drop_var(var):
                     env[var] = out
         return [read(v) for v in jaxpr.outvars]
 
