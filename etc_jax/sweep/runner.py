@@ -10,6 +10,7 @@ an interrupted and resumed sweep gives the same tables as an uninterrupted one.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -29,6 +30,7 @@ import pandas as pd
 from ..simulator import simulate
 from . import plots, tables
 from .config import SweepConfig
+from .executor import LocalExecutor
 from .plan import Group, build_mechanism, chunk_ranges, plan, sample_scenarios
 
 __all__ = ["run_sweep", "SweepResult", "config_hash"]
@@ -113,6 +115,13 @@ class _Progress:
 
 
 def _run_chunk(config: SweepConfig, group: Group, start, stop, param_columns):
+    """The (runs, agents) tables of one chunk. Runs wherever the executor puts it
+    (this process or a Dask worker), so it sets the dtype itself."""
+    with jax.enable_x64(config.dtype == "float64"):
+        return _chunk_tables(config, group, start, stop, param_columns)
+
+
+def _chunk_tables(config: SweepConfig, group: Group, start, stop, param_columns):
     # Every chunk of a group has the same batch shape (the last is padded with
     # copies of its last unit, then trimmed), so the group compiles once.
     size = min(config.chunk, group.units(config.replicates))
@@ -155,8 +164,13 @@ def _environment():
     }
 
 
-def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, on_chunk=None) -> SweepResult:
+def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, on_chunk=None,
+              executor=None) -> SweepResult:
     """Run (or resume) `config`; write tables, plots and meta.json to `out_dir`.
+
+    `executor` runs the chunks still missing (`etc_jax.sweep.executor`: default
+    `LocalExecutor()`, this process; `DaskExecutor`, tasks on a Dask cluster).
+    Chunk files are written here as results arrive, whichever executor runs.
 
     `on_chunk(group, start, stop)` is called after each chunk is written (tests use
     it to simulate a crash).
@@ -175,22 +189,26 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     bar = _Progress(len(work), sum(g.units(config.replicates) for g in groups), progress)
     started = time.perf_counter()
     reused = 0
-    files = []
-    with jax.enable_x64(config.dtype == "float64"):
-        for i, (group, start, stop) in enumerate(work):
-            stem = chunk_dir / f"g{group.index:03d}-c{i:05d}"
-            runs_path, agents_path = stem.with_suffix(".runs.csv"), stem.with_suffix(".agents.csv")
-            files.append((runs_path, agents_path))
-            if runs_path.exists() and agents_path.exists():
-                reused += 1
-                bar.update(stop - start, 0.0, computed=False)
-                continue
-            t0 = time.perf_counter()
-            runs, agents = _run_chunk(config, group, start, stop, param_columns)
+    files, pending = [], []
+    for i, (group, start, stop) in enumerate(work):
+        stem = chunk_dir / f"g{group.index:03d}-c{i:05d}"
+        runs_path, agents_path = stem.with_suffix(".runs.csv"), stem.with_suffix(".agents.csv")
+        files.append((runs_path, agents_path))
+        if runs_path.exists() and agents_path.exists():
+            reused += 1
+            bar.update(stop - start, 0.0, computed=False)
+        else:
+            pending.append((group, start, stop, runs_path, agents_path))
+    executor = LocalExecutor() if executor is None else executor
+    arguments = [(config, group, start, stop, param_columns) for group, start, stop, _, _ in pending]
+    # closing: an interruption here stops the executor's work at once.
+    with contextlib.closing(executor.map(_run_chunk, arguments)) as results:
+        for index, (runs, agents), seconds in results:
+            group, start, stop, runs_path, agents_path = pending[index]
             # agents first: a runs file marks a finished chunk.
             _atomic_csv(agents, agents_path)
             _atomic_csv(runs, runs_path)
-            bar.update(stop - start, time.perf_counter() - t0, computed=True)
+            bar.update(stop - start, seconds, computed=True)
             if on_chunk is not None:
                 on_chunk(group, start, stop)
     bar.close()
@@ -206,6 +224,7 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
         "scenarios": int(len(runs)),
         "chunks": len(work),
         "chunks_reused": reused,
+        "executor": executor.describe(),
         "compute_seconds": bar.compute_seconds,
         "scenarios_per_second": bar.computed_units / bar.compute_seconds if bar.compute_seconds else None,
         **_environment(),
