@@ -2,9 +2,9 @@
 
 The runner hands an executor a function and the argument tuples of the chunks it
 still needs, and gets back ``(index, result, seconds)`` for each chunk as it
-finishes (``index`` into the list it passed; ``seconds``: how long the caller
-waited for that result, so the seconds add up to the wall time and give the
-throughput of the whole sweep). Everything else (chunk files, resume, tables)
+finishes (``index`` into the list it passed; ``seconds``: the time that result
+took; for the Dask executor the time since the previous result arrived, so that the
+seconds add up to the wall time and give the throughput of the whole cluster). Everything else (chunk files, resume, tables)
 stays in the runner, in the calling process: a chunk's result is a pair of small
 tables, and only the caller writes files, so a cluster needs no shared
 filesystem and a worker that dies loses nothing that was written.
@@ -111,9 +111,10 @@ class DaskExecutor:
                         "etc_jax version on every worker")
                 self.log.append({"index": index, "worker": worker, "seconds": seconds})
                 future.release()
+                # Since the previous result: the seconds add up to the wall time.
                 now = time.perf_counter()
-                yield index, result, now - waited
-                waited = time.perf_counter()
+                seconds, waited = now - waited, now
+                yield index, result, seconds
         finally:
             # Interrupted (or failed): nothing more is wanted from the cluster.
             if futures:
