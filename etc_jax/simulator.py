@@ -219,7 +219,10 @@ def _hint_host_devices():
     except AttributeError:  # not on Linux
         cores = os.cpu_count() or 1
     devices = jax.local_devices()
-    if cores > 1 and len(devices) == 1 and devices[0].platform == "cpu":
+    # No hint where the user has chosen a device count (environment variables,
+    # e.g. a Dask worker's share of the cores).
+    chosen = sharding.default_host_devices() in (None, 1)
+    if cores > 1 and not chosen and len(devices) == 1 and devices[0].platform == "cpu":
         warnings.warn(
             f"etc_jax runs on one CPU device but {cores} cores are available; call "
             f"etc_jax.use_host_devices() before JAX's first computation to use them "
