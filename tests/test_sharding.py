@@ -154,8 +154,12 @@ with warnings.catch_warnings(record=True) as caught:
 print(sum(issubclass(w.category, ej.simulator.HostDevicesHint) for w in caught))
 """
     cores = len(os.sched_getaffinity(0))
-    out = _devices_in_subprocess(code, ETC_JAX_HOST_DEVICES="off")
+    # Nobody chose a device count: hint once (twice simulated, one warning).
+    out = _devices_in_subprocess(code, ETC_JAX_HOST_DEVICES="")
     assert out.stdout.strip() == ("1" if cores > 1 else "0"), out.stdout
+    # One device chosen on purpose (e.g. a Dask worker's share of the cores): no hint.
+    out = _devices_in_subprocess(code, ETC_JAX_HOST_DEVICES="off")
+    assert out.stdout.strip() == "0", out.stdout
 
 
 def test_the_per_device_program_calls_no_lapack():
