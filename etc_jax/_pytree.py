@@ -19,6 +19,8 @@ import functools
 import jax
 import numpy as np
 
+from .checks import check_numeric
+
 __all__ = ["pytree_dataclass", "static_field", "concrete", "field_names"]
 
 
@@ -36,7 +38,9 @@ def pytree_dataclass(cls):
     """Make `cls` a frozen dataclass and register it as a pytree.
 
     Unknown keyword arguments raise `ValueError` naming the option and listing the
-    valid ones, instead of the `TypeError` a plain dataclass gives.
+    valid ones, instead of the `TypeError` a plain dataclass gives; a numeric field
+    (a leaf) given a string or a boolean raises `ValueError` naming the field
+    (`etc_jax.checks`), before the class's own checks run.
     """
     cls = dataclasses.dataclass(frozen=True)(cls)
     fields = dataclasses.fields(cls)
@@ -62,6 +66,7 @@ def pytree_dataclass(cls):
 
     original_init = cls.__init__
     names = {f.name for f in fields}
+    by_name = {f.name: f for f in fields}
 
     @functools.wraps(original_init)
     def __init__(self, *args, **kwargs):
@@ -71,6 +76,9 @@ def pytree_dataclass(cls):
                 f"{cls.__name__} has no option {unknown[0]!r}; "
                 f"valid options are: {', '.join(sorted(names))}"
             )
+        for field, value in [*zip(fields, args), *((by_name[k], v) for k, v in kwargs.items())]:
+            if field.name in data:
+                check_numeric(cls.__name__, field.name, value)
         original_init(self, *args, **kwargs)
 
     cls.__init__ = __init__

@@ -149,5 +149,5 @@ def test_run_tuning_evaluates_defaults_and_tuned_on_fresh_replicates(tmp_path):
         assert (tmp_path / "out" / name).exists()
     # The tuned block can be pasted into a sweep config as it is.
     block = tomllib.loads((tmp_path / "out" / "tuned.toml").read_text())
-    sweep = parse_config({"name": "x", "mechanism": block["mechanism"]})
+    sweep = parse_config({"name": "x", "topology": {"family": "paper:G1"}, "mechanism": block["mechanism"]})
     assert sweep.mechanisms[0].fixed["rho"] == pytest.approx(tuned["rho"], rel=1e-5)

@@ -10,10 +10,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from pathlib import Path
 
 from .. import mechanisms
+from .._pytree import field_names
+from ..checks import is_not_numeric
 from ..dynamics import Pendulum
 from ..graphs import PAPER_INITIAL_RANGE
 from ..simulator import METHODS, SETTLING_TOLERANCE
@@ -243,14 +246,17 @@ class _Parser:
         for v in dt:
             if v > T:
                 self.fail("dt", f"= {v} is larger than T = {T}")
-        mechs = self.mechanisms(data["mechanism"])
+        mechs = self.mechanisms(data["mechanism"], dt)
         labels = [m.label for m in mechs]
         reference = data.get("reference")
         if reference is not None:
             reference = self.string("reference", reference, choices=labels)
         else:
             reference = next((m.label for m in mechs if m.kind == "adaptive"), None)
-        topo_raw = data.get("topology", {"family": "paper:G1"})
+        if "topology" not in data:
+            # No silent default graph: the results would be about a graph nobody chose.
+            self.fail("topology", 'is required: a [topology] table or [[topology]] blocks (e.g. family = "paper:G1")')
+        topo_raw = data["topology"]
         topo_list = topo_raw if isinstance(topo_raw, list) else [topo_raw]
         topologies = tuple(
             self.topology(f"topology[{i}]" if isinstance(topo_raw, list) else "topology", t)
@@ -348,7 +354,7 @@ class _Parser:
             return tuple(self.number(key, v) for v in value)
         return self.number(key, value)
 
-    def mechanisms(self, raw):
+    def mechanisms(self, raw, dts=()):
         if isinstance(raw, dict):
             raw = [raw]
         if not isinstance(raw, list) or not raw:
@@ -380,7 +386,7 @@ class _Parser:
                 parsed = self.value_or_draw(f"{key}.{name}", value)
                 (drawn if isinstance(parsed, Draw) else fixed)[name] = parsed
             spec = MechanismSpec(kind=kind, label=label, fixed=fixed, drawn=drawn, grid=grid)
-            self.try_mechanism(key, cls, spec)
+            self.try_mechanism(key, cls, spec, dts)
             specs.append(spec)
         labels = [s.label for s in specs]
         for label in labels:
@@ -388,10 +394,14 @@ class _Parser:
                 self.fail("mechanism", f"has two blocks labelled {label!r}; give each a distinct label")
         return tuple(specs)
 
-    def try_mechanism(self, key, cls, spec):
-        """Build the mechanism at every grid point and draw bound, so that a bad
-        option or value fails now, naming the block, not halfway through a sweep."""
+    def try_mechanism(self, key, cls, spec, dts=()):
+        """Build the mechanism at every grid point and draw bound, and check it against
+        every step dt, so that a bad option or value fails now, naming the block, not
+        halfway through a sweep."""
         statics = {f.name for f in dataclasses.fields(cls) if f.metadata.get("static", False)}
+        for name, value in spec.fixed.items():
+            if name not in statics and name in field_names(cls) and is_not_numeric(value):
+                self.fail(f"{key}.{name}", f"must be a number or a list of numbers, got {value!r}")
         for name in spec.grid:
             if name in statics:
                 self.fail(f"{key}.grid.{name}", "is a fixed option, not a number; use one block per value")
@@ -403,9 +413,21 @@ class _Parser:
         for point in spec.grid_points():
             for corner in corners:
                 try:
-                    cls(**spec.fixed, **point, **corner)
+                    mechanism = cls(**spec.fixed, **point, **corner)
+                    for dt in dts:
+                        mechanism.check_step(dt)
                 except ValueError as err:
-                    self.fail(key, f"({spec.kind}): {err}")
+                    self.fail(self.parameter_key(key, cls, spec, str(err)), f"({spec.kind}): {err}")
+
+    @staticmethod
+    def parameter_key(key, cls, spec, message):
+        """The config key of the parameter a mechanism's message names
+        ("Periodic.period must be ..." -> mechanism[0].grid.period), else the block."""
+        match = re.match(rf"{cls.__name__}\.(\w+)", message)
+        if match is None:
+            return key
+        name = match.group(1)
+        return f"{key}.grid.{name}" if name in spec.grid else f"{key}.{name}"
 
     def dynamics(self, raw):
         raw = self.table("dynamics", raw)
