@@ -419,10 +419,12 @@ def write(measurements, traces, out: Path):
     return sorted(made)
 
 
-def parse(argv=None):
+def parse(argv=None, prog="python -m benchmarks.paper"):
     defaults = Setting()
-    p = argparse.ArgumentParser(prog="python -m benchmarks.paper", description=__doc__.split("\n")[0])
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder (default: results/paper)")
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                   help="output folder, relative to the working directory")
     p.add_argument("--seed", type=int, default=defaults.seed, help="seed of every initial state")
     p.add_argument("--T", type=float, default=defaults.T, help="horizon in seconds")
     p.add_argument("--replicates", type=int, default=defaults.replicates,
@@ -433,8 +435,10 @@ def parse(argv=None):
                    help="rho values of the baseline grid")
     p.add_argument("--halvings", type=int, default=defaults.halvings,
                    help="how many times dt is halved for the Zeno check")
-    p.add_argument("--lmi-steps", type=int, default=defaults.lmi_steps)
-    p.add_argument("--lmi-starts", type=int, default=defaults.lmi_starts)
+    p.add_argument("--lmi-steps", type=int, default=defaults.lmi_steps,
+                   help="Adam steps of the search for a point where Theorem 1's matrix is negative definite")
+    p.add_argument("--lmi-starts", type=int, default=defaults.lmi_starts,
+                   help="random starts of that search, run at once (start 0 is the paper's point)")
     a = p.parse_args(argv)
     if a.replicates < 1 or a.halving_replicates < 1:
         p.error("--replicates and --halving-replicates must be positive")
@@ -447,8 +451,8 @@ def parse(argv=None):
     )
 
 
-def main(argv=None):
-    out, setting = parse(argv)
+def main(argv=None, prog="python -m benchmarks.paper"):
+    out, setting = parse(argv, prog)
     t0 = time.perf_counter()
     measurements, traces = measure(setting)
     measurements["timings"]["total"] = time.perf_counter() - t0

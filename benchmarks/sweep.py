@@ -1,10 +1,13 @@
 """Run Monte Carlo sweeps from TOML configs.
 
-    python -m benchmarks.sweep [CONFIG.toml ...] [--out DIR] [--replicates N] [--chunk N]
-                               [--x64] [--no-resume] [--quiet]
+    etc-jax sweep [CONFIG ...] [--out DIR] [--replicates N] [--chunk N]
+                  [--x64] [--no-resume] [--replot] [--quiet]
+    python -m benchmarks.sweep ...        (the same)
 
-With no config it runs sweeps/default.toml. Results go to results/<name>/ unless
---out says where (with several configs, --out DIR/<name>/ for each).
+A CONFIG is a path to a TOML file, or the name of a shipped config (`monte_carlo`
+for sweeps/monte_carlo.toml). With none it runs the shipped `default`. Results go
+to results/<name>/ below the working directory unless --out says where (with
+several configs, --out DIR/<name>/ for each).
 """
 
 from __future__ import annotations
@@ -13,35 +16,87 @@ import argparse
 import sys
 from pathlib import Path
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "sweeps" / "default.toml"
+SHIPPED = Path(__file__).resolve().parents[1] / "sweeps"
+DEFAULT_CONFIG = SHIPPED / "default.toml"
+CONFIG_REFERENCE = "docs/config.md"
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.sweep", description=__doc__.split("\n\n")[0])
-    parser.add_argument("configs", nargs="*", type=Path, help=f"sweep configs (default: {DEFAULT_CONFIG.name})")
+def shipped_configs() -> list[str]:
+    """Names of the configs shipped in sweeps/ (found beside this package in a
+    source checkout, which is what an editable install points at)."""
+    return sorted(p.stem for p in SHIPPED.glob("*.toml")) if SHIPPED.is_dir() else []
+
+
+def resolve_config(text: str) -> Path:
+    """A config path as given, or the shipped config of that name."""
+    path = Path(text)
+    if path.exists() or path.suffix == ".toml" or "/" in text:
+        return path
+    shipped = SHIPPED / f"{text}.toml"
+    if shipped.is_file():
+        return shipped
+    names = ", ".join(shipped_configs()) or f"none found in {SHIPPED}"
+    from etc_jax.sweep import ConfigError
+
+    raise ConfigError(f"{text}: no such config file, and not a shipped config (shipped: {names})")
+
+
+def _epilog():
+    names = shipped_configs()
+    listed = ", ".join(names) if names else f"none (no sweeps/ folder beside {SHIPPED.parent})"
+    return (f"shipped configs (by name): {listed}. Every config key and the default it takes when "
+            f"left out: {CONFIG_REFERENCE} in the repository. Ctrl-C keeps the finished chunks: "
+            f"rerunning the same command resumes.")
+
+
+def main(argv=None, prog="python -m benchmarks.sweep"):
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0], epilog=_epilog())
+    parser.add_argument("configs", nargs="*", metavar="CONFIG",
+                        help="config paths or shipped config names (default: default)")
     parser.add_argument("--out", type=Path, help="output folder (default: results/<name>)")
     parser.add_argument("--replicates", type=int, help="override the number of Monte Carlo draws")
     parser.add_argument("--chunk", type=int, help="override the scenarios per compiled call")
     parser.add_argument("--x64", action="store_true", help="run in float64")
     parser.add_argument("--no-resume", action="store_true", help="discard finished chunks and start over")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--replot", action="store_true",
+                        help="simulate nothing: redraw the figures and REPORT.md from the tables in the output folder")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
     args = parser.parse_args(argv)
 
-    from etc_jax.sweep import ConfigError, load_config, run_sweep
+    from etc_jax import sharding
+
+    # Host devices are chosen here, by the command, before JAX's first computation.
+    sharding.use_default_host_devices()
+
+    from etc_jax.sweep import ConfigError, SweepInterrupted, load_config, replot, run_sweep
 
     for name, value in (("--replicates", args.replicates), ("--chunk", args.chunk)):
         if value is not None and value < 1:
             parser.error(f"{name} must be a positive integer, got {value}")
-    configs = args.configs or [DEFAULT_CONFIG]
-    for path in configs:
-        try:
-            config = load_config(path).with_overrides(
-                replicates=args.replicates, chunk=args.chunk, dtype="float64" if args.x64 else None)
-        except ConfigError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
+    try:
+        configs = [load_config(resolve_config(c)).with_overrides(
+            replicates=args.replicates, chunk=args.chunk, dtype="float64" if args.x64 else None)
+            for c in args.configs or [str(DEFAULT_CONFIG)]]
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for config in configs:
         out = args.out if args.out is None or len(configs) == 1 else args.out / config.name
-        result = run_sweep(config, out, resume=not args.no_resume, progress=not args.quiet)
+        out = out if out is not None else Path("results") / config.name
+        if args.replot:
+            try:
+                names = replot(out)
+            except ValueError as err:
+                print(f"error: {err}", file=sys.stderr)
+                return 2
+            print(f"{config.name}: redrew {len(names)} figure files and REPORT.md from the tables -> {out}")
+            continue
+        try:
+            result = run_sweep(config, out, resume=not args.no_resume, progress=not args.quiet)
+        except SweepInterrupted as stop:
+            print(f"interrupted: {stop.kept} of {stop.total} chunks of {config.name} are kept in "
+                  f"{stop.chunk_dir}; rerun the same command to resume", file=sys.stderr)
+            return 130
         meta = result.meta
         rate = meta["scenarios_per_second"]
         print(f"{config.name}: {meta['scenarios']} runs in {meta['wall_seconds']:.1f} s "
@@ -49,5 +104,15 @@ def main(argv=None):
     return 0
 
 
+def run(argv=None, prog="python -m benchmarks.sweep"):
+    """`main`, with a Ctrl-C outside the chunk loop (while loading or writing) also
+    ending in one line and exit status 130."""
+    try:
+        return main(argv, prog)
+    except KeyboardInterrupt:
+        print("interrupted: finished chunks, if any, are kept; rerun the same command to resume", file=sys.stderr)
+        return 130
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run())

@@ -18,9 +18,10 @@ from pathlib import Path
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "sweeps" / "tune" / "constant_threshold.toml"
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.tune", description=__doc__.split("\n\n")[0])
-    parser.add_argument("config", nargs="?", type=Path, default=DEFAULT_CONFIG)
+def main(argv=None, prog="python -m benchmarks.tune"):
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
+    parser.add_argument("config", nargs="?", type=Path, default=DEFAULT_CONFIG,
+                        help="tuning config (default: the shipped sweeps/tune/constant_threshold.toml)")
     parser.add_argument("--out", type=Path, help="output folder (default: results/tune/<name>)")
     parser.add_argument("--quiet", action="store_true")
     args = parser.parse_args(argv)

@@ -29,6 +29,20 @@ from .simulator import FinalState, SimulationResult, Trajectory, simulate  # noq
 
 __version__ = "0.1.0"
 
+
+def load_sweep(path):
+    """The run, agent and summary tables (pandas) and the meta of the sweep in folder
+    `path`; see `etc_jax.sweep.outputs.load_sweep`.
+
+        sweep = ej.load_sweep("results/default")
+        sweep.summary[["mechanism", "rho", "topology", "settled_rate", "triggers_ok_median"]]
+    """
+    # Imported here so that `import etc_jax` does not load pandas and matplotlib.
+    from .sweep.outputs import load_sweep as load
+
+    return load(path)
+
+
 __all__ = [
     "AdaptiveETM",
     "AdaptiveLocalETM",
@@ -50,6 +64,7 @@ __all__ = [
     "Trajectory",
     "check_graph",
     "draw_initial_state",
+    "load_sweep",
     "mechanisms",
     "paper_graph",
     "paper_scenario",

@@ -279,13 +279,13 @@ def test_a_diverging_scenario_is_a_row_not_a_crash(tmp_path):
 
 
 def test_plots_are_written_and_non_empty(reference_run):
-    for name in ("rho_triggers.png", "rho_agent1_events.png", "rho_rates.png", "settling_time.png",
-                 "triggers_vs_settling.png"):
-        data = (reference_run.out_dir / name).read_bytes()
-        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000, name
-    assert sorted(reference_run.meta["figures"]) == sorted(
-        ["rho_triggers.png", "rho_agent1_events.png", "rho_rates.png", "settling_time.png",
-         "triggers_vs_settling.png"])
+    stems = ["rho_triggers", "rho_agent1_events", "tradeoff_paper_G1_N6", "tradeoff_erdos_renyi_p0.5_N5"]
+    for stem in stems:
+        data = (reference_run.out_dir / f"{stem}.png").read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000, stem
+        assert (reference_run.out_dir / f"{stem}.svg").read_text().lstrip().startswith("<?xml"), stem
+    assert sorted(reference_run.meta["figures"]) == sorted(f"{s}.{e}" for s in stems for e in ("png", "svg"))
+    assert (reference_run.out_dir / "REPORT.md").exists()
 
 
 def test_kill_9_in_the_middle_then_resume(tmp_path):

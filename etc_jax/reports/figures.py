@@ -49,15 +49,15 @@ def _figure(ncols=2, nrows=1, width=11.0, height=3.8):
     return fig, axes
 
 
-def save(fig, path):
-    """Write `fig` as a PNG at DPI, reduced to a 256-colour palette.
+def save(fig, path, dpi=DPI):
+    """Write `fig` as a PNG at `dpi`, reduced to a 256-colour palette.
 
     Anti-aliased lines that cross often make true-colour PNGs of 200 kB and more;
     a palette image looks the same at a third of the size.
     """
     path = Path(path)
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=DPI)
+    fig.savefig(buffer, format="png", dpi=dpi)
     buffer.seek(0)
     with Image.open(buffer) as image:
         image.convert("RGB").quantize(colors=256).save(path, format="PNG", optimize=True)

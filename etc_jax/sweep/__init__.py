@@ -5,6 +5,8 @@
 """
 
 from .config import ConfigError, SweepConfig, load_config, parse_config
-from .runner import SweepResult, config_hash, run_sweep
+from .outputs import SweepTables, load_sweep, replot
+from .runner import SweepInterrupted, SweepResult, config_hash, run_sweep
 
-__all__ = ["ConfigError", "SweepConfig", "SweepResult", "config_hash", "load_config", "parse_config", "run_sweep"]
+__all__ = ["ConfigError", "SweepConfig", "SweepInterrupted", "SweepResult", "SweepTables", "config_hash",
+           "load_config", "load_sweep", "parse_config", "replot", "run_sweep"]

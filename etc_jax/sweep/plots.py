@@ -1,176 +1,349 @@
-"""Figures of a sweep, from its tables (no simulation here). Each function takes
-DataFrames and returns a matplotlib Figure, or None when the table has nothing to
-draw (e.g. no mechanism has the parameter on its grid)."""
+"""Figures of a sweep, from its tables (no simulation here).
+
+The rule every figure follows: a broadcast count is never shown without its
+outcome. A run that diverged stops broadcasting when it blows up, and a run that
+never settled may broadcast little because it never gets near the leader, so
+
+- broadcasts are medians over the runs that did not diverge (`triggers_ok_*` of
+  the summary), or over the settled runs, and say which;
+- curves over a grid parameter are not drawn through a point where most runs
+  diverged (the point is a cross, unconnected), mark each point by its settled
+  rate (filled: most runs settled; hollow: most did not), and have the settled
+  and diverged rates in a panel below;
+- mechanisms without the grid parameter (the reference, the open loop) are
+  horizontal lines whose legend entry gives their settled and diverged rates;
+- nothing is pooled across topology blocks, agent counts or steps: each
+  (topology, agents, dt) block has its own panel or figure, titled with N;
+- every figure carries the setting (T, dt, runs per point, dtype, method,
+  settling tolerance).
+
+Each function takes tables (and the setting, a dict from `setting_of`) and
+returns a `matplotlib.figure.Figure`, or None when there is nothing to draw.
+"""
 
 from __future__ import annotations
 
-import matplotlib
+import math
+import re
 
-matplotlib.use("Agg")
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
+from .tables import median_interval
 
-__all__ = ["parameter_curve", "rates_curve", "settling_distributions", "triggers_vs_settling", "all_figures"]
+__all__ = ["BLOCK", "setting_of", "setting_line", "block_title", "point_label", "broken_curve",
+           "tradeoff", "parameter_curves", "agent_curve_table", "all_figures", "save_figure", "DPI"]
 
-SCATTER_POINTS = 4000
-
-
-def _curve_data(table, x, y):
-    return (
-        table.groupby(["mechanism", "topology", x])[y]
-        .quantile([0.25, 0.5, 0.75])
-        .unstack()
-        .reset_index()
-    )
+DPI = 150
+BLOCK = ["topology", "agents", "dt"]
+MAJORITY = 0.5  # a point where more than this fraction diverged is not joined to its neighbours
+MARKERS = "osD^v<>pPX*h"
 
 
-def _reference_band(ax, table, reference, y, colour_of):
-    if reference is None:
-        return
-    ref = table[table["mechanism"] == reference]
-    for topology, group in ref.groupby("topology"):
-        q25, q50, q75 = np.nanpercentile(group[y].to_numpy(float), [25, 50, 75])
-        colour = colour_of(topology)
-        ax.axhspan(q25, q75, color=colour, alpha=0.12)
-        ax.axhline(q50, color=colour, ls="--", lw=1.2, label=f"{reference}, {topology} (median, IQR)")
+def setting_of(config: dict) -> dict:
+    """What the figures and the report need from a config (as in meta.json's "config")."""
+    grid = list(dict.fromkeys(name for m in config["mechanisms"] for name in m["grid"]))
+    return {
+        "name": config["name"], "description": config.get("description", ""),
+        "T": config["T"], "dt": list(config["dt"]), "dtype": config["dtype"],
+        "method": config["method"], "tol": config["tol"], "replicates": config["replicates"],
+        "seed": config["seed"], "reference": config.get("reference"), "grid_columns": grid,
+        "mechanisms": [m["label"] for m in config["mechanisms"]],
+        "grids": {m["label"]: list(m["grid"]) for m in config["mechanisms"]},
+    }
 
 
-def _colours(names):
-    cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    table = {name: cycle[i % len(cycle)] for i, name in enumerate(sorted(names))}
-    return table.__getitem__
+def setting_line(setting) -> str:
+    dts = setting["dt"]
+    dt = f"dt = {dts[0]:g} s" if len(dts) == 1 else f"dt in {{{', '.join(f'{d:g}' for d in dts)}}} s"
+    return (f"T = {setting['T']:g} s, {dt}, {setting['replicates']} runs per point, {setting['dtype']}, "
+            f"{setting['method']}; settled: e(t) <= {setting['tol']:g} from some time to T")
 
 
-def parameter_curve(table: pd.DataFrame, x: str, y: str, *, reference=None, ylabel=None, title=None):
-    """Median of `y` against grid parameter `x`, with an interquartile band per
-    mechanism and topology; the reference mechanism as a horizontal band."""
+def block_title(topology, agents, dt, setting):
+    extra = f", dt = {dt:g} s" if len(setting["dt"]) > 1 else ""
+    return f"{topology}, N = {agents}{extra}"
+
+
+def _grid_text(row, columns):
+    parts = [f"{c}={row[c]:g}" for c in columns if c in row and pd.notna(row[c])]
+    return " ".join(parts)
+
+
+def point_label(row, grid_columns) -> str:
+    """'constant_threshold rho=0.05', or the label alone for a mechanism without a grid."""
+    text = _grid_text(row, grid_columns)
+    return f"{row['mechanism']} {text}" if text else str(row["mechanism"])
+
+
+def _colours(labels):
+    cycle = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
+             "tab:pink", "tab:gray", "tab:olive", "tab:cyan"]
+    return {label: cycle[i % len(cycle)] for i, label in enumerate(labels)}
+
+
+def _order(labels, setting):
+    known = [m for m in setting["mechanisms"] if m in set(labels)]
+    return known + sorted(set(labels) - set(known))
+
+
+def _scale(ax, values, axis="y"):
+    """Log scale for counts; symmetric log (linear below 1) when a count is 0 (the open loop)."""
+    values = np.asarray(values, float)
+    values = values[np.isfinite(values)]
+    setter = ax.set_yscale if axis == "y" else ax.set_xscale
+    if values.size and (values <= 0).any():
+        setter("symlog", linthresh=1.0)
+        # Counts are never negative: show 0 at the edge, not a mirrored negative decade.
+        (ax.set_ylim if axis == "y" else ax.set_xlim)(-0.3, max(2.0, 2 * values.max()))
+    elif values.size:
+        setter("log")
+
+
+def _errors(centre, low, high):
+    centre, low, high = (np.asarray(a, float) for a in (centre, low, high))
+    return np.vstack([np.clip(centre - low, 0, None), np.clip(high - centre, 0, None)])
+
+
+def _note(ax, lines):
+    if lines:
+        ax.text(0.01, 0.01, "\n".join(lines), transform=ax.transAxes, fontsize=6.5, va="bottom",
+                ha="left", color="0.25", wrap=True)
+
+
+def _wrap(names, width=70):
+    out, line = [], ""
+    for name in names:
+        piece = name if not line else f", {name}"
+        if len(line) + len(piece) > width:
+            out.append(line + ",")
+            line = name
+        else:
+            line += piece
+    return out + ([line] if line else [])
+
+
+# -- trade-off per block ------------------------------------------------------------------
+
+
+def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
+    """Broadcasts against outcome for one (topology, agents, dt) block, every
+    mechanism and grid point: left, median broadcasts of the runs that did not
+    diverge against the settled rate (95 % bootstrap and Wilson intervals); right,
+    median broadcasts against median settling time, both among settled runs."""
+    if block.empty:
+        return None
+    grid = setting["grid_columns"]
+    order = _order(block["mechanism"].unique(), setting)
+    colour = _colours(order)
+    fig = Figure(figsize=(12, 5.2), layout="constrained")
+    left, right = fig.subplots(1, 2)
+    not_left, not_right = [], []
+    handles = []
+    for i, mech in enumerate(order):
+        rows = block[block["mechanism"] == mech]
+        marker = MARKERS[i % len(MARKERS)]
+        handles.append(Line2D([], [], color=colour[mech], marker=marker, ls="", label=mech))
+        for _, row in rows.iterrows():
+            text = _grid_text(row, grid)
+            name = point_label(row, grid)
+            most_diverged = row["diverged_rate"] > MAJORITY
+            style = dict(color=colour[mech], marker="x" if most_diverged else marker, ms=7 if most_diverged else 6,
+                         capsize=2, lw=0.8, ls="")
+            if np.isfinite(row["triggers_ok_median"]):
+                left.errorbar(
+                    row["settled_rate"], row["triggers_ok_median"],
+                    xerr=_errors([row["settled_rate"]], [row["settled_rate_low"]], [row["settled_rate_high"]]),
+                    yerr=_errors([row["triggers_ok_median"]], [row["triggers_ok_ci_low"]],
+                                 [row["triggers_ok_ci_high"]]), **style)
+                tag = text + (f" ({100 * row['diverged_rate']:.0f} % diverged)" if row["diverged_rate"] > 0 else "")
+                if tag:
+                    left.annotate(tag, (row["settled_rate"], row["triggers_ok_median"]), fontsize=6,
+                                  xytext=(4, 2), textcoords="offset points", color=colour[mech])
+            else:
+                not_left.append(name)
+            if row["settled_count"] > 0 and np.isfinite(row["settling_time_median"]):
+                right.errorbar(
+                    row["settling_time_median"], row["triggers_settled_median"],
+                    xerr=_errors([row["settling_time_median"]], [row["settling_time_ci_low"]],
+                                 [row["settling_time_ci_high"]]),
+                    yerr=_errors([row["triggers_settled_median"]], [row["triggers_settled_ci_low"]],
+                                 [row["triggers_settled_ci_high"]]), **style)
+                right.annotate(f"{text} ({100 * row['settled_rate']:.0f} % settled)".strip(),
+                               (row["settling_time_median"], row["triggers_settled_median"]), fontsize=6,
+                               xytext=(4, 2), textcoords="offset points", color=colour[mech])
+            else:
+                not_right.append(name)
+    _scale(left, block["triggers_ok_median"])
+    _scale(right, block.loc[block["settled_count"] > 0, "triggers_settled_median"])
+    left.set_xlim(-0.04, 1.04)
+    left.set(xlabel="settled rate (fraction of runs, 95 % Wilson interval)",
+             ylabel="broadcasts, all agents (median of runs that did not diverge)",
+             title="broadcasts against settled rate")
+    right.set(xlabel="settling time (s), median of settled runs",
+              ylabel="broadcasts, all agents (median of settled runs)",
+              title="broadcasts against settling time (settled runs only)")
+    _note(left, ["not shown, every run diverged: " + line for line in _wrap(not_left)] if not_left else [])
+    _note(right, ["not shown, no run settled: " + line for line in _wrap(not_right)] if not_right else [])
+    for ax in (left, right):
+        ax.grid(alpha=0.3, which="both")
+    handles.append(Line2D([], [], color="k", marker="x", ls="", label=f"more than {MAJORITY:.0%} of runs diverged".replace("%", " %")))
+    fig.legend(handles=handles, fontsize=7, loc="outside lower center", ncol=min(6, len(handles)))
+    fig.suptitle(f"{setting['name']}: {title}: broadcasts and outcome, with 95 % bootstrap intervals of the "
+                 f"medians\n{setting_line(setting)}", fontsize=9)
+    return fig
+
+
+# -- curves over a grid parameter -----------------------------------------------------------
+
+
+def broken_curve(x, y, diverged_rate, majority=MAJORITY):
+    """The (x, y) of a line that is never drawn through a point where more than
+    `majority` of the runs diverged: such points become NaN (a gap in the line)."""
+    x = np.asarray(x, float)
+    y = np.asarray(y, float).copy()
+    y[np.asarray(diverged_rate, float) > majority] = np.nan
+    return x, y
+
+
+def _series(table, x, grid):
+    """Rows of the table with `x` on their grid, split by mechanism and the other grid values."""
     curves = table[table[x].notna()] if x in table else table.iloc[:0]
-    if curves.empty or curves[x].nunique() < 2:
+    others = [c for c in grid if c != x and c in table]
+    keys = ["mechanism", *others]
+    for key, group in curves.groupby(keys, dropna=False, sort=False):
+        key = key if isinstance(key, tuple) else (key,)
+        extra = " ".join(f"{c}={v:g}" for c, v in zip(others, key[1:]) if pd.notna(v))
+        yield (f"{key[0]} {extra}".strip(), key[0]), group.sort_values(x)
+
+
+def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers_ok",
+                     ylabel="broadcasts, all agents") -> Figure | None:
+    """Median `column` (over runs that did not diverge) against grid parameter `x`,
+    one column of panels per block, with the settled and diverged rates below."""
+    if x not in summary or summary[x].dropna().nunique() < 2:
         return None
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    colour_of = _colours(table["topology"].unique())
-    markers = dict(zip(sorted(curves["mechanism"].unique()), "osD^v<>"))
-    diverged = curves.groupby(["mechanism", "topology", x])["diverged"].mean()
-    marked = False
-    for (mech, topology), group in _curve_data(curves, x, y).groupby(["mechanism", "topology"]):
-        colour = colour_of(topology)
-        ax.plot(group[x], group[0.5], marker=markers.get(mech, "o"), color=colour, label=f"{mech}, {topology}")
-        ax.fill_between(group[x], group[0.25], group[0.75], color=colour, alpha=0.2)
-        # Diverged runs stop broadcasting when they blow up: their counts are not
-        # comparable, so grid points where most runs diverged are crossed out.
-        rate = diverged.loc[(mech, topology)].reindex(group[x]).to_numpy()
-        bad = rate > 0.5
-        if bad.any():
-            ax.scatter(group[x][bad], group[0.5][bad], marker="x", s=90, color="k", zorder=5,
-                       label=None if marked else "most runs diverged (counted until blow-up)")
-            marked = True
-    if reference not in set(curves["mechanism"]):
-        _reference_band(ax, table, reference, y, colour_of)
-    if (curves[y] > 0).all():
-        ax.set_yscale("log")
-    ax.set_xlabel(x if x != "dt" else "time step dt (s)")
-    ax.set_ylabel(ylabel or y)
-    ax.set_title(title or f"{ylabel or y} against {x} (median and interquartile range)")
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
+    block_keys = [k for k in BLOCK if k != x]
+    blocks = list(summary.groupby(block_keys, sort=False))
+    ncols = min(3, len(blocks))
+    nrows = math.ceil(len(blocks) / ncols)
+    fig = Figure(figsize=(5.2 * ncols, 6.4 * nrows), layout="constrained")
+    axes = fig.subplots(2 * nrows, ncols, squeeze=False, sharex="col",
+                        gridspec_kw={"height_ratios": [2.2, 1] * nrows})
+    reference = setting.get("reference")
+    order = _order(summary["mechanism"].unique(), setting)
+    colour = _colours(order)
+    for b, (key, block) in enumerate(blocks):
+        top, bottom = axes[2 * (b // ncols), b % ncols], axes[2 * (b // ncols) + 1, b % ncols]
+        values = dict(zip(block_keys, key))
+        title = block_title(values.get("topology"), values.get("agents"), values.get("dt", setting["dt"][0]), setting)
+        for (name, mech), group in _series(block, x, setting["grid_columns"]):
+            c = colour[mech]
+            gx, gy = broken_curve(group[x], group[f"{column}_median"], group["diverged_rate"])
+            lo = np.where(np.isnan(gy), np.nan, group[f"{column}_ci_low"])
+            hi = np.where(np.isnan(gy), np.nan, group[f"{column}_ci_high"])
+            top.plot(gx, gy, color=c, lw=1.2, label=name)
+            top.fill_between(gx, lo, hi, color=c, alpha=0.18, lw=0)
+            settled = group["settled_rate"].to_numpy() >= 0.5
+            ok = ~np.isnan(gy)
+            top.plot(gx[ok & settled], gy[ok & settled], ls="", marker="o", ms=5, color=c)
+            top.plot(gx[ok & ~settled], gy[ok & ~settled], ls="", marker="o", ms=5, mfc="white", color=c)
+            bad = group["diverged_rate"].to_numpy() > MAJORITY
+            top.plot(gx[bad], group[f"{column}_median"].to_numpy(float)[bad], ls="", marker="x", ms=8,
+                     mew=1.5, color=c)
+            bottom.plot(gx, group["settled_rate"], color=c, marker="o", ms=3.5, lw=1.0)
+            bottom.plot(gx, group["diverged_rate"], color=c, marker="x", ms=4, lw=1.0, ls=":")
+        flat = block[block[x].isna()] if x in block else block
+        for mech in _order(flat["mechanism"].unique(), setting):
+            row = flat[flat["mechanism"] == mech].iloc[0]
+            c = colour[mech]
+            is_ref = mech == reference
+            median = row[f"{column}_median"]
+            label = (f"{mech}{' (reference)' if is_ref else ''}: median {_count(median)}, "
+                     f"settled {100 * row['settled_rate']:.0f} %, diverged {100 * row['diverged_rate']:.0f} %")
+            if np.isfinite(median):
+                top.axhline(median, color=c, ls="--", lw=1.2, label=label)
+            else:
+                top.plot([], [], color=c, ls="--", label=label + " (all diverged)")
+            if is_ref:
+                bottom.axhline(row["settled_rate"], color=c, ls="--", lw=1.0)
+        plotted = pd.concat([block[f"{column}_median"], block[f"{column}_ci_low"], block[f"{column}_ci_high"]])
+        _scale(top, plotted)
+        top.set(title=title, ylabel=f"{ylabel}\n(median of runs that did not diverge)")
+        top.grid(alpha=0.3, which="both")
+        top.legend(fontsize=6.5, loc="best")
+        bottom.set_ylim(-0.04, 1.04)
+        bottom.set(xlabel=x if x != "dt" else "time step dt (s)", ylabel="fraction of runs")
+        bottom.grid(alpha=0.3)
+        bottom.legend(handles=[Line2D([], [], color="0.3", marker="o", ms=3.5, label="settled"),
+                               Line2D([], [], color="0.3", marker="x", ls=":", label="diverged")]
+                      + ([Line2D([], [], color="0.3", ls="--", label=f"{reference} settled")]
+                         if reference in set(flat["mechanism"]) else []), fontsize=6.5, loc="center right")
+        if x == "dt":
+            top.set_xscale("log")
+            bottom.set_xscale("log")
+    for b in range(len(blocks), nrows * ncols):
+        axes[2 * (b // ncols), b % ncols].set_visible(False)
+        axes[2 * (b // ncols) + 1, b % ncols].set_visible(False)
+    fig.suptitle(
+        f"{setting['name']}: {ylabel} against {x}, median and 95 % bootstrap interval over the runs that did "
+        f"not diverge\nfilled: most runs settled; hollow: most did not; cross, not joined: more than "
+        f"{100 * MAJORITY:.0f} % diverged (counted until blow-up)\n{setting_line(setting)}", fontsize=9)
     return fig
 
 
-def rates_curve(runs: pd.DataFrame, x: str, *, reference=None):
-    """Settled and diverged rates against grid parameter `x`."""
-    curves = runs[runs[x].notna()] if x in runs else runs.iloc[:0]
-    if curves.empty or curves[x].nunique() < 2:
-        return None
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharex=True)
-    colour_of = _colours(runs["topology"].unique())
-    rates = curves.groupby(["mechanism", "topology", x])[["settled", "diverged"]].mean().reset_index()
-    for ax, column in zip(axes, ["settled", "diverged"]):
-        for (mech, topology), group in rates.groupby(["mechanism", "topology"]):
-            ax.plot(group[x], group[column], marker="o", color=colour_of(topology), label=f"{mech}, {topology}")
-        if reference is not None and reference not in set(curves["mechanism"]):
-            ref = runs[runs["mechanism"] == reference]
-            for topology, group in ref.groupby("topology"):
-                ax.axhline(group[column].mean(), color=colour_of(topology), ls="--",
-                           label=f"{reference}, {topology}")
-        ax.set_xlabel(x if x != "dt" else "time step dt (s)")
-        ax.set_ylabel(f"{column} rate (fraction of runs)")
-        ax.set_ylim(-0.03, 1.03)
-        ax.set_title(f"{column} rate against {x}")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    return fig
+def _count(value):
+    return "n/a" if not np.isfinite(value) else f"{value:,.0f}" if value >= 10 else f"{value:.3g}"
 
 
-def _run_label(runs, grid_columns):
-    labels = runs["mechanism"].astype(str)
-    for column in grid_columns:
-        has = runs[column].notna()
-        labels = labels.where(~has, labels + f" {column}=" + runs[column].map("{:g}".format))
-    return labels
+def agent_curve_table(agents: pd.DataFrame, summary: pd.DataFrame, grid_columns, agent=1, seed=0):
+    """Agent `agent`'s broadcasts per block, mechanism and grid point, as columns
+    `events_ok_median`, `_ci_low`, `_ci_high` (runs that did not diverge), with the
+    summary's settled and diverged rates."""
+    keys = ["mechanism", *grid_columns, *BLOCK]
+    one = agents[agents["agent"] == agent]
+    rows = []
+    for i, (key, group) in enumerate(one.groupby(keys, dropna=False, sort=False)):
+        rng = np.random.default_rng([seed, agent, i])
+        values = group.loc[~group["diverged"].astype(bool), "triggers"].to_numpy(float)
+        median, low, high = median_interval(values, rng)
+        rows.append({**dict(zip(keys, key)), "events_ok_median": median, "events_ok_ci_low": low,
+                     "events_ok_ci_high": high})
+    table = pd.DataFrame(rows)
+    rates = summary[keys + ["settled_rate", "diverged_rate"]]
+    return table.merge(rates, on=keys, how="left")
 
 
-def settling_distributions(runs: pd.DataFrame, grid_columns=()):
-    """Settling-time distribution of the settled runs, per mechanism and grid point."""
-    labels = _run_label(runs, grid_columns)
-    settled = runs["settled"].astype(bool)
-    names = list(dict.fromkeys(labels))
-    data = [runs.loc[settled & (labels == name), "settling_time"].to_numpy(float) for name in names]
-    fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(names) + 2), 4.5))
-    positions = np.arange(1, len(names) + 1)
-    nonempty = [i for i, d in enumerate(data) if d.size]
-    if nonempty:
-        ax.boxplot([data[i] for i in nonempty], positions=positions[nonempty], showfliers=False)
-    rates = [settled[labels == name].mean() for name in names]
-    ax.set_xticks(positions, [f"{n}\n(settled {r:.0%})" for n, r in zip(names, rates)], rotation=45,
-                  ha="right", fontsize=7)
-    ax.set_ylabel("settling time (s), settled runs only")
-    ax.set_title("Settling-time distributions")
-    ax.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
-    return fig
+def _slug(text):
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", str(text).replace("=", "")).strip("_")
 
 
-def triggers_vs_settling(runs: pd.DataFrame, grid_columns=(), seed=0):
-    """Total broadcasts against settling time, one point per settled run."""
-    settled = runs[runs["settled"].astype(bool)]
-    if len(settled) > SCATTER_POINTS:
-        settled = settled.sample(SCATTER_POINTS, random_state=seed)
-    labels = _run_label(settled, grid_columns)
-    fig, ax = plt.subplots(figsize=(7, 4.5))
-    for name in dict.fromkeys(labels):
-        pick = labels == name
-        ax.scatter(settled.loc[pick, "settling_time"], settled.loc[pick, "triggers_total"], s=8,
-                   alpha=0.5, label=name)
-    if (settled["triggers_total"] > 0).all() and len(settled):
-        ax.set_yscale("log")
-    ax.set_xlabel("settling time (s)")
-    ax.set_ylabel("broadcasts, all agents")
-    ax.set_title("Broadcasts against settling time (settled runs)")
-    if len(settled):
-        ax.legend(fontsize=7, markerscale=2)
-    else:
-        ax.text(0.5, 0.5, "no run settled", transform=ax.transAxes, ha="center")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return fig
+def block_stem(topology, agents, dt, setting):
+    stem = f"tradeoff_{_slug(topology)}_N{agents}"
+    return stem + (f"_dt{dt:g}" if len(setting["dt"]) > 1 else "")
 
 
-def all_figures(runs, agents, grid_columns, reference, has_dt_axis, seed=0) -> dict:
-    """File name -> Figure for every figure the tables support."""
+def all_figures(summary, agents, setting, seed=0) -> dict:
+    """File stem -> Figure for every figure the tables support."""
     figures = {}
-    axes = list(grid_columns) + (["dt"] if has_dt_axis else [])
-    first_agent = agents[agents["agent"] == 1]
+    for (topology, n, dt), block in summary.groupby(BLOCK, sort=False):
+        figures[block_stem(topology, n, dt, setting)] = tradeoff(block, setting, block_title(topology, n, dt, setting))
+    axes = list(setting["grid_columns"]) + (["dt"] if len(setting["dt"]) > 1 else [])
     for x in axes:
-        figures[f"{x}_triggers.png"] = parameter_curve(
-            runs, x, "triggers_total", reference=reference, ylabel="broadcasts, all agents")
-        figures[f"{x}_agent1_events.png"] = parameter_curve(
-            first_agent, x, "triggers", reference=reference, ylabel="broadcasts of agent 1 (R)",
-            title=f"Events R of agent 1 against {x}")
-        figures[f"{x}_rates.png"] = rates_curve(runs, x, reference=reference)
-    figures["settling_time.png"] = settling_distributions(runs, grid_columns)
-    figures["triggers_vs_settling.png"] = triggers_vs_settling(runs, grid_columns, seed)
+        figures[f"{x}_triggers"] = parameter_curves(summary, x, setting)
+        if agents is not None and len(agents):
+            events = agent_curve_table(agents, summary, setting["grid_columns"], seed=seed)
+            figures[f"{x}_agent1_events"] = parameter_curves(
+                events, x, setting, column="events_ok", ylabel="broadcasts of agent 1 (events R)")
     return {name: fig for name, fig in figures.items() if fig is not None}
+
+
+def save_figure(fig, out_dir, stem) -> list[str]:
+    """`stem`.png (DPI, 256-colour palette) and `stem`.svg in `out_dir`; the file names."""
+    from ..reports.figures import save
+
+    save(fig, out_dir / f"{stem}.png", dpi=DPI)
+    fig.savefig(out_dir / f"{stem}.svg", format="svg")
+    return [f"{stem}.png", f"{stem}.svg"]

@@ -27,11 +27,12 @@ import numpy as np
 import pandas as pd
 
 from ..simulator import simulate
-from . import plots, tables
+from . import tables
 from .config import SweepConfig
+from .outputs import write_figures_and_report
 from .plan import Group, build_mechanism, chunk_ranges, plan, sample_scenarios
 
-__all__ = ["run_sweep", "SweepResult", "config_hash"]
+__all__ = ["run_sweep", "SweepResult", "SweepInterrupted", "config_hash"]
 
 _PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
@@ -79,16 +80,53 @@ def _columns(config: SweepConfig):
     return list(dict.fromkeys(grid)), list(dict.fromkeys(params))
 
 
-class _Progress:
-    """One line on stderr: chunks done, scenarios per second, time left."""
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a sweep: the finished chunks are kept, and rerunning resumes."""
 
-    def __init__(self, total_chunks, total_units, enabled):
+    def __init__(self, kept, total, chunk_dir):
+        super().__init__(f"{kept} of {total} chunks kept in {chunk_dir}")
+        self.kept, self.total, self.chunk_dir = kept, total, chunk_dir
+
+
+def _clock(seconds):
+    return time.strftime("%H:%M:%S", time.gmtime(seconds)) if seconds == seconds else "--:--:--"
+
+
+class _Progress:
+    """Progress on stderr: what is being compiled, chunks done and reused, the
+    scenario rate of the chunks computed so far, and the time left.
+
+    On a terminal one line is rewritten; otherwise (a log file) one line per chunk.
+    The rate counts computed chunks only, compile included, so it is unknown until
+    the first chunk finishes (then "rate --", never nan).
+    """
+
+    def __init__(self, name, total_chunks, total_units, enabled):
+        self.name = name
         self.total_chunks, self.total_units = total_chunks, total_units
         self.enabled = enabled
         self.done_chunks = self.done_units = 0
+        self.reused_chunks = 0
         self.computed_units = 0
         self.compute_seconds = 0.0
         self.tty = enabled and sys.stderr.isatty()
+        self.open_line = False
+
+    def _print(self, line, final=False):
+        if not self.enabled:
+            return
+        if self.tty:
+            print("\r" + line.ljust(100), end="\n" if final else "", file=sys.stderr, flush=True)
+            self.open_line = not final
+        else:
+            print(line, file=sys.stderr, flush=True)
+
+    def start(self, reusable):
+        self._print(f"{self.name}: {self.total_chunks} chunks of {self.total_units} scenarios"
+                    + (f", {reusable} already finished (reused)" if reusable else ""), final=True)
+
+    def compiling(self, what):
+        self._print(f"{self._status()}  compiling {what} ...")
 
     def update(self, units, seconds, computed):
         self.done_chunks += 1
@@ -96,20 +134,29 @@ class _Progress:
         if computed:
             self.computed_units += units
             self.compute_seconds += seconds
-        if not self.enabled:
-            return
-        rate = self.computed_units / self.compute_seconds if self.compute_seconds else float("nan")
-        left = (self.total_units - self.done_units) / rate if rate == rate and rate > 0 else float("nan")
+        else:
+            self.reused_chunks += 1
+        self._print(self._status())
+
+    def rate(self):
+        return self.computed_units / self.compute_seconds if self.compute_seconds > 0 else None
+
+    def _status(self):
         width = 30
         filled = int(width * self.done_chunks / max(1, self.total_chunks))
-        eta = time.strftime("%H:%M:%S", time.gmtime(left)) if left == left else "--:--:--"
-        line = (f"[{'#' * filled}{'.' * (width - filled)}] {self.done_chunks}/{self.total_chunks} chunks  "
-                f"{rate:,.0f} scenarios/s  left {eta}")
-        print(("\r" if self.tty else "") + line, end="" if self.tty else "\n", file=sys.stderr, flush=True)
+        rate = self.rate()
+        left = (self.total_units - self.done_units) / rate if rate else float("nan")
+        if self.done_units == self.total_units:
+            left = 0.0
+        return (f"[{'#' * filled}{'.' * (width - filled)}] {self.done_chunks}/{self.total_chunks} chunks"
+                f" ({self.reused_chunks} reused)  "
+                + (f"{rate:,.0f} scenarios/s" if rate else "rate --")
+                + f"  left {_clock(left)}")
 
     def close(self):
-        if self.tty:
-            print(file=sys.stderr)
+        if self.open_line:
+            print(file=sys.stderr, flush=True)
+            self.open_line = False
 
 
 def _run_chunk(config: SweepConfig, group: Group, start, stop, param_columns):
@@ -172,27 +219,39 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
 
     groups = plan(config)
     work = [(g, a, b) for g in groups for a, b in chunk_ranges(g.units(config.replicates), config.chunk)]
-    bar = _Progress(len(work), sum(g.units(config.replicates) for g in groups), progress)
+    bar = _Progress(config.name, len(work), sum(g.units(config.replicates) for g in groups), progress)
     started = time.perf_counter()
     reused = 0
     files = []
-    with jax.enable_x64(config.dtype == "float64"):
-        for i, (group, start, stop) in enumerate(work):
-            stem = chunk_dir / f"g{group.index:03d}-c{i:05d}"
-            runs_path, agents_path = stem.with_suffix(".runs.csv"), stem.with_suffix(".agents.csv")
-            files.append((runs_path, agents_path))
-            if runs_path.exists() and agents_path.exists():
-                reused += 1
-                bar.update(stop - start, 0.0, computed=False)
-                continue
-            t0 = time.perf_counter()
-            runs, agents = _run_chunk(config, group, start, stop, param_columns)
-            # agents first: a runs file marks a finished chunk.
-            _atomic_csv(agents, agents_path)
-            _atomic_csv(runs, runs_path)
-            bar.update(stop - start, time.perf_counter() - t0, computed=True)
-            if on_chunk is not None:
-                on_chunk(group, start, stop)
+    for i, (group, start, stop) in enumerate(work):
+        stem = chunk_dir / f"g{group.index:03d}-c{i:05d}"
+        files.append((stem.with_suffix(".runs.csv"), stem.with_suffix(".agents.csv")))
+    bar.start(sum(r.exists() and a.exists() for r, a in files))
+    compiled = set()
+    try:
+        with jax.enable_x64(config.dtype == "float64"):
+            for (group, start, stop), (runs_path, agents_path) in zip(work, files):
+                if runs_path.exists() and agents_path.exists():
+                    reused += 1
+                    bar.update(stop - start, 0.0, computed=False)
+                    continue
+                if group.index not in compiled:
+                    # A group's chunks share one batch shape: its first computed chunk compiles.
+                    compiled.add(group.index)
+                    bar.compiling(f"{group.mechanism.label} on {group.topology.name()} "
+                                  f"(N = {group.agents}, dt = {group.dt:g})")
+                t0 = time.perf_counter()
+                runs, agents = _run_chunk(config, group, start, stop, param_columns)
+                # agents first: a runs file marks a finished chunk.
+                _atomic_csv(agents, agents_path)
+                _atomic_csv(runs, runs_path)
+                bar.update(stop - start, time.perf_counter() - t0, computed=True)
+                if on_chunk is not None:
+                    on_chunk(group, start, stop)
+    except KeyboardInterrupt:
+        bar.close()
+        kept = sum(r.exists() and a.exists() for r, a in files)
+        raise SweepInterrupted(kept, len(work), chunk_dir) from None
     bar.close()
 
     runs = pd.concat([pd.read_csv(r) for r, _ in files], ignore_index=True)
@@ -207,17 +266,14 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
         "chunks": len(work),
         "chunks_reused": reused,
         "compute_seconds": bar.compute_seconds,
-        "scenarios_per_second": bar.computed_units / bar.compute_seconds if bar.compute_seconds else None,
+        "scenarios_per_second": bar.rate(),
         **_environment(),
     }
     _atomic_csv(runs, out / "runs.csv")
     _atomic_csv(agents, out / "agents.csv")
     _atomic_csv(summary, out / "summary.csv")
-    figures = plots.all_figures(runs, agents, grid_columns, config.reference, len(config.dt) > 1, config.seed)
-    for name, fig in figures.items():
-        _atomic_write(out / name, lambda tmp, fig=fig: fig.savefig(tmp, dpi=100, format="png"))
-        plots.plt.close(fig)
-    meta["figures"] = sorted(figures)
+    meta["wall_seconds"] = time.perf_counter() - started  # the report gives it; set again below
+    meta["figures"] = write_figures_and_report(out, runs, agents, summary, meta)
     meta["wall_seconds"] = time.perf_counter() - started
     _atomic_write(out / "meta.json", lambda tmp: tmp.write_text(json.dumps(meta, indent=2, default=str)))
     return SweepResult(out, runs, agents, summary, meta)

@@ -10,7 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-__all__ = ["RUN_COLUMNS", "AGENT_COLUMNS", "run_rows", "agent_rows", "summarize", "BOOTSTRAP_RESAMPLES"]
+from ..reports.stats import rate
+
+__all__ = ["RUN_COLUMNS", "AGENT_COLUMNS", "run_rows", "agent_rows", "summarize", "median_interval", "BOOTSTRAP_RESAMPLES"]
 
 # The issue's columns, in order; parameter columns go after `mechanism`.
 RUN_COLUMNS = [
@@ -166,5 +168,30 @@ def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int
             row["paired_settling_pairs"] = int(np.isfinite(d_settle).sum())
             row["paired_settling_median"] = np.nanmedian(d_settle) if np.isfinite(d_settle).any() else np.nan
             row["paired_settling_ci_low"], row["paired_settling_ci_high"] = _bootstrap_median(d_settle, rng)
+        # Added after the columns above (same generator, drawn later, so those stay as
+        # they were): the counts behind the rates with their Wilson intervals, and the
+        # broadcasts of the runs whose count means something: a diverged run stops
+        # broadcasting when it blows up, so it is left out of `triggers_ok_*`.
+        settled = group["settled"].to_numpy(bool)
+        diverged = group["diverged"].to_numpy(bool)
+        for name, outcome in (("settled", settled), ("diverged", diverged)):
+            r = rate(outcome)
+            row[f"{name}_count"] = r.successes
+            row[f"{name}_rate_low"], row[f"{name}_rate_high"] = r.low, r.high
+        triggers = group["triggers_total"].to_numpy(float)
+        for name, pick in (("ok", ~diverged), ("settled", settled)):
+            values = triggers[pick]
+            row[f"triggers_{name}_median"] = np.median(values) if values.size else np.nan
+            row[f"triggers_{name}_ci_low"], row[f"triggers_{name}_ci_high"] = _bootstrap_median(values, rng)
+        row["final_error_median"] = np.median(group["final_error"].to_numpy(float))
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+def median_interval(values, rng):
+    """Median of the finite values and its 95 % bootstrap interval (as in `summarize`)."""
+    values = np.asarray(values, float)
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        return np.nan, np.nan, np.nan
+    return (np.median(finite), *_bootstrap_median(finite, rng))

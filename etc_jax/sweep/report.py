@@ -1,0 +1,249 @@
+"""REPORT.md of a sweep: the setting, one table per block, the figures, and plain
+sentences generated from the numbers (nothing is simulated here).
+
+Every statistic comes from the summary table (`tables.summarize`); the step check
+reads `gain` and `lambda_max_H` per run from the runs table.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from ..reports.markdown import fmt, percent, table
+from ..reports.stats import Rate
+from .plots import BLOCK, block_stem, block_title, point_label, setting_line
+from .tables import BOOTSTRAP_RESAMPLES
+
+__all__ = ["sweep_report", "STEP_LIMIT", "MOST"]
+
+# With a constant gain a the held values make the coupling a forward-Euler step,
+# unstable once dt a lambda_max(H) exceeds about 2 (README, "Reading `diverged`").
+STEP_LIMIT = 2.0
+# "Reaches consensus" in the sentences: settles in at least this fraction of runs.
+MOST = 0.5
+
+
+def _rate(row, name):
+    return Rate(int(row[f"{name}_count"]), int(row["count"]), row[f"{name}_rate_low"], row[f"{name}_rate_high"])
+
+
+def _median(row, prefix, digits=3):
+    median = row.get(f"{prefix}_median", np.nan)
+    if not np.isfinite(median):
+        return "n/a"
+    return f"{fmt(median, digits)} [{fmt(row[f'{prefix}_ci_low'], digits)}, {fmt(row[f'{prefix}_ci_high'], digits)}]"
+
+
+def _paired(row, prefix, pairs):
+    if f"{prefix}_median" not in row or not row.get(pairs, 0):
+        return "n/a"
+    return f"{_median(row, prefix)} ({int(row[pairs])})"
+
+
+def _block_table(block, grid, reference):
+    header = ["mechanism", "runs", "settled", "diverged", "broadcasts (not diverged)", "broadcasts (settled)",
+              "settling time (s)", "median e(T)"]
+    paired = reference is not None and "paired_triggers_median" in block
+    if paired:
+        header += [f"broadcasts - {reference} (pairs)", f"settling time - {reference} (s, pairs)"]
+    rows = []
+    for _, row in block.iterrows():
+        cells = [point_label(row, grid), int(row["count"]), percent(_rate(row, "settled")),
+                 percent(_rate(row, "diverged")), _median(row, "triggers_ok"), _median(row, "triggers_settled"),
+                 _median(row, "settling_time"), fmt(row["final_error_median"])]
+        if paired:
+            if row["mechanism"] == reference:
+                cells += ["(reference)", "(reference)"]
+            else:
+                cells += [_paired(row, "paired_triggers", "paired_pairs"),
+                          _paired(row, "paired_settling", "paired_settling_pairs")]
+        rows.append(cells)
+    return table(header, rows)
+
+
+def _grid_values(rows, grid):
+    parts = []
+    for _, row in rows.iterrows():
+        text = " ".join(f"{c} = {row[c]:g}" for c in grid if c in row and pd.notna(row[c]))
+        parts.append(text)
+    return parts
+
+
+def _points(rows, grid, what):
+    """'adaptive' or 'constant_threshold at rho = 0.1, 0.2' per mechanism, with `what(row)`."""
+    out = []
+    for mech, group in rows.groupby("mechanism", sort=False):
+        values = [v for v in _grid_values(group, grid) if v]
+        details = [what(row) for _, row in group.iterrows()]
+        if values:
+            items = ", ".join(f"{v}{d}" for v, d in zip(values, details))
+            out.append(f"{mech} at {items}")
+        else:
+            out.append(f"{mech}{details[0]}")
+    return out
+
+
+def _join(items):
+    items = list(items)
+    if len(items) <= 1:
+        return "".join(items)
+    return "; ".join(items[:-1]) + "; and " + items[-1]
+
+
+def _step_sentence(mech, group, block_runs, grid, dt):
+    """Whether the fixed step could have caused the divergences of `mech` in this block."""
+    runs = block_runs[(block_runs["mechanism"] == mech) & block_runs["diverged"].astype(bool)]
+    if runs.empty:
+        return ""
+    gain = runs["gain"].to_numpy(float)
+    if not np.isfinite(gain).any():
+        return (f"{mech} has no constant gain (it adapts), so dt a lambda_max(H) cannot be read from the tables; "
+                f"rerun these runs at a smaller dt before blaming the mechanism.")
+    ratio = dt * gain * runs["lambda_max_H"].to_numpy(float)
+    ratio = ratio[np.isfinite(ratio)]
+    stiff = int((ratio > STEP_LIMIT).sum())
+    n = ratio.size
+    if stiff == n:
+        return (f"All {n} diverged runs of {mech} have dt a lambda_max(H) > {STEP_LIMIT:g} (from "
+                f"{ratio.min():.2f}), where the fixed step itself is unstable: the step could be the cause; "
+                f"rerun them at a smaller dt.")
+    calm = ratio[ratio <= STEP_LIMIT]
+    text = (f"Of the {n} diverged runs of {mech}, {n - stiff} have dt a lambda_max(H) <= {STEP_LIMIT:g} "
+            f"(at most {calm.max():.2f}): the step resolves the coupling there, so the step is not the cause "
+            f"of those")
+    if stiff:
+        text += f"; the other {stiff} have dt a lambda_max(H) > {STEP_LIMIT:g}, where the step could be"
+    return text + "."
+
+
+def _findings(block, block_runs, grid, reference, open_loops, dt):
+    open_loop = next((m for m in block["mechanism"] if m in open_loops), None)
+    lines = []
+    settled = block[block["settled_rate"] >= MOST]
+    if len(settled):
+        best = settled.loc[settled["triggers_settled_median"].idxmin()]
+        sentence = (f"Of the points where at least {100 * MOST:.0f} % of runs settle, **{point_label(best, grid)}** reaches "
+                    f"consensus with the fewest broadcasts: median {fmt(best['triggers_settled_median'])} "
+                    f"[{fmt(best['triggers_settled_ci_low'])}, {fmt(best['triggers_settled_ci_high'])}] among its "
+                    f"settled runs, which are {percent(_rate(best, 'settled'))} of its runs")
+        if np.isfinite(best["settling_time_median"]):
+            sentence += f", settling in a median {fmt(best['settling_time_median'])} s"
+        lines.append(sentence + ".")
+        top = block.loc[block["settled_rate"].idxmax()]
+        if top["settled_rate"] > best["settled_rate"]:
+            lines.append(f"The highest settled rate is {point_label(top, grid)}'s, "
+                         f"{percent(_rate(top, 'settled'))}, with a median {fmt(top['triggers_settled_median'])} "
+                         f"broadcasts among its settled runs.")
+    elif block["settled_count"].sum() == 0:
+        lines.append("No run settled, under any mechanism.")
+    else:
+        top = block.loc[block["settled_rate"].idxmax()]
+        lines.append(f"No mechanism settles in {100 * MOST:.0f} % of runs or more; the highest settled rate is "
+                     f"{point_label(top, grid)}'s, {percent(_rate(top, 'settled'))}.")
+    never = block[block["settled_count"] == 0]
+    if len(never):
+        ol = block[block["mechanism"] == open_loop] if open_loop else block.iloc[:0]
+        ol_error = ol["final_error_median"].iloc[0] if len(ol) else np.nan
+
+        def error(row):
+            e = row["final_error_median"]
+            if row["mechanism"] in open_loops or not np.isfinite(e):
+                return ""
+            return f" (median e(T) {fmt(e)})"
+
+        text = f"Never settles (0 runs of {int(never['count'].iloc[0])}): {_join(_points(never, grid, error))}."
+        if np.isfinite(ol_error):
+            text += f" The open loop ({open_loop}) ends at a median e(T) of {fmt(ol_error)}."
+        lines.append(text)
+    diverging = block[block["diverged_count"] > 0]
+    if len(diverging):
+        def share(row):
+            return f" ({100 * row['diverged_rate']:.0f} %)"
+
+        lines.append(f"Diverges in some runs: {_join(_points(diverging, grid, share))}.")
+        for mech in dict.fromkeys(diverging["mechanism"]):
+            sentence = _step_sentence(mech, diverging[diverging["mechanism"] == mech], block_runs, grid, dt)
+            if sentence:
+                lines.append(sentence)
+    else:
+        lines.append("No run diverged.")
+    if reference is not None and reference in set(block["mechanism"]):
+        ref = block[block["mechanism"] == reference].iloc[0]
+        lines.append(f"The reference, {reference}, settles in {percent(_rate(ref, 'settled'))} of runs and diverges "
+                     f"in {percent(_rate(ref, 'diverged'))}; paired differences are taken against it.")
+    return "\n".join(f"- {line}" for line in lines)
+
+
+def _setting(meta, setting):
+    config = meta["config"]
+    lines = [f"- Config: `{meta.get('config_file', '?')}` (hash `{meta.get('config_hash', '?')}`), seed "
+             f"{config['seed']}; {setting_line(setting)}."]
+    for m in config["mechanisms"]:
+        parts = [f"{k} = {v}" for k, v in m["fixed"].items()]
+        parts += [f"{k} drawn {v}" for k, v in m["drawn"].items()]
+        parts += [f"grid {k} = {v}" for k, v in m["grid"].items()]
+        lines.append(f"- Mechanism `{m['label']}` ({m['kind']})" + (f": {', '.join(parts)}" if parts else
+                                                                    " with its defaults"))
+    for t in config["topologies"]:
+        name = t["label"] or t["family"]
+        if t["family"].startswith("paper:"):
+            lines.append(f"- Topology `{name}`: the paper's graph and pinning, 6 followers.")
+        else:
+            lines.append(f"- Topology `{t['family']}`: agents {t['agents']}, p = {t['p']}, weights {t['weights']}, "
+                         f"informed {t['informed']}, leader weights {t['leader_weight']}"
+                         + (f", neighbours {t['neighbours']}" if t["family"] == "small_world" else "") + ".")
+    lines.append(f"- Initial states uniform in position {config['initial_position']}, velocity "
+                 f"{config['initial_velocity']}; dynamics {config['dynamics_model']}"
+                 + (f" with {config['dynamics_fixed']}" if config["dynamics_fixed"] else " (defaults)")
+                 + (f", drawn {config['dynamics_drawn']}" if config["dynamics_drawn"] else "") + ".")
+    reused, chunks = meta.get("chunks_reused", 0), meta.get("chunks", 0)
+    run = ("a first run: every chunk computed, compilation included" if not reused else
+           f"{reused} of {chunks} chunks reused from an earlier run, so this time is not a full run's")
+    wall = meta.get("wall_seconds")
+    lines.append(f"- Ran {meta.get('scenarios', '?')} scenarios in {chunks} chunks"
+                 + (f", {wall:.0f} s wall time" if wall else "") + f" ({run}); devices "
+                 f"{', '.join(meta.get('devices', []))}; {meta.get('cpu_count', '?')} CPU cores, "
+                 f"{meta.get('platform', '?')}; git {str(meta.get('git_commit'))[:10]}.")
+    return "\n".join(lines)
+
+
+def sweep_report(summary: pd.DataFrame, runs: pd.DataFrame, meta: dict, setting: dict, figures) -> str:
+    """The Markdown text of REPORT.md. `figures`: the file stems that were written."""
+    grid = setting["grid_columns"]
+    reference = setting.get("reference")
+    kinds = runs.drop_duplicates("mechanism").set_index("mechanism")["kind"] if len(runs) else pd.Series()
+    open_loops = {m for m, k in kinds.items() if k == "open_loop"}
+    out = [f"# Sweep `{setting['name']}`", ""]
+    if setting.get("description"):
+        out += [setting["description"][0].upper() + setting["description"][1:] + ".", ""]
+    out += ["Written by the sweep itself from `summary.csv` and `runs.csv` (and redrawn by `--replot`); "
+            "every number below is in those tables.", "", "## Setting", "", _setting(meta, setting), "",
+            "## How to read it", "",
+            f"- Rates are fractions of the runs of a point with a 95 % Wilson interval. Medians carry a 95 % "
+            f"bootstrap interval ({BOOTSTRAP_RESAMPLES} resamples, percentile method, seeded from the config).",
+            "- *Broadcasts (not diverged)* is over the runs that did not diverge: a diverged run stops "
+            "broadcasting when it blows up, so its count says nothing. *Broadcasts (settled)* and the settling "
+            "time are over the settled runs only; a mechanism that never settles has no such numbers.",
+            "- Paired differences are this mechanism minus the reference on the same replicates (the same "
+            "graph, initial state and draws), with the number of pairs; for settling times only the pairs "
+            "where both settled.",
+            "- Points are never pooled: each block is one topology, agent count and dt.", ""]
+    out += ["## Results by block", ""]
+    for (topology, n, dt), block in summary.groupby(BLOCK, sort=False):
+        block_runs = runs[(runs["topology"] == topology) & (runs["agents"] == n) & (runs["dt"] == dt)]
+        out += [f"### {block_title(topology, n, dt, setting)}", "",
+                _findings(block, block_runs, grid, reference, open_loops, dt), "",
+                _block_table(block, grid, reference), ""]
+        stem = block_stem(topology, n, dt, setting)
+        if stem in figures:
+            out += [f"![trade-off, {topology}, N = {n}]({stem}.png)", ""]
+    curves = [s for s in figures if not s.startswith("tradeoff_")]
+    if curves:
+        out += ["## Curves over the grid", ""]
+        out += [f"![{stem}]({stem}.png)\n" for stem in curves]
+    out += ["## Files", "",
+            "`summary.csv` (these tables), `meta.json` (the config as run, versions, machine), and each figure as "
+            "PNG and SVG; `runs.csv` and `agents.csv` (one row per run and per agent) are regenerated by rerunning "
+            "the sweep. Load them with `etc_jax.load_sweep`.", ""]
+    return "\n".join(out)

@@ -1,0 +1,256 @@
+"""What a sweep hands its reader: the console command (from another directory),
+validation errors (one line, file and key, exit 2), Ctrl-C (one line, exit 130,
+resumable), `load_sweep`, `--replot`, and the plotting and report helpers on small
+hand-made tables."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import etc_jax as ej
+from etc_jax.sweep import plots
+from etc_jax.sweep.report import STEP_LIMIT, _step_sentence
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu"}
+CLI = [sys.executable, "-m", "benchmarks.cli"]
+
+SMALL = ('name = "small"\nseed = 2\nreplicates = 16\nT = 1.0\ndt = 0.001\nchunk = 8\n'
+         '[topology]\nfamily = "paper:G1"\n'
+         '[[mechanism]]\nkind = "adaptive"\n'
+         '[[mechanism]]\nkind = "constant_threshold"\ngrid = { rho = [0.05, 0.2] }\n')
+
+
+def cli(args, cwd, **kwargs):
+    return subprocess.run(CLI + list(args), cwd=cwd, env=ENV, capture_output=True, text=True, timeout=600,
+                          **kwargs)
+
+
+def tables(out):
+    return {name: pd.read_csv(out / f"{name}.csv") for name in ("runs", "agents", "summary")}
+
+
+# -- the console command -------------------------------------------------------------------
+
+
+def test_help_lists_the_shipped_configs_and_the_config_reference(tmp_path):
+    top = cli(["--help"], tmp_path)
+    assert top.returncode == 0
+    for text in ("sweep", "paper", "tune", "perf", "monte_carlo", "paper_rho_curve", "docs/config.md"):
+        assert text in top.stdout, text
+    sweep = cli(["sweep", "--help"], tmp_path)
+    assert sweep.returncode == 0 and "monte_carlo" in sweep.stdout and "docs/config.md" in sweep.stdout
+
+
+def test_paper_help_gives_every_option_its_default(tmp_path):
+    text = cli(["paper", "--help"], tmp_path).stdout
+    options = [w for w in text.split() if w.startswith("--") and w != "--help"]
+    assert {"--out", "--seed", "--T", "--replicates", "--lmi-steps", "--lmi-starts"} <= set(options)
+    # argparse prints "(default: ...)" once per documented option
+    assert text.count("(default:") == len(set(options))
+
+
+def test_sweep_runs_from_another_directory_and_finds_shipped_configs_by_name(tmp_path):
+    (tmp_path / "small.toml").write_text(SMALL)
+    done = cli(["sweep", "small.toml", "--quiet"], tmp_path)
+    assert done.returncode == 0, done.stderr
+    out = tmp_path / "results" / "small"
+    for name in ("runs.csv", "agents.csv", "summary.csv", "meta.json", "REPORT.md",
+                 "rho_triggers.png", "rho_triggers.svg", "tradeoff_paper_G1_N6.png"):
+        assert (out / name).is_file(), name
+    # A shipped config by name (replotting an empty folder: no simulation, a clear error).
+    missing = cli(["sweep", "monte_carlo", "--replot", "--out", "nowhere"], tmp_path)
+    assert missing.returncode == 2
+    assert missing.stderr.strip().count("\n") == 0 and "nowhere/summary.csv: not found" in missing.stderr
+    unknown = cli(["sweep", "no_such_config"], tmp_path)
+    assert unknown.returncode == 2 and "not a shipped config" in unknown.stderr and "monte_carlo" in unknown.stderr
+
+
+# -- validation before compute -------------------------------------------------------------
+
+
+BAD_CONFIGS = {
+    "string_rho": (SMALL.replace('grid = { rho = [0.05, 0.2] }', 'rho = "0.05"'),
+                   "string_rho.toml: mechanism[1].rho must be a number"),
+    "period": (SMALL + '[[mechanism]]\nkind = "periodic"\nperiod = 0.0105\n',
+               "period.toml: mechanism[2].period (periodic): Periodic.period must be a multiple of the step dt"),
+    "no_topology": (SMALL.replace('[topology]\nfamily = "paper:G1"\n', ''), "no_topology.toml: topology is required"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_CONFIGS))
+def test_config_errors_are_one_line_naming_file_and_key_with_exit_2(tmp_path, name):
+    text, expected = BAD_CONFIGS[name]
+    (tmp_path / f"{name}.toml").write_text(text)
+    done = cli(["sweep", f"{name}.toml"], tmp_path)
+    assert done.returncode == 2
+    assert done.stderr.strip() == "error: " + done.stderr.strip()[len("error: "):]
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert expected in done.stderr
+    assert not (tmp_path / "results").exists()  # nothing was computed or written
+
+
+@pytest.mark.parametrize("value", ["0.05", ["0.05", 0.1], True])
+def test_python_arguments_of_the_wrong_type_are_a_clear_error(value):
+    with pytest.raises(ValueError) as err:
+        ej.ConstantThresholdETM(rho=value)
+    assert str(err.value) == f"ConstantThresholdETM.rho must be a number or an array of numbers, got {value!r}"
+    with pytest.raises(ValueError, match=r"^Periodic.period must be a number"):
+        ej.Periodic(period="0.01")
+
+
+# -- Ctrl-C, resume, load_sweep, replot ------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def interrupted_and_resumed(tmp_path_factory):
+    """A sweep sent SIGINT once a chunk is on disk, then rerun; and an uninterrupted one."""
+    root = tmp_path_factory.mktemp("sigint")
+    (root / "small.toml").write_text(SMALL)
+    command = CLI + ["sweep", "small.toml", "--out", "out"]
+    proc = subprocess.Popen(command, cwd=root, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None and not list(root.glob("out/chunks/*/*.runs.csv")):
+        time.sleep(0.05)
+    assert proc.poll() is None, "the sweep ended before it could be interrupted: " + proc.stderr.read()
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=300)
+    interrupted = (proc.returncode, stderr, len(list(root.glob("out/chunks/*/*.runs.csv"))))
+    resumed = subprocess.run(command, cwd=root, env=ENV, capture_output=True, text=True, timeout=600)
+    fresh = subprocess.run(CLI + ["sweep", "small.toml", "--out", "fresh", "--quiet"], cwd=root, env=ENV,
+                           capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0 and fresh.returncode == 0, resumed.stderr + fresh.stderr
+    return root, interrupted, resumed
+
+
+def test_ctrl_c_is_one_line_exit_130_and_rerunning_resumes(interrupted_and_resumed):
+    root, (code, stderr, kept), resumed = interrupted_and_resumed
+    assert code == 130
+    assert "Traceback" not in stderr
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith(f"interrupted: {kept} of 6 chunks of small are kept in ")
+    assert last.endswith("rerun the same command to resume")
+    assert 1 <= kept < 6
+    # Progress of the resumed run: reused chunks, a rate, never nan; said before the first chunk.
+    lines = resumed.stderr.splitlines()
+    assert lines[0] == f"small: 6 chunks of 48 scenarios, {kept} already finished (reused)"
+    assert "nan" not in resumed.stderr and "compiling" in resumed.stderr
+    assert f"6/6 chunks ({kept} reused)" in resumed.stderr and "scenarios/s" in resumed.stderr
+    a, b = tables(root / "out"), tables(root / "fresh")
+    for name in a:
+        pd.testing.assert_frame_equal(a[name], b[name], check_exact=True, obj=name)
+
+
+def test_load_sweep_returns_the_tables_and_meta(interrupted_and_resumed):
+    root = interrupted_and_resumed[0]
+    loaded = ej.load_sweep(root / "out")
+    on_disk = tables(root / "out")
+    for name in ("runs", "agents", "summary"):
+        pd.testing.assert_frame_equal(getattr(loaded, name), on_disk[name], obj=name)
+    assert loaded.meta["config"]["name"] == "small" and loaded.meta["chunks"] == 6
+    assert len(loaded.runs) == 16 * 3 and len(loaded.agents) == 16 * 3 * 6
+    with pytest.raises(ValueError, match=r"nowhere/summary.csv: not found"):
+        ej.load_sweep(root / "nowhere")
+
+
+def test_replot_redraws_figures_and_report_from_the_tables(interrupted_and_resumed):
+    root = interrupted_and_resumed[0]
+    out = root / "out"
+    for path in list(out.glob("*.png")) + list(out.glob("*.svg")) + [out / "REPORT.md"]:
+        path.unlink()
+    done = cli(["sweep", "small.toml", "--out", "out", "--replot"], root)
+    assert done.returncode == 0, done.stderr
+    for name in ("rho_triggers.png", "rho_agent1_events.svg", "tradeoff_paper_G1_N6.png", "REPORT.md"):
+        assert (out / name).is_file(), name
+    report = (out / "REPORT.md").read_text()
+    assert "### paper:G1, N = 6" in report and "T = 1 s, dt = 0.001 s, 16 runs per point, float32" in report
+
+
+# -- plotting and report helpers on hand-made tables --------------------------------------------
+
+
+def synthetic_summary():
+    """One block: a grid over rho where the middle point mostly diverged, a
+    reference that never settles, and an open loop with no broadcasts."""
+    rows = []
+    base = dict(topology="g", agents=4, dt=0.001, count=10)
+    for rho, median, settled, diverged in ((0.1, 500.0, 0.9, 0.0), (0.2, 40.0, 0.1, 0.7), (0.3, 200.0, 0.4, 0.2)):
+        rows.append(dict(base, mechanism="ct", rho=rho, triggers_ok_median=median, settled_rate=settled,
+                         diverged_rate=diverged))
+    rows.append(dict(base, mechanism="adaptive", rho=np.nan, triggers_ok_median=12.0, settled_rate=0.0,
+                     diverged_rate=0.0))
+    rows.append(dict(base, mechanism="open", rho=np.nan, triggers_ok_median=0.0, settled_rate=0.0,
+                     diverged_rate=0.0))
+    frame = pd.DataFrame(rows)
+    frame["triggers_ok_ci_low"] = frame["triggers_ok_median"] * 0.9
+    frame["triggers_ok_ci_high"] = frame["triggers_ok_median"] * 1.1
+    frame["settled_count"] = (frame["settled_rate"] * 10).round().astype(int)
+    frame["diverged_count"] = (frame["diverged_rate"] * 10).round().astype(int)
+    for name in ("settled", "diverged"):
+        frame[f"{name}_rate_low"] = (frame[f"{name}_rate"] - 0.1).clip(0, 1)
+        frame[f"{name}_rate_high"] = (frame[f"{name}_rate"] + 0.1).clip(0, 1)
+    for prefix in ("triggers_settled", "settling_time"):
+        frame[f"{prefix}_median"] = np.where(frame["settled_count"] > 0, 5.0, np.nan)
+        frame[f"{prefix}_ci_low"] = frame[f"{prefix}_median"] - 1
+        frame[f"{prefix}_ci_high"] = frame[f"{prefix}_median"] + 1
+    return frame
+
+
+SETTING = {"name": "synthetic", "T": 2.0, "dt": [0.001], "dtype": "float64", "method": "rk4", "tol": 0.01,
+           "replicates": 10, "reference": "adaptive", "grid_columns": ["rho"],
+           "mechanisms": ["adaptive", "ct", "open"]}
+
+
+def test_broken_curve_leaves_a_gap_at_a_majority_diverged_point():
+    x, y = plots.broken_curve([0.1, 0.2, 0.3], [500.0, 40.0, 200.0], [0.0, 0.7, 0.2])
+    assert np.array_equal(x, [0.1, 0.2, 0.3])
+    assert y[0] == 500.0 and np.isnan(y[1]) and y[2] == 200.0
+    # exactly half diverged is still joined
+    assert not np.isnan(plots.broken_curve([1, 2], [1.0, 2.0], [0.0, 0.5])[1]).any()
+
+
+def test_parameter_curve_never_joins_across_a_majority_diverged_point_and_labels_the_reference():
+    fig = plots.parameter_curves(synthetic_summary(), "rho", SETTING)
+    top = fig.axes[0]
+    curve = next(line for line in top.get_lines() if line.get_label() == "ct")
+    y = np.asarray(curve.get_ydata(), float)
+    assert y[0] == 500.0 and np.isnan(y[1]) and y[2] == 200.0
+    labels = [line.get_label() for line in top.get_lines()]
+    assert "adaptive (reference): median 12, settled 0 %, diverged 0 %" in labels
+    assert any(label.startswith("open: median 0,") for label in labels)
+    title = fig._suptitle.get_text()
+    assert "T = 2 s, dt = 0.001 s, 10 runs per point, float64" in title
+    # the rates panel below: settled and diverged rates of every grid point
+    rates = [np.asarray(line.get_ydata(), float) for line in fig.axes[1].get_lines()]
+    assert any(np.allclose(r, [0.9, 0.1, 0.4]) for r in rates if r.size == 3)
+    assert any(np.allclose(r, [0.0, 0.7, 0.2]) for r in rates if r.size == 3)
+
+
+def test_tradeoff_draws_every_point_and_says_which_never_settled():
+    fig = plots.tradeoff(synthetic_summary(), SETTING, "g, N = 4")
+    left, right = fig.axes[:2]
+    notes = " ".join(t.get_text() for t in right.texts)
+    assert "no run settled: adaptive, open" in notes
+    points = [tuple(np.ravel(line.get_xydata())) for line in left.get_lines() if len(line.get_xdata()) == 1]
+    assert (0.0, 0.0) in points  # the open loop: settled rate 0, no broadcasts
+    assert (0.9, 500.0) in points and (0.0, 12.0) in points
+
+
+def test_step_sentence_blames_the_step_only_where_dt_gain_lambda_max_exceeds_the_limit():
+    dt = 1e-3
+    runs = pd.DataFrame({"mechanism": "ct", "diverged": True, "gain": [1000.0, 1000.0, np.nan],
+                         "lambda_max_H": [3.0, 1.5, 2.0]})
+    # dt a lambda: 3.0 (> 2: the step can be the cause) and 1.5 (<= 2); the NaN-gain row is skipped
+    text = _step_sentence("ct", None, runs, ["rho"], dt)
+    assert STEP_LIMIT == 2.0
+    assert "Of the 2 diverged runs of ct, 1 have dt a lambda_max(H) <= 2 (at most 1.50)" in text
+    assert "the other 1 have dt a lambda_max(H) > 2" in text
+    adaptive = pd.DataFrame({"mechanism": "a", "diverged": [True], "gain": [np.nan], "lambda_max_H": [5.0]})
+    assert "no constant gain" in _step_sentence("a", None, adaptive, [], dt)
