@@ -251,6 +251,7 @@ def test_step_sentence_blames_the_step_only_where_dt_gain_lambda_max_exceeds_the
     text = _step_sentence("ct", None, runs, ["rho"], dt)
     assert STEP_LIMIT == 2.0
     assert "Of the 2 diverged runs of ct, 1 have dt a lambda_max(H) <= 2 (at most 1.50)" in text
+    assert "unlikely to be the cause" in text
     assert "the other 1 have dt a lambda_max(H) > 2" in text
     adaptive = pd.DataFrame({"mechanism": "a", "diverged": [True], "gain": [np.nan], "lambda_max_H": [5.0]})
     assert "no constant gain" in _step_sentence("a", None, adaptive, [], dt)

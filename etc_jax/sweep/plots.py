@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import re
 
+import matplotlib
 import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
@@ -108,15 +109,27 @@ def _errors(centre, low, high):
 
 
 def _note(ax, lines):
+    """Lines under the axis label (not inside the axes, where they could hide a point)."""
     if lines:
-        ax.text(0.01, 0.01, "\n".join(lines), transform=ax.transAxes, fontsize=6.5, va="bottom",
-                ha="left", color="0.25", wrap=True)
+        ax.set_xlabel(ax.get_xlabel() + "\n" + "\n".join(lines), fontsize=8)
+
+
+def percent(rate):
+    """A rate as a percentage that never rounds a nonzero rate to "0 %" or a rate below 1 to "100 %"."""
+    if 0 < rate < 0.01:
+        return "<1 %"
+    if 0.99 < rate < 1:
+        return ">99 %"
+    return f"{100 * rate:.0f} %"
+
+
+OFFSETS = ((4, 3), (4, -9), (-4, 3), (-4, -9))  # label offsets (points), cycled so neighbours do not overlap
 
 
 def _wrap(names, width=70):
     out, line = [], ""
-    for name in names:
-        piece = name if not line else f", {name}"
+    for i, name in enumerate(names):
+        piece = name if not line else f" {name}" if i == 1 else f", {name}"
         if len(line) + len(piece) > width:
             out.append(line + ",")
             line = name
@@ -146,7 +159,10 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
         rows = block[block["mechanism"] == mech]
         marker = MARKERS[i % len(MARKERS)]
         handles.append(Line2D([], [], color=colour[mech], marker=marker, ls="", label=mech))
-        for _, row in rows.iterrows():
+        for j, (_, row) in enumerate(rows.iterrows()):
+            dx, dy = OFFSETS[j % len(OFFSETS)]
+            align = dict(ha="left" if dx > 0 else "right", fontsize=6, textcoords="offset points",
+                         color=colour[mech], xytext=(dx, dy))
             text = _grid_text(row, grid)
             name = point_label(row, grid)
             most_diverged = row["diverged_rate"] > MAJORITY
@@ -158,10 +174,9 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                     xerr=_errors([row["settled_rate"]], [row["settled_rate_low"]], [row["settled_rate_high"]]),
                     yerr=_errors([row["triggers_ok_median"]], [row["triggers_ok_ci_low"]],
                                  [row["triggers_ok_ci_high"]]), **style)
-                tag = text + (f" ({100 * row['diverged_rate']:.0f} % diverged)" if row["diverged_rate"] > 0 else "")
-                if tag:
-                    left.annotate(tag, (row["settled_rate"], row["triggers_ok_median"]), fontsize=6,
-                                  xytext=(4, 2), textcoords="offset points", color=colour[mech])
+                tag = text + (f" ({percent(row['diverged_rate'])} diverged)" if row["diverged_rate"] > 0 else "")
+                if tag.strip():
+                    left.annotate(tag.strip(), (row["settled_rate"], row["triggers_ok_median"]), **align)
             else:
                 not_left.append(name)
             if row["settled_count"] > 0 and np.isfinite(row["settling_time_median"]):
@@ -171,9 +186,8 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                                  [row["settling_time_ci_high"]]),
                     yerr=_errors([row["triggers_settled_median"]], [row["triggers_settled_ci_low"]],
                                  [row["triggers_settled_ci_high"]]), **style)
-                right.annotate(f"{text} ({100 * row['settled_rate']:.0f} % settled)".strip(),
-                               (row["settling_time_median"], row["triggers_settled_median"]), fontsize=6,
-                               xytext=(4, 2), textcoords="offset points", color=colour[mech])
+                right.annotate(f"{text} ({percent(row['settled_rate'])} settled)".strip(),
+                               (row["settling_time_median"], row["triggers_settled_median"]), **align)
             else:
                 not_right.append(name)
     _scale(left, block["triggers_ok_median"])
@@ -185,8 +199,8 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     right.set(xlabel="settling time (s), median of settled runs",
               ylabel="broadcasts, all agents (median of settled runs)",
               title="broadcasts against settling time (settled runs only)")
-    _note(left, ["not shown, every run diverged: " + line for line in _wrap(not_left)] if not_left else [])
-    _note(right, ["not shown, no run settled: " + line for line in _wrap(not_right)] if not_right else [])
+    _note(left, _wrap(["not shown, every run diverged:"] + not_left, 90) if not_left else [])
+    _note(right, _wrap(["not shown, no run settled:"] + not_right, 90) if not_right else [])
     for ax in (left, right):
         ax.grid(alpha=0.3, which="both")
     handles.append(Line2D([], [], color="k", marker="x", ls="", label=f"more than {MAJORITY:.0%} of runs diverged".replace("%", " %")))
@@ -236,6 +250,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
     order = _order(summary["mechanism"].unique(), setting)
     colour = _colours(order)
     for b, (key, block) in enumerate(blocks):
+        shaded_label = f"more than {100 * MAJORITY:.0f} % of runs diverged: no count"
         top, bottom = axes[2 * (b // ncols), b % ncols], axes[2 * (b // ncols) + 1, b % ncols]
         values = dict(zip(block_keys, key))
         title = block_title(values.get("topology"), values.get("agents"), values.get("dt", setting["dt"][0]), setting)
@@ -250,9 +265,11 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             ok = ~np.isnan(gy)
             top.plot(gx[ok & settled], gy[ok & settled], ls="", marker="o", ms=5, color=c)
             top.plot(gx[ok & ~settled], gy[ok & ~settled], ls="", marker="o", ms=5, mfc="white", color=c)
+            # A majority-diverged point gets no count (the few runs left say little), and nothing
+            # that could be read as one: a shaded column marks it; the rates panel gives its outcome.
             bad = group["diverged_rate"].to_numpy() > MAJORITY
-            top.plot(gx[bad], group[f"{column}_median"].to_numpy(float)[bad], ls="", marker="x", ms=8,
-                     mew=1.5, color=c)
+            if bad.any():
+                shaded_label = _shade(top, gx, bad, shaded_label, log=x == "dt")
             bottom.plot(gx, group["settled_rate"], color=c, marker="o", ms=3.5, lw=1.0)
             bottom.plot(gx, group["diverged_rate"], color=c, marker="x", ms=4, lw=1.0, ls=":")
         flat = block[block[x].isna()] if x in block else block
@@ -262,7 +279,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             is_ref = mech == reference
             median = row[f"{column}_median"]
             label = (f"{mech}{' (reference)' if is_ref else ''}: median {_count(median)}, "
-                     f"settled {100 * row['settled_rate']:.0f} %, diverged {100 * row['diverged_rate']:.0f} %")
+                     f"settled {percent(row['settled_rate'])}, diverged {percent(row['diverged_rate'])}")
             if np.isfinite(median):
                 top.axhline(median, color=c, ls="--", lw=1.2, label=label)
             else:
@@ -289,9 +306,23 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
         axes[2 * (b // ncols) + 1, b % ncols].set_visible(False)
     fig.suptitle(
         f"{setting['name']}: {ylabel} against {x}, median and 95 % bootstrap interval over the runs that did "
-        f"not diverge\nfilled: most runs settled; hollow: most did not; cross, not joined: more than "
-        f"{100 * MAJORITY:.0f} % diverged (counted until blow-up)\n{setting_line(setting)}", fontsize=9)
+        f"not diverge\nfilled: most runs settled; hollow: most did not; shaded, no count and not "
+        f"joined: more than {100 * MAJORITY:.0f} % diverged\n{setting_line(setting)}", fontsize=9)
     return fig
+
+
+def _shade(ax, x, bad, label, log=False):
+    """Shade a column around each x[bad] (in log space for a log x axis); the legend label once."""
+    x = np.asarray(x, float)
+    log = log and (x > 0).all()
+    pos = np.log(x) if log else x
+    gaps = np.diff(np.unique(pos))
+    half = 0.3 * (gaps.min() if gaps.size else 1.0)
+    for p in pos[bad]:
+        low, high = (np.exp(p - half), np.exp(p + half)) if log else (p - half, p + half)
+        ax.axvspan(low, high, color="tab:red", alpha=0.12, lw=0, label=label)
+        label = None
+    return label
 
 
 def _count(value):
@@ -345,5 +376,7 @@ def save_figure(fig, out_dir, stem) -> list[str]:
     from ..reports.figures import save
 
     save(fig, out_dir / f"{stem}.png", dpi=DPI)
-    fig.savefig(out_dir / f"{stem}.svg", format="svg")
+    # Text stays text in the SVG (a third of the size of glyphs drawn as paths).
+    with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "etc-jax"}):
+        fig.savefig(out_dir / f"{stem}.svg", format="svg", metadata={"Date": None})
     return [f"{stem}.png", f"{stem}.svg"]

@@ -28,11 +28,21 @@ def _rate(row, name):
     return Rate(int(row[f"{name}_count"]), int(row["count"]), row[f"{name}_rate_low"], row[f"{name}_rate_high"])
 
 
+def _number(x, digits=3):
+    """Counts (and their medians, which can end in .5) to the integer from 10 on; else `digits` significant."""
+    x = float(x)
+    if np.isfinite(x) and abs(x) >= 10:
+        return f"{x:.0f}"
+    return fmt(x, digits)
+
+
 def _median(row, prefix, digits=3):
     median = row.get(f"{prefix}_median", np.nan)
     if not np.isfinite(median):
         return "n/a"
-    return f"{fmt(median, digits)} [{fmt(row[f'{prefix}_ci_low'], digits)}, {fmt(row[f'{prefix}_ci_high'], digits)}]"
+    low, high = row[f"{prefix}_ci_low"], row[f"{prefix}_ci_high"]
+    number = fmt if "settling" in prefix else _number  # times to 3 digits, counts to the integer
+    return f"{number(median, digits)} [{number(low, digits)}, {number(high, digits)}]"
 
 
 def _paired(row, prefix, pairs):
@@ -109,9 +119,13 @@ def _step_sentence(mech, group, block_runs, grid, dt):
                 f"{ratio.min():.2f}), where the fixed step itself is unstable: the step could be the cause; "
                 f"rerun them at a smaller dt.")
     calm = ratio[ratio <= STEP_LIMIT]
+    if not stiff:
+        return (f"All {n} diverged runs of {mech} have dt a lambda_max(H) <= {STEP_LIMIT:g} (at most "
+                f"{calm.max():.2f}): the step resolves the coupling's fastest mode, so the step is unlikely to "
+                f"be the cause; the divergence is the loop's own.")
     text = (f"Of the {n} diverged runs of {mech}, {n - stiff} have dt a lambda_max(H) <= {STEP_LIMIT:g} "
-            f"(at most {calm.max():.2f}): the step resolves the coupling there, so the step is not the cause "
-            f"of those")
+            f"(at most {calm.max():.2f}): the step resolves the coupling's fastest mode there, so the step is "
+            f"unlikely to be the cause of those")
     if stiff:
         text += f"; the other {stiff} have dt a lambda_max(H) > {STEP_LIMIT:g}, where the step could be"
     return text + "."
@@ -124,8 +138,7 @@ def _findings(block, block_runs, grid, reference, open_loops, dt):
     if len(settled):
         best = settled.loc[settled["triggers_settled_median"].idxmin()]
         sentence = (f"Of the points where at least {100 * MOST:.0f} % of runs settle, **{point_label(best, grid)}** reaches "
-                    f"consensus with the fewest broadcasts: median {fmt(best['triggers_settled_median'])} "
-                    f"[{fmt(best['triggers_settled_ci_low'])}, {fmt(best['triggers_settled_ci_high'])}] among its "
+                    f"consensus with the fewest broadcasts: median {_median(best, 'triggers_settled')} among its "
                     f"settled runs, which are {percent(_rate(best, 'settled'))} of its runs")
         if np.isfinite(best["settling_time_median"]):
             sentence += f", settling in a median {fmt(best['settling_time_median'])} s"
@@ -133,7 +146,7 @@ def _findings(block, block_runs, grid, reference, open_loops, dt):
         top = block.loc[block["settled_rate"].idxmax()]
         if top["settled_rate"] > best["settled_rate"]:
             lines.append(f"The highest settled rate is {point_label(top, grid)}'s, "
-                         f"{percent(_rate(top, 'settled'))}, with a median {fmt(top['triggers_settled_median'])} "
+                         f"{percent(_rate(top, 'settled'))}, with a median {_number(top['triggers_settled_median'])} "
                          f"broadcasts among its settled runs.")
     elif block["settled_count"].sum() == 0:
         lines.append("No run settled, under any mechanism.")
@@ -159,7 +172,7 @@ def _findings(block, block_runs, grid, reference, open_loops, dt):
     diverging = block[block["diverged_count"] > 0]
     if len(diverging):
         def share(row):
-            return f" ({100 * row['diverged_rate']:.0f} %)"
+            return f" ({int(row['diverged_count'])} of {int(row['count'])})"
 
         lines.append(f"Diverges in some runs: {_join(_points(diverging, grid, share))}.")
         for mech in dict.fromkeys(diverging["mechanism"]):
