@@ -1,7 +1,7 @@
 """The fixed-step simulator in numba: scalar code per scenario, parallel over scenarios.
 
 An optional extra of the benchmark (`pip install -e '.[bench]'`); nothing else
-imports it. Same semantics and metrics as `benchmarks/numpy_sim.py` (paper-notes.md,
+imports it. Same semantics and metrics as `benchmarks/numpy_sim.py` (docs/model.md,
 "How a fixed step works"), for the paper's two mechanisms, RK4 only, one
 Laplacian per scenario (shape (B, N, N)). `numba.prange` splits the scenarios over
 the cores; each scenario's whole time loop runs in registers and L1.

@@ -1,7 +1,7 @@
 """The fixed-step simulator written again in plain numpy, as a researcher would.
 
 Vectorised over the batch (arrays of shape (B, N), agents last), a Python loop over
-the steps. It implements the paper's two mechanisms exactly as paper-notes.md
+the steps. It implements the paper's two mechanisms exactly as docs/model.md
 specifies them ("How a fixed step works", Metrics): the t = 0 broadcast, held
 values constant over an RK4 (or Euler) step, divergence freezing, and the same
 metrics as `etc_jax.simulate`. It imports nothing from etc_jax, so it is an
@@ -22,9 +22,9 @@ import numpy as np
 
 __all__ = ["simulate", "ADAPTIVE", "CONSTANT_THRESHOLD"]
 
-# The seed's pendulum: f(x, v) = -(g/l) sin x - (k/m) v.
+# The paper's pendulum: f(x, v) = -(g/l) sin x - (k/m) v.
 G, LENGTH, DAMPING, MASS = 9.8, 4.0, 0.1, 1.0
-# The seed's adaptive ETM (xi for six agents; 0.4 each otherwise), c0, d0, w0.
+# The paper's adaptive ETM (xi for six agents; 0.4 each otherwise), c0, d0, w0.
 ADAPTIVE = dict(alpha=1.0, beta=30.0, gamma=35.0, delta=13.67, c0=1.0, d0=0.1, w0=0.0,
                 xi=(0.5, 0.2, 0.4, 0.3, 0.5, 0.6), xi_default=0.4)
 # The reconstructed constant-threshold rule (form "relative"), spectral gain margin.

@@ -1,4 +1,4 @@
-"""Reproduce the seed's numerical example and check its claims.
+"""Reproduce the paper's numerical example and check its claims.
 
     python -m benchmarks.paper [--out DIR] [--replicates N] [--T SECONDS]
 
@@ -6,11 +6,11 @@ Writes REPORT.md, the figures (PNG) and measurements.json to DIR
 (results/paper/ by default). Everything is float64 and every random draw comes
 from a seed. The run has three parts, all in this file:
 
-1. the seed's example (seed 0, T = 30 s, dt = 1e-3) on G1 and G2, with
+1. the paper's example (seed 0, T = 30 s, dt = 1e-3) on G1 and G2, with
    trajectories, for the figures; the same at dt / 2 and dt / 4 for the Zeno
    check; a grid over rho for the baseline; the unstated initial values c0, d0;
 2. Monte Carlo: the same claims over random initial states on each graph;
-3. Theorem 1: lambda_max(Pi) at the seed's point and an optax search.
+3. Theorem 1: lambda_max(Pi) at the paper's point and an optax search.
 
 The verdicts come from `etc_jax.reports.claims`, the report text from
 `etc_jax.reports.paper_report`, the figures from `etc_jax.reports.figures`: none
@@ -39,7 +39,7 @@ from etc_jax.simulator import grid_steps  # noqa: E402
 from etc_jax.reports import claims, figures, paper_report  # noqa: E402
 
 GRAPHS = ("G1", "G2")
-READINGS = ("held", "current")  # AdaptiveETM(gain_error=...): the seed's x~_i, two readings
+READINGS = ("held", "current")  # AdaptiveETM(gain_error=...): the paper's x~_i, two readings
 FORMS = ("relative", "degree_normalised")  # the baseline's reconstructed forms
 DEFAULT_OUT = Path("results/paper")
 
@@ -57,7 +57,7 @@ class Setting:
     rho_grid: tuple = tuple(np.round(np.arange(0.0, 1.0001, 0.05), 2).tolist())
     # The baselines run over the replicates (and drawn beside the adaptive ETM): the
     # relative form at a rho where it settles on G1 for seed 0 (it diverges from 0.2
-    # on), the degree-normalised form at the middle of the seed's range [0, 1].
+    # on), the degree-normalised form at the middle of the paper's range [0, 1].
     mc_baselines: tuple = (("relative", 0.1), ("degree_normalised", 0.5))
     c0_grid: tuple = (0.1, 1.0, 10.0, 100.0)  # unstated by the seed: sensitivity
     d0_grid: tuple = (0.01, 0.1, 1.0)
@@ -137,11 +137,11 @@ def log(message):
     print(message, file=sys.stderr, flush=True)
 
 
-# -- part 1: the seed's example -------------------------------------------------------------
+# -- part 1: the paper's example -------------------------------------------------------------
 
 
 def seed_runs(s: Setting):
-    """Trajectories (for figures) and summaries of the seed's example on each graph."""
+    """Trajectories (for figures) and summaries of the paper's example on each graph."""
     mechanisms = {f"adaptive_{r}": adaptive(r) for r in READINGS}
     mechanisms["open_loop"] = ej.OpenLoop()
     for form, rho in s.mc_baselines:
@@ -176,9 +176,9 @@ def gain_history(tr, lookback):
 
 
 def halving_runs(s: Setting, seed_summaries):
-    """The adaptive ETM and the baseline's rho grid at dt, dt/2, dt/4 (seed's example).
+    """The adaptive ETM and the baseline's rho grid at dt, dt/2, dt/4 (the paper's example).
 
-    At dt itself the adaptive ETM's summaries are those of the seed runs.
+    At dt itself the adaptive ETM's summaries are those of the paper runs.
     """
     adaptive_out, grid_out = {}, {}
     for graph in GRAPHS:
@@ -223,7 +223,7 @@ def burst_runs(s: Setting):
 
 
 def sensitivity_runs(s: Setting):
-    """The unstated c0, d0 over a grid, seed's example, held reading."""
+    """The unstated c0, d0 over a grid, paper's example, held reading."""
     c0 = np.tile(s.c0_grid, len(s.d0_grid))
     d0 = np.repeat(s.d0_grid, len(s.c0_grid))
     out = {}
@@ -305,7 +305,7 @@ def mc_runs(s: Setting):
                 out[f"{graph}/baseline_{form}_{rho:g}"] = mc_metrics(part)
         log(f"  Monte Carlo {graph}: {s.replicates} replicates in {time.perf_counter() - t0:.0f} s")
         # The Zeno check over replicates: the first `halving_replicates`, at dt/2 and dt/4.
-        # (The baseline's counts under halving are in the rho grid of the seed's example.)
+        # (The baseline's counts under halving are in the rho grid of the paper's example.)
         sub = jax.tree_util.tree_map(lambda a: a[: s.halving_replicates], sc)
         for dt in s.dts[1:]:
             res = ej.simulate(sub, adaptive("held"), T=s.T, dt=dt)
@@ -319,10 +319,10 @@ def mc_runs(s: Setting):
 def lmi_runs(s: Setting):
     pendulum = lmi.pendulum_constants(ej.Pendulum())
     variants = {
-        "seed constants, seed gains": dict(),
-        "seed constants, seed gains, eta = delta varpi": dict(eta_over_varpi=float(ej.AdaptiveETM().delta)),
-        "seed constants, gains free": dict(free=lmi.SEARCH_FREE + lmi.GAIN_NAMES),
-        "pendulum constants, seed gains": dict(fixed=pendulum),
+        "paper's constants, paper's gains": dict(),
+        "paper's constants, paper's gains, eta = delta varpi": dict(eta_over_varpi=float(ej.AdaptiveETM().delta)),
+        "paper's constants, gains free": dict(free=lmi.SEARCH_FREE + lmi.GAIN_NAMES),
+        "pendulum constants, paper's gains": dict(fixed=pendulum),
         "pendulum constants, gains free": dict(fixed=pendulum, free=lmi.SEARCH_FREE + lmi.GAIN_NAMES),
     }
     out = {"pendulum_constants": pendulum, "graphs": {}}
@@ -384,7 +384,7 @@ def measure(s: Setting):
         log(f"{label}: {steps[-1][1]:.0f} s")
         return result
 
-    traces, seed = timed("seed's example", lambda: seed_runs(s))
+    traces, seed = timed("paper's example", lambda: seed_runs(s))
     adaptive_dt, grid = timed("dt halving and rho grid", lambda: halving_runs(s, seed))
     burst = timed("event bursts on G2", lambda: burst_runs(s))
     sensitivity = timed("unstated c0, d0", lambda: sensitivity_runs(s))

@@ -54,7 +54,7 @@ QUOTED_PEAK = 1.1e11
 
 # -- the workload ------------------------------------------------------------------------
 def workload(batch, agents, graph="per_scenario", seed=0):
-    """Arrays of the benchmark's scenarios (numpy, float64): the seed's G1/G2 for six
+    """Arrays of the benchmark's scenarios (numpy, float64): the paper's G1/G2 for six
     agents, otherwise a ring lattice (two neighbours each side) with N/4 random
     chords per graph; leader link to agent 1 (weight 2)."""
     rng = np.random.default_rng(seed)

@@ -50,7 +50,7 @@ G2_PRINTED = np.array(
 G2 = G2_PRINTED.copy()
 G2[4, 4] = 4.0
 
-# The seed prints five-entry pinning matrices for six agents; paper-notes.md fixes
+# The paper prints five-entry pinning matrices for six agents; docs/model.md fixes
 # them to these.
 PAPER_PINNING = {
     "G1": np.array([2.0, 0, 0, 0, 0, 0]),
@@ -63,7 +63,7 @@ PAPER_INITIAL_RANGE = (-1.0, 1.0)
 
 
 def paper_graph(name: str):
-    """(laplacian, pinning) of the seed's graph "G1" or "G2" (corrected)."""
+    """(laplacian, pinning) of the paper's graph "G1" or "G2" (corrected)."""
     if name not in _GRAPHS:
         raise ValueError(f"unknown paper graph {name!r}; choose one of {sorted(_GRAPHS)}")
     return _GRAPHS[name].copy(), PAPER_PINNING[name].copy()
@@ -83,7 +83,7 @@ def draw_initial_state(key, n_agents, position=PAPER_INITIAL_RANGE, velocity=PAP
 
 
 def paper_scenario(name: str = "G1", seed: int = 0, dynamics=None) -> Scenario:
-    """The seed's example on graph "G1" or "G2", initial states drawn from `seed`."""
+    """The paper's example on graph "G1" or "G2", initial states drawn from `seed`."""
     laplacian, pinning = paper_graph(name)
     x, v, x0, v0 = draw_initial_state(jax.random.key(seed), laplacian.shape[0])
     return Scenario.from_arrays(

@@ -1,6 +1,6 @@
 """The fixed-step simulator: one `lax.scan` over steps, triggers as masks, a batch at once.
 
-Semantics (paper-notes.md, "How a fixed step works"). On the grid t_k = k dt,
+Semantics (docs/model.md). On the grid t_k = k dt,
 k = 0..n-1 with n = round(T / dt), at each t_k:
 
 1. every agent's trigger function is evaluated from the state at t_k and its held
@@ -64,7 +64,7 @@ __all__ = [
 ]
 
 METHODS = ("rk4", "euler")
-# Settling: e(t) <= tol for the rest of the horizon (paper-notes.md, Metrics).
+# Settling: e(t) <= tol for the rest of the horizon (docs/model.md).
 SETTLING_TOLERANCE = 1e-2
 # A scenario has diverged when a state is non-finite or e(t) exceeds this bound.
 DIVERGENCE_BOUND = 1e6

@@ -1,6 +1,6 @@
 """The baseline controller shared by the constant-threshold rule and its relatives.
 
-paper-notes.md, Mechanism 2 (the seed prints the neighbour sum with the wrong
+docs/model.md (the paper prints the neighbour sum with the wrong
 sign; this is the stable one):
 
     u_i = -a sum_j L_ij (xhat_j + vhat_j) - a k_i ((x_i - x_0) + (v_i - v_0))
@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 from .base import Mechanism, relative_error
 
-# The default margin over the reference's sufficient gain condition (paper-notes.md).
+# The default margin over the reference's sufficient gain condition (docs/model.md).
 GAIN_MARGIN = 1.5
 
 

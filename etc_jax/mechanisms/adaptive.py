@@ -1,4 +1,4 @@
-"""The seed's fully distributed adaptive ETM (paper-notes.md, Mechanism 1).
+"""The paper's fully distributed adaptive ETM (docs/model.md).
 
 Each agent broadcasts only its position. With q_i the sampled relative position
 error, sum_j L_ij xhat_j + k_i (xhat_i - x_0(t)):
@@ -10,10 +10,10 @@ error, sum_j L_ij xhat_j + k_i (xhat_i - x_0(t)):
 
 and agent i broadcasts when (xhat_i - x_i)^2 >= |d_i| q_i^2 + mu exp(-nu t) (the
 seed writes d_i sign(d_i); the absolute floor mu exp(-nu t) is ours, off by
-default, see `_absolute_floor`). xt_i is the seed's x~_i(t_k^i, t) = xhat_i - x_0(t)
+default, see `_absolute_floor`). xt_i is the paper's x~_i(t_k^i, t) = xhat_i - x_0(t)
 (gain_error = "held", the default) or the current x_i - x_0 (gain_error =
 "current"). Either way c_i' needs the leader's position x_0, which an agent
-without a leader link cannot know: the seed's gain law is not local for
+without a leader link cannot know: the paper's gain law is not local for
 uninformed agents (`adaptive_local.py` is the variant whose law is).
 
 `AdaptiveProtocol` holds everything but the gain law, for both rules.
@@ -30,7 +30,7 @@ from .._pytree import pytree_dataclass, static_field
 from . import _absolute_floor
 from .base import Mechanism, relative_error
 
-# The seed's xi for its six agents; paper-notes.md: 0.4 for every agent when N != 6.
+# The paper's xi for its six agents; docs/model.md: 0.4 for every agent when N != 6.
 PAPER_XI = (0.5, 0.2, 0.4, 0.3, 0.5, 0.6)
 DEFAULT_XI = 0.4
 GAIN_ERRORS = ("held", "current")
@@ -52,7 +52,7 @@ def position_error(sc, s):
 
 
 class AdaptiveProtocol(Mechanism):
-    """The seed's controller, velocity estimator, threshold law and trigger.
+    """The paper's controller, velocity estimator, threshold law and trigger.
 
     Not a rule by itself (no `kind`): a subclass declares the fields alpha, beta,
     gamma, xi, c0, d0, w0, absolute_floor_mu, absolute_floor_nu and implements
@@ -84,7 +84,7 @@ class AdaptiveProtocol(Mechanism):
         return HeldPosition(x)
 
     def threshold_coefficient(self, state):
-        """The factor of q_i^2 in the trigger: the seed's |d_i|."""
+        """The factor of q_i^2 in the trigger: the paper's |d_i|."""
         return jnp.abs(state.d)
 
     def gain_rate(self, sc, s, q):  # pragma: no cover - interface
@@ -111,7 +111,7 @@ class AdaptiveProtocol(Mechanism):
 
 @pytree_dataclass
 class AdaptiveETM(AdaptiveProtocol):
-    """The seed's adaptive ETM; defaults are the seed's values."""
+    """The paper's adaptive ETM; defaults are the paper's values."""
 
     kind = "adaptive"
 
@@ -120,9 +120,9 @@ class AdaptiveETM(AdaptiveProtocol):
     gamma: Any = 35.0
     delta: Any = 13.67
     xi: Any = None  # None: PAPER_XI for N = 6, DEFAULT_XI for each agent otherwise
-    c0: Any = 1.0  # not given by the seed (paper-notes.md)
-    d0: Any = 0.1  # not given by the seed
-    w0: Any = 0.0  # not given by the seed
+    c0: Any = 1.0  # not given by the paper (docs/model.md)
+    d0: Any = 0.1  # not given by the paper
+    w0: Any = 0.0  # not given by the paper
     absolute_floor_mu: Any = 0.0  # ours, off by default (_absolute_floor.py)
     absolute_floor_nu: Any = 0.0
     gain_error: str = static_field("held")

@@ -66,7 +66,7 @@ class Mechanism:
     # Parameters that are not scalars per scenario, with their number of axes; the
     # first axis is the agent axis (e.g. {"xi": 1} for one value per agent).
     param_ndim: ClassVar[dict] = {}
-    # Whether every agent broadcasts at t = 0 (paper-notes.md); the open loop does not.
+    # Whether every agent broadcasts at t = 0 (docs/model.md); the open loop does not.
     initial_broadcast: ClassVar[bool] = True
 
     def __init_subclass__(cls, **kwargs):

@@ -1,7 +1,7 @@
 """Constant-threshold ETM: our reconstruction of the "Zhao 2017" baseline.
 
 The text of that reference's triggering rule (its Eq. (7)) is not available to
-us; this is a reconstruction from the seed (paper-notes.md, Mechanism 2), and its
+us; this is a reconstruction from the paper (docs/model.md), and its
 form is an option. With zx_i, zv_i the sampled relative errors, agent i
 broadcasts (position and velocity) when
 
@@ -23,7 +23,7 @@ from .._pytree import pytree_dataclass, static_field
 from . import _absolute_floor, _baseline
 
 FORMS = ("relative", "degree_normalised")
-# The seed's split of one rho into the position and velocity thresholds.
+# The paper's split of one rho into the position and velocity thresholds.
 POSITION_WEIGHT = 0.12
 VELOCITY_WEIGHT = 0.18
 

@@ -2,7 +2,7 @@
 
 - `stats`: rates with 95 % Wilson intervals;
 - `figures`: one function per figure, arrays in, matplotlib Figures out;
-- `claims`: the seed's claims and their verdicts, from measured numbers;
+- `claims`: the paper's claims and their verdicts, from measured numbers;
 - `paper_report`: the text of REPORT.md of `python -m benchmarks.paper`;
 - `markdown`: number formatting and tables for both.
 """

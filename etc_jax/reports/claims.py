@@ -1,4 +1,4 @@
-"""The seed's claims and their verdicts, from the measurements of `benchmarks.paper`.
+"""The paper's claims and their verdicts, from the measurements of `benchmarks.paper`.
 
 Input: plain dicts, lists and numbers; output: `Claim` rows. Nothing is simulated
 here. Every verdict comes from a stated rule on measured numbers (see
@@ -172,7 +172,7 @@ def claims(m) -> list[Claim]:
             run = seed[f"{graph}/adaptive_{r}"]
             c = consensus(m, graph, f"adaptive_{r}")
             lines.append(
-                f"{r}: seed run e({T:g}) = {fmt(run['final_error'])} (open loop {fmt(open_e)}), "
+                f"{r}: paper run e({T:g}) = {fmt(run['final_error'])} (open loop {fmt(open_e)}), "
                 f"settled: {fmt(run['settled'])}; MC consensus {percent(c['rate'])}, "
                 f"median e(T)/e_open(T) = {fmt(c['median_ratio'])}")
             if run["settled"] and c["rate"].low >= CLEAR_RATE:
@@ -194,7 +194,7 @@ def claims(m) -> list[Claim]:
         run = seed[f"G1/adaptive_{r}"]
         fell.append(run["c_below_0.1_from"])
         c_final = np.asarray(run["c"])
-        parts = [f"{r}: G1 seed run: max_i |c_i| < 0.1 from t = {fmt(run['c_below_0.1_from'])} s on; "
+        parts = [f"{r}: G1 paper run: max_i |c_i| < 0.1 from t = {fmt(run['c_below_0.1_from'])} s on; "
                  f"c(T) in [{fmt(c_final.min())}, {fmt(c_final.max())}]"]
         no_consensus = True
         for graph in GRAPHS:
@@ -215,7 +215,7 @@ def claims(m) -> list[Claim]:
     out.append(Claim(
         "The gains c_i converge adaptively to proper values (Fig. 4)", "<br>".join(lines),
         _combine(verdicts),
-        f"the c_i fall from c_i(0) = 1 below 0.1 within {fmt(max(fell), 2)} s (G1, seed run) "
+        f"the c_i fall from c_i(0) = 1 below 0.1 within {fmt(max(fell), 2)} s (G1, paper run) "
         "and hover near 0: gains that give no consensus are not proper"
         if set(verdicts.values()) == {"does not hold"} else
         "proper = positive and giving consensus"))
@@ -261,7 +261,7 @@ def claims(m) -> list[Claim]:
         ada = {r: sum(seed[f"{graph}/adaptive_{r}"]["triggers"]) for r in READINGS}
         base = ", ".join(f"{sum(seed[f'{graph}/baseline_{f}_{r:g}']['triggers'])} ({f}, rho = {r:g})"
                          for f, r in s["mc_baselines"])
-        lines.append(f"{graph} seed run: adaptive {ada['held']} (held) / {ada['current']} (current) "
+        lines.append(f"{graph} paper run: adaptive {ada['held']} (held) / {ada['current']} (current) "
                      f"broadcasts in all vs baseline {base}")
     for form, rho in s["mc_baselines"]:
         key = f"baseline_{form}_{rho:g}"
@@ -319,21 +319,21 @@ def claims(m) -> list[Claim]:
         "holds" if all(v < 0 for v in lam.values()) else "does not hold",
         "the (1,1) block kappa I + varpi (alpha - beta) / 20 I - 20 H^2 is not negative definite "
         "when lambda_min(H) < 0.635"))
-    name = "seed constants, seed gains"
+    name = "paper's constants, paper's gains"
     found = {g: t["graphs"][g]["search"][name] for g in GRAPHS}
     out.append(Claim(
-        "Theorem 1 is feasible for the seed's gains (alpha, beta, gamma = 1, 30, 35), "
+        "Theorem 1 is feasible for the paper's gains (alpha, beta, gamma = 1, 30, 35), "
         "with its varsigma = -0.5, rho = -2",
         "<br>".join(f"{g}: best lambda_max = {fmt(found[g]['lambda_max'], 4)} "
                     f"({found[g]['starts_feasible']}/{found[g]['starts']} starts feasible)" for g in GRAPHS),
         "holds" if all(f["success"] for f in found.values()) else "cannot be decided",
-        "other Lyapunov parameters than the seed's make Pi < 0; but these varsigma, rho do not "
+        "other Lyapunov parameters than the paper's make Pi < 0; but these varsigma, rho do not "
         "describe the pendulum (next row)" if all(f["success"] for f in found.values()) else
         "a local search that fails proves nothing"))
     pc = t["pendulum_constants"]
     bound_positive = pc["rho"] >= 1 and pc["varsigma"] + pc["rho"] / 2 > 0
     best = {g: min(t["graphs"][g]["search"][k]["lambda_max"] for k in
-                   ("pendulum constants, seed gains", "pendulum constants, gains free")) for g in GRAPHS}
+                   ("pendulum constants, paper's gains", "pendulum constants, gains free")) for g in GRAPHS}
     out.append(Claim(
         "Theorem 1 is feasible for the example's pendulum (Assumption 1: varsigma = -k/m = "
         f"{fmt(pc['varsigma'])}, rho = g/l = {fmt(pc['rho'])})",
@@ -349,17 +349,17 @@ def claims(m) -> list[Claim]:
         "Fully distributed: only local information of neighbouring agents is used",
         "c_i' = (beta - alpha)(xhat_i - x_0) q_i + ... contains x_0(t) for every agent, also those with "
         "k_i = 0 (no leader link); whether given parameters satisfy Pi < 0 depends on the spectrum "
-        "of H (the seed's point needs lambda_min(H) > 0.635, row 7)",
+        "of H (the paper's point needs lambda_min(H) > 0.635, row 7)",
         "does not hold",
-        "read off the equations of paper-notes.md; no simulation can change it"))
+        "read off the equations of docs/model.md; no simulation can change it"))
     return out
 
 
 def verdict_rules() -> str:
     return "\n".join([
         f"- Monte Carlo rates come with 95 % Wilson score intervals. A rate-based claim **holds** "
-        f"when the seed's run agrees and the interval lies above {CLEAR_RATE:.0%}, **does not "
-        f"hold** when the seed's run disagrees and the interval lies below {1 - CLEAR_RATE:.0%}, "
+        f"when the paper's run agrees and the interval lies above {CLEAR_RATE:.0%}, **does not "
+        f"hold** when the paper's run disagrees and the interval lies below {1 - CLEAR_RATE:.0%}, "
         f"and **cannot be decided** otherwise.",
         "- Consensus: e(t) <= tol from some grid time on, up to T (the simulator's `settled`); the "
         f"open loop is the comparison, and \"well ahead\" means e(T) < {AHEAD_OF_OPEN_LOOP:g} e_open(T) "
@@ -368,6 +368,6 @@ def verdict_rules() -> str:
         "when a burst's gaps shrink geometrically at the rate the analysis below predicts (within "
         f"{RATIO_TOLERANCE:.0%}, at least three ratios of gaps of at least {RESOLVED_STEPS} grid steps at the finest dt) and reach the "
         "grid step at every dt; it **holds** when every gap is at least 10 grid steps at every dt.",
-        "- Where the two readings of paper-notes.md (`gain_error` held / current; the baseline's "
+        "- Where the two readings of the paper (docs/model.md) (`gain_error` held / current; the baseline's "
         "relative / degree-normalised form) give different verdicts, both are shown.",
     ])

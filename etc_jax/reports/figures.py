@@ -2,7 +2,7 @@
 
 Nothing here simulates. Each function draws one figure from plain arrays, so
 it can be reused on any run; `paper_figures` maps the measurements of
-`python -m benchmarks.paper` to the seed's figures (and a few of our own).
+`python -m benchmarks.paper` to the paper's figures (and a few of our own).
 Figures are built with the object-oriented API (`matplotlib.figure.Figure`),
 so importing this module never picks a GUI backend.
 """
@@ -83,7 +83,7 @@ def agent_states(panels, ylabel, suptitle):
 
 
 def tracking_errors(time, dx, dv, suptitle):
-    """x_i - x_0 and v_i - v_0 of each follower (the seed's 3-D figure as two panels)."""
+    """x_i - x_0 and v_i - v_0 of each follower (the paper's 3-D figure as two panels)."""
     fig, axes = _figure(2)
     for ax, err, what in zip(axes[0], (dx, dv), ("position error x_i - x_0 [rad]",
                                                   "velocity error v_i - v_0 [rad/s]")):
@@ -271,7 +271,7 @@ def paper_figures(m, traces) -> dict:
     s = m["setting"]
     seed, T = s["seed"], s["T"]
     ada = {g: traces[g, "adaptive_held"] for g in ("G1", "G2")}
-    setting = f"adaptive ETM, seed's parameters, held reading; seed {seed}"
+    setting = f"adaptive ETM, the paper's parameters, held reading; seed {seed}"
     figs = {}
     figs["fig1_positions.png"] = agent_states(
         [dict(time=ada[g]["time"], leader=ada[g]["leader_x"], followers=ada[g]["x"],
@@ -287,7 +287,7 @@ def paper_figures(m, traces) -> dict:
         f"Tracking errors under G1 ({setting})")
     figs["fig4_coupling_gains_G1.png"] = coupling_gains(
         g1["time"], {f"reading '{r}'": traces["G1", f"adaptive_{r}"]["c"] for r in ("held", "current")},
-        min(2.0, T), f"Coupling gains c_i(t) under G1 (adaptive ETM, seed's parameters, c_i(0) = 1; seed {seed})")
+        min(2.0, T), f"Coupling gains c_i(t) under G1 (adaptive ETM, the paper's parameters, c_i(0) = 1; seed {seed})")
     form, rho = s["mc_baselines"][0]
     figs["fig5_events_G1.png"] = event_raster(
         [dict(times=_event_times(traces["G1", "adaptive_held"]), T=T,

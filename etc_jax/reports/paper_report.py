@@ -30,13 +30,13 @@ def _setting_section(m):
     graphs = "; ".join(f"{g}: L = {matrix(p['graphs'][g]['laplacian'])}, k = "
                        f"({', '.join(fmt(x) for x in p['graphs'][g]['pinning'])})" for g in GRAPHS)
     rows = [
-        ("graphs", "the seed's G1 and G2 (G2 with entry (5,5) = 4: the printed 5 makes row 5 sum "
+        ("graphs", "the paper's G1 and G2 (G2 with entry (5,5) = 4: the printed 5 makes row 5 sum "
                    f"to 1); {graphs}"),
         ("self-dynamics", f"damped pendulum f(x, v) = -(g/l) sin x - (k/m) v, g = {fmt(pend['g'])}, "
                           f"l = {fmt(pend['l'])}, k = {fmt(pend['k'])}, m = {fmt(pend['m'])}"),
         ("adaptive ETM", f"alpha = {fmt(a['alpha'])}, beta = {fmt(a['beta'])}, gamma = {fmt(a['gamma'])}, "
                          f"delta = {fmt(a['delta'], 4)}, xi = ({', '.join(fmt(x) for x in a['xi'])}); "
-                         f"not in the seed: c_i(0) = {fmt(a['c0'])}, d_i(0) = {fmt(a['d0'])}, "
+                         f"not in the paper: c_i(0) = {fmt(a['c0'])}, d_i(0) = {fmt(a['d0'])}, "
                          f"w_i(0) = {fmt(a['w0'])}; both readings of x~_i in c_i': held "
                          "(xhat_i - x_0) and current (x_i - x_0)"),
         ("baseline (reconstruction)", "u_i = -a sum_j L_ij (xhat_j + vhat_j) - a k_i ((x_i - x_0) + (v_i - v_0)); "
@@ -44,7 +44,7 @@ def _setting_section(m):
                                       f"{fmt(p['baseline']['velocity_weight'])} rho; forms relative and "
                                       f"degree-normalised; a = {fmt(p['baseline']['margin'])} x 2 (g/l) / "
                                       f"lambda_min(H + H^T) = {fmt(gains['G1'], 4)} (G1), {fmt(gains['G2'], 4)} (G2)"),
-        ("initial states", f"uniform in [-1, 1] for leader and followers; the seed's example uses seed "
+        ("initial states", f"uniform in [-1, 1] for leader and followers; the paper's example uses seed "
                            f"{s['seed']} (`ej.paper_scenario(graph, seed={s['seed']})`, the same state on "
                            "both graphs)"),
         ("simulation", f"T = {fmt(s['T'])} s, dt = {fmt(s['dt'])} s, classic RK4 with held values constant "
@@ -55,7 +55,7 @@ def _setting_section(m):
                         f"`jax.random.fold_in(jax.random.key({s['seed']}), r)`; the first "
                         f"{s['halving_replicates']} rerun at dt = {', '.join(fmt(d) for d in s['dts'][1:])} s; baselines "
                         f"{', '.join(f'{f} rho = {fmt(r)}' for f, r in s['mc_baselines'])}; float64"),
-        ("Theorem 1", f"Pi of eq. (5-a) at the seed's point; Adam search, {s['lmi_starts']} starts x "
+        ("Theorem 1", f"Pi of eq. (5-a) at the paper's point; Adam search, {s['lmi_starts']} starts x "
                       f"{s['lmi_steps']} steps, learning rate 0.05, soft-max temperature "
                       f"{fmt(p['lmi_search']['temperature'])}, each parameter within a factor "
                       f"{fmt(p['lmi_search']['box'])} of its start"),
@@ -221,7 +221,7 @@ def _open_loop_text(m):
         "",
         "Why the adaptive ETM does not act: with w_i near its quasi-steady value "
         "-(beta/gamma) c_i q_i, the second term of c_i' is about -delta (beta^2 - alpha^2)/gamma "
-        f"c_i q_i^2 = -{fmt(13.67 * 899 / 35, 4)} c_i q_i^2 at the seed's gains, so c_i decays at a "
+        f"c_i q_i^2 = -{fmt(13.67 * 899 / 35, 4)} c_i q_i^2 at the paper's gains, so c_i decays at a "
         "rate of hundreds per second while q_i is of order one (Fig. 4); meanwhile d_i' = -xi_i "
         "q_i^2 < 0 drives d_i through 0 and |d_i| to large values (Fig. 7), so the trigger "
         "(xhat_i - x_i)^2 >= |d_i| q_i^2 rarely fires again (Fig. 5). With c_i near 0 the control "
@@ -248,25 +248,25 @@ def _baseline_chatter_text(m):
         return ""
     return ("The baseline (our reconstruction) chatters instead: once the error is small its "
             "relative threshold is met at almost every step (one-step gaps in the table of the "
-            "seed's example), so its counts scale like 1/dt: " + "; ".join(parts) + ".")
+            "paper's example), so its counts scale like 1/dt: " + "; ".join(parts) + ".")
 
 
 def _search_text(m):
     t = m["lmi"]["graphs"]
-    seed = {g: t[g]["search"]["seed constants, seed gains"] for g in GRAPHS}
+    seed = {g: t[g]["search"]["paper's constants, paper's gains"] for g in GRAPHS}
     pend = {g: min(t[g]["search"][k]["lambda_max"] for k in t[g]["search"] if k.startswith("pendulum"))
             for g in GRAPHS}
     varpi = m["parameters"]["lmi_paper_point"]["varpi"]
     out = []
     if all(r["success"] for r in seed.values()):
         out.append(
-            "With the seed's varsigma and rho the search finds Pi < 0 for the seed's gains on both "
+            "With the paper's varsigma and rho the search finds Pi < 0 for the paper's gains on both "
             f"graphs (best lambda_max {', '.join(fmt(seed[g]['lambda_max'], 4) for g in GRAPHS)}), "
             f"close to the bound -varpi = {fmt(-varpi)} that the (2,2) block sets: with these "
-            "constants the seed's claim of feasibility survives, its printed point does not.")
+            "constants the paper's claim of feasibility survives, its printed point does not.")
     else:
-        out.append("With the seed's varsigma and rho the search found no point with Pi < 0 for the "
-                   "seed's gains (a local search that fails proves nothing).")
+        out.append("With the paper's varsigma and rho the search found no point with Pi < 0 for the "
+                   "paper's gains (a local search that fails proves nothing).")
     out.append(
         f"With the pendulum's constants the best lambda_max stays positive ({', '.join(fmt(pend[g], 4) for g in GRAPHS)}), "
         "as the algebra says it must, even with alpha, beta, gamma free. eta = delta varpi is the "
@@ -297,17 +297,17 @@ def _readings_text(m, cl):
     for form in FORMS:
         grid = [m["rho_grid"][f"{g}/{form}/{dt:g}"] for g in GRAPHS]
         rhos = sorted({r for gr in grid for r, run in zip(gr["rho"], gr["runs"]) if run["diverged"]})
-        diverged[form] = f"diverges (seed's example) at rho = {', '.join(fmt(r) for r in rhos)}" if rhos \
+        diverged[form] = f"diverges (the paper's example) at rho = {', '.join(fmt(r) for r in rhos)}" if rhos \
             else "never diverges on the grid"
     return "\n".join([
-        "- `AdaptiveETM(gain_error=\"held\")` (x~_i = xhat_i - x_0, the seed's own definition) and "
+        "- `AdaptiveETM(gain_error=\"held\")` (x~_i = xhat_i - x_0, the paper's own definition) and "
         "`\"current\"` (x_i - x_0): every adaptive row above shows both. "
         + ("They give different verdicts on: " + "; ".join(split) + "." if split else
            "They differ in detail (e.g. how often all c_i(T) stay positive: "
            + ", ".join(f"{g} {percent(positive[g]['held'])} held vs {percent(positive[g]['current'])} current"
                        for g in GRAPHS) + ") but in no verdict."),
         "- The baseline's `form=\"relative\"` and `\"degree_normalised\"`: both are in the rho grid, "
-        f"the seed's example and the Monte Carlo above. The relative form {diverged['relative']}; "
+        f"the paper's example and the Monte Carlo above. The relative form {diverged['relative']}; "
         f"the degree-normalised form {diverged['degree_normalised']} (Fig. 6).",
     ])
 
@@ -321,7 +321,7 @@ def _positive_gain_rates(m, graph):
 def render(m, figure_names) -> str:
     s = m["setting"]
     cl = claims(m)
-    verdict_table = table(("#", "claim of the seed", "what we measured", "verdict", "why"),
+    verdict_table = table(("#", "claim of the paper", "what we measured", "verdict", "why"),
                            [(i + 1, c.claim, c.measured, f"**{c.verdict}**", c.why) for i, c in enumerate(cl)])
     mc_main, mc_halving = _mc_section(m)
     lmi_point, lmi_search = _lmi_section(m)
@@ -339,7 +339,7 @@ def render(m, figure_names) -> str:
     return f"""# Paper reproduction: Li, Qiu, Zhao, "A fully distributed event-triggered communication strategy for second-order multi-agent systems consensus"
 
 Generated by `python -m benchmarks.paper` (this folder is its default output; {timing_text}).
-The models are those of `paper-notes.md` as implemented in `etc_jax`; every modelling choice is
+The models are those of `docs/model.md` as implemented in `etc_jax`; every modelling choice is
 listed in the project README ("Modelling choices"). `measurements.json` in this folder holds
 the numbers (the Monte Carlo ones as the summaries below; per-replicate arrays are not kept).
 
@@ -359,7 +359,7 @@ How verdicts are decided:
 
 {figures}
 
-## The seed's example, seed {s['seed']}
+## The paper's example, seed {s['seed']}
 
 {_seed_section(m)}
 
@@ -367,7 +367,7 @@ How verdicts are decided:
 
 ## Zeno behaviour
 
-Broadcasts when dt is halved (seed's example):
+Broadcasts when dt is halved (the paper's example):
 
 {_dt_section(m)}
 
@@ -414,7 +414,7 @@ symmetric part, which leaves the quadratic form unchanged). The construction was
 against the printed blocks twice and against an entry-by-entry hand computation on two agents
 (`tests/test_lmi.py`).
 
-At the seed's point:
+At the paper's point:
 
 {lmi_point}
 
@@ -422,18 +422,18 @@ The algebra. A symmetric matrix is negative definite only if each diagonal entry
 and only if each diagonal block is.
 
 - kappa = max{{rho (varpi + eta/2 + alpha/(2 beta)), eta/2, alpha/(2 beta)}} >= eta/2 > 0 enters
-  the three diagonal blocks of Pi_11. At the seed's point kappa = eta/2 = 10.25, and with the
-  seed's C_hat = H^-1/20 the (1,1) block is A11 = (kappa + varpi (alpha - beta)/20) I -
+  the three diagonal blocks of Pi_11. At the paper's point kappa = eta/2 = 10.25, and with the
+  paper's C_hat = H^-1/20 the (1,1) block is A11 = (kappa + varpi (alpha - beta)/20) I -
   omega Delta_D H^2 = 8.075 I - 20 H^2, with eigenvalues 8.075 - 20 lambda_i(H)^2: positive for
   lambda_min(H) < 0.635, and lambda_min(H) is {fmt(m['lmi']['graphs']['G1']['lambda_min_H'], 3)} on G1,
-  {fmt(m['lmi']['graphs']['G2']['lambda_min_H'], 3)} on G2. So the seed's point is not feasible on
+  {fmt(m['lmi']['graphs']['G2']['lambda_min_H'], 3)} on G2. So the paper's point is not feasible on
   either graph. (C_hat = H^-1/20 is not diagonal, though the proof defines C_hat =
   diag(c_hat_i).)
 - The (2,2) block is (-varpi + varsigma eta + kappa) I. With kappa >= eta/2 it is at least
-  -varpi + (varsigma + 1/2) eta: the seed's varsigma = -0.5 is exactly where the eta terms
+  -varpi + (varsigma + 1/2) eta: the paper's varsigma = -0.5 is exactly where the eta terms
   cancel, leaving -varpi, so lambda_max(Pi) >= -varpi (= -1.5 at varpi = 1.5) whatever the other
   parameters. The (3,3) block (alpha^2 eta / beta - gamma eta + kappa) I needs
-  gamma - alpha^2/beta > 1/2 when kappa = eta/2; the seed's gains satisfy it.
+  gamma - alpha^2/beta > 1/2 when kappa = eta/2; the paper's gains satisfy it.
 - But varsigma and rho are not free: Assumption 1 asks f(x, v) <= varsigma v + f(x) and a
   Lipschitz constant rho >= 0 of f(x). For the pendulum f(x, v) = -(g/l) sin x - (k/m) v the only
   varsigma that works for both signs of v is -k/m = {fmt(pc['varsigma'])}, and the smallest
@@ -441,12 +441,12 @@ and only if each diagonal block is.
   alpha/(2 beta)) and the (2,2) entry is at least (rho - 1) varpi + (varsigma + rho/2) eta +
   rho alpha/(2 beta) = {fmt(pc['rho'] - 1, 4)} varpi + {fmt(pc['varsigma'] + pc['rho'] / 2, 4)} eta
   + ... > 0 for every positive varpi, eta, alpha, beta: **no choice of Lyapunov parameters or of
-  gains makes Pi negative definite for the seed's own example.** It would take at least
+  gains makes Pi negative definite for the paper's own example.** It would take at least
   varsigma < -rho/2, i.e. a damping k/m above {fmt(pc['rho'] / 2, 3)} (the example's is {fmt(-pc['varsigma'])}).
 
 The search (Adam on a log-sum-exp bound of lambda_max, over positive parameters; varpi fixed
 at 1.5 because Pi is positively homogeneous in (mu, varpi, eta, omega) and varpi only sets the
-scale; C_hat and Delta_D positive diagonal; start 0 is the seed's point, the others random):
+scale; C_hat and Delta_D positive diagonal; start 0 is the paper's point, the others random):
 
 {lmi_search}
 
@@ -454,8 +454,8 @@ scale; C_hat and Delta_D positive diagonal; start 0 is the seed's point, the oth
 
 ## Unstated initial values
 
-The seed gives no c_i(0), d_i(0), w_i(0); paper-notes.md fixes c_i(0) = 1, d_i(0) = 0.1,
-w_i(0) = 0. A grid of c_i(0) and d_i(0) (held reading, seed's example):
+The paper gives no c_i(0), d_i(0), w_i(0); we fix c_i(0) = 1, d_i(0) = 0.1,
+w_i(0) = 0. A grid of c_i(0) and d_i(0) (held reading, paper's example):
 
 {_sensitivity_section(m)}
 

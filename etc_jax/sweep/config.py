@@ -300,7 +300,7 @@ class _Parser:
         if not agents_list or any(isinstance(a, bool) or not isinstance(a, int) or a < 1 for a in agents_list):
             self.fail(f"{key}.agents", f"must be a positive integer or a list of them, got {agents_raw!r}")
         if family in PAPER_FAMILIES:
-            agents_list = [6]  # the seed's graphs have six followers; `agents` is ignored
+            agents_list = [6]  # the paper's graphs have six followers; `agents` is ignored
         spec = TopologySpec(
             family=family,
             agents=tuple(dict.fromkeys(agents_list)),
