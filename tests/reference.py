@@ -1,4 +1,4 @@
-"""Independent reference right-hand sides, written from paper-notes.md in plain numpy.
+"""Independent reference right-hand sides, written from docs/model.md in plain numpy.
 
 Nothing here imports etc_jax: these are what the simulator is checked against.
 State per mechanism is a dict of numpy arrays; `held` is a dict too.
@@ -35,7 +35,7 @@ def baseline_rhs(L, k, a, y, held):
 
 
 def adaptive_rhs(L, k, p, y, held, gain_error="held"):
-    """The seed's protocol with adaptive c and d (paper-notes.md, Mechanism 1)."""
+    """The paper's protocol with adaptive c and d (docs/model.md)."""
     q = L @ held["x"] + k * (held["x"] - y["x0"])
     own = held["x"] if gain_error == "held" else y["x"]
     a, b, g, dl = p["alpha"], p["beta"], p["gamma"], p["delta"]
@@ -72,7 +72,7 @@ def absolute_floor(mu, nu, t):
 
 
 def adaptive_local_rhs(L, k, p, y, held):
-    """The seed's protocol with the local gain law c_i' = kappa q_i^2."""
+    """The paper's protocol with the local gain law c_i' = kappa q_i^2."""
     q = L @ held["x"] + k * (held["x"] - y["x0"])
     u = -p["alpha"] * y["c"] * q - p["alpha"] * y["w"]
     return {

@@ -1,6 +1,6 @@
 """The plain-numpy simulator of benchmarks/numpy_sim.py against etc_jax (float64).
 
-Two implementations written separately from paper-notes.md must agree: the same
+Two implementations written separately from docs/model.md must agree: the same
 broadcasts, agent by agent, and the same final states to rounding."""
 
 import numpy as np

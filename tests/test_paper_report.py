@@ -41,7 +41,7 @@ def test_command_writes_every_figure(tiny_run):
 
 def test_report_has_the_verdict_table(tiny_run):
     text = (tiny_run / "REPORT.md").read_text()
-    assert "| # | claim of the seed | what we measured | verdict | why |" in text
+    assert "| # | claim of the paper | what we measured | verdict | why |" in text
     verdicts = re.findall(r"^\| \d+ \|.*\| \*\*(.+?)\*\* \|", text, flags=re.M)
     assert len(verdicts) >= 10
     for v in verdicts:
@@ -60,7 +60,7 @@ def test_measurements_are_written_and_follow_the_setting(tiny_run):
     assert summary["replicates"] == 6
     k, n, low, high = summary["consensus"]
     assert n == 6 and 0 <= low <= k / n <= high <= 1
-    # Theorem 1 at the seed's point does not depend on the tiny setting.
+    # Theorem 1 at the paper's point does not depend on the tiny setting.
     assert m["lmi"]["graphs"]["G1"]["lambda_max"] == pytest.approx(9.3905, abs=1e-3)
 
 
