@@ -236,8 +236,10 @@ def test_parameter_curve_never_joins_across_a_majority_diverged_point_and_labels
 def test_tradeoff_draws_every_point_and_says_which_never_settled():
     fig = plots.tradeoff(synthetic_summary(), SETTING, "g, N = 4")
     left, right = fig.axes[:2]
-    notes = " ".join(t.get_text() for t in right.texts)
-    assert "no run settled: adaptive, open" in notes
+    assert "not shown, no run settled: adaptive, open" in right.get_xlabel()
+    # each settled point is labelled with its settled rate
+    assert {t.get_text() for t in right.texts} == {"rho=0.1 (90 % settled)", "rho=0.2 (10 % settled)",
+                                                   "rho=0.3 (40 % settled)"}
     points = [tuple(np.ravel(line.get_xydata())) for line in left.get_lines() if len(line.get_xdata()) == 1]
     assert (0.0, 0.0) in points  # the open loop: settled rate 0, no broadcasts
     assert (0.9, 500.0) in points and (0.0, 12.0) in points
