@@ -59,7 +59,7 @@ class Setting:
     # relative form at a rho where it settles on G1 for seed 0 (it diverges from 0.2
     # on), the degree-normalised form at the middle of the paper's range [0, 1].
     mc_baselines: tuple = (("relative", 0.1), ("degree_normalised", 0.5))
-    c0_grid: tuple = (0.1, 1.0, 10.0, 100.0)  # unstated by the seed: sensitivity
+    c0_grid: tuple = (0.1, 1.0, 10.0, 100.0)  # unstated by the paper: sensitivity
     d0_grid: tuple = (0.01, 0.1, 1.0)
     burst_window: float = 0.1  # seconds of G2 examined for accumulating events
     lmi_starts: int = 8

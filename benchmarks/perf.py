@@ -15,7 +15,7 @@ and the precision differ between rows.
 The unit is the scenario-step: one scenario advanced by one grid step. The main
 workload is the target one: N = 6 agents, B = 4096 scenarios, RK4, dt = 1e-3, the
 paper's two mechanisms (`AdaptiveETM()`, `ConstantThresholdETM(rho=0.1)`), the
-seed's graphs G1 and G2 alternating over the batch (one Laplacian per scenario),
+paper's graphs G1 and G2 alternating over the batch (one Laplacian per scenario),
 initial states uniform in [-1, 1]. Each grid implementation (etc_jax, numpy,
 numba) runs the same steps; after one warm-up call (which for etc_jax and numba
 includes compilation: `compile_s` = first call - median call), the median of

@@ -37,14 +37,14 @@ class Dynamics:
 
 @pytree_dataclass
 class Pendulum(Dynamics):
-    """Damped pendulum of the seed: f(x, v) = -(g/l) sin x - (k/m) v.
+    """Damped pendulum of the paper: f(x, v) = -(g/l) sin x - (k/m) v.
 
-    Defaults are the seed's g = 9.8, l = 4, k = 0.1, m = 1. Note the damping: with
+    Defaults are the paper's g = 9.8, l = 4, k = 0.1, m = 1. Note the damping: with
     no control every state decays with time constant about 2 m / k = 20 s.
     """
 
     g: float = 9.8
-    l: float = 4.0  # noqa: E741 - the seed's name for the length
+    l: float = 4.0  # noqa: E741 - the paper's name for the length
     k: float = 0.1
     m: float = 1.0
 

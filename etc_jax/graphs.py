@@ -34,7 +34,7 @@ G1 = np.array(
     dtype=float,
 )
 
-# As printed in the seed: entry (5, 5) is 5, so row 5 sums to 1. The input checks
+# As printed in the paper: entry (5, 5) is 5, so row 5 sums to 1. The input checks
 # must reject it; G2 below is the corrected Laplacian (entry (5, 5) = 4).
 G2_PRINTED = np.array(
     [
@@ -58,7 +58,7 @@ PAPER_PINNING = {
 }
 _GRAPHS = {"G1": G1, "G2": G2}
 
-# The seed draws initial positions and velocities uniformly in [-1, 1].
+# The paper draws initial positions and velocities uniformly in [-1, 1].
 PAPER_INITIAL_RANGE = (-1.0, 1.0)
 
 

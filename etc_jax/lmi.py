@@ -1,6 +1,6 @@
 """Theorem 1's matrix Pi (seed eq. (5-a)) and a gradient search for Pi < 0.
 
-The seed proves consensus when a symmetric 4N x 4N matrix Pi, built from
+The paper proves consensus when a symmetric 4N x 4N matrix Pi, built from
 H = L + diag(k), the protocol gains alpha, beta, gamma and the Lyapunov
 parameters mu, varpi, eta, omega, C_hat, Delta_D, varsigma, rho, is negative
 definite. In blocks (each N x N; ordering z = (x~, v~, w), then epsilon):
@@ -57,7 +57,7 @@ __all__ = [
     "minimise_max_eigenvalue",
 ]
 
-# The seed's claimed feasible point (Section "Numerical results"); c_hat = None
+# The paper's claimed feasible point (Section "Numerical results"); c_hat = None
 # stands for its C_hat = H^{-1} / 20, which depends on H.
 PAPER_PARAMS = {
     "mu": 2.0,
@@ -225,11 +225,11 @@ def pi_blocks(H, **params) -> dict:
 
 
 def pi_matrix(H, **params) -> np.ndarray:
-    """The symmetric 4N x 4N matrix Pi of seed eq. (5-a), in float64.
+    """The symmetric 4N x 4N matrix Pi of the paper's eq. (5-a), in float64.
 
-    Keyword arguments override the seed's claimed parameters (`PAPER_PARAMS`).
+    Keyword arguments override the paper's claimed parameters (`PAPER_PARAMS`).
     `c_hat` and `delta_d` may be a scalar (times I), a vector (a diagonal matrix)
-    or a matrix; `c_hat=None` is the seed's H^{-1} / 20.
+    or a matrix; `c_hat=None` is the paper's H^{-1} / 20.
     """
     h = _check_h(H)
     p = _params(params)
@@ -244,11 +244,11 @@ def lambda_max(H, **params) -> float:
 
 
 def pendulum_constants(dynamics) -> dict:
-    """The constants of the seed's Assumption 1 that the damped pendulum admits.
+    """The constants of the paper's Assumption 1 that the damped pendulum admits.
 
     f(x, v) = -(g/l) sin x - (k/m) v equals varsigma v + f(x) with varsigma = -k/m,
     and no other varsigma bounds it for both signs of v; the smallest Lipschitz
-    constant of -(g/l) sin x is rho = g/l (the slope at x = 0). The seed's
+    constant of -(g/l) sin x is rho = g/l (the slope at x = 0). The paper's
     varsigma = -0.5 and rho = -2 are not admissible for its own pendulum.
     """
     return {
@@ -362,18 +362,18 @@ def search(H, *, free=SEARCH_FREE, fixed=None, eta_over_varpi=None, starts=8, st
     """Search for parameters that make Pi negative definite, by Adam from several starts.
 
     `free` names the parameters searched over (a subset of LYAPUNOV_NAMES and
-    GAIN_NAMES); the others take `fixed`, else the seed's values (c_hat = H^{-1}/20
+    GAIN_NAMES); the others take `fixed`, else the paper's values (c_hat = H^{-1}/20
     when it is not free). Each free parameter stays positive, and within a factor
     `box` of its start centre, through centre * exp(b tanh(theta / b)), b = ln(box);
     c_hat and delta_d are positive diagonal matrices. `eta_over_varpi` imposes the
     proof's tie eta = delta varpi (eta is then not free). Start centres are the
-    seed's values (C_hat: diag(1 / (20 H_ii))); start 0 is the centre itself, the
+    paper's values (C_hat: diag(1 / (20 H_ii))); start 0 is the centre itself, the
     others multiply it by exp of N(0, spread^2) noise drawn from `seed`.
 
     varpi is not free by default: Pi is positively homogeneous of degree one in
     (mu, varpi, eta, omega) whenever kappa = max{rho (...), eta/2} (the constant
     alpha / (2 beta) in kappa aside), so fixing varpi only fixes the scale of a
-    point, and makes lambda_max comparable with the seed's point.
+    point, and makes lambda_max comparable with the paper's point.
     """
     h = _check_h(H)
     n = h.shape[0]

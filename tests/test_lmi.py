@@ -66,7 +66,7 @@ def test_pi_blocks_carry_the_printed_scalars():
     np.testing.assert_allclose(b["A22"], -1.5 * np.eye(2))
     np.testing.assert_allclose(b["A23"], (-20.5 + 0.75 + 35 * 20.5 / 60 + 0.5 / 60) * np.eye(2))
     np.testing.assert_allclose(b["A33"], (20.5 / 30 - 35 * 20.5 + 10.25) * np.eye(2))
-    # The seed's C_hat = H^{-1} / 20 makes C_hat H = I / 20 and A11 = 8.075 I - 20 H^2.
+    # The paper's C_hat = H^{-1} / 20 makes C_hat H = I / 20 and A11 = 8.075 I - 20 H^2.
     np.testing.assert_allclose(b["A11"], 8.075 * np.eye(2) - 20 * H2_SQUARED, atol=1e-12)
 
 
@@ -129,7 +129,7 @@ def test_minimiser_finds_the_known_minimum_of_a_toy_family():
 
 
 def test_search_finds_a_feasible_point_of_a_problem_built_to_have_one():
-    # H with lambda_min ~ 0.22: the seed's point is infeasible there (A11 has 8.075 - 20 * 0.05 > 0),
+    # H with lambda_min ~ 0.22: the paper's point is infeasible there (A11 has 8.075 - 20 * 0.05 > 0),
     # but a hand-picked point is feasible, checked on the entry-by-entry matrix.
     H = np.array([[1.5, -1.0], [-1.0, 1.0]])
     H_sq = np.array([[3.25, -2.5], [-2.5, 2.0]])  # by hand

@@ -1,4 +1,4 @@
-"""The mechanisms beyond the seed (periodic, exponential, dynamic, adaptive_local)
+"""The mechanisms beyond the paper (periodic, exponential, dynamic, adaptive_local)
 and the absolute floor of the relative rules: hand-computed first steps against
 tests/reference.py, and trigger semantics on constructed cases."""
 
@@ -261,7 +261,7 @@ def test_adaptive_local_gain_law_needs_no_leader_position():
     c = np.asarray(local.final_state.mechanism.c)
     np.testing.assert_array_equal(c[0, 1:], c[1, 1:])
     assert c[0, 0] != c[1, 0], "the informed agent does use the leader"
-    # The seed's law fails this check: its uninformed agents need x_0.
+    # The paper's law fails this check: its uninformed agents need x_0.
     seed = np.asarray(ej.simulate(sc, ej.AdaptiveETM(), T=DT, dt=DT).final_state.mechanism.c)
     assert np.all(seed[0, 1:] != seed[1, 1:])
 
@@ -279,7 +279,7 @@ class ConstantThresholdWithoutFloor(ej.ConstantThresholdETM):
 
 @pytree_dataclass
 class AdaptiveWithoutFloor(ej.AdaptiveETM):
-    """The seed's trigger as it was before the absolute floor."""
+    """The paper's trigger as it was before the absolute floor."""
 
     def trigger_function(self, sc, s, since):
         q = position_error(sc, s)

@@ -83,7 +83,7 @@ k = 0.1
 m = 1.0
 
 [[mechanism]]
-kind = "adaptive"                       # the seed's defaults
+kind = "adaptive"                       # the paper's defaults
 c0 = { uniform = [0.5, 2.0] }           # any parameter may be drawn per replicate
 
 [[mechanism]]

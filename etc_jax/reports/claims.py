@@ -34,7 +34,7 @@ AHEAD_OF_OPEN_LOOP = 0.1  # "well ahead": e(T) below this fraction of the open l
 
 
 class Claim(NamedTuple):
-    claim: str  # what the seed says
+    claim: str  # what the paper says
     measured: str  # what we measured (Markdown, <br> between lines)
     verdict: str  # one of VERDICTS, or one per reading when the readings differ
     why: str
