@@ -126,6 +126,23 @@ def percent(rate):
 OFFSETS = ((4, 3), (4, -9), (-4, 3), (-4, -9))  # label offsets (points), cycled so neighbours do not overlap
 
 
+def _compact(points):
+    """[(mechanism, 'rho=0.1'), (mechanism, 'rho=0.2')] -> ['mechanism at rho=0.1, 0.2']."""
+    out = {}
+    for mech, text in points:
+        out.setdefault(mech, []).append(text)
+    items = []
+    for mech, texts in out.items():
+        texts = [t for t in texts if t]
+        if not texts:
+            items.append(mech)
+            continue
+        key = texts[0].split("=")[0] + "="
+        values = [t[len(key):] if t.startswith(key) and " " not in t else t for t in texts]
+        items.append(f"{mech} at {key}{' '.join(v + ',' for v in values).rstrip(',')}")
+    return items
+
+
 def _wrap(names, width=70):
     out, line = [], ""
     for i, name in enumerate(names):
@@ -162,9 +179,12 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
         for j, (_, row) in enumerate(rows.iterrows()):
             dx, dy = OFFSETS[j % len(OFFSETS)]
             align = dict(ha="left" if dx > 0 else "right", fontsize=6, textcoords="offset points",
-                         color=colour[mech], xytext=(dx, dy))
+                         color=colour[mech], xytext=(dx, dy), clip_on=True)
+            # On the rate axis labels point inwards, so that they stay inside the panel.
+            inward = dict(align, ha="left" if row["settled_rate"] < 0.5 else "right",
+                          xytext=(4 if row["settled_rate"] < 0.5 else -4, dy))
             text = _grid_text(row, grid)
-            name = point_label(row, grid)
+            name = (mech, text)
             most_diverged = row["diverged_rate"] > MAJORITY
             style = dict(color=colour[mech], marker="x" if most_diverged else marker, ms=7 if most_diverged else 6,
                          capsize=2, lw=0.8, ls="")
@@ -176,7 +196,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                                  [row["triggers_ok_ci_high"]]), **style)
                 tag = text + (f" ({percent(row['diverged_rate'])} diverged)" if row["diverged_rate"] > 0 else "")
                 if tag.strip():
-                    left.annotate(tag.strip(), (row["settled_rate"], row["triggers_ok_median"]), **align)
+                    left.annotate(tag.strip(), (row["settled_rate"], row["triggers_ok_median"]), **inward)
             else:
                 not_left.append(name)
             if row["settled_count"] > 0 and np.isfinite(row["settling_time_median"]):
@@ -199,8 +219,8 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     right.set(xlabel="settling time (s), median of settled runs",
               ylabel="broadcasts, all agents (median of settled runs)",
               title="broadcasts against settling time (settled runs only)")
-    _note(left, _wrap(["not shown, every run diverged:"] + not_left, 90) if not_left else [])
-    _note(right, _wrap(["not shown, no run settled:"] + not_right, 90) if not_right else [])
+    _note(left, _wrap(["not shown, every run diverged:"] + _compact(not_left), 80) if not_left else [])
+    _note(right, _wrap(["not shown, no run settled:"] + _compact(not_right), 80) if not_right else [])
     for ax in (left, right):
         ax.grid(alpha=0.3, which="both")
     handles.append(Line2D([], [], color="k", marker="x", ls="", label=f"more than {MAJORITY:.0%} of runs diverged".replace("%", " %")))
