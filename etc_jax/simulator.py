@@ -63,7 +63,7 @@ __all__ = [
 ]
 
 METHODS = ("rk4", "euler")
-# Settling: e(t) <= tol for the rest of the horizon (paper-notes.md, Metrics).
+# Settling: e(t) <= tol for the rest of the horizon (docs/model.md).
 SETTLING_TOLERANCE = 1e-2
 # A scenario has diverged when a state is non-finite or e(t) exceeds this bound.
 DIVERGENCE_BOUND = 1e6

@@ -1,7 +1,7 @@
 """Constant-threshold ETM: our reconstruction of the "Zhao 2017" baseline.
 
 The text of that reference's triggering rule (its Eq. (7)) is not available to
-us; this is a reconstruction from the paper (paper-notes.md, Mechanism 2), and its
+us; this is a reconstruction from the paper (docs/model.md), and its
 form is an option. With zx_i, zv_i the sampled relative errors, agent i
 broadcasts (position and velocity) when
 

@@ -1,7 +1,8 @@
 """Where a sweep's chunks run: in this process, or as tasks on a Dask cluster.
 
 The runner hands an executor a function and the argument tuples of the chunks it
-still needs, and gets back ``(index, result, seconds)`` for each chunk as it
+still needs (and optionally `on_start(index)`, called as a chunk starts where the
+executor can tell), and gets back ``(index, result, seconds)`` for each chunk as it
 finishes (``index`` into the list it passed; ``seconds``: the time that result
 took; for the Dask executor the time since the previous result arrived, so that the
 seconds add up to the wall time and give the throughput of the whole cluster). Everything else (chunk files, resume, tables)
@@ -35,8 +36,11 @@ __all__ = ["LocalExecutor", "DaskExecutor", "open_executor", "host_devices_per_w
 class LocalExecutor:
     """Chunks in this process, one in flight at a time, over the local devices."""
 
-    def map(self, fn: Callable, arguments: Sequence[tuple]) -> Iterator[tuple[int, object, float]]:
+    def map(self, fn: Callable, arguments: Sequence[tuple], on_start: Callable | None = None
+            ) -> Iterator[tuple[int, object, float]]:
         for index, args in enumerate(arguments):
+            if on_start is not None:
+                on_start(index)  # e.g. the progress line "compiling ..."
             t0 = time.perf_counter()
             result = fn(*args)
             yield index, result, time.perf_counter() - t0
@@ -93,7 +97,10 @@ class DaskExecutor:
         # the first chunk of each shape on a worker includes its compilation).
         self.log: list[dict] = []
 
-    def map(self, fn: Callable, arguments: Sequence[tuple]) -> Iterator[tuple[int, object, float]]:
+    def map(self, fn: Callable, arguments: Sequence[tuple], on_start: Callable | None = None
+            ) -> Iterator[tuple[int, object, float]]:
+        """`on_start` is not called: the client does not see when a worker starts a
+        task (each worker compiles a group's shape when it first meets it)."""
         from distributed import as_completed
 
         expected = _source_digest()
