@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._pytree import pytree_dataclass
+from ._pytree import pytree_dataclass, static_field
 from .dynamics import Pendulum, check_dynamics
 
 __all__ = ["Scenario", "check_graph", "default_float"]
@@ -34,7 +34,14 @@ class Scenario:
     """One scenario, or a batch of them along a leading axis of every leaf.
 
     Shapes (B is the optional batch axis): laplacian (B, N, N), pinning (B, N),
-    x and v (B, N), leader_x and leader_v (B,), dynamics leaves () or (B,).
+    x and v (B, N), leader_x and leader_v (B,), dynamics leaves (B,), or (B, N)
+    for a model's parameter with one value per follower.
+
+    `directed`: the Laplacian may be non-symmetric (L_ij < 0: agent i receives
+    from j). `default_gain_problem`: why the baseline controller's spectral default
+    gain is not available for these dynamics ("" when it is), found on concrete
+    values by `from_arrays`, so that a rule asking for that gain inside a trace can
+    say so before anything runs.
     """
 
     laplacian: Any
@@ -44,6 +51,8 @@ class Scenario:
     leader_x: Any
     leader_v: Any
     dynamics: Any = Pendulum()
+    directed: bool = static_field(False)
+    default_gain_problem: str = static_field("")
 
     @property
     def n_agents(self) -> int:
@@ -87,12 +96,19 @@ class Scenario:
         return jax.tree_util.tree_map(lambda a: a[index], self)
 
     @classmethod
-    def from_arrays(cls, *, laplacian, pinning, x, v, leader_x, leader_v, dynamics=None):
+    def from_arrays(cls, *, laplacian, pinning, x, v, leader_x, leader_v, dynamics=None,
+                    directed=False):
         """Check the inputs and build a Scenario in the default float dtype.
 
         Any input may carry one leading batch axis; unbatched inputs are shared by
-        every scenario of the batch.
+        every scenario of the batch. `directed=True` accepts a non-symmetric
+        Laplacian (L_ij < 0: agent i receives from j) and requires every follower
+        to be reachable from the leader along directed links instead of a
+        connected graph (`check_graph`).
         """
+        if not isinstance(directed, (bool, np.bool_)):
+            raise ValueError(f"directed must be True or False, got {directed!r}")
+        directed = bool(directed)
         dynamics = Pendulum() if dynamics is None else dynamics
         check_dynamics(dynamics)
         arrays = {
@@ -106,7 +122,7 @@ class Scenario:
         eps = _input_eps(laplacian)
         arrays = {name: _as_float_array(name, value) for name, value in arrays.items()}
         batch = _check_shapes(arrays)
-        check_graph(arrays["laplacian"], arrays["pinning"], eps=eps)
+        check_graph(arrays["laplacian"], arrays["pinning"], eps=eps, directed=directed)
 
         dtype = default_float()
         n = arrays["laplacian"].shape[-1]
@@ -117,14 +133,9 @@ class Scenario:
             name: jnp.asarray(np.broadcast_to(value, lead + per_scenario[name]), dtype=dtype)
             for name, value in arrays.items()
         }
-        dyn = jax.tree_util.tree_map(
-            lambda leaf: jnp.broadcast_to(jnp.asarray(leaf, dtype=dtype), lead)
-            if batch is not None
-            else jnp.asarray(leaf, dtype=dtype),
-            dynamics,
-        )
-        _check_dynamics_batch(dyn, batch)
-        return cls(dynamics=dyn, **out)
+        dyn = _dynamics_leaves(dynamics, n, batch, dtype)
+        return cls(dynamics=dyn, directed=directed,
+                   default_gain_problem=_default_gain_problem(dyn, batch), **out)
 
 
 def _as_float_array(name, value):
@@ -170,21 +181,77 @@ def _check_shapes(arrays) -> int | None:
     return sizes.pop() if sizes else None
 
 
-def _check_dynamics_batch(dynamics, batch):
-    for path, leaf in jax.tree_util.tree_leaves_with_path(dynamics):
-        expected = () if batch is None else (batch,)
-        if jnp.shape(leaf) != expected:
+def _dynamics_leaves(dynamics, n, batch, dtype):
+    """The dynamics' leaves in `dtype`, checked and broadcast to the batch.
+
+    A parameter the model lists in `parameters` may hold one value per follower:
+    (N,) for one scenario, (B, N) for a batch (where a 1-D value is one value per
+    scenario). Every other leaf (the leader's parameters) is one value per scenario.
+    """
+    per_agent = set(getattr(type(dynamics), "parameters", ()))
+    lead = () if batch is None else (batch,)
+
+    def leaf(path, value):
+        value = jnp.asarray(value, dtype=dtype)
+        shape = jnp.shape(value)
+        allowed = [(), lead]
+        if _field(path) in per_agent:
+            allowed.append(lead + (n,))
+        if shape not in allowed:
+            expected = " or ".join(str(s) for s in dict.fromkeys(allowed))
             raise ValueError(
-                f"dynamics parameter {jax.tree_util.keystr(path)} has shape "
-                f"{jnp.shape(leaf)}, expected {expected}"
+                f"dynamics parameter {jax.tree_util.keystr(path)} has shape {shape}, expected "
+                f"{expected}" + (" (with a batch, one value per scenario, or per scenario "
+                                 "and follower)" if batch is not None and len(allowed) > 2 else "")
             )
+        return value if shape else jnp.broadcast_to(value, lead)
+
+    dyn = jax.tree_util.tree_map_with_path(leaf, dynamics)
+    for name in sorted(per_agent):
+        if jnp.ndim(getattr(dyn, name)) > len(lead) and getattr(dyn, "leader_" + name, None) is None:
+            raise ValueError(
+                f"{type(dynamics).__name__}.{name} has one value per follower; give the "
+                f"leader's value as leader_{name}"
+            )
+    return dyn
 
 
-def check_graph(laplacian, pinning, *, eps=None):
+def _field(path):
+    return getattr(path[0], "name", None) if path else None
+
+
+def _default_gain_problem(dynamics, batch) -> str:
+    """Why margin * 2 rho_f / lambda_min(...) cannot serve as a default gain for
+    these dynamics: rho_f = 0 (an open loop) or no global Lipschitz constant;
+    "" when it can. Evaluated once on concrete values, per scenario."""
+    if batch is not None and jax.tree_util.tree_leaves(dynamics):
+        rho = jax.vmap(lambda d: d.lipschitz)(dynamics)
+    else:
+        rho = dynamics.lipschitz
+    rho = np.broadcast_to(np.asarray(rho, dtype=np.float64), (1,) if batch is None else (batch,))
+    model = type(dynamics).__name__
+
+    def where(b):
+        return f" in scenario {b}" if batch is not None else ""
+
+    if not np.all(np.isfinite(rho)):
+        b = int(np.argwhere(~np.isfinite(rho))[0, 0])
+        return (f"{model}'s f has no global Lipschitz constant{where(b)}, so the spectral default "
+                "gain margin * 2 rho_f / lambda_min(...) is not defined")
+    if np.any(rho <= 0):
+        b = int(np.argwhere(rho <= 0)[0, 0])
+        return (f"the Lipschitz constant rho_f of {model}'s f is {rho[b]:g}{where(b)}, so the "
+                "spectral default gain margin * 2 rho_f / lambda_min(...) would be 0 (an open loop)")
+    return ""
+
+
+def check_graph(laplacian, pinning, *, eps=None, directed=False):
     """Check Laplacians (N, N) or (B, N, N) and pinning (N,) or (B, N); raise ValueError.
 
-    Checks, in order: symmetric, no positive off-diagonal entry, rows sum to zero,
-    follower graph connected, pinning nonnegative, at least one informed follower.
+    Checks, in order: symmetric (undirected only), no positive off-diagonal entry,
+    rows sum to zero, follower graph connected (undirected), pinning nonnegative, at
+    least one informed follower, and for a directed graph every follower reachable
+    from the leader (leader -> pinned agents, then j -> i wherever L_ij < 0).
     Equalities are checked to 16 N eps relative to the largest entry, with eps the
     machine epsilon of the input's precision (float32 Laplacians built in JAX pass).
     """
@@ -201,14 +268,15 @@ def check_graph(laplacian, pinning, *, eps=None):
     def where(b):
         return f"scenario {b}: " if batched else ""
 
-    asym = np.abs(lap3 - np.swapaxes(lap3, 1, 2)) > tol
-    if asym.any():
-        b, i, j = np.argwhere(asym)[0]
-        raise ValueError(
-            f"{where(b)}laplacian is not symmetric: entry ({i + 1}, {j + 1}) = "
-            f"{lap3[b, i, j]:g} but ({j + 1}, {i + 1}) = {lap3[b, j, i]:g} "
-            "(agents numbered from 1)"
-        )
+    if not directed:
+        asym = np.abs(lap3 - np.swapaxes(lap3, 1, 2)) > tol
+        if asym.any():
+            b, i, j = np.argwhere(asym)[0]
+            raise ValueError(
+                f"{where(b)}laplacian is not symmetric: entry ({i + 1}, {j + 1}) = "
+                f"{lap3[b, i, j]:g} but ({j + 1}, {i + 1}) = {lap3[b, j, i]:g} "
+                "(agents numbered from 1; pass directed=True for a directed graph)"
+            )
     off = ~np.eye(n, dtype=bool)
     positive = (lap3 > tol) & off
     if positive.any():
@@ -225,14 +293,17 @@ def check_graph(laplacian, pinning, *, eps=None):
             f"{where(b)}row {i + 1} of the laplacian sums to {rowsum[b, i]:g}, not 0 "
             "(a Laplacian's rows sum to zero; agents numbered from 1)"
         )
-    reached = _reachable_from_first((lap3 < -tol).astype(np.float32))
-    if not reached.all():
-        b = int(np.argwhere(~reached.all(axis=1))[0, 0])
-        missing = np.flatnonzero(~reached[b]) + 1
-        raise ValueError(
-            f"{where(b)}follower graph is not connected: agents {missing.tolist()} "
-            "cannot be reached from agent 1"
-        )
+    if not directed:
+        first = np.zeros(lap3.shape[:2], dtype=bool)
+        first[:, 0] = True
+        reached = _reachable(first, (lap3 < -tol).astype(np.float32))
+        if not reached.all():
+            b = int(np.argwhere(~reached.all(axis=1))[0, 0])
+            missing = np.flatnonzero(~reached[b]) + 1
+            raise ValueError(
+                f"{where(b)}follower graph is not connected: agents {missing.tolist()} "
+                "cannot be reached from agent 1"
+            )
     negative = pin2 < 0
     if negative.any():
         b, i = np.argwhere(negative)[0]
@@ -245,6 +316,18 @@ def check_graph(laplacian, pinning, *, eps=None):
         raise ValueError(
             f"{where(b)}no follower is linked to the leader: every pinning weight is 0"
         )
+    if directed:
+        # Information flows j -> i where L_ij < 0: the flow adjacency is L's transpose.
+        flow = np.swapaxes(lap3 < -tol, 1, 2).astype(np.float32)
+        reached = _reachable(pin2 > 0, flow)
+        if not reached.all():
+            b = int(np.argwhere(~reached.all(axis=1))[0, 0])
+            missing = np.flatnonzero(~reached[b]) + 1
+            raise ValueError(
+                f"{where(b)}agents {missing.tolist()} cannot be reached from the leader along "
+                "directed links (leader -> pinned agents, then j -> i where L_ij < 0; "
+                "agents numbered from 1)"
+            )
 
 
 def _input_eps(array) -> float:
@@ -254,14 +337,14 @@ def _input_eps(array) -> float:
     return float(np.finfo(np.float64).eps)
 
 
-def _reachable_from_first(adjacency):
-    """Agents reachable from agent 1 in each graph of a (B, N, N) 0/1 adjacency.
+def _reachable(reached, adjacency):
+    """Agents reachable from the `reached` ones (B, N) in each graph of a (B, N, N)
+    0/1 adjacency (adjacency[b, i, j] = 1: a link from i to j).
 
     Breadth-first search over the whole batch at once: one batched product per
     hop, at most N hops, usually the graph's diameter.
     """
-    reached = np.zeros(adjacency.shape[:2], dtype=bool)
-    reached[:, 0] = True
+    reached = np.array(reached, dtype=bool)
     for _ in range(adjacency.shape[-1]):
         grown = reached | (np.matmul(reached[:, None, :].astype(np.float32), adjacency)[:, 0] > 0)
         if (grown == reached).all():

@@ -35,16 +35,35 @@ class PositionVelocity(NamedTuple):
 
 
 def spectral_gain(sc, margin):
-    """margin * 2 rho_f / lambda_min(H + H^T): centralized, needs the spectrum of H."""
+    """margin * 2 rho_f / lambda_min(H + H^T): centralized, needs the spectrum of H.
+
+    On a directed graph (`sc.directed`) H + H^T need not be positive definite;
+    the condition weighs H by P = diag(p), H^T p = 1 (p > 0: H is a nonsingular
+    M-matrix when every follower is reachable from the leader), for which
+    P H + H^T P is positive definite:
+
+        a = margin * 2 rho_f max_i p_i / lambda_min(P H + H^T P),
+
+    the same bound for the Lyapunov function e^T P e (P = I: the undirected one).
+    """
     h = sc.H
+    if sc.directed:
+        p = jnp.linalg.solve(h.T, jnp.ones_like(h[:, 0]))
+        weighted = p[:, None] * h + h.T * p[None, :]
+        return margin * 2.0 * sc.dynamics.lipschitz * jnp.max(p) / jnp.linalg.eigvalsh(weighted)[0]
     lam_min = jnp.linalg.eigvalsh(h + h.T)[0]
     return margin * 2.0 * sc.dynamics.lipschitz / lam_min
 
 
 def bind_gain(mechanism, sc):
-    """The mechanism with gain=None replaced by the spectral default for `sc`."""
+    """The mechanism with gain=None replaced by the spectral default for `sc`; a
+    ValueError asking for `gain` where the dynamics give no such default (found on
+    concrete values by `Scenario.from_arrays`, raised here while tracing)."""
     if mechanism.gain is not None:
         return mechanism
+    if sc.default_gain_problem:
+        raise ValueError(f"{type(mechanism).__name__}(gain=None): {sc.default_gain_problem}; "
+                         "pass an explicit positive gain=")
     return dataclasses.replace(mechanism, gain=spectral_gain(sc, mechanism.margin))
 
 
