@@ -19,6 +19,29 @@ other component's lowest-numbered agent to a random agent of agent 1's component
 Both facts are returned (`redraws`, `repaired`) so that tables can record them.
 Edge weights are uniform in `weights`; `informed` followers, chosen uniformly,
 are linked to the leader with weights uniform in `leader_weight`.
+
+Directed graphs (`directed=True`, the random families `DIRECTED_FAMILIES`): a
+link j -> i (agent i receives from j, L_ij = -w_ij) is drawn per ordered pair:
+
+    erdos_renyi   each ordered pair (i, j), i != j, with probability p
+    geometric     each ordered pair within distance p, with probability 1/2
+                  (`DIRECTED_KEEP`): a pair is two-way, one-way or unlinked
+                  with probabilities 1/4, 1/2, 1/4
+    small_world   the ring lattice as ordered pairs (i receives from its
+                  `neighbours` nearest), each pair's source rewired to a uniform
+                  agent with probability p (self-loops and repeats dropped)
+    random_tree   the random recursive tree with its first agent placed at the
+                  first informed agent and every link pointing away from it (the
+                  child receives from its parent): a random spanning arborescence
+                  rooted at an informed agent, the minimal graph that meets the
+                  requirement below, so it is never redrawn or repaired
+
+and each edge weight is drawn per ordered pair. The requirement is that every
+follower is reachable from the leader (leader -> informed agents, then along the
+links): the first of `REDRAWS` candidates that satisfies it is kept; if none
+does, the last is repaired by adding, as often as needed, a link from a random
+reached agent to the lowest-numbered unreached one (`redraws`, `repaired` as
+above). The informed agents are drawn first, since reachability depends on them.
 """
 
 from __future__ import annotations
@@ -31,19 +54,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["FAMILIES", "REDRAWS", "Topology", "random_topology", "random_topologies", "is_connected"]
+__all__ = ["FAMILIES", "DIRECTED_FAMILIES", "REDRAWS", "Topology", "random_topology",
+           "random_topologies", "is_connected", "reached_from_leader"]
 
 FAMILIES = ("erdos_renyi", "geometric", "small_world", "ring", "path", "star", "random_tree")
 # Families whose parameter p matters; the others ignore it.
 USES_P = ("erdos_renyi", "geometric", "small_world")
+# Families that can be drawn directed.
+DIRECTED_FAMILIES = ("erdos_renyi", "geometric", "small_world", "random_tree")
 # Candidates drawn before falling back to repairing a disconnected graph.
 REDRAWS = 8
+# Directed geometric graphs: probability of each direction of a pair within range.
+DIRECTED_KEEP = 0.5
 
 
 class Topology(NamedTuple):
     laplacian: Any  # (N, N)
     pinning: Any  # (N,)
-    adjacency: Any  # (N, N) 0/1, the unweighted edges
+    adjacency: Any  # (N, N) 0/1, the unweighted edges (directed: [i, j] = 1 where i receives from j)
     redraws: Any  # candidates rejected as disconnected before the one kept
     repaired: Any  # True when no candidate was connected and edges were added
 
@@ -160,11 +188,124 @@ def _repair(u, adj):
     return jnp.maximum(adj, jnp.maximum(link, link.T))
 
 
-@functools.partial(jax.jit, static_argnames=("family", "n_agents", "informed", "neighbours"))
+# Directed builders: adjacency[i, j] = 1 where agent i receives from agent j.
+
+
+def _off_diagonal(n):
+    return 1.0 - jnp.eye(n, dtype=jnp.float32)
+
+
+def _erdos_renyi_directed(u, n, p, neighbours, root):
+    return (u.reshape(n, n) < p).astype(jnp.float32) * _off_diagonal(n)
+
+
+def _geometric_directed(u, n, p, neighbours, root):
+    u_points, u_keep = u[: 2 * n], u[2 * n:]
+    points = u_points.reshape(n, 2)
+    dist2 = jnp.sum((points[:, None, :] - points[None, :, :]) ** 2, axis=-1)
+    keep = u_keep.reshape(n, n) < DIRECTED_KEEP
+    return ((dist2 < p**2) & keep).astype(jnp.float32) * _off_diagonal(n)
+
+
+def _small_world_directed(u, n, p, neighbours, root):
+    src, dst = _lattice_edges(n, neighbours)
+    # Both orientations of each lattice edge: receiver, source.
+    receiver, source = jnp.concatenate([src, dst]), jnp.concatenate([dst, src])
+    u_rewire, u_target = jnp.split(u, 2)
+    target = jnp.minimum(jnp.floor(u_target * n), n - 1).astype(jnp.int32)
+    source = jnp.where(u_rewire < p, target, source)
+    adj = jnp.zeros((n, n), jnp.float32).at[receiver, source].set(1.0)
+    return adj * _off_diagonal(n)
+
+
+def _random_tree_directed(u, n, p, neighbours, root):
+    u_parent, u_label = u[: n - 1], u[n - 1:]
+    child = jnp.arange(1, n)
+    parent = jnp.floor(u_parent * child).astype(jnp.int32)
+    label = jnp.argsort(u_label)
+    # Swap labels so that the tree's first agent (every agent's ancestor) is `root`.
+    at = jnp.argmax(label == root)
+    label = label.at[at].set(label[0]).at[0].set(root)
+    return jnp.zeros((n, n), jnp.float32).at[label[child], label[parent]].set(1.0)
+
+
+_DIRECTED_BUILDERS = {
+    "erdos_renyi": _erdos_renyi_directed,
+    "geometric": _geometric_directed,
+    "small_world": _small_world_directed,
+    "random_tree": _random_tree_directed,
+}
+
+
+def _directed_uniforms(family, n, neighbours):
+    if family == "erdos_renyi":
+        return n * n
+    if family == "geometric":
+        return 2 * n + n * n
+    if family == "small_world":
+        return 4 * n * max(1, neighbours // 2)
+    return 2 * n - 1  # random_tree
+
+
+def reached_from_leader(adj, pinned):
+    """(N,) bool: agents reachable from the leader in a directed adjacency
+    (adj[i, j] = 1: i receives from j), the leader linked to the `pinned` agents."""
+    reach = _reach(adj.T)  # reach[s, t]: information from s arrives at t
+    return (pinned.astype(jnp.float32) @ reach.astype(jnp.float32)) > 0
+
+
+def _repair_directed(u, adj, pinned):
+    """Link a random reached agent to the lowest-numbered unreached one until every
+    agent is reached (each round reaches at least one more: at most N rounds)."""
+    n = adj.shape[0]
+
+    def round_(i, adj):
+        reached = reached_from_leader(adj, pinned)
+        target = jnp.argmax(~reached)
+        source = jnp.argmax(jnp.where(reached, u[i], -1.0))
+        return jnp.where(jnp.all(reached), adj, adj.at[target, source].set(1.0))
+
+    return jax.lax.fori_loop(0, n, round_, adj)
+
+
+def _random_digraph(key, family, n, p, neighbours, weights, informed, leader_weight) -> Topology:
+    per_candidate = _directed_uniforms(family, n, neighbours)
+    sizes = [REDRAWS * per_candidate, n * n, n * n, n, informed]
+    u = jax.random.uniform(key, (sum(sizes),), jnp.float32)
+    u_graph, u_repair, u_weight, u_informed, u_leader = jnp.split(u, np.cumsum(sizes)[:-1])
+
+    chosen_agents = jnp.argsort(u_informed)[:informed]
+    leader_w = leader_weight[0] + (leader_weight[1] - leader_weight[0]) * u_leader
+    pinning = jnp.zeros((n,), jnp.float32).at[chosen_agents].set(leader_w)
+    pinned = pinning > 0
+
+    build = _DIRECTED_BUILDERS[family]
+    root = chosen_agents[0]
+    candidates = jax.vmap(lambda v: build(v, n, p, neighbours, root))(u_graph.reshape(REDRAWS, per_candidate))
+    reachable = jax.vmap(lambda a: jnp.all(reached_from_leader(a, pinned)))(candidates)
+    any_reachable = jnp.any(reachable)
+    first = jnp.argmax(reachable)  # 0 when none is
+    adj = candidates[jnp.where(any_reachable, first, REDRAWS - 1)]
+    adj = jnp.where(any_reachable, adj, _repair_directed(u_repair.reshape(n, n), adj, pinned))
+
+    w = weights[0] + (weights[1] - weights[0]) * u_weight.reshape(n, n)
+    weighted = adj * w
+    laplacian = jnp.diag(weighted.sum(axis=1)) - weighted
+    return Topology(laplacian, pinning, adj, jnp.where(any_reachable, first, REDRAWS), ~any_reachable)
+
+
+@functools.partial(jax.jit, static_argnames=("family", "n_agents", "informed", "neighbours",
+                                             "directed"))
 def random_topology(key, family: str, n_agents: int, *, p=0.5, neighbours: int = 4,
-                    weights=(1.0, 1.0), informed: int = 1, leader_weight=(1.0, 1.0)) -> Topology:
-    """One random connected topology of `family` with `n_agents` followers."""
+                    weights=(1.0, 1.0), informed: int = 1, leader_weight=(1.0, 1.0),
+                    directed: bool = False) -> Topology:
+    """One random connected topology of `family` with `n_agents` followers; with
+    `directed`, a digraph in which every follower is reachable from the leader."""
     n = n_agents
+    if directed:
+        if family not in DIRECTED_FAMILIES:
+            raise ValueError(f"directed=True is for the families {DIRECTED_FAMILIES}, not {family!r}")
+        return _random_digraph(key, family, n, p, neighbours, weights, informed, leader_weight)
     per_candidate = _uniforms(family, n, neighbours)
     sizes = [REDRAWS * per_candidate, n, n * n, n, informed]
     u = jax.random.uniform(key, (sum(sizes),), jnp.float32)
@@ -190,9 +331,10 @@ def random_topology(key, family: str, n_agents: int, *, p=0.5, neighbours: int =
 
 
 def random_topologies(keys, family: str, n_agents: int, *, p=0.5, neighbours: int = 4,
-                      weights=(1.0, 1.0), informed: int = 1, leader_weight=(1.0, 1.0)) -> Topology:
+                      weights=(1.0, 1.0), informed: int = 1, leader_weight=(1.0, 1.0),
+                      directed: bool = False) -> Topology:
     """A batch of random topologies, one per key (vmap of `random_topology`)."""
     return jax.vmap(
         lambda k: random_topology(k, family, n_agents, p=p, neighbours=neighbours, weights=weights,
-                                  informed=informed, leader_weight=leader_weight)
+                                  informed=informed, leader_weight=leader_weight, directed=directed)
     )(keys)

@@ -14,7 +14,7 @@ import tomllib
 from pathlib import Path
 
 from .. import mechanisms
-from ..dynamics import Pendulum
+from ..dynamics import MODELS
 from ..graphs import PAPER_INITIAL_RANGE
 from ..simulator import METHODS, SETTLING_TOLERANCE
 from ..topologies import FAMILIES, USES_P
@@ -24,7 +24,9 @@ __all__ = ["ConfigError", "SweepConfig", "TopologySpec", "MechanismSpec", "Draw"
 PAPER_FAMILIES = ("paper:G1", "paper:G2")
 DTYPES = ("float32", "float64")
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
-DYNAMICS_MODELS = {"pendulum": Pendulum}
+DYNAMICS_MODELS = dict(MODELS)  # name -> class; "pendulum" first
+# Families that can be drawn as directed graphs (`[topology] directed = true`).
+DIRECTED_FAMILIES = ("erdos_renyi", "geometric", "small_world", "random_tree")
 
 
 class ConfigError(ValueError):
@@ -37,12 +39,16 @@ class Draw:
 
     distribution: str
     values: tuple
+    per_agent: bool = False  # one draw per agent (dynamics parameters; leader first)
 
     def bounds(self):
         return (min(self.values), max(self.values))
 
     def describe(self):
-        return {self.distribution: list(self.values)}
+        out = {self.distribution: list(self.values)}
+        if self.per_agent:
+            out["per_agent"] = True
+        return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +61,7 @@ class TopologySpec:
     informed: float = 1  # a count (integer) or a fraction of the agents (0 < f < 1)
     leader_weight: tuple[float, float] = (1.0, 5.0)
     label: str = ""
+    directed: bool = False
 
     @property
     def is_paper(self):
@@ -69,10 +76,11 @@ class TopologySpec:
     def name(self):
         if self.label:
             return self.label
+        directed = ",directed" if self.directed else ""
         if self.family in USES_P:
             extra = f",k={self.neighbours}" if self.family == "small_world" else ""
-            return f"{self.family}(p={self.p:g}{extra})"
-        return self.family
+            return f"{self.family}(p={self.p:g}{extra}{directed})"
+        return f"{self.family}(directed)" if self.directed else self.family
 
 
 @dataclasses.dataclass(frozen=True)
@@ -204,6 +212,11 @@ class _Parser:
             self.fail(key, f"must be one of {', '.join(map(repr, choices))}, got {value!r}")
         return value
 
+    def boolean(self, key, value):
+        if not isinstance(value, bool):
+            self.fail(key, f"must be true or false, got {value!r}")
+        return value
+
     def interval(self, key, value):
         if not (isinstance(value, list) and len(value) == 2):
             self.fail(key, f"must be a range [low, high], got {value!r}")
@@ -286,7 +299,8 @@ class _Parser:
 
     def topology(self, key, raw):
         raw = self.table(key, raw)
-        allowed = {"family", "agents", "p", "neighbours", "weights", "informed", "leader_weight", "label"}
+        allowed = {"family", "agents", "p", "neighbours", "weights", "informed", "leader_weight", "label",
+                   "directed"}
         self.known(key, raw, allowed)
         family = self.string(f"{key}.family", raw.get("family", "paper:G1"), FAMILIES + PAPER_FAMILIES)
         agents_raw = raw.get("agents", 6)
@@ -304,7 +318,11 @@ class _Parser:
             informed=self.informed(f"{key}.informed", raw.get("informed", 1)),
             leader_weight=self.interval(f"{key}.leader_weight", raw.get("leader_weight", [1.0, 5.0])),
             label=self.string(f"{key}.label", raw.get("label", "")),
+            directed=self.boolean(f"{key}.directed", raw.get("directed", False)),
         )
+        if spec.directed and family not in DIRECTED_FAMILIES:
+            self.fail(f"{key}.directed", f"is for the random families {', '.join(DIRECTED_FAMILIES)}, "
+                                         f"not {family!r}")
         if not spec.is_paper:
             if spec.weights[0] <= 0:
                 self.fail(f"{key}.weights", f"must be positive, got {list(spec.weights)}")
@@ -326,8 +344,23 @@ class _Parser:
             return value
         return self.integer(key, value, minimum=1)
 
-    def value_or_draw(self, key, value):
-        """A fixed value, or a table {uniform|loguniform|choice = [...]} drawn per replicate."""
+    def value_or_draw(self, key, value, per_agent=()):
+        """A fixed value, or a table {uniform|loguniform|choice = [...]} drawn per replicate.
+
+        For a name in `per_agent` the table may add `per_agent = true`: one draw
+        per agent (the leader's first)."""
+        if isinstance(value, dict) and "per_agent" in value:
+            value = dict(value)
+            flag = self.boolean(f"{key}.per_agent", value.pop("per_agent"))
+            if flag and key.rsplit(".", 1)[-1] not in per_agent:
+                choices = ", ".join(per_agent) if per_agent else "none"
+                self.fail(f"{key}.per_agent", f"is not available here; parameters that may be drawn "
+                                              f"per agent: {choices}")
+            draw = self.value_or_draw(key, value) if value else None
+            if not isinstance(draw, Draw):
+                self.fail(key, f"must be a draw {{{' | '.join(DISTRIBUTIONS)} = [...]}} with per_agent, "
+                               f"got {value!r}")
+            return dataclasses.replace(draw, per_agent=flag)
         if isinstance(value, dict):
             if len(value) != 1 or next(iter(value)) not in DISTRIBUTIONS:
                 self.fail(key, f"must be a value or one of {{{' | '.join(DISTRIBUTIONS)} = [...]}}, got {value!r}")
@@ -417,7 +450,7 @@ class _Parser:
         for name, value in raw.items():
             if name == "model":
                 continue
-            parsed = self.value_or_draw(f"dynamics.{name}", value)
+            parsed = self.value_or_draw(f"dynamics.{name}", value, per_agent=cls.parameters)
             if isinstance(parsed, (str, tuple)):
                 self.fail(f"dynamics.{name}", f"must be a number or a draw, got {value!r}")
             (drawn if isinstance(parsed, Draw) else fixed)[name] = parsed

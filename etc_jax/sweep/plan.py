@@ -26,7 +26,8 @@ from ..scenario import Scenario
 from ..topologies import random_topologies
 from .config import DYNAMICS_MODELS, Draw, MechanismSpec, SweepConfig, TopologySpec
 
-__all__ = ["Group", "plan", "chunk_ranges", "sample_scenarios", "draw_parameters", "build_mechanism"]
+__all__ = ["Group", "plan", "chunk_ranges", "sample_scenarios", "draw_parameters", "draw_dynamics",
+           "build_mechanism"]
 
 # Independent random streams of one replicate.
 _TOPOLOGY, _INITIAL, _MECHANISM, _DYNAMICS = 0, 1, 2, 3
@@ -130,6 +131,7 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
             replicate_keys(config.seed, replicates, _TOPOLOGY), topology.family, agents,
             p=topology.p, neighbours=topology.neighbours, weights=topology.weights,
             informed=topology.informed_count(agents), leader_weight=topology.leader_weight,
+            directed=topology.directed,
         )
         laplacian = np.asarray(topo.laplacian, np.float64)
         # Rows were summed in float32; make them sum to zero in float64 too.
@@ -140,19 +142,27 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
 
     x, v, x0, v0 = _initial_states(replicate_keys(config.seed, replicates, _INITIAL), agents,
                                    config.initial_position, config.initial_velocity)
-    drawn = draw_parameters(config.seed, replicates, config.dynamics_drawn, _DYNAMICS)
+    drawn = draw_dynamics(config, replicates, agents)
     dynamics = DYNAMICS_MODELS[config.dynamics_model](**config.dynamics_fixed, **drawn)
     sc = Scenario.from_arrays(laplacian=laplacian, pinning=pinning, x=np.asarray(x), v=np.asarray(v),
-                              leader_x=np.asarray(x0), leader_v=np.asarray(v0), dynamics=dynamics)
+                              leader_x=np.asarray(x0), leader_v=np.asarray(v0), dynamics=dynamics,
+                              directed=topology.directed)
 
     off_diagonal = laplacian * (1 - np.eye(agents))
     h = laplacian + np.einsum("bi,ij->bij", pinning, np.eye(agents))
-    spectrum = np.linalg.eigvalsh(h)  # ascending
+    if topology.directed:
+        # H is not symmetric: the smallest real part and the largest modulus.
+        eigenvalues = np.linalg.eigvals(h)
+        lambda_min, lambda_max = eigenvalues.real.min(axis=1), np.abs(eigenvalues).max(axis=1)
+    else:
+        spectrum = np.linalg.eigvalsh(h)  # ascending
+        lambda_min, lambda_max = spectrum[:, 0], spectrum[:, -1]
+    links = (off_diagonal < 0).sum(axis=(1, 2))
     info = {
-        "edges": (off_diagonal < 0).sum(axis=(1, 2)) // 2,
+        "edges": links if topology.directed else links // 2,
         "informed": (pinning > 0).sum(axis=1),
-        "lambda_min_H": spectrum[:, 0],
-        "lambda_max_H": spectrum[:, -1],
+        "lambda_min_H": lambda_min,
+        "lambda_max_H": lambda_max,
         "redraws": redraws,
         "repaired": repaired,
         "degree": (off_diagonal < 0).sum(axis=2),
@@ -161,6 +171,25 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
         "dynamics": drawn,
     }
     return sc, info
+
+
+def draw_dynamics(config: SweepConfig, replicates, agents):
+    """The drawn dynamics parameters of `replicates`, by field name.
+
+    A draw with `per_agent` is made for agents + 1 agents from the parameter's
+    key, the leader first (as for initial states): the followers get values 1..N,
+    the leader `leader_<name>` the first, unless the config sets `leader_<name>`.
+    """
+    per_agent = {name for name, d in config.dynamics_drawn.items() if d.per_agent}
+    shapes = {name: (agents + 1,) for name in per_agent}
+    drawn = draw_parameters(config.seed, replicates, config.dynamics_drawn, _DYNAMICS, shapes)
+    for name in sorted(per_agent):
+        values = drawn.pop(name)
+        drawn[name] = values[:, 1:]
+        leader = f"leader_{name}"
+        if leader not in config.dynamics_fixed and leader not in config.dynamics_drawn:
+            drawn[leader] = values[:, 0]
+    return drawn
 
 
 def build_mechanism(config: SweepConfig, group: Group, point_index, replicates):

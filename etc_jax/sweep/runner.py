@@ -75,7 +75,11 @@ def _columns(config: SweepConfig):
             grid.append(name)
         params.extend(mech.grid)
         params.extend(mech.drawn)
-    params.extend(f"dynamics_{name}" for name in config.dynamics_drawn)
+    for name, draw in config.dynamics_drawn.items():
+        params.append(f"dynamics_{name}")
+        leader = f"leader_{name}"
+        if draw.per_agent and leader not in config.dynamics_fixed and leader not in config.dynamics_drawn:
+            params.append(f"dynamics_{leader}")  # drawn with the followers' values (agent 0)
     return list(dict.fromkeys(grid)), list(dict.fromkeys(params))
 
 
