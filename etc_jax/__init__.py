@@ -11,7 +11,7 @@ from . import sharding
 sharding.use_default_host_devices()
 
 from . import mechanisms  # noqa: E402
-from .dynamics import Pendulum  # noqa: E402
+from .dynamics import DoubleIntegrator, Duffing, Pendulum, VanDerPol  # noqa: E402
 from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario  # noqa: E402
 from .mechanisms import (  # noqa: E402
     AdaptiveETM,
@@ -34,6 +34,8 @@ __all__ = [
     "AdaptiveLocalETM",
     "ConstantThresholdETM",
     "Continuous",
+    "DoubleIntegrator",
+    "Duffing",
     "DynamicETM",
     "ExponentialETM",
     "FinalState",
@@ -48,6 +50,7 @@ __all__ = [
     "Scenario",
     "SimulationResult",
     "Trajectory",
+    "VanDerPol",
     "check_graph",
     "draw_initial_state",
     "mechanisms",
