@@ -13,7 +13,7 @@ Families (`FAMILIES`) and what their parameter `p` means:
     random_tree   random recursive tree (agent i + 1 attaches to a uniform earlier
                   agent), labels shuffled
 
-Every graph is made connected: `REDRAWS` candidates are drawn and the first
+Every undirected graph is made connected: `REDRAWS` candidates are drawn and the first
 connected one is kept; if none is, the last candidate is repaired by linking each
 other component's lowest-numbered agent to a random agent of agent 1's component.
 Both facts are returned (`redraws`, `repaired`) so that tables can record them.

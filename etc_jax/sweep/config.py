@@ -17,7 +17,7 @@ from .. import mechanisms
 from ..dynamics import MODELS
 from ..graphs import PAPER_INITIAL_RANGE
 from ..simulator import METHODS, SETTLING_TOLERANCE
-from ..topologies import FAMILIES, USES_P
+from ..topologies import DIRECTED_FAMILIES, FAMILIES, USES_P
 
 __all__ = ["ConfigError", "SweepConfig", "TopologySpec", "MechanismSpec", "Draw", "load_config", "parse_config"]
 
@@ -25,8 +25,6 @@ PAPER_FAMILIES = ("paper:G1", "paper:G2")
 DTYPES = ("float32", "float64")
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
 DYNAMICS_MODELS = dict(MODELS)  # name -> class; "pendulum" first
-# Families that can be drawn as directed graphs (`[topology] directed = true`).
-DIRECTED_FAMILIES = ("erdos_renyi", "geometric", "small_world", "random_tree")
 
 
 class ConfigError(ValueError):
