@@ -11,7 +11,7 @@ device per core (`etc_jax.sharding`).
 
 from . import sharding  # noqa: E402
 from . import mechanisms  # noqa: E402
-from .dynamics import Pendulum  # noqa: E402
+from .dynamics import DoubleIntegrator, Duffing, Pendulum, VanDerPol  # noqa: E402
 from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario  # noqa: E402
 from .mechanisms import (  # noqa: E402
     AdaptiveETM,
@@ -50,6 +50,8 @@ __all__ = [
     "AdaptiveLocalETM",
     "ConstantThresholdETM",
     "Continuous",
+    "DoubleIntegrator",
+    "Duffing",
     "DynamicETM",
     "ExecutionOptions",
     "ExponentialETM",
@@ -65,6 +67,7 @@ __all__ = [
     "Scenario",
     "SimulationResult",
     "Trajectory",
+    "VanDerPol",
     "check_graph",
     "draw_initial_state",
     "load_sweep",
