@@ -17,7 +17,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import jax.numpy as jnp
 
 from .._pytree import static_field
 from . import _baseline

@@ -33,6 +33,7 @@ from ..simulator import simulate
 from . import tables
 from .config import SweepConfig
 from .executor import LocalExecutor
+from .outputs import write_figures_and_report
 from .plan import Group, build_mechanism, chunk_ranges, plan, sample_scenarios
 
 __all__ = ["run_sweep", "SweepResult", "SweepInterrupted", "config_hash"]
