@@ -1,10 +1,17 @@
 """Run Monte Carlo sweeps from TOML configs.
 
-    python -m benchmarks.sweep [CONFIG.toml ...] [--out DIR] [--replicates N] [--chunk N]
-                               [--x64] [--no-resume] [--quiet]
+    etc-jax sweep [CONFIG ...] [--out DIR] [--replicates N] [--chunk N]
+                  [--x64] [--no-resume] [--replot] [--quiet]
+                  [--workers N | --scheduler ADDRESS]
+    python -m benchmarks.sweep ...        (the same)
 
-With no config it runs sweeps/default.toml. Results go to results/<name>/ unless
---out says where (with several configs, --out DIR/<name>/ for each).
+A CONFIG is a path to a TOML file, or the name of a shipped config (`monte_carlo`
+for sweeps/monte_carlo.toml). With none it runs the shipped `default`. Results go
+to results/<name>/ below the working directory unless --out says where (with
+several configs, --out DIR/<name>/ for each).
+--workers N runs the chunks on a local Dask cluster of N worker processes
+(127.0.0.1 only); --scheduler ADDRESS on an existing Dask cluster. Either way the
+chunk files and tables are written here, and equal a one-process run's.
 """
 
 from __future__ import annotations
@@ -13,41 +20,111 @@ import argparse
 import sys
 from pathlib import Path
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "sweeps" / "default.toml"
+SHIPPED = Path(__file__).resolve().parents[1] / "sweeps"
+DEFAULT_CONFIG = SHIPPED / "default.toml"
+CONFIG_REFERENCE = "docs/config.md"
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.sweep", description=__doc__.split("\n\n")[0])
-    parser.add_argument("configs", nargs="*", type=Path, help=f"sweep configs (default: {DEFAULT_CONFIG.name})")
+def shipped_configs() -> list[str]:
+    """Names of the configs shipped in sweeps/ (found beside this package in a
+    source checkout, which is what an editable install points at)."""
+    return sorted(p.stem for p in SHIPPED.glob("*.toml")) if SHIPPED.is_dir() else []
+
+
+def resolve_config(text: str) -> Path:
+    """A config path as given, or the shipped config of that name."""
+    path = Path(text)
+    if path.exists() or path.suffix == ".toml" or "/" in text:
+        return path
+    shipped = SHIPPED / f"{text}.toml"
+    if shipped.is_file():
+        return shipped
+    names = ", ".join(shipped_configs()) or f"none found in {SHIPPED}"
+    from etc_jax.sweep import ConfigError
+
+    raise ConfigError(f"{text}: no such config file, and not a shipped config (shipped: {names})")
+
+
+def _epilog():
+    names = shipped_configs()
+    listed = ", ".join(names) if names else f"none (no sweeps/ folder beside {SHIPPED.parent})"
+    return (f"shipped configs (by name): {listed}. Every config key and the default it takes when "
+            f"left out: {CONFIG_REFERENCE} in the repository. Ctrl-C keeps the finished chunks: "
+            f"rerunning the same command resumes.")
+
+
+def main(argv=None, prog="python -m benchmarks.sweep"):
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0], epilog=_epilog())
+    parser.add_argument("configs", nargs="*", metavar="CONFIG",
+                        help="config paths or shipped config names (default: default)")
     parser.add_argument("--out", type=Path, help="output folder (default: results/<name>)")
     parser.add_argument("--replicates", type=int, help="override the number of Monte Carlo draws")
     parser.add_argument("--chunk", type=int, help="override the scenarios per compiled call")
     parser.add_argument("--x64", action="store_true", help="run in float64")
     parser.add_argument("--no-resume", action="store_true", help="discard finished chunks and start over")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--replot", action="store_true",
+                        help="simulate nothing: redraw the figures and REPORT.md from the tables in the output folder")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    parser.add_argument("--workers", type=int, help="run the chunks on a local Dask cluster of N worker processes")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="run the chunks on an existing Dask cluster (e.g. tcp://host:8786)")
     args = parser.parse_args(argv)
 
-    from etc_jax.sweep import ConfigError, load_config, run_sweep
+    import etc_jax
+    from etc_jax.sweep import ConfigError, SweepInterrupted, load_config, replot, run_sweep
+    from etc_jax.sweep.executor import open_executor
 
-    for name, value in (("--replicates", args.replicates), ("--chunk", args.chunk)):
+    etc_jax.use_host_devices()  # one host device per core, before JAX's first computation
+
+    if args.workers is not None and args.scheduler is not None:
+        parser.error("give --workers (a local Dask cluster) or --scheduler (an existing one), not both")
+    for name, value in (("--replicates", args.replicates), ("--chunk", args.chunk), ("--workers", args.workers)):
         if value is not None and value < 1:
             parser.error(f"{name} must be a positive integer, got {value}")
-    configs = args.configs or [DEFAULT_CONFIG]
-    for path in configs:
-        try:
-            config = load_config(path).with_overrides(
-                replicates=args.replicates, chunk=args.chunk, dtype="float64" if args.x64 else None)
-        except ConfigError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
-        out = args.out if args.out is None or len(configs) == 1 else args.out / config.name
-        result = run_sweep(config, out, resume=not args.no_resume, progress=not args.quiet)
-        meta = result.meta
-        rate = meta["scenarios_per_second"]
-        print(f"{config.name}: {meta['scenarios']} runs in {meta['wall_seconds']:.1f} s "
-              f"({'%.0f scenarios/s' % rate if rate else 'all chunks reused'}) -> {result.out_dir}")
+    try:
+        # Every config is checked before anything is computed or a cluster started.
+        configs = [load_config(resolve_config(c)).with_overrides(
+            replicates=args.replicates, chunk=args.chunk, dtype="float64" if args.x64 else None)
+            for c in args.configs or [str(DEFAULT_CONFIG)]]
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    outs = [args.out if args.out is None or len(configs) == 1 else args.out / config.name for config in configs]
+    outs = [out if out is not None else Path("results") / config.name for out, config in zip(outs, configs)]
+    if args.replot:
+        for config, out in zip(configs, outs):
+            try:
+                names = replot(out)
+            except ValueError as err:
+                print(f"error: {err}", file=sys.stderr)
+                return 2
+            print(f"{config.name}: redrew {len(names)} figure files and REPORT.md from the tables -> {out}")
+        return 0
+    with open_executor(workers=args.workers, scheduler=args.scheduler) as executor:
+        for config, out in zip(configs, outs):
+            try:
+                result = run_sweep(config, out, resume=not args.no_resume, progress=not args.quiet,
+                                   executor=executor)
+            except SweepInterrupted as stop:
+                print(f"interrupted: {stop.kept} of {stop.total} chunks of {config.name} are kept in "
+                      f"{stop.chunk_dir}; rerun the same command to resume", file=sys.stderr)
+                return 130
+            meta = result.meta
+            rate = meta["scenarios_per_second"]
+            print(f"{config.name}: {meta['scenarios']} runs in {meta['wall_seconds']:.1f} s "
+                  f"({'%.0f scenarios/s' % rate if rate else 'all chunks reused'}) -> {result.out_dir}")
     return 0
 
 
+def run(argv=None, prog="python -m benchmarks.sweep"):
+    """`main`, with a Ctrl-C outside the chunk loop (while loading or writing) also
+    ending in one line and exit status 130."""
+    try:
+        return main(argv, prog)
+    except KeyboardInterrupt:
+        print("interrupted: finished chunks, if any, are kept; rerun the same command to resume", file=sys.stderr)
+        return 130
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run())

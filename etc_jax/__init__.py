@@ -3,15 +3,15 @@
     import etc_jax as ej
     sc = ej.paper_scenario("G1", seed=0)
     res = ej.simulate(sc, ej.AdaptiveETM(), T=30.0, dt=1e-3)
+
+Importing etc_jax changes no JAX setting. On a multi-core CPU, call
+`ej.use_host_devices()` first (before JAX's first computation) to run on one host
+device per core (`etc_jax.sharding`).
 """
 
-from . import sharding
-
-# One host device per core (before JAX's first computation; see etc_jax.sharding).
-sharding.use_default_host_devices()
-
+from . import sharding  # noqa: E402
 from . import mechanisms  # noqa: E402
-from .dynamics import Pendulum  # noqa: E402
+from .dynamics import DoubleIntegrator, Duffing, Pendulum, VanDerPol  # noqa: E402
 from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario  # noqa: E402
 from .mechanisms import (  # noqa: E402
     AdaptiveETM,
@@ -25,17 +25,36 @@ from .mechanisms import (  # noqa: E402
     Periodic,
 )
 from .scenario import EdgeLaplacian, Scenario, check_graph  # noqa: E402
+from .options import ExecutionOptions  # noqa: E402
+from .sharding import use_host_devices  # noqa: E402
 from .simulator import FinalState, SimulationResult, Trajectory, simulate  # noqa: E402
 
 __version__ = "0.1.0"
+
+
+def load_sweep(path):
+    """The run, agent and summary tables (pandas) and the meta of the sweep in folder
+    `path`; see `etc_jax.sweep.outputs.load_sweep`.
+
+        sweep = ej.load_sweep("results/default")
+        sweep.summary[["mechanism", "rho", "topology", "settled_rate", "triggers_ok_median"]]
+    """
+    # Imported here so that `import etc_jax` does not load pandas and matplotlib.
+    from .sweep.outputs import load_sweep as load
+
+    return load(path)
+
 
 __all__ = [
     "AdaptiveETM",
     "AdaptiveLocalETM",
     "ConstantThresholdETM",
     "Continuous",
+    "DoubleIntegrator",
+    "Duffing",
     "DynamicETM",
     "EdgeLaplacian",
+    "ExecutionOptions",
     "ExponentialETM",
     "FinalState",
     "G1",
@@ -49,11 +68,14 @@ __all__ = [
     "Scenario",
     "SimulationResult",
     "Trajectory",
+    "VanDerPol",
     "check_graph",
     "draw_initial_state",
+    "load_sweep",
     "mechanisms",
     "paper_graph",
     "paper_scenario",
     "sharding",
     "simulate",
+    "use_host_devices",
 ]

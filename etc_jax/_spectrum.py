@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import eigh_tridiagonal
 
-__all__ = ["lambda_min_sym", "MAX_STEPS", "RTOL"]
+__all__ = ["lambda_min_sym", "lambda_min_sym_of", "directed_weights", "MAX_STEPS", "RTOL"]
 
 # Lanczos steps at most, and the relative accuracy (r + allowance) / theta to stop at.
 MAX_STEPS = 300
@@ -41,8 +41,9 @@ RTOL = 1e-6
 _CHECK_EVERY = 10
 
 
-def _products(neighbours, weights, diagonal, pinning, directed):
-    """v -> (H + H^T) v for one graph held as padded in-neighbour lists."""
+def _products(neighbours, weights, diagonal, pinning, directed, p=None):
+    """v -> (P H + H^T P) v for one graph held as padded in-neighbour lists
+    (P = diag(p), P = I when p is None: H + H^T)."""
     n = diagonal.shape[0]
     flat = neighbours.ravel()
 
@@ -55,28 +56,46 @@ def _products(neighbours, weights, diagonal, pinning, directed):
                                                       minlength=n)
 
     if directed:
-        return lambda v: h(v) + ht(v)
+        if p is None:
+            return lambda v: h(v) + ht(v)
+        return lambda v: p * h(v) + ht(p * v)
     return lambda v: 2.0 * h(v)
 
 
-def lambda_min_sym(neighbours, weights, diagonal, pinning, directed=False, *, max_steps=MAX_STEPS,
-                   rtol=RTOL, seed=0):
+def directed_weights(neighbours, weights, diagonal, pinning):
+    """p with H^T p = 1 (a sparse LU solve, scipy): P = diag(p) weighs a directed
+    graph's condition (see `mechanisms._baseline.spectral_gain`)."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import spsolve
+
+    n = diagonal.shape[0]
+    rows = np.repeat(np.arange(n), neighbours.shape[1])
+    h = sp.csr_matrix((-np.asarray(weights, np.float64).ravel(), (rows, np.asarray(neighbours).ravel())),
+                      shape=(n, n)) + sp.diags([np.asarray(diagonal, np.float64) + pinning], [0])
+    return np.asarray(spsolve(h.T.tocsc(), np.ones(n)))
+
+
+def lambda_min_sym(neighbours, weights, diagonal, pinning, directed=False, *, p=None,
+                   max_steps=MAX_STEPS, rtol=RTOL, seed=0):
     """A lower-bound estimate of lambda_min(H + H^T) for one graph (numpy arrays,
     neighbours (N, D), weights (N, D), diagonal (N,), pinning (N,)); NaN when the
-    iteration did not reach `rtol`. It may be negative (a directed graph). See the
-    module docstring for what is guaranteed."""
+    iteration did not reach `rtol`. It may be negative (a directed graph). With
+    `p` (directed only): lambda_min(P H + H^T P), P = diag(p). See the module
+    docstring for what is guaranteed."""
     neighbours = np.asarray(neighbours)
     weights = np.asarray(weights, np.float64)
     diagonal = np.asarray(diagonal, np.float64)
     pinning = np.asarray(pinning, np.float64)
     n = diagonal.shape[0]
-    apply = _products(neighbours, weights, diagonal, pinning, directed)
+    apply = _products(neighbours, weights, diagonal, pinning, directed, p)
     # Gershgorin: lambda_max(H + H^T) <= max_i 2 (L_ii + k_i) + column sums for a
     # directed graph; only its size matters here (the rounding allowance).
     scale = 4.0 * float(np.max(diagonal + pinning)) + 1e-300
     if directed:
         scale += 2.0 * float(np.max(np.bincount(neighbours.ravel(), weights=weights.ravel(),
                                                 minlength=n)))
+        if p is not None:
+            scale *= float(np.max(np.abs(p)))
     allowance = 64 * np.finfo(np.float64).eps * scale
     steps = min(n, max_steps)
     q = np.empty((steps + 1, n))
@@ -108,24 +127,34 @@ def lambda_min_sym(neighbours, weights, diagonal, pinning, directed=False, *, ma
 
 
 def lambda_min_sym_of(sc):
-    """`lambda_min_sym` of an edge-list scenario (one graph; batches map over it), as
-    a value traceable under jit and vmap: NaN where the estimate is not a positive
-    number. The iteration runs on the host (`jax.pure_callback`), in float64, and the
-    result is rounded towards zero into the scenario's dtype, so that it stays a
-    lower bound."""
+    """(lambda, p_max) of an edge-list scenario, traceable under jit and vmap (one
+    graph; batches map over it): undirected, lambda = `lambda_min_sym` of H + H^T and
+    p_max = 1; directed, lambda = lambda_min(P H + H^T P) with H^T p = 1 and p_max =
+    max p (the weighted condition of `spectral_gain`). lambda is NaN where the
+    estimate is not a positive number (or p is not positive). The work runs on the
+    host (`jax.pure_callback`), in float64; lambda is rounded towards zero and p_max
+    away from it in the scenario's dtype, so that the gain stays on the large side."""
     import jax
 
     lap = sc.laplacian
     dtype = np.dtype(sc.dtype)
+    directed = lap.directed
 
     def host(neighbours, weights, diagonal, pinning):
-        value = lambda_min_sym(neighbours, weights, diagonal, pinning, lap.directed)
+        p = directed_weights(neighbours, weights, diagonal, pinning) if directed else None
+        if p is not None and not np.all(p > 0):
+            return np.asarray([np.nan, np.nan], dtype)
+        value = lambda_min_sym(neighbours, weights, diagonal, pinning, directed, p=p)
+        p_max = 1.0 if p is None else float(np.max(p))
         if not value > 0:
-            return np.asarray(np.nan, dtype)
-        rounded = dtype.type(value)
+            return np.asarray([np.nan, p_max], dtype)
+        rounded, p_rounded = dtype.type(value), dtype.type(p_max)
         if rounded > value:
             rounded = np.nextafter(rounded, dtype.type(0))
-        return np.asarray(rounded, dtype)
+        if p_rounded < p_max:
+            p_rounded = np.nextafter(p_rounded, dtype.type(np.inf))
+        return np.asarray([rounded, p_rounded], dtype)
 
-    return jax.pure_callback(host, jax.ShapeDtypeStruct((), dtype), lap.neighbours, lap.weights,
-                             lap.diagonal, sc.pinning, vmap_method="sequential")
+    out = jax.pure_callback(host, jax.ShapeDtypeStruct((2,), dtype), lap.neighbours, lap.weights,
+                            lap.diagonal, sc.pinning, vmap_method="sequential")
+    return out[0], out[1]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import etc_jax as ej
-from etc_jax import _batch_last, _spectrum, simulator
+from etc_jax import _batch_last, _spectrum
 from etc_jax.mechanisms import registry
 
 T, DT = 0.5, 1e-3
@@ -96,36 +96,29 @@ def test_every_mechanism_matches_dense(kind):
     assert_same(ej.simulate(sparse, mech, T=T, dt=DT), ej.simulate(dense, mech, T=T, dt=DT))
 
 
-def test_shared_graph_and_vmap_path_match_dense(monkeypatch):
+def test_shared_graph_and_vmap_path_match_dense():
     sparse, dense = pair(seed=2, shared=True, b=4)
     mech = ej.AdaptiveETM()
     reference = ej.simulate(dense, mech, T=T, dt=DT)
     assert_same(ej.simulate(sparse, mech, T=T, dt=DT), reference)
-    monkeypatch.setattr(simulator, "BATCH_LAST", False)
-    assert_same(ej.simulate(sparse, mech, T=T, dt=DT), reference)
+    vmapped = ej.simulate(sparse, mech, T=T, dt=DT, options=ej.ExecutionOptions(batch_last=False))
+    assert_same(vmapped, reference)
 
 
-def test_batch_last_gather_rule_not_fallback(monkeypatch):
+def test_batch_last_gather_rule_not_fallback():
     """The edge-list product goes through the evaluator's gather rule, not its
-    generic jax.vmap fallback, with a shared graph and with one per scenario."""
-    seen = []
-    original = _batch_last._Evaluator.fallback
-
-    def counting(self, eqn, ins):
-        seen.append(eqn.primitive.name)
-        return original(self, eqn, ins)
-
-    monkeypatch.setattr(_batch_last._Evaluator, "fallback", counting)
+    generic jax.vmap fallback (strict mode raises on a fallback), with a shared graph
+    and with one per scenario."""
+    strict = ej.ExecutionOptions(strict_batch_last=True)
     for shared in (True, False):
         sparse, _ = pair(seed=4, shared=shared)
-        simulator._run_batch.clear_cache() if hasattr(simulator._run_batch, "clear_cache") else None
-        ej.simulate(sparse, ej.ConstantThresholdETM(rho=0.1, gain=GAIN), T=0.01, dt=DT)
-    assert "gather" not in seen
+        for mech in (ej.ConstantThresholdETM(rho=0.1, gain=GAIN), ej.AdaptiveETM()):
+            ej.simulate(sparse, mech, T=0.01, dt=DT, options=strict)
 
 
 def test_directed_matches_dense_matrix():
-    """Directed edges (i receives from j) against the same asymmetric Laplacian held
-    densely (a Scenario built directly: the dense path's checks take symmetric ones)."""
+    """Directed edges (i receives from j) against the same asymmetric Laplacian given
+    densely (`from_arrays(directed=True)`), including the weighted default gain."""
     rng = np.random.default_rng(5)
     n, b = 8, 3
     edges, weights = random_edges(rng, n, 5, directed=True)
@@ -133,12 +126,15 @@ def test_directed_matches_dense_matrix():
     st = states(rng, b, n)
     sparse = ej.Scenario.from_edges(edges=edges, weights=weights, pinning=pinning, directed=True, **st)
     lap = dense_laplacian(n, edges, weights, directed=True)
-    bb = lambda a: np.broadcast_to(a, (b,) + a.shape)  # noqa: E731
-    dense = ej.Scenario(laplacian=bb(lap), pinning=bb(pinning), x=st["x"], v=st["v"],
-                        leader_x=st["leader_x"], leader_v=st["leader_v"],
-                        dynamics=sparse.dynamics)
+    dense = ej.Scenario.from_arrays(laplacian=lap, pinning=pinning, directed=True, **st)
     for mech in (ej.AdaptiveETM(), ej.ConstantThresholdETM(rho=0.1, gain=GAIN)):
         assert_same(ej.simulate(sparse, mech, T=T, dt=DT), ej.simulate(dense, mech, T=T, dt=DT))
+    # The weighted default gain (H^T p = 1, lambda_min(P H + H^T P)); the states it
+    # gives are not compared: on this graph gains 4e-12 apart move them by up to 1e-2.
+    mech = ej.ConstantThresholdETM(rho=0.1)
+    a, d = (ej.simulate(sc, mech, T=0.01, dt=DT).gain for sc in (sparse, dense))
+    assert np.all(np.asarray(a) >= np.asarray(d) * (1 - 1e-15))
+    np.testing.assert_allclose(np.asarray(a), np.asarray(d), rtol=1e-6)
 
 
 def test_default_gain_close_to_dense_and_not_above_sufficient():

@@ -83,7 +83,7 @@ k = 0.1
 m = 1.0
 
 [[mechanism]]
-kind = "adaptive"                       # the seed's defaults
+kind = "adaptive"                       # the paper's defaults
 c0 = { uniform = [0.5, 2.0] }           # any parameter may be drawn per replicate
 
 [[mechanism]]
@@ -174,8 +174,10 @@ def reference_run(tmp_path_factory):
 def test_tables_have_the_documented_columns_and_rows(reference_run):
     runs, agents, summary = reference_run.runs, reference_run.agents, reference_run.summary
     params = ["c0", "rho"]
-    assert list(runs.columns) == RUN_COLUMNS[:2] + params + RUN_COLUMNS[2:]
-    assert list(agents.columns) == AGENT_COLUMNS[:1] + params + AGENT_COLUMNS[1:]
+    # The adaptive ETM's final c_i and d_i (its `final_metrics`) come last.
+    final = [f"final_{m}_{s}" for m in ("c", "d") for s in ("min", "mean", "max")]
+    assert list(runs.columns) == RUN_COLUMNS[:2] + params + RUN_COLUMNS[2:] + final
+    assert list(agents.columns) == AGENT_COLUMNS[:1] + params + AGENT_COLUMNS[1:] + ["final_c", "final_d"]
     # 2 topologies x (1 + 2 + 1 + 1 mechanism points) x 9 replicates
     assert len(runs) == 2 * 5 * 9
     assert len(agents) == 9 * 5 * (6 + 5)
@@ -279,13 +281,13 @@ def test_a_diverging_scenario_is_a_row_not_a_crash(tmp_path):
 
 
 def test_plots_are_written_and_non_empty(reference_run):
-    for name in ("rho_triggers.png", "rho_agent1_events.png", "rho_rates.png", "settling_time.png",
-                 "triggers_vs_settling.png"):
-        data = (reference_run.out_dir / name).read_bytes()
-        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000, name
-    assert sorted(reference_run.meta["figures"]) == sorted(
-        ["rho_triggers.png", "rho_agent1_events.png", "rho_rates.png", "settling_time.png",
-         "triggers_vs_settling.png"])
+    stems = ["rho_triggers", "rho_agent1_events", "tradeoff_paper_G1_N6", "tradeoff_erdos_renyi_p0.5_N5"]
+    for stem in stems:
+        data = (reference_run.out_dir / f"{stem}.png").read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000, stem
+        assert (reference_run.out_dir / f"{stem}.svg").read_text().lstrip().startswith("<?xml"), stem
+    assert sorted(reference_run.meta["figures"]) == sorted(f"{s}.{e}" for s in stems for e in ("png", "svg"))
+    assert (reference_run.out_dir / "REPORT.md").exists()
 
 
 def test_kill_9_in_the_middle_then_resume(tmp_path):

@@ -1,6 +1,6 @@
 """The baseline controller shared by the constant-threshold rule and its relatives.
 
-paper-notes.md, Mechanism 2 (the seed prints the neighbour sum with the wrong
+docs/model.md (the paper prints the neighbour sum with the wrong
 sign; this is the stable one):
 
     u_i = -a sum_j L_ij (xhat_j + vhat_j) - a k_i ((x_i - x_0) + (v_i - v_0))
@@ -10,8 +10,8 @@ knowledge; its default is the sufficient condition of "Zhao 2017" with a margin:
 
     a = margin * 2 rho_f / lambda_min(H + H^T),   rho_f = Lipschitz constant of f
 
-`BaselineControlled` is the base class of every rule with this controller: such a
-rule declares the fields `gain` and `margin` and writes only its trigger.
+`BaselineControlled` is the base class of every rule with this controller: it
+declares the fields `gain` and `margin`, so such a rule writes only its trigger.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import jax.numpy as jnp
 from .. import _spectrum
 from .base import Mechanism, relative_error
 
-# The default margin over the reference's sufficient gain condition (paper-notes.md).
+# The default margin over the reference's sufficient gain condition (docs/model.md).
 GAIN_MARGIN = 1.5
 
 
@@ -38,21 +38,41 @@ class PositionVelocity(NamedTuple):
 def spectral_gain(sc, margin):
     """margin * 2 rho_f / lambda_min(H + H^T): centralized, needs the spectrum of H.
 
-    Dense scenarios: eigvalsh. Edge-list scenarios (`Scenario.from_edges`): an
-    iterative lower-bound estimate (`etc_jax._spectrum`), NaN (so a NaN gain) where
-    it does not converge; pass `gain` then.
+    On a directed graph (`sc.directed`) H + H^T need not be positive definite;
+    the condition weighs H by P = diag(p), H^T p = 1 (p > 0: H is a nonsingular
+    M-matrix when every follower is reachable from the leader), for which
+    P H + H^T P is positive definite:
+
+        a = margin * 2 rho_f max_i p_i / lambda_min(P H + H^T P),
+
+    the same bound for the Lyapunov function e^T P e (P = I: the undirected one).
+
+    Edge-list scenarios (`Scenario.from_edges`): the same quantities without an
+    N x N matrix, lambda_min by an iterative lower-bound estimate and p by a sparse
+    solve (`etc_jax._spectrum`); NaN (a NaN gain) where the estimate does not
+    converge: pass `gain` then.
     """
     if sc.is_edge_list:
-        return margin * 2.0 * sc.dynamics.lipschitz / _spectrum.lambda_min_sym_of(sc)
+        lam_min, p_max = _spectrum.lambda_min_sym_of(sc)
+        return margin * 2.0 * sc.dynamics.lipschitz * p_max / lam_min
     h = sc.H
+    if sc.directed:
+        p = jnp.linalg.solve(h.T, jnp.ones_like(h[:, 0]))
+        weighted = p[:, None] * h + h.T * p[None, :]
+        return margin * 2.0 * sc.dynamics.lipschitz * jnp.max(p) / jnp.linalg.eigvalsh(weighted)[0]
     lam_min = jnp.linalg.eigvalsh(h + h.T)[0]
     return margin * 2.0 * sc.dynamics.lipschitz / lam_min
 
 
 def bind_gain(mechanism, sc):
-    """The mechanism with gain=None replaced by the spectral default for `sc`."""
+    """The mechanism with gain=None replaced by the spectral default for `sc`; a
+    ValueError asking for `gain` where the dynamics give no such default (found on
+    concrete values by `Scenario.from_arrays`, raised here while tracing)."""
     if mechanism.gain is not None:
         return mechanism
+    if sc.default_gain_problem:
+        raise ValueError(f"{type(mechanism).__name__}(gain=None): {sc.default_gain_problem}; "
+                         "pass an explicit positive gain=")
     return dataclasses.replace(mechanism, gain=spectral_gain(sc, mechanism.margin))
 
 
@@ -79,11 +99,15 @@ def measurement_error(s):
 class BaselineControlled(Mechanism):
     """A rule with the baseline controller (no `kind`: not a rule by itself).
 
-    A subclass declares the fields `gain: Any = None` (None: the spectral default)
-    and `margin: Any = GAIN_MARGIN`, and implements `trigger_function`.
+    A subclass inherits the fields `gain` and `margin` and implements
+    `trigger_function` (and may add fields of its own).
     """
 
+    gain: Any = None  # None: margin * 2 rho_f / lambda_min(H + H^T)
+    margin: Any = GAIN_MARGIN
+
     def check(self):
+        super().check()
         self._require("margin", lambda m: m > 0, "positive")
         if self.gain is not None:
             self._require("gain", lambda a: a > 0, "positive")
