@@ -109,7 +109,8 @@ def test_sweep_round_trip(kind, tmp_path):
     if axis is not None:
         block["grid"] = {axis.name: [axis.default, 2 * axis.default]}
     config = parse_config({"name": "contract", "seed": 1, "replicates": 2, "T": 0.2, "dt": 0.01,
-                           "mechanism": [block]}, source="contract.toml")
+                           "topology": {"family": "paper:G1"}, "mechanism": [block]},
+                          source="contract.toml")
     result = run_sweep(config, tmp_path, progress=False)
     points = 1 if axis is None else 2
     runs = result.runs
@@ -215,7 +216,8 @@ def test_the_resume_hash_covers_each_plugin_source(tmp_path, monkeypatch):
                 return measurement_error(s) - self.level
     ''')
     source.write_text(rule.format(level=0.1))
-    config = parse_config({"name": "h", "mechanism": [{"kind": "hashed_rule:HashedRule"}]}, source="h.toml")
+    config = parse_config({"name": "h", "topology": {"family": "paper:G1"},
+                           "mechanism": [{"kind": "hashed_rule:HashedRule"}]}, source="h.toml")
     before = config_hash(config)
     assert config_hash(config) == before
     source.write_text(rule.format(level=0.2))
