@@ -24,7 +24,7 @@ from .mechanisms import (  # noqa: E402
     OpenLoop,
     Periodic,
 )
-from .scenario import Scenario, check_graph  # noqa: E402
+from .scenario import EdgeLaplacian, Scenario, check_graph  # noqa: E402
 from .options import ExecutionOptions  # noqa: E402
 from .sharding import use_host_devices  # noqa: E402
 from .simulator import FinalState, SimulationResult, Trajectory, simulate  # noqa: E402
@@ -53,6 +53,7 @@ __all__ = [
     "DoubleIntegrator",
     "Duffing",
     "DynamicETM",
+    "EdgeLaplacian",
     "ExecutionOptions",
     "ExponentialETM",
     "FinalState",

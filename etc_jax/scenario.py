@@ -8,25 +8,94 @@ positions and velocities of followers and leader, and the self-dynamics.
 that names it (which input, which scenario of a batch, which row), before anything
 is compiled. Agents are numbered from 1 in messages, as in the paper; arrays are
 indexed from 0.
+
+`Scenario.from_edges` is the way in for large sparse graphs: the Laplacian is then
+an `EdgeLaplacian` (a padded neighbour list) instead of an N x N matrix, checked
+and built without ever forming one. `Scenario.apply_laplacian` works on both.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from ._pytree import pytree_dataclass, static_field
 from .dynamics import Pendulum, check_dynamics
 
-__all__ = ["Scenario", "check_graph", "default_float"]
+__all__ = ["Scenario", "EdgeLaplacian", "check_graph", "check_edges", "default_float"]
 
 
 def default_float():
     """float32, or float64 when jax's x64 mode is on."""
     return jnp.result_type(float)
+
+
+@pytree_dataclass
+class EdgeLaplacian:
+    """A weighted Laplacian as a padded neighbour list (the sparse representation).
+
+    Row i of `neighbours` lists the agents j that agent i receives from (each
+    neighbour of an undirected edge once per direction), in increasing order, and
+    row i of `weights` their weights w_ij = -L_ij > 0; rows shorter than the largest
+    in-degree D are padded with agent i itself and weight 0. `diagonal` holds L_ii =
+    sum_j w_ij. Shapes: neighbours and weights (N, D) or (B, N, D), diagonal (N,) or
+    (B, N). `directed` (static) says whether L may be asymmetric.
+
+    Trade-off taken: a padded list makes applying L a gather of N x D values and a
+    sum over the padded axis, elementwise over a batch held in the last axis; a
+    list of edges with a scatter-add would waste no slots on padding, but XLA:CPU's
+    scatter is serial. Padding costs D / mean degree (about 3 for Erdos-Renyi graphs
+    of mean degree 6 at N = 16384).
+    """
+
+    neighbours: Any
+    weights: Any
+    diagonal: Any
+    directed: bool = static_field(False)
+
+    @property
+    def n_agents(self) -> int:
+        return self.diagonal.shape[-1]
+
+    @property
+    def max_degree(self) -> int:
+        return self.neighbours.shape[-1]
+
+    def apply(self, own, received):
+        """L_ii own_i - sum_j w_ij received_j, one scenario (N,) at a time.
+
+        One gather per padded slot d (received[neighbours[:, d]], N values), summed
+        in slot order, i.e. in increasing neighbour order. Trade-off taken: one
+        gather of all N x D values and a sum over the padded axis is one operation
+        instead of D, but under the batch-last evaluator (a row of B values per
+        index) it was measured ~36 times slower at N = 4096, D = 17, B = 256.
+        """
+        dims = lax.GatherDimensionNumbers(offset_dims=(), collapsed_slice_dims=(0,), start_index_map=(0,))
+        out = self.diagonal * own
+        for d in range(self.max_degree):
+            # Indices are in range by construction (no bounds handling needed).
+            neighbour = lax.gather(received, self.neighbours[:, d, None], dims, slice_sizes=(1,),
+                                   mode=lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+            out = out - self.weights[:, d] * neighbour
+        return out
+
+    def dense(self):
+        """The N x N Laplacian (for tests and small graphs; never used by the simulator)."""
+        lead = self.diagonal.shape[:-1]
+        n = self.n_agents
+        flat = np.asarray(self.neighbours).reshape((-1,) + self.neighbours.shape[-2:])
+        w = np.asarray(self.weights, np.float64).reshape(flat.shape)
+        out = np.zeros((flat.shape[0], n, n))
+        rows = np.broadcast_to(np.arange(n)[:, None], flat.shape[1:])
+        for b in range(flat.shape[0]):
+            np.add.at(out[b], (rows, flat[b]), -w[b])
+        out += np.einsum("bi,ij->bij", np.asarray(self.diagonal, np.float64).reshape(-1, n), np.eye(n))
+        return out.reshape(lead + (n, n))
 
 
 @pytree_dataclass
@@ -42,6 +111,9 @@ class Scenario:
     gain is not available for these dynamics ("" when it is), found on concrete
     values by `from_arrays`, so that a rule asking for that gain inside a trace can
     say so before anything runs.
+
+    `laplacian` may instead be an `EdgeLaplacian` (`from_edges`); which one is part
+    of the pytree's structure, so code dispatching on it is not a traced branch.
     """
 
     laplacian: Any
@@ -55,13 +127,30 @@ class Scenario:
     default_gain_problem: str = static_field("")
 
     @property
+    def is_edge_list(self) -> bool:
+        """Whether the Laplacian is held as an `EdgeLaplacian` (sparse)."""
+        return isinstance(self.laplacian, EdgeLaplacian)
+
+    @property
     def n_agents(self) -> int:
+        if self.is_edge_list:
+            return self.laplacian.n_agents
         return self.laplacian.shape[-1]
 
     @property
     def batch_size(self) -> int | None:
         """Number of scenarios in the batch, or None for a single scenario."""
+        if self.is_edge_list:
+            d = self.laplacian.diagonal
+            return d.shape[0] if d.ndim == 2 else None
         return self.laplacian.shape[0] if self.laplacian.ndim == 3 else None
+
+    @property
+    def laplacian_entries(self) -> int:
+        """Stored entries of one scenario's Laplacian: N^2 dense, N D as an edge list."""
+        if self.is_edge_list:
+            return self.n_agents * self.laplacian.max_degree
+        return self.n_agents**2
 
     @property
     def dtype(self):
@@ -69,12 +158,17 @@ class Scenario:
 
     @property
     def H(self):
-        """H = L + diag(k): the matrix of leader-following consensus."""
+        """H = L + diag(k): the matrix of leader-following consensus (dense only)."""
+        if self.is_edge_list:
+            raise ValueError("Scenario.H is an N x N matrix; a scenario built by from_edges has none "
+                             "(apply it with apply_laplacian(v) + pinning * v)")
         return self.laplacian + self.pinning[..., :, None] * jnp.eye(self.n_agents, dtype=self.dtype)
 
     @property
     def laplacian_diagonal(self):
         """(N,) the diagonal L_ii: agent i's weighted in-degree."""
+        if self.is_edge_list:
+            return self.laplacian.diagonal
         return jnp.diagonal(self.laplacian, axis1=-2, axis2=-1)
 
     def apply_laplacian(self, own, received=None):
@@ -85,9 +179,19 @@ class Scenario:
         `received` what it holds of its neighbours' (their last broadcasts as they
         arrived); with `received=None` both are the same array and this is L @ own.
         """
+        if self.is_edge_list:
+            return self.laplacian.apply(own, own if received is None else received)
         if received is None:
             return self.laplacian @ own
         return self.laplacian_diagonal * (own - received) + self.laplacian @ received
+
+    def with_edge_list(self, width: int = 1) -> "Scenario":
+        """The same scenario with its Laplacian held as an `EdgeLaplacian` (same stored
+        values; results agree with the dense ones to rounding), padded to at least
+        `width` neighbour slots (so that batches of other graphs keep one shape)."""
+        if self.is_edge_list:
+            return self
+        return dataclasses.replace(self, laplacian=edge_list_of(self.laplacian, width, self.directed))
 
     def take(self, index) -> "Scenario":
         """Scenario `index` of a batch (all leaves indexed along axis 0)."""
@@ -136,6 +240,273 @@ class Scenario:
         dyn = _dynamics_leaves(dynamics, n, batch, dtype)
         return cls(dynamics=dyn, directed=directed,
                    default_gain_problem=_default_gain_problem(dyn, batch), **out)
+
+
+    @classmethod
+    def from_edges(cls, *, edges, weights, pinning, x, v, leader_x, leader_v, directed=False,
+                   dynamics=None):
+        """Check the inputs and build a Scenario whose Laplacian is an `EdgeLaplacian`.
+
+        `edges` is an (E, 2) integer array of agent pairs numbered from 0, `weights`
+        (E,) their positive weights. Undirected (the default): each edge once, in
+        either order; L_ij = L_ji = -w. Directed: edge (i, j) means agent i receives
+        from agent j, L_ij = -w. The number of agents N is the length of `pinning`,
+        `x` and `v`. Batching as in `from_arrays`: any input may carry one leading
+        batch axis, so (B, E, 2) edges and (B, E) weights are B graphs with E edges
+        each; an unbatched graph is shared by the batch.
+
+        Checks (with messages that name the row of `edges`, agents numbered from 0 as
+        in `edges`): integer agents in range, no self loops, no duplicate edges (an
+        undirected edge given twice, in either order, is a duplicate: it is refused,
+        not summed), positive finite weights, nonnegative pinning, and every follower
+        reached from the leader (undirected: the graph is connected and some follower
+        is pinned; directed: a path leader -> ... -> i for every i). No N x N array
+        is formed.
+        """
+        dynamics = Pendulum() if dynamics is None else dynamics
+        check_dynamics(dynamics)
+        edge_array = _as_edge_array(edges)
+        arrays = {
+            "weights": weights,
+            "pinning": pinning,
+            "x": x,
+            "v": v,
+            "leader_x": leader_x,
+            "leader_v": leader_v,
+        }
+        arrays = {name: _as_float_array(name, value) for name, value in arrays.items()}
+        batch = _check_edge_shapes(edge_array, arrays)
+        n = arrays["pinning"].shape[-1]
+        lead = () if batch is None else (batch,)
+        e = edge_array.shape[-2]
+        # One graph shared by the batch is checked and built once.
+        per_graph = edge_array.ndim == 3 or arrays["weights"].ndim == 2 or arrays["pinning"].ndim == 2
+        graphs = (batch,) if per_graph and batch is not None else (1,)
+        edge3 = np.broadcast_to(edge_array, graphs + (e, 2))
+        w2 = np.broadcast_to(arrays["weights"], graphs + (e,))
+        pin2 = np.broadcast_to(arrays["pinning"], graphs + (n,))
+        check_edges(edge3, w2, pin2, directed=bool(directed), batched=graphs[0] > 1)
+        neighbours, nweights, diagonal = _neighbour_lists(edge3, w2, n, bool(directed))
+
+        dtype = default_float()
+        per_scenario = {"pinning": (n,), "x": (n,), "v": (n,), "leader_x": (), "leader_v": ()}
+        out = {
+            name: jnp.asarray(np.broadcast_to(arrays[name], lead + shape), dtype=dtype)
+            for name, shape in per_scenario.items()
+        }
+        d = neighbours.shape[-1]
+        if batch is not None and neighbours.shape[0] == 1:
+            neighbours, nweights, diagonal = (np.broadcast_to(a, (batch,) + a.shape[1:])
+                                              for a in (neighbours, nweights, diagonal))
+        shape = lead + (n, d)
+        laplacian = EdgeLaplacian(
+            neighbours=jnp.asarray(neighbours.reshape(shape), dtype=jnp.int32),
+            weights=jnp.asarray(nweights.reshape(shape), dtype=dtype),
+            diagonal=jnp.asarray(diagonal.reshape(lead + (n,)), dtype=dtype),
+            directed=bool(directed),
+        )
+        dyn = _dynamics_leaves(dynamics, n, batch, dtype)
+        return cls(laplacian=laplacian, dynamics=dyn, directed=bool(directed),
+                   default_gain_problem=_default_gain_problem(dyn, batch), **out)
+
+
+def _as_edge_array(edges):
+    try:
+        array = np.asarray(edges)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"edges must be an integer array of shape (E, 2) or (B, E, 2): {err}") from None
+    if array.size == 0 and array.dtype.kind == "f":
+        array = array.astype(np.int64)
+    if array.dtype.kind not in "iu":
+        raise ValueError(f"edges must hold integer agent numbers (from 0), got dtype {array.dtype}")
+    if array.ndim not in (2, 3) or array.shape[-1] != 2:
+        raise ValueError(f"edges must have shape (E, 2) or (B, E, 2), got {array.shape}")
+    return array.astype(np.int64)
+
+
+def _check_edge_shapes(edges, arrays) -> int | None:
+    pin = arrays["pinning"]
+    if pin.ndim not in (1, 2):
+        raise ValueError(f"pinning must have shape (N,) or (B, N), got {pin.shape}")
+    n = pin.shape[-1]
+    if n < 1:
+        raise ValueError("pinning must have at least one agent")
+    w = arrays["weights"]
+    if w.ndim not in (1, 2):
+        raise ValueError(f"weights must have shape (E,) or (B, E), got {w.shape}")
+    if w.shape[-1] != edges.shape[-2]:
+        raise ValueError(f"weights has {w.shape[-1]} entries but edges has {edges.shape[-2]} edges")
+    batches = {"edges": edges.shape[0]} if edges.ndim == 3 else {}
+    if w.ndim == 2:
+        batches["weights"] = w.shape[0]
+    if pin.ndim == 2:
+        batches["pinning"] = pin.shape[0]
+    for name in ("x", "v"):
+        a = arrays[name]
+        if a.ndim not in (1, 2):
+            raise ValueError(f"{name} must have shape (N,) or (B, N), got {a.shape}")
+        if a.shape[-1] != n:
+            raise ValueError(f"{name} has {a.shape[-1]} agents but pinning has {n}")
+        if a.ndim == 2:
+            batches[name] = a.shape[0]
+    for name in ("leader_x", "leader_v"):
+        a = arrays[name]
+        if a.ndim not in (0, 1):
+            raise ValueError(f"{name} must be a scalar or have shape (B,), got {a.shape}")
+        if a.ndim == 1:
+            batches[name] = a.shape[0]
+    sizes = set(batches.values())
+    if len(sizes) > 1:
+        detail = ", ".join(f"{k} has {b}" for k, b in batches.items())
+        raise ValueError(f"batch sizes differ: {detail}")
+    return sizes.pop() if sizes else None
+
+
+def check_edges(edges, weights, pinning, *, directed=False, batched=True):
+    """Check edge lists (G, E, 2), weights (G, E) and pinning (G, N); raise ValueError.
+
+    Checks, in order: agents in range, no self loops, no duplicate edges, weights
+    positive, pinning nonnegative, every follower reached from the leader. Work and
+    memory are O(G (N + E)): duplicates by sorting edge keys, reachability by
+    scipy's connected components / breadth-first search on a sparse graph holding
+    all G graphs as blocks.
+    """
+    import scipy.sparse as sp
+    from scipy.sparse import csgraph
+
+    g, e = edges.shape[:2]
+    n = pinning.shape[-1]
+
+    def where(b):
+        return f"scenario {b}: " if batched else ""
+
+    out_of_range = (edges < 0) | (edges >= n)
+    if out_of_range.any():
+        b, row, _ = np.argwhere(out_of_range)[0]
+        raise ValueError(f"{where(b)}edges row {row} = {tuple(edges[b, row].tolist())} names an agent "
+                         f"outside 0..{n - 1} (agents numbered from 0; N = {n} from pinning)")
+    loops = edges[..., 0] == edges[..., 1]
+    if loops.any():
+        b, row = np.argwhere(loops)[0]
+        raise ValueError(f"{where(b)}edges row {row} = {tuple(edges[b, row].tolist())} is a self loop")
+    a, c = edges[..., 0], edges[..., 1]
+    if not directed:
+        a, c = np.minimum(a, c), np.maximum(a, c)
+    keys = a * n + c
+    order = np.argsort(keys, axis=1, kind="stable")
+    sorted_keys = np.take_along_axis(keys, order, axis=1)
+    repeated = sorted_keys[:, 1:] == sorted_keys[:, :-1]
+    if repeated.any():
+        b, k = np.argwhere(repeated)[0]
+        first, second = sorted(order[b, k:k + 2].tolist())
+        kind = "the same edge" if directed else "the same undirected edge"
+        raise ValueError(f"{where(b)}edges rows {first} and {second} are {kind} "
+                         f"{tuple(edges[b, second].tolist())}: give each edge once")
+    nonpositive = ~(weights > 0)
+    if nonpositive.any():
+        b, row = np.argwhere(nonpositive)[0]
+        raise ValueError(f"{where(b)}weight of edges row {row} = {tuple(edges[b, row].tolist())} is "
+                         f"{weights[b, row]:g}; edge weights must be positive")
+    negative = pinning < 0
+    if negative.any():
+        b, i = np.argwhere(negative)[0]
+        raise ValueError(f"{where(b)}pinning weight of agent {i} (numbered from 0) is negative "
+                         f"({pinning[b, i]:g})")
+    uninformed = ~(pinning > 0).any(axis=1)
+    if uninformed.any():
+        b = int(np.argwhere(uninformed)[0, 0])
+        raise ValueError(f"{where(b)}no follower is linked to the leader: every pinning weight is 0")
+    offset = (np.arange(g) * n)[:, None]
+    if not directed:
+        graph = sp.coo_matrix((np.ones(g * e), ((a + offset).ravel(), (c + offset).ravel())),
+                              shape=(g * n, g * n)).tocsr()
+        _, labels = csgraph.connected_components(graph, directed=False)
+        labels = labels.reshape(g, n)
+        reached = labels == labels[:, :1]
+        if not reached.all():
+            b = int(np.argwhere(~reached.all(axis=1))[0, 0])
+            missing = np.flatnonzero(~reached[b])
+            raise ValueError(f"{where(b)}follower graph is not connected: agents {_few(missing)} "
+                             "(numbered from 0) cannot be reached from agent 0")
+        return
+    # Directed: information flows from j to i along edge (i, j), and from the leader
+    # (node g N) to each pinned follower; every follower must be reached from it.
+    leader = g * n
+    pinned_b, pinned_i = np.nonzero(pinning > 0)
+    src = np.concatenate([(c + offset).ravel(), np.full(pinned_b.size, leader)])
+    dst = np.concatenate([(a + offset).ravel(), pinned_b * n + pinned_i])
+    graph = sp.coo_matrix((np.ones(src.size), (src, dst)), shape=(leader + 1, leader + 1)).tocsr()
+    order = csgraph.breadth_first_order(graph, leader, directed=True, return_predecessors=False)
+    reached = np.zeros(leader + 1, bool)
+    reached[order] = True
+    reached = reached[:leader].reshape(g, n)
+    if not reached.all():
+        b = int(np.argwhere(~reached.all(axis=1))[0, 0])
+        missing = np.flatnonzero(~reached[b])
+        raise ValueError(f"{where(b)}agents {_few(missing)} (numbered from 0) receive nothing that "
+                         "started at the leader: no directed path leader -> ... -> agent "
+                         "(edge (i, j) means i receives from j)")
+
+
+def _few(agents, limit=10):
+    """`[a, b, c]`, or the first `limit` and a count when there are more."""
+    listed = ", ".join(str(a) for a in agents[:limit].tolist())
+    return f"[{listed}]" if agents.size <= limit else f"[{listed}, ...] ({agents.size} in all)"
+
+
+def _neighbour_lists(edges, weights, n, directed):
+    """Padded in-neighbour lists of G graphs with E edges each: (neighbours (G, N, D),
+    weights (G, N, D), diagonal (G, N)); see `_pack`."""
+    g, e = edges.shape[:2]
+    receiver, sender = edges[..., 0], edges[..., 1]
+    if not directed:
+        receiver, sender = (np.concatenate([receiver, sender], axis=1),
+                            np.concatenate([sender, receiver], axis=1))
+        weights = np.concatenate([weights, weights], axis=1)
+    graph = np.repeat(np.arange(g), receiver.shape[1])
+    neighbours, padded = _pack(graph, receiver.ravel(), sender.ravel(), weights.ravel(), g, n)
+    return neighbours, padded, padded.sum(axis=2)
+
+
+def _pack(graph, receiver, sender, weights, g, n, width=1):
+    """Entries (graph, receiver i, sender j, w_ij) as padded lists (G, N, D): row i
+    sorted by j, padded with i itself and weight 0; D the largest in-degree, at
+    least `width`."""
+    order = np.lexsort((sender, receiver, graph))
+    graph, receiver, sender, weights = (a[order] for a in (graph, receiver, sender, weights))
+    flat_row = graph * n + receiver
+    degree = np.bincount(flat_row, minlength=g * n)
+    start = np.cumsum(degree) - degree  # first slot of each (graph, agent)
+    position = np.arange(flat_row.size) - start[flat_row]
+    width = max(1, width, int(degree.max(initial=0)))
+    neighbours = np.broadcast_to(np.arange(n)[None, :, None], (g, n, width)).copy()
+    padded = np.zeros((g, n, width))
+    neighbours[graph, receiver, position] = sender
+    padded[graph, receiver, position] = weights
+    return neighbours, padded
+
+
+def edge_list_of(laplacian, width=1, directed=None):
+    """An `EdgeLaplacian` holding the same Laplacian(s) as dense (N, N) or (B, N, N)
+    arrays (checked already, e.g. by `Scenario.from_arrays`), with the same stored
+    values: w_ij = -L_ij for every nonzero off-diagonal entry and L_ii as given;
+    padded to at least `width` slots. `directed` (None: whether some L is not
+    symmetric) marks the list as directed."""
+    lap = np.asarray(laplacian)
+    lead, n = lap.shape[:-2], lap.shape[-1]
+    lap3 = lap.reshape((-1, n, n))
+    off = lap3 * (1 - np.eye(n, dtype=lap3.dtype))
+    graph, receiver, sender = np.nonzero(off)
+    neighbours, padded = _pack(graph, receiver, sender, -off[graph, receiver, sender], lap3.shape[0], n,
+                               width)
+    d = neighbours.shape[-1]
+    dtype = lap.dtype
+    return EdgeLaplacian(
+        neighbours=jnp.asarray(neighbours.reshape(lead + (n, d)), dtype=jnp.int32),
+        weights=jnp.asarray(padded.reshape(lead + (n, d)), dtype=dtype),
+        diagonal=jnp.asarray(np.diagonal(lap3, axis1=1, axis2=2).reshape(lead + (n,)), dtype=dtype),
+        directed=bool(np.any(lap3 != np.swapaxes(lap3, 1, 2))) if directed is None else bool(directed),
+    )
 
 
 def _as_float_array(name, value):

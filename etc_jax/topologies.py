@@ -72,7 +72,8 @@ import numpy as np
 from . import plugins
 
 __all__ = ["FAMILIES", "DIRECTED_FAMILIES", "REDRAWS", "Topology", "random_topology",
-           "random_topologies", "is_connected", "reached_from_leader", "check_builder"]
+           "random_topologies", "is_connected", "reached_from_leader", "check_builder",
+           "prefers_edge_list", "EDGE_LIST_MIN_AGENTS", "EDGE_LIST_MAX_DENSITY"]
 
 FAMILIES = ("erdos_renyi", "geometric", "small_world", "ring", "path", "star", "random_tree")
 # Families whose parameter p matters; the others ignore it.
@@ -83,6 +84,22 @@ DIRECTED_FAMILIES = ("erdos_renyi", "geometric", "small_world", "random_tree")
 REDRAWS = 8
 # Directed geometric graphs: probability of each direction of a pair within range.
 DIRECTED_KEEP = 0.5
+
+# When a sweep simulates its random graphs as edge lists (`Scenario.with_edge_list`)
+# instead of dense Laplacians: from EDGE_LIST_MIN_AGENTS agents on, and only if the
+# largest degree D of the chunk is at most N / EDGE_LIST_MAX_DENSITY. Measured with
+# one graph per scenario (as in a sweep), B = 256, float32, AdaptiveETM (README,
+# "Large networks"): at N = 16 the two are even on rings with chords (D ~ 7) and the
+# edge list is 1.7x faster on Erdos-Renyi graphs of mean degree 6 (D ~ 11); from
+# N = 32 on the edge list wins on both (1.5-1.7x at 32, 3.6x at 64, 9x at 128).
+EDGE_LIST_MIN_AGENTS = 24
+EDGE_LIST_MAX_DENSITY = 2
+
+
+def prefers_edge_list(n_agents: int, max_degree: int) -> bool:
+    """Whether random graphs of `n_agents` with largest degree `max_degree` run
+    faster as edge lists than as dense Laplacians (the measured rule above)."""
+    return n_agents >= EDGE_LIST_MIN_AGENTS and max_degree * EDGE_LIST_MAX_DENSITY <= n_agents
 
 
 class Topology(NamedTuple):

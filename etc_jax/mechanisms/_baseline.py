@@ -21,6 +21,7 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
+from .. import _spectrum
 from .base import Mechanism, relative_error
 
 # The default margin over the reference's sufficient gain condition (docs/model.md).
@@ -45,7 +46,15 @@ def spectral_gain(sc, margin):
         a = margin * 2 rho_f max_i p_i / lambda_min(P H + H^T P),
 
     the same bound for the Lyapunov function e^T P e (P = I: the undirected one).
+
+    Edge-list scenarios (`Scenario.from_edges`): the same quantities without an
+    N x N matrix, lambda_min by an iterative lower-bound estimate and p by a sparse
+    solve (`etc_jax._spectrum`); NaN (a NaN gain) where the estimate does not
+    converge: pass `gain` then.
     """
+    if sc.is_edge_list:
+        lam_min, p_max = _spectrum.lambda_min_sym_of(sc)
+        return margin * 2.0 * sc.dynamics.lipschitz * p_max / lam_min
     h = sc.H
     if sc.directed:
         p = jnp.linalg.solve(h.T, jnp.ones_like(h[:, 0]))

@@ -24,7 +24,7 @@ import numpy as np
 from .. import dynamics as dynamics_models
 from ..graphs import draw_initial_state, paper_graph
 from ..scenario import Scenario
-from ..topologies import random_topologies
+from ..topologies import prefers_edge_list, random_topologies
 from .config import Draw, MechanismSpec, SweepConfig, TopologySpec
 
 __all__ = ["Group", "plan", "chunk_ranges", "sample_scenarios", "draw_parameters", "draw_dynamics",
@@ -150,6 +150,11 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
                               directed=topology.directed)
 
     off_diagonal = laplacian * (1 - np.eye(agents))
+    max_degree = int((off_diagonal < 0).sum(axis=2).max())
+    if not topology.is_paper and prefers_edge_list(agents, max_degree):
+        # Same stored values, cheaper to apply at this size. Slots rounded up to a
+        # power of two, so that chunks of other graphs rarely need a new compilation.
+        sc = sc.with_edge_list(width=1 << (max_degree - 1).bit_length())
     h = laplacian + np.einsum("bi,ij->bij", pinning, np.eye(agents))
     if topology.directed:
         # H is not symmetric: the smallest real part and the largest modulus.
