@@ -293,7 +293,7 @@ def test_dynamics_subclass_is_a_pytree_and_needs_f_and_lipschitz():
         (dict(mechanism=[{"kind": "plugins.models:Spring"}]),
          r"mechanism\[0\].kind 'plugins.models:Spring' is not a Mechanism subclass"),
         (dict(mechanism=[{"kind": PLUGIN, "sigma": "big"}]),
-         r"mechanism\[0\] \(plugins.relative_position:RelativePosition\): RelativePosition.sigma must be a number"),
+         r"plugins.toml: mechanism\[0\].sigma must be a number or a list of numbers, got 'big'"),
         (dict(dynamics={"model": "plugins.models:Nope"}),
          r"dynamics.model 'plugins.models:Nope': module 'plugins.models' has no attribute 'Nope'"),
         (dict(dynamics={"model": PLUGIN}), r"dynamics.model '.*RelativePosition' is not a Dynamics subclass"),
