@@ -11,6 +11,7 @@ device per core (`etc_jax.sharding`).
 
 from . import sharding  # noqa: E402
 from . import mechanisms  # noqa: E402
+from .channel import Channel  # noqa: E402
 from .dynamics import Pendulum  # noqa: E402
 from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario  # noqa: E402
 from .mechanisms import (  # noqa: E402
@@ -34,6 +35,7 @@ __version__ = "0.1.0"
 __all__ = [
     "AdaptiveETM",
     "AdaptiveLocalETM",
+    "Channel",
     "ConstantThresholdETM",
     "Continuous",
     "DynamicETM",

@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from . import channel as _channel
 from . import metrics as _metrics
 from . import sharding
 from ._batch_last import vmap_last
@@ -102,6 +103,7 @@ class SimulationResult(NamedTuple):
     diverged_time: Any  # grid time of the step that diverged; NaN if none
     min_inter_event: Any  # smallest gap between two broadcasts of one agent; inf if none
     resolution_limited: Any  # (N,) broadcasts exactly one step after the previous one
+    lost: Any  # (N,) int32, broadcasts lost by the channel (0 on the ideal channel)
     control_energy: Any  # integral of sum_i u_i^2 dt
     gain: Any  # the constant coupling gain used (NaN when adaptive)
     final_state: FinalState
@@ -126,6 +128,8 @@ def simulate(
     max_batch: int | None = None,
     devices=None,
     options: ExecutionOptions | None = None,
+    channel: _channel.Channel | None = None,
+    key=None,
 ) -> SimulationResult:
     """Simulate `mechanism` on `scenario` (or on a batch) over [0, T] with step dt.
 
@@ -139,6 +143,12 @@ def simulate(
     `sharding.MEMORY_BUDGET` and the cache-friendly `sharding.CHUNK_PER_DEVICE`).
     `options` (`ExecutionOptions`, default: the fastest measured) sets how the
     program is built, never what it computes beyond rounding.
+
+    `channel` (`etc_jax.Channel`, default None: the ideal channel): delays,
+    dropouts, quantisation and measurement noise (README, "Imperfect channels").
+    `key` (a `jax.random.key`, or one per scenario): required when the channel
+    draws random numbers (dropout or noise > 0), otherwise ignored; scenario r of
+    a batch draws from `fold_in(key, r)` (a single scenario is r = 0).
     """
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
@@ -164,8 +174,13 @@ def simulate(
     if devices is None:
         _hint_host_devices()
 
+    if channel is not None and not isinstance(channel, _channel.Channel):
+        raise ValueError(f"channel must be an etc_jax.Channel or None, got {type(channel).__name__}")
     batch = _common_batch(scenario.batch_size, mechanism.batch_size())
+    if channel is not None:
+        batch = _common_batch(batch, channel.batch_size(), "the channel parameters")
     size = 1 if batch is None else batch
+    plan, links = _channel.prepare(channel, key, dt, n_steps, size, scenario.dtype)
     mechanism = mechanism.prepared(scenario.n_agents, scenario.dtype, size)
     if batch is None:
         # One scenario runs as a batch of one.
@@ -180,12 +195,14 @@ def simulate(
     mechanism = _bind_batch(*sharding.split(scenario, shared_sc), mechanism)
     constants = tuple(jnp.asarray(c, scenario.dtype) for c in (dt, tol, divergence_bound))
     static = dict(n_steps=n_steps, method=method, record_every=record_every,
-                  options=options)
+                  options=options, plan=plan)
+    per_scenario = (mechanism, links)
     result = sharding.run_batched(
         functools.partial(_run_batch, **static),
-        (scenario, shared_sc), mechanism, constants, size,
+        (scenario, shared_sc), per_scenario, constants, size,
         devices=devices, max_batch=max_batch,
-        bytes_per_scenario=_bytes_per_scenario(scenario, shared_sc, mechanism, n_steps, record_every),
+        bytes_per_scenario=_bytes_per_scenario(scenario, shared_sc, per_scenario, n_steps, record_every,
+                                               plan),
     )
     if batch is None:
         result = jax.tree_util.tree_map(lambda a: a[0], result)
@@ -205,9 +222,9 @@ def grid_steps(T, dt) -> int:
     return max(1, int(round(T / dt)))
 
 
-def _common_batch(a, b):
+def _common_batch(a, b, what="the mechanism parameters"):
     if a is not None and b is not None and a != b:
-        raise ValueError(f"the scenario batch has {a} scenarios but the mechanism parameters have {b}")
+        raise ValueError(f"the scenario batch has {a} scenarios but {what} have {b}")
     return a if a is not None else b
 
 
@@ -260,14 +277,17 @@ def _sample(carry, count, dt):
     )
 
 
-def _simulate_one(sc, mech, dt, tol, bound, *, n_steps, method, record_every, options=None):
-    """One scenario; `mech` is bound to it already (`Mechanism.bind`, `_bind_batch`)."""
+def _simulate_one(sc, mech, dt, tol, bound, *, n_steps, method, record_every, options=None, plan=None,
+                  links=None):
+    """One scenario; `mech` is bound to it already (`Mechanism.bind`, `_bind_batch`);
+    `plan`, `links`: its channel (`etc_jax.channel.prepare`), or None."""
     options = ExecutionOptions() if options is None else options
     gate = HardGate()
     metrics = _metrics.exact_metrics(tol)
-    step = functools.partial(grid_step, sc, mech, gate, metrics, dt, bound, method, options)
+    link = None if plan is None else (plan, links)
+    step = functools.partial(grid_step, sc, mech, gate, metrics, dt, bound, method, options, link=link)
     no_event = jnp.zeros(sc.x.shape, jnp.int32) - 1
-    carry = initial_carry(sc, mech, gate, metrics, dt, jnp.zeros((), jnp.int32), no_event)
+    carry = initial_carry(sc, mech, gate, metrics, dt, jnp.zeros((), jnp.int32), no_event, link)
     run = functools.partial(_run_steps, step, unroll=options.scan_unroll)
     trajectory = None
     if record_every is None:
@@ -296,31 +316,35 @@ def _result(sc, mech, metrics, carry, dt, n_steps, trajectory) -> SimulationResu
     fields = {}
     for m, state in zip(metrics, carry.metrics):
         fields.update(m.finalize(state, end))
+    lost = jnp.zeros(y.x.shape, jnp.int32) if carry.channel is None else carry.channel.lost
     return SimulationResult(
         **fields,
+        lost=lost,
         final_state=FinalState(y.x, y.v, y.leader_x, y.leader_v, y.mechanism),
         extra=mech.final_metrics(sc, y.mechanism),
         trajectory=trajectory,
     )
 
 
-_STATIC = ("n_steps", "method", "record_every", "options", "devices")
+_STATIC = ("n_steps", "method", "record_every", "options", "devices", "plan")
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
 def _run_batch(sc_batched, sc_shared, mech, constants, *, n_steps, method, record_every,
-               options, devices):
-    """The batch on `devices`: leaves of `sc_batched` and `mech` have the batch axis
-    first; `sc_shared` holds the scenario leaves shared by the whole batch."""
+               options, devices, plan=None):
+    """The batch on `devices`: leaves of `sc_batched` and `mech` (the mechanism and
+    the channel's links) have the batch axis first; `sc_shared` holds the scenario
+    leaves shared by the whole batch."""
     one = functools.partial(_simulate_one, n_steps=n_steps, method=method, record_every=record_every,
-                            options=options)
+                            options=options, plan=plan)
 
     def local(sc_b, mech, sc_s, constants):
         leaves = jax.tree_util.tree_leaves((sc_b, mech))
         size = leaves[0].shape[0]
 
-        def scenario(sc_b, mech):
-            return one(sharding.merge(sc_b, sc_s), mech, *constants)
+        def scenario(sc_b, mech_links):
+            mech, links = mech_links
+            return one(sharding.merge(sc_b, sc_s), mech, *constants, links=links)
 
         if not options.batch_last:
             return jax.vmap(scenario)(sc_b, mech)
@@ -368,7 +392,8 @@ def _shared_leaves(sc: Scenario):
     return jax.tree_util.tree_map_with_path(shared, sc)
 
 
-def _bytes_per_scenario(sc: Scenario, shared, mech, n_steps: int, record_every: int | None) -> int:
+def _bytes_per_scenario(sc: Scenario, shared, mech, n_steps: int, record_every: int | None,
+                        plan=None) -> int:
     """A generous estimate of the memory one scenario of a batch needs on its device."""
     n = sc.n_agents
     item = jnp.dtype(sc.dtype).itemsize
@@ -378,6 +403,9 @@ def _bytes_per_scenario(sc: Scenario, shared, mech, n_steps: int, record_every: 
     inputs += sum(per_leaf(a) for a in jax.tree_util.tree_leaves(mech))
     # The Laplacian and a transposed copy (large N), and the step's temporaries.
     work = (2 * n * n + _TEMPORARIES_PER_AGENT * n) * item
+    if plan is not None:
+        # The channel's ring buffer (at most position and velocity per slot).
+        work += 2 * plan.slots * n * item
     samples = 0
     if record_every is not None:
         n_samples = n_steps // record_every + 2

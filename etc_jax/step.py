@@ -28,11 +28,13 @@ Seams for what is planned on top of this core (not built yet):
   step's end) replaces the single fire-then-integrate of `grid_step`, reusing
   `gate_value`, `fire` and `integrate(h=...)` unchanged: `integrate` takes the
   sub-interval length `h` separately from the grid step `dt` that triggers see.
-- An imperfect channel: what a broadcast changes becomes two things, what the
-  sender holds and what its neighbours received (delayed, dropped, quantised);
-  `fire` is the one place held values are written, and the channel's state (a
-  ring buffer of delayed broadcasts, a PRNG key) becomes new fields of
-  `StepCarry`, a NamedTuple that metrics and rollouts read by name.
+
+An imperfect channel (`etc_jax.channel`, built): with a `channel.Link` given,
+what a broadcast changes is two things, what the sender holds (`held`) and what
+its neighbours received (`StepCarry.channel`: delayed, dropped, quantised), and
+the mechanism sees the agents' noisy measurements; `channel.fire` replaces `fire`
+and a `channel.Sample` (noise, received values) reaches `gate_value` and `rhs`.
+Without a link (`link=None`) every function here is what it was, bit for bit.
 
 Trade-offs taken:
 - Branch-free: masks (`jnp.where`) for triggers and for freezing a diverged
@@ -54,6 +56,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from . import channel as _channel
 from .mechanisms.base import Snapshot
 from .options import ExecutionOptions
 
@@ -98,6 +101,7 @@ class StepCarry(NamedTuple):
     diverged: Any
     ahead: Any  # (N,) the gate at this step's grid time, when evaluated one step ahead
     metrics: tuple  # one state per metric, in the order of the metrics given
+    channel: Any = None  # `channel.ChannelState`, or None on the ideal channel
 
 
 class StepInfo(NamedTuple):
@@ -164,9 +168,17 @@ def initial_ode(sc, mech) -> Ode:
     return Ode(sc.x, sc.v, sc.leader_x, sc.leader_v, mech.init(sc), jnp.zeros((), sc.dtype))
 
 
-def rhs(sc, mech, dt, t, y: Ode, held) -> Ode:
-    """Time derivatives of every continuous state at time t, held values fixed."""
-    s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
+def rhs(sc, mech, dt, t, y: Ode, held, sample=None) -> Ode:
+    """Time derivatives of every continuous state at time t, held values fixed.
+
+    `sample` (`channel.Sample`, None on the ideal channel): the mechanism sees the
+    measured states and the received values; f sees the true state.
+    """
+    if sample is None:
+        s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
+    else:
+        x, v = _channel.measured(sample, y.x, y.v)
+        s = Snapshot(t, x, v, y.leader_x, y.leader_v, held, y.mechanism, dt, sample.received)
     u, mech_rate = mech.derivatives(sc, s)
     f = sc.dynamics.f
     return Ode(
@@ -183,13 +195,15 @@ def _axpy(y, a, k):
     return jax.tree_util.tree_map(lambda yi, ki: yi + a * ki, y, k)
 
 
-def integrate(sc, mech, method, t, y: Ode, h, held, options: ExecutionOptions, dt=None) -> Ode:
+def integrate(sc, mech, method, t, y: Ode, h, held, options: ExecutionOptions, dt=None,
+              sample=None) -> Ode:
     """y at t + h from y at t by one RK4 (or Euler) step, held values constant.
 
     `dt` is the grid step that the mechanism sees (`Snapshot.dt`); default h. A
-    sub-interval of a grid step (located events) passes h < dt.
+    sub-interval of a grid step (located events) passes h < dt. `sample`: the
+    channel's view of the step (see `rhs`), constant over it.
     """
-    rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt)
+    rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt, sample=sample)
     if options.stage_loop and method == "rk4" and sc.n_agents <= options.stage_loop_max_agents:
         return _rk4_loop(rhs_, t, y, h, held)
     k1 = rhs_(t, y, held)
@@ -229,10 +243,14 @@ def _rk4_loop(rhs_, t, y, h, held):
     return jax.tree_util.tree_map(lambda yi, a: yi + h / 6 * a, y, acc)
 
 
-def gate_value(sc, mech, gate, dt, k, y: Ode, held, last_event):
+def gate_value(sc, mech, gate, dt, k, y: Ode, held, last_event, sample=None):
     """The gate's weight at t_k = k dt, from the state at t_k and the values held
-    since t_{k-1} (before the t = 0 and divergence masks)."""
-    s = Snapshot(k * dt, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
+    since t_{k-1} (before the t = 0 and divergence masks); `sample` as in `rhs`."""
+    if sample is None:
+        s = Snapshot(k * dt, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
+    else:
+        x, v = _channel.measured(sample, y.x, y.v)
+        s = Snapshot(k * dt, x, v, y.leader_x, y.leader_v, held, y.mechanism, dt, sample.received)
     if getattr(gate, "frozen", False):
         s = lax.stop_gradient(s)
     return gate.weight(mech.trigger_function(sc, s, (k - last_event) * dt))
@@ -244,14 +262,14 @@ def fire(mech, gate, w, k, y: Ode, held, last_event):
     return held, gate.blend(w, k, last_event)
 
 
-def advance(sc, mech, method, t, y: Ode, dt, held, bound, diverged, options):
+def advance(sc, mech, method, t, y: Ode, dt, held, bound, diverged, options, sample=None):
     """One grid step of the continuous states with the divergence freeze.
 
     Returns (state at t + dt, its error before the freeze, diverged, blew_up): a
     scenario whose advanced state is non-finite or whose error exceeds `bound`
     keeps its last finite state (the step is computed, then discarded by a mask).
     """
-    y_next = integrate(sc, mech, method, t, y, dt, held, options)
+    y_next = integrate(sc, mech, method, t, y, dt, held, options, sample=sample)
     e_next = ode_error(y_next)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(y_next)]))
     # `~(e <= bound)` is also true for a NaN error.
@@ -281,12 +299,24 @@ class End(NamedTuple):
     n_steps: int
 
 
-def initial_carry(sc, mech, gate, metrics, dt, k0, last_event) -> StepCarry:
+def initial_carry(sc, mech, gate, metrics, dt, k0, last_event, link=None) -> StepCarry:
     """The carry at t_0: held values are the initial broadcast values; each metric
-    starts from `Start`."""
+    starts from `Start`. With a channel `link`, the initial values are those sent
+    at t = 0 (measured, quantised), held by everybody."""
     y = initial_ode(sc, mech)
-    held = mech.broadcast(sc.x, sc.v)
     start = Start(sc, mech, y, ode_error(y))
+    if link is not None:
+        plan, params = link
+        sample = _channel.Sample(*_channel.noise(plan, params, k0, sc.n_agents, sc.dtype), None)
+        held = _channel.sent(plan, params, mech, sample, sc.x, sc.v)
+        state = _channel.initial_state(plan, params, sc, mech, held)
+        sample = _channel.sample(plan, params, state, k0, 1, sc.n_agents, sc.dtype)
+        return StepCarry(
+            step=k0, ode=y, held=held, last_event=last_event, diverged=jnp.zeros((), bool),
+            ahead=gate_value(sc, mech, gate, dt, k0, y, held, last_event, sample),
+            metrics=tuple(m.init(start) for m in metrics), channel=state,
+        )
+    held = mech.broadcast(sc.x, sc.v)
     return StepCarry(
         step=k0,
         ode=y,
@@ -298,28 +328,47 @@ def initial_carry(sc, mech, gate, metrics, dt, k0, last_event) -> StepCarry:
     )
 
 
-def grid_step(sc, mech, gate, metrics, dt, bound, method, options: ExecutionOptions, carry: StepCarry):
-    """One grid step t_k -> t_{k+1}; returns the new carry and the gate's weights at t_k."""
+def grid_step(sc, mech, gate, metrics, dt, bound, method, options: ExecutionOptions, carry: StepCarry,
+              link=None):
+    """One grid step t_k -> t_{k+1}; returns the new carry and the gate's weights at t_k.
+
+    `link`: (`channel.LinkPlan`, `channel.Link`) of an imperfect channel (exact gate
+    only), or None.
+    """
     k, y = carry.step, carry.ode
     t = k * dt
+    trigger_view = control_view = None
+    if link is not None:
+        plan, params = link
+        trigger_view = _channel.sample(plan, params, carry.channel, k, 1, sc.n_agents, sc.dtype)
     if options.trigger_ahead:
         w = carry.ahead
     else:
-        w = gate_value(sc, mech, gate, dt, k, y, carry.held, carry.last_event)
+        w = gate_value(sc, mech, gate, dt, k, y, carry.held, carry.last_event, trigger_view)
     if mech.initial_broadcast:
         w = gate.force(w, k == 0)
     w = gate.stop(w, carry.diverged)
 
-    held, last_event = fire(mech, gate, w, k, y, carry.held, carry.last_event)
+    if link is None:
+        held, last_event = fire(mech, gate, w, k, y, carry.held, carry.last_event)
+        state = None
+    else:
+        held, last_event, state = _channel.fire(plan, params, mech, w, k, y, trigger_view, carry.held,
+                                                carry.last_event, carry.channel)
+        control_view = trigger_view._replace(
+            received=_channel.delivered_at(plan, state, k - params.delay_steps))
     y_next, e_next, diverged, blew_up = advance(sc, mech, method, t, y, dt, held, bound, carry.diverged,
-                                                options)
+                                                options, control_view)
     if options.trigger_ahead:
-        ahead = gate_value(sc, mech, gate, dt, k + 1, y_next, held, last_event)
+        ahead_view = None
+        if link is not None:
+            ahead_view = _channel.sample(plan, params, state, k + 1, 1, sc.n_agents, sc.dtype)
+        ahead = gate_value(sc, mech, gate, dt, k + 1, y_next, held, last_event, ahead_view)
     else:
         ahead = carry.ahead
     info = StepInfo(k=k, fire=w, last_event=carry.last_event, ode=y_next, error=e_next,
                     diverged=diverged, blew_up=blew_up)
     states = tuple(m.update(s, info) for m, s in zip(metrics, carry.metrics))
     new = StepCarry(step=k + 1, ode=y_next, held=held, last_event=last_event, diverged=diverged,
-                    ahead=ahead, metrics=states)
+                    ahead=ahead, metrics=states, channel=state)
     return new, w

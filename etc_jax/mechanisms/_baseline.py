@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from .base import Mechanism, relative_error
+from .base import Mechanism, received, relative_error
 
 # The default margin over the reference's sufficient gain condition (paper-notes.md).
 GAIN_MARGIN = 1.5
@@ -49,8 +49,11 @@ def bind_gain(mechanism, sc):
 
 
 def control(sc, s, gain):
+    """u_i: the neighbour term from own and received held values, the leader term
+    from the agent's own (measured) state and the leader's exact state."""
     held = s.held
-    neighbours = sc.apply_laplacian(held.x + held.v)
+    heard = None if s.received is None else s.received.x + s.received.v
+    neighbours = sc.apply_laplacian(held.x + held.v, heard)
     leader = sc.pinning * ((s.x - s.leader_x) + (s.v - s.leader_v))
     return -gain * (neighbours + leader)
 
@@ -58,8 +61,8 @@ def control(sc, s, gain):
 def sampled_errors(sc, s):
     """(zx, zv): the relative sampled position and velocity errors of each agent."""
     return (
-        relative_error(sc, s.held.x, s.leader_x),
-        relative_error(sc, s.held.v, s.leader_v),
+        relative_error(sc, s.held.x, s.leader_x, received(s, "x")),
+        relative_error(sc, s.held.v, s.leader_v, received(s, "v")),
     )
 
 

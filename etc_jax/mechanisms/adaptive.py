@@ -29,7 +29,7 @@ import jax.numpy as jnp
 
 from .._pytree import static_field
 from ._absolute_floor import AbsoluteFloor
-from .base import relative_error
+from .base import received, relative_error
 
 # The paper's xi for its six agents; paper-notes.md: 0.4 for every agent when N != 6.
 PAPER_XI = (0.5, 0.2, 0.4, 0.3, 0.5, 0.6)
@@ -49,7 +49,7 @@ class HeldPosition(NamedTuple):
 
 def position_error(sc, s):
     """q_i = sum_j L_ij xhat_j + k_i (xhat_i - x_0): needs x_0 only where k_i > 0."""
-    return relative_error(sc, s.held.x, s.leader_x)
+    return relative_error(sc, s.held.x, s.leader_x, received(s, "x"))
 
 
 class AdaptiveProtocol(AbsoluteFloor):

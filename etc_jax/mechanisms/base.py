@@ -44,7 +44,7 @@ import numpy as np
 
 from .._pytree import check_numeric, concrete, pytree_dataclass
 
-__all__ = ["Mechanism", "Snapshot", "relative_error", "registry", "missing_members"]
+__all__ = ["Mechanism", "Snapshot", "relative_error", "received", "registry", "missing_members"]
 
 # Class-level settings of a rule, never dataclass fields (even when annotated).
 _CLASS_SETTINGS = ("kind", "param_ndim", "initial_broadcast")
@@ -64,11 +64,27 @@ class Snapshot(NamedTuple):
     held: Any  # last broadcast values, as returned by `broadcast`
     state: Any  # the mechanism's own state
     dt: Any = None  # the grid step of the simulation (the largest integration step)
+    # What each agent holds of its neighbours' broadcasts, as they arrived through
+    # an imperfect channel (a pytree like `held`); None on the ideal channel, where
+    # it is `held` itself. Read it with `received(s, name)`.
+    received: Any = None
 
 
-def relative_error(sc, held_value, leader_value):
-    """sum_j L_ij hat_j + k_i (hat_i - leader): agent i's sampled relative error."""
-    return sc.apply_laplacian(held_value) + sc.pinning * (held_value - leader_value)
+def received(s, name):
+    """Field `name` of what each agent holds of its neighbours' broadcasts, for
+    `relative_error` and `Scenario.apply_laplacian(own, received)`; None on the ideal
+    channel (the same as the agent's own held value)."""
+    return None if s.received is None else getattr(s.received, name)
+
+
+def relative_error(sc, held_value, leader_value, received_value=None):
+    """sum_j L_ij hat_j + k_i (hat_i - leader): agent i's sampled relative error.
+
+    `held_value` is what each agent holds of its own broadcast, `received_value`
+    what it holds of its neighbours' (None: the same, the ideal channel); the
+    leader's value reaches pinned agents exactly.
+    """
+    return sc.apply_laplacian(held_value, received_value) + sc.pinning * (held_value - leader_value)
 
 
 class Mechanism:
