@@ -319,3 +319,55 @@ def test_simulate_checks_delay_key_and_batch():
         ej.simulate(batch, mech, T=0.1, dt=1e-2, channel=ej.Channel(delay=[0.0, 0.01]))
     # Without random draws the key is not needed (and ignored).
     ej.simulate(sc, mech, T=0.1, dt=1e-2, channel=ej.Channel(delay=0.02, quantisation=0.1))
+
+
+# -- sweeps ------------------------------------------------------------------------------
+SWEEP = {
+    "name": "tiny_channel", "seed": 1, "replicates": 3, "T": 0.1, "dt": 0.01, "chunk": 64,
+    "topology": {"family": "erdos_renyi", "agents": 5, "p": 0.6, "informed": 2},
+    "channel": [{"dropout": [0.0, 0.5], "noise": 1e-3}, {"delay": {"choice": [0.0, 0.02]}}],
+    "mechanism": [{"kind": "continuous", "gain": 2.0},
+                  {"kind": "periodic", "period": 0.01, "gain": 3.0}],
+}
+
+
+def test_sweep_channel_columns_and_common_random_numbers(tmp_path):
+    from etc_jax.sweep import parse_config, run_sweep
+
+    result = run_sweep(parse_config(SWEEP, source="tiny.toml"), tmp_path, progress=False)
+    runs, agents, summary = result.runs, result.agents, result.summary
+    for column in ("channel_delay", "channel_dropout", "channel_quantisation", "channel_noise", "lost"):
+        assert column in runs
+    assert "lost" in agents
+    # The grid values (dropout 0 and 0.5) are summary keys; a drawn delay is not.
+    assert {"channel_dropout", "channel_noise"} <= set(summary) and "channel_delay" not in summary
+    assert set(runs["channel_delay"]) == {0.0, 0.02}
+    assert len(runs) == 2 * (2 * 3 + 3)
+    # Both mechanisms broadcast at every step: the same replicate loses the same broadcasts.
+    key = ["channel_dropout", "channel_delay", "replicate"]
+    a = runs[runs["mechanism"] == "continuous"].set_index(key)["lost"].sort_index()
+    b = runs[runs["mechanism"] == "periodic"].set_index(key)["lost"].sort_index()
+    np.testing.assert_array_equal(a.to_numpy(), b.to_numpy())
+    assert a.sum() > 0
+    lost_half = runs[(runs["channel_dropout"] == 0.5)]["lost"].sum()
+    assert lost_half > 0 and runs[runs["channel_dropout"] == 0.0]["lost"].sum() == 0
+    np.testing.assert_array_equal(agents.groupby(["mechanism", "channel_dropout", "channel_delay",
+                                                  "replicate"])["lost"].sum().to_numpy(),
+                                  runs.groupby(["mechanism", "channel_dropout", "channel_delay",
+                                                "replicate"])["lost"].sum().to_numpy())
+
+
+@pytest.mark.parametrize("channel, message", [
+    ({"delay": 0.015}, "tiny.toml: channel.delay = 0.015 is not a multiple of dt = 0.01"),
+    ({"delay": {"uniform": [0.0, 0.1]}}, "tiny.toml: channel.delay can only be drawn with choice"),
+    ({"dropout": 1.5}, "tiny.toml: channel.dropout Channel.dropout must be a probability"),
+    ({"noise": [-1.0, 0.0]}, "tiny.toml: channel.noise Channel.noise must be nonnegative"),
+    ({"jitter": 0.1}, "tiny.toml: channel.jitter is not a known key"),
+    ({"noise": "high"}, "tiny.toml: channel.noise must be a number"),
+    ({"noise": []}, "tiny.toml: channel.noise must not be an empty list"),
+])
+def test_sweep_channel_config_errors(channel, message):
+    from etc_jax.sweep import ConfigError, parse_config
+
+    with pytest.raises(ConfigError, match="^" + message.replace(".", r"\.").replace("(", r"\(")):
+        parse_config({**SWEEP, "channel": channel}, source="tiny.toml")

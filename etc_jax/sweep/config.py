@@ -19,11 +19,14 @@ from ..graphs import PAPER_INITIAL_RANGE
 from ..simulator import METHODS, SETTLING_TOLERANCE
 from ..topologies import FAMILIES, USES_P, check_builder
 
-__all__ = ["ConfigError", "SweepConfig", "TopologySpec", "MechanismSpec", "Draw", "load_config", "parse_config"]
+__all__ = ["ConfigError", "SweepConfig", "TopologySpec", "MechanismSpec", "ChannelSpec", "Draw", "load_config",
+           "parse_config", "CHANNEL_FIELDS"]
 
 PAPER_FAMILIES = ("paper:G1", "paper:G2")
 DTYPES = ("float32", "float64")
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
+# The keys of a [channel] block (etc_jax.Channel's fields); columns channel_<key>.
+CHANNEL_FIELDS = ("delay", "dropout", "quantisation", "noise")
 
 
 class ConfigError(ValueError):
@@ -99,6 +102,22 @@ class MechanismSpec:
 
 
 @dataclasses.dataclass(frozen=True)
+class ChannelSpec:
+    """One [channel] block: fixed values, draws per replicate, and lists (a grid,
+    their cartesian product)."""
+
+    fixed: dict
+    drawn: dict
+    grid: dict
+
+    def grid_points(self) -> list[dict]:
+        points = [dict(self.fixed)]
+        for name, values in self.grid.items():
+            points = [{**pt, name: v} for pt in points for v in values]
+        return points
+
+
+@dataclasses.dataclass(frozen=True)
 class SweepConfig:
     name: str
     seed: int
@@ -119,6 +138,13 @@ class SweepConfig:
     reference: str | None
     description: str = ""
     source: str = "<config>"
+    channels: tuple = ()  # ChannelSpec blocks; () is the ideal channel (no channel columns)
+
+    def channel_blocks(self) -> list:
+        """(block index, its grid points) of every [channel] block; [None] without a channel."""
+        if not self.channels:
+            return [None]
+        return [(i, tuple(spec.grid_points())) for i, spec in enumerate(self.channels)]
 
     def plugins(self) -> tuple[str, ...]:
         """Every import path the config names (mechanisms, dynamics, topologies)."""
@@ -235,7 +261,7 @@ class _Parser:
     # -- sections -------------------------------------------------------------------
     def config(self, data):
         top = {"name", "description", "seed", "replicates", "T", "dt", "dtype", "chunk", "method",
-               "tol", "reference", "topology", "initial", "dynamics", "mechanism"}
+               "tol", "reference", "topology", "initial", "dynamics", "mechanism", "channel"}
         self.known("", data, top)
         for required in ("name", "mechanism"):
             if required not in data:
@@ -271,6 +297,12 @@ class _Parser:
         initial = self.table("initial", data.get("initial", {}))
         self.known("initial", initial, {"position", "velocity"})
         model, dyn_fixed, dyn_drawn = self.dynamics(data.get("dynamics", {}))
+        channel_raw = data.get("channel", [])
+        channel_list = channel_raw if isinstance(channel_raw, list) else [channel_raw]
+        channels = tuple(
+            self.channel(f"channel[{i}]" if isinstance(channel_raw, list) else "channel", c, dt)
+            for i, c in enumerate(channel_list)
+        )
         return SweepConfig(
             name=name,
             description=self.string("description", data.get("description", "")),
@@ -291,6 +323,7 @@ class _Parser:
             mechanisms=mechs,
             reference=reference,
             source=self.source,
+            channels=channels,
         )
 
     def topology(self, key, raw):
@@ -424,6 +457,44 @@ class _Parser:
                     cls(**spec.fixed, **point, **corner)
                 except (TypeError, ValueError) as err:
                     self.fail(key, f"({spec.kind}): {err}")
+
+    def channel(self, key, raw, dts):
+        """A [channel] block: each key a number, a draw or a list (a grid axis); a
+        delay (fixed, listed or a choice) must be a multiple of every dt."""
+        from ..channel import DELAY_RTOL, Channel
+
+        raw = self.table(key, raw)
+        self.known(key, raw, set(CHANNEL_FIELDS))
+        fixed, drawn, grid = {}, {}, {}
+        for name, value in raw.items():
+            where = f"{key}.{name}"
+            if isinstance(value, list) and not value:
+                self.fail(where, "must not be an empty list")
+            parsed = self.value_or_draw(where, value)
+            if isinstance(parsed, (str, bool)):
+                self.fail(where, f"must be a number, a draw or a list of numbers, got {value!r}")
+            if isinstance(parsed, Draw):
+                if name == "delay" and parsed.distribution != "choice":
+                    self.fail(where, "can only be drawn with choice = [...] (a delay is a multiple of dt)")
+                drawn[name] = parsed
+            elif isinstance(parsed, tuple):
+                grid[name] = parsed
+            else:
+                fixed[name] = parsed
+            values = parsed.values if isinstance(parsed, Draw) else parsed if isinstance(parsed, tuple) else (parsed,)
+            bounds = (min(values), max(values))
+            for v in bounds:
+                try:
+                    Channel(**{name: v})
+                except ValueError as err:
+                    self.fail(where, str(err))
+            if name == "delay":
+                for d in values:
+                    for dt in dts:
+                        steps = round(d / dt)
+                        if abs(d / dt - steps) > DELAY_RTOL * max(steps, 1):
+                            self.fail(where, f"= {d} is not a multiple of dt = {dt}")
+        return ChannelSpec(fixed=fixed, drawn=drawn, grid=grid)
 
     def dynamics(self, raw):
         raw = self.table("dynamics", raw)

@@ -1,14 +1,19 @@
 """The plan of a sweep and the scenarios of its replicates.
 
-A sweep is a list of groups, one per (topology block, agent count, dt, mechanism
-block). A group's units are (grid point, replicate) pairs, replicate fastest;
-its units are cut into chunks of `chunk` scenarios, each one compiled call.
+A sweep is a list of groups, one per (topology block, agent count, dt, channel
+block, mechanism block). A group's units are (mechanism grid point, channel grid
+point, replicate) triples, replicate fastest; its units are cut into chunks of
+`chunk` scenarios, each one compiled call (a channel grid is a batch axis, so a
+channel block compiles once per mechanism).
 
 Common random numbers: replicate r's scenario (topology, initial state, drawn
 dynamics) comes from `fold_in(key(seed), r)` alone, so it is the same for every
 mechanism and grid point and whatever the chunk size; differences between
 mechanisms are paired. A drawn mechanism parameter comes from the same key and
 the parameter's name, so two mechanisms that draw `gain` draw the same values.
+The channel (delays, dropouts, noise) of replicate r draws from
+`fold_in(fold_in(key(seed), r), 4)` and its drawn parameters from stream 5, so
+every mechanism meets the same channel on the same replicate.
 """
 
 from __future__ import annotations
@@ -27,10 +32,11 @@ from ..scenario import Scenario
 from ..topologies import random_topologies
 from .config import Draw, MechanismSpec, SweepConfig, TopologySpec
 
-__all__ = ["Group", "plan", "chunk_ranges", "sample_scenarios", "draw_parameters", "build_mechanism"]
+__all__ = ["Group", "plan", "chunk_ranges", "sample_scenarios", "draw_parameters", "build_mechanism",
+           "build_channel"]
 
 # Independent random streams of one replicate.
-_TOPOLOGY, _INITIAL, _MECHANISM, _DYNAMICS = 0, 1, 2, 3
+_TOPOLOGY, _INITIAL, _MECHANISM, _DYNAMICS, _CHANNEL, _CHANNEL_PARAMETERS = 0, 1, 2, 3, 4, 5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,9 +47,20 @@ class Group:
     dt: float
     mechanism: MechanismSpec
     points: tuple  # grid points (dicts)
+    channel: tuple | None = None  # (channel block index, its grid points), None: ideal
+
+    @property
+    def channel_count(self):
+        return 1 if self.channel is None else len(self.channel[1])
 
     def units(self, replicates):
-        return len(self.points) * replicates
+        return len(self.points) * self.channel_count * replicates
+
+    def unit_indices(self, units, replicates):
+        """(mechanism grid point, channel grid point, replicate) of each unit."""
+        combo, replicate = np.divmod(units, replicates)
+        point, channel = np.divmod(combo, self.channel_count)
+        return point, channel, replicate
 
 
 def plan(config: SweepConfig) -> list[Group]:
@@ -51,8 +68,10 @@ def plan(config: SweepConfig) -> list[Group]:
     for topology in config.topologies:
         for agents in topology.agents:
             for dt in config.dt:
-                for mech in config.mechanisms:
-                    groups.append(Group(len(groups), topology, agents, dt, mech, tuple(mech.grid_points())))
+                for channel in config.channel_blocks():
+                    for mech in config.mechanisms:
+                        groups.append(Group(len(groups), topology, agents, dt, mech, tuple(mech.grid_points()),
+                                            channel))
     return groups
 
 
@@ -176,3 +195,30 @@ def build_mechanism(config: SweepConfig, group: Group, point_index, replicates):
     shapes = {name: (group.agents,) * per_agent.get(name, 0) for name in spec.drawn}
     drawn = draw_parameters(config.seed, replicates, spec.drawn, _MECHANISM, shapes)
     return cls(**spec.fixed, **grid, **drawn), {**grid, **drawn}
+
+
+def build_channel(config: SweepConfig, group: Group, channel_index, replicates):
+    """(Channel or None, per-replicate keys or None, column values) for a chunk:
+    unit u at the group's channel grid point channel_index[u].
+
+    Drawn channel parameters come from the replicate's stream 5 and the name, the
+    channel's random numbers from its stream 4: both independent of the mechanism.
+    """
+    if group.channel is None:
+        return None, None, {}
+    from ..channel import Channel
+
+    block, points = group.channel
+    spec = config.channels[block]
+    drawn = draw_parameters(config.seed, replicates, spec.drawn, _CHANNEL_PARAMETERS)
+    grid = {name: np.asarray([points[i][name] for i in channel_index], np.float64) for name in points[0]}
+    values = {**grid, **drawn}
+    if "delay" in values:
+        # Drawn values are float32: back onto the grid of dt (the config checked they lie on it).
+        values["delay"] = np.round(np.asarray(values["delay"], np.float64) / group.dt) * group.dt
+    channel = Channel(**{name: np.asarray(v, np.float64) for name, v in values.items()})
+    keys = replicate_keys(config.seed, replicates, _CHANNEL)
+    b = len(replicates)
+    columns = {f"channel_{name}": np.broadcast_to(np.asarray(getattr(channel, name), float), (b,))
+               for name in ("delay", "dropout", "quantisation", "noise")}
+    return channel, keys, columns

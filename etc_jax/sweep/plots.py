@@ -12,7 +12,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-__all__ = ["parameter_curve", "rates_curve", "settling_distributions", "triggers_vs_settling", "all_figures"]
+__all__ = ["parameter_curve", "rates_curve", "settling_distributions", "triggers_vs_settling", "all_figures",
+           "channel_figures", "CHANNEL_AXES"]
 
 SCATTER_POINTS = 4000
 
@@ -173,4 +174,73 @@ def all_figures(runs, agents, grid_columns, reference, has_dt_axis, seed=0) -> d
         figures[f"{x}_rates.png"] = rates_curve(runs, x, reference=reference)
     figures["settling_time.png"] = settling_distributions(runs, grid_columns)
     figures["triggers_vs_settling.png"] = triggers_vs_settling(runs, grid_columns, seed)
+    return {name: fig for name, fig in figures.items() if fig is not None}
+
+
+CHANNEL_AXES = {
+    "channel_delay": "delay tau (s)",
+    "channel_dropout": "dropout probability p",
+    "channel_quantisation": "quantisation step Delta",
+    "channel_noise": "measurement noise sigma",
+}
+
+
+def _one_effect(runs, x):
+    """The runs where every channel effect but `x` is off (at its smallest value)."""
+    pick = runs[x].notna()
+    for other in CHANNEL_AXES:
+        if other != x and other in runs:
+            pick &= runs[other] == runs[other].min()
+    return runs[pick]
+
+
+def channel_curve(runs: pd.DataFrame, x: str):
+    """Against one channel effect (the others off): settled rate, median broadcasts
+    per agent among settled runs, and median minimum inter-event time, per
+    mechanism and topology."""
+    if x not in runs:
+        return None
+    table = _one_effect(runs, x)
+    if table[x].nunique() < 2:
+        return None
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5), sharex=True)
+    mechanisms = sorted(table["mechanism"].unique())
+    colour_of = _colours(mechanisms)
+    styles = dict(zip(sorted(table["topology"].unique()), ["-", "--", ":", "-."]))
+    settled = table[table["settled"].astype(bool)]
+    for (mech, topology), group in table.groupby(["mechanism", "topology"]):
+        style = dict(color=colour_of(mech), ls=styles.get(topology, "-"), marker="o", ms=4,
+                     label=f"{mech}, {topology}")
+        rate = group.groupby(x)["settled"].mean()
+        axes[0].plot(rate.index, rate.to_numpy(), **style)
+        ok = settled[(settled["mechanism"] == mech) & (settled["topology"] == topology)]
+        if len(ok):
+            per_agent = (ok["triggers_total"] / ok["agents"]).groupby(ok[x]).median()
+            axes[1].plot(per_agent.index, per_agent.to_numpy(), **style)
+        gap = group.assign(gap=group["min_inter_event"].replace(np.inf, np.nan)).groupby(x)["gap"].median()
+        axes[2].plot(gap.index, gap.to_numpy(), **style)
+    dt = table["dt"].min()
+    axes[2].axhline(dt, color="k", lw=0.8, ls=":", label=f"grid step dt = {dt:g} s")
+    axes[0].set_ylabel("settled rate (fraction of runs)")
+    axes[0].set_ylim(-0.03, 1.03)
+    axes[1].set_ylabel("broadcasts per agent, settled runs (median)")
+    axes[2].set_ylabel("minimum inter-event time (s, median)")
+    for ax in axes[1:]:
+        ax.set_yscale("log")
+    for ax in axes:
+        ax.set_xlabel(CHANNEL_AXES[x])
+        ax.grid(alpha=0.3)
+        if (table[x] > 0).all():
+            ax.set_xscale("log")
+        elif (table[x] >= 0).all() and np.unique(table[x]).size > 2:
+            ax.set_xscale("symlog", linthresh=np.unique(table[x])[1])
+    axes[2].legend(fontsize=7)
+    fig.suptitle(f"Robustness against {CHANNEL_AXES[x]} (other channel effects off)")
+    fig.tight_layout()
+    return fig
+
+
+def channel_figures(runs: pd.DataFrame) -> dict:
+    """File name -> Figure: one `channel_curve` per channel effect with several values."""
+    figures = {f"{x}.png": channel_curve(runs, x) for x in CHANNEL_AXES}
     return {name: fig for name, fig in figures.items() if fig is not None}

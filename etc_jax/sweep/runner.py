@@ -31,7 +31,8 @@ from .. import plugins
 from ..simulator import simulate
 from . import plots, tables
 from .config import SweepConfig
-from .plan import Group, build_mechanism, chunk_ranges, plan, sample_scenarios
+from .config import CHANNEL_FIELDS
+from .plan import Group, build_channel, build_mechanism, chunk_ranges, plan, sample_scenarios
 
 __all__ = ["run_sweep", "SweepResult", "config_hash"]
 
@@ -92,6 +93,11 @@ def _columns(config: SweepConfig):
         params.extend(mech.grid)
         params.extend(mech.drawn)
     params.extend(f"dynamics_{name}" for name in config.dynamics_drawn)
+    if config.channels:
+        # Channel values are summary keys unless some block draws them per replicate.
+        drawn = {name for spec in config.channels for name in spec.drawn}
+        grid.extend(f"channel_{name}" for name in CHANNEL_FIELDS if name not in drawn)
+        params.extend(f"channel_{name}" for name in CHANNEL_FIELDS)
     return list(dict.fromkeys(grid)), list(dict.fromkeys(params))
 
 
@@ -134,15 +140,19 @@ def _run_chunk(config: SweepConfig, group: Group, start, stop, param_columns):
     size = min(config.chunk, group.units(config.replicates))
     n = stop - start
     units = np.minimum(np.arange(start, start + size), stop - 1)
-    point_index, replicates = np.divmod(units, config.replicates)
+    point_index, channel_index, replicates = group.unit_indices(units, config.replicates)
     sc, info = sample_scenarios(config, group.topology, group.agents, replicates)
     mechanism, params = build_mechanism(config, group, point_index, replicates)
     params = {**params, **{f"dynamics_{k}": v for k, v in info["dynamics"].items()}}
-    res = simulate(sc, mechanism, T=config.T, dt=group.dt, method=config.method, tol=config.tol)
+    channel, keys, channel_columns = build_channel(config, group, channel_index, replicates)
+    params = {**params, **channel_columns}
+    res = simulate(sc, mechanism, T=config.T, dt=group.dt, method=config.method, tol=config.tol,
+                   channel=channel, key=keys)
     res, info, params = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], (res, info, params))
     replicates = replicates[:n]
     common = dict(label=group.mechanism.label, topology=group.topology.name(), dt=group.dt,
-                  replicates=replicates, params=params, param_columns=param_columns, res=res, info=info)
+                  replicates=replicates, params=params, param_columns=param_columns, res=res, info=info,
+                  with_lost=bool(config.channels))
     runs = tables.run_rows(sweep=config.name, kind=group.mechanism.kind, family=group.topology.family,
                            T=config.T, dtype=config.dtype, **common)
     agents = tables.agent_rows(**common)
@@ -213,7 +223,8 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
 
     runs = pd.concat([pd.read_csv(r) for r, _ in files], ignore_index=True)
     agents = pd.concat([pd.read_csv(a) for _, a in files], ignore_index=True)
-    summary = tables.summarize(runs, grid_columns, config.reference, config.seed)
+    channel_keys = [c for c in grid_columns if c.startswith("channel_")]
+    summary = tables.summarize(runs, grid_columns, config.reference, config.seed, paired_on=channel_keys)
     meta = {
         "config": config.as_dict(),
         "config_file": config.source,
@@ -229,7 +240,11 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     _atomic_csv(runs, out / "runs.csv")
     _atomic_csv(agents, out / "agents.csv")
     _atomic_csv(summary, out / "summary.csv")
-    figures = plots.all_figures(runs, agents, grid_columns, config.reference, len(config.dt) > 1, config.seed)
+    # Channel axes get their own figures (one effect at a time, `plots.channel_figures`).
+    plain_grid = [c for c in grid_columns if not c.startswith("channel_")]
+    figures = plots.all_figures(runs, agents, plain_grid, config.reference, len(config.dt) > 1, config.seed)
+    if config.channels:
+        figures.update(plots.channel_figures(runs))
     for name, fig in figures.items():
         _atomic_write(out / name, lambda tmp, fig=fig: fig.savefig(tmp, dpi=100, format="png"))
         plots.plt.close(fig)

@@ -72,7 +72,7 @@ def _params_frame(param_columns, params, n):
 
 
 def run_rows(*, sweep, label, kind, topology, family, dt, T, dtype, replicates, params,
-             param_columns, res, info) -> pd.DataFrame:
+             param_columns, res, info, with_lost=False) -> pd.DataFrame:
     triggers = np.asarray(res.triggers)
     n_agents = triggers.shape[1]
     total = triggers.sum(axis=1)
@@ -113,11 +113,14 @@ def run_rows(*, sweep, label, kind, topology, family, dt, T, dtype, replicates, 
         "diverged_time": np.asarray(res.diverged_time, float),
     }
     final = _final_run_columns(_final_metrics(res, n))
-    frame = pd.DataFrame({**data, **final})
-    return frame[RUN_COLUMNS[:2] + list(param_columns) + RUN_COLUMNS[2:] + list(final)]
+    # With a channel: the broadcasts it lost (total over agents), after the issue's columns.
+    lost = {"lost": np.asarray(res.lost).sum(axis=1)} if with_lost else {}
+    frame = pd.DataFrame({**data, **lost, **final})
+    return frame[RUN_COLUMNS[:2] + list(param_columns) + RUN_COLUMNS[2:] + list(lost) + list(final)]
 
 
-def agent_rows(*, label, topology, dt, replicates, params, param_columns, res, info) -> pd.DataFrame:
+def agent_rows(*, label, topology, dt, replicates, params, param_columns, res, info,
+               with_lost=False) -> pd.DataFrame:
     triggers = np.asarray(res.triggers)
     n, n_agents = triggers.shape
     repeat = lambda a: np.repeat(np.asarray(a), n_agents)  # noqa: E731
@@ -139,8 +142,9 @@ def agent_rows(*, label, topology, dt, replicates, params, param_columns, res, i
         "diverged": repeat(res.diverged),
     }
     final = _final_agent_columns(_final_metrics(res, n), n_agents)
-    frame = pd.DataFrame({**data, **final})
-    return frame[AGENT_COLUMNS[:1] + list(param_columns) + AGENT_COLUMNS[1:] + list(final)]
+    lost = {"lost": np.asarray(res.lost).ravel()} if with_lost else {}
+    frame = pd.DataFrame({**data, **lost, **final})
+    return frame[AGENT_COLUMNS[:1] + list(param_columns) + AGENT_COLUMNS[1:] + list(lost) + list(final)]
 
 
 def _bootstrap_median(values, rng):
@@ -169,12 +173,14 @@ def _describe(prefix, values, rng):
     return {f"{prefix}_{k}": v for k, v in stats.items()}
 
 
-def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int) -> pd.DataFrame:
+def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int,
+              paired_on=()) -> pd.DataFrame:
     """Per mechanism, grid point, topology, agent count and dt: rates, quantiles,
     95% bootstrap intervals of the median (percentile method, seeded), and the
-    paired difference against `reference` on the same replicates."""
+    paired difference against `reference` on the same replicates (and the same
+    values of the columns `paired_on`, e.g. the channel's)."""
     keys = ["mechanism", *grid_columns, "topology", "agents", "dt"]
-    pair_keys = ["topology", "agents", "dt", "replicate"]
+    pair_keys = ["topology", "agents", "dt", *paired_on, "replicate"]
     ref = None
     if reference is not None and (runs["mechanism"] == reference).any():
         ref_runs = runs[runs["mechanism"] == reference]
