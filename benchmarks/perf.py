@@ -15,7 +15,7 @@ and the precision differ between rows.
 The unit is the scenario-step: one scenario advanced by one grid step. The main
 workload is the target one: N = 6 agents, B = 4096 scenarios, RK4, dt = 1e-3, the
 paper's two mechanisms (`AdaptiveETM()`, `ConstantThresholdETM(rho=0.1)`), the
-seed's graphs G1 and G2 alternating over the batch (one Laplacian per scenario),
+paper's graphs G1 and G2 alternating over the batch (one Laplacian per scenario),
 initial states uniform in [-1, 1]. Each grid implementation (etc_jax, numpy,
 numba) runs the same steps; after one warm-up call (which for etc_jax and numba
 includes compilation: `compile_s` = first call - median call), the median of
@@ -54,7 +54,7 @@ QUOTED_PEAK = 1.1e11
 
 # -- the workload ------------------------------------------------------------------------
 def workload(batch, agents, graph="per_scenario", seed=0):
-    """Arrays of the benchmark's scenarios (numpy, float64): the seed's G1/G2 for six
+    """Arrays of the benchmark's scenarios (numpy, float64): the paper's G1/G2 for six
     agents, otherwise a ring lattice (two neighbours each side) with N/4 random
     chords per graph; leader link to agent 1 (weight 2)."""
     rng = np.random.default_rng(seed)
@@ -628,8 +628,8 @@ def plots(out, main_rows, scaling_rows):
         plt.close(fig)
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def main(argv=None, prog="python -m benchmarks.perf"):
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer steps, runs and scaling points")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default results/perf)")
     parser.add_argument("--only", default=None,

@@ -12,7 +12,7 @@ device per core (`etc_jax.sharding`).
 from . import sharding  # noqa: E402
 from . import mechanisms  # noqa: E402
 from .channel import Channel  # noqa: E402
-from .dynamics import Pendulum  # noqa: E402
+from .dynamics import DoubleIntegrator, Duffing, Pendulum, VanDerPol  # noqa: E402
 from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario  # noqa: E402
 from .mechanisms import (  # noqa: E402
     AdaptiveETM,
@@ -32,12 +32,28 @@ from .simulator import FinalState, SimulationResult, Trajectory, simulate  # noq
 
 __version__ = "0.1.0"
 
+
+def load_sweep(path):
+    """The run, agent and summary tables (pandas) and the meta of the sweep in folder
+    `path`; see `etc_jax.sweep.outputs.load_sweep`.
+
+        sweep = ej.load_sweep("results/default")
+        sweep.summary[["mechanism", "rho", "topology", "settled_rate", "triggers_ok_median"]]
+    """
+    # Imported here so that `import etc_jax` does not load pandas and matplotlib.
+    from .sweep.outputs import load_sweep as load
+
+    return load(path)
+
+
 __all__ = [
     "AdaptiveETM",
     "AdaptiveLocalETM",
     "Channel",
     "ConstantThresholdETM",
     "Continuous",
+    "DoubleIntegrator",
+    "Duffing",
     "DynamicETM",
     "ExecutionOptions",
     "ExponentialETM",
@@ -53,8 +69,10 @@ __all__ = [
     "Scenario",
     "SimulationResult",
     "Trajectory",
+    "VanDerPol",
     "check_graph",
     "draw_initial_state",
+    "load_sweep",
     "mechanisms",
     "paper_graph",
     "paper_scenario",

@@ -23,6 +23,8 @@ import functools
 import jax
 import numpy as np
 
+from .checks import is_not_numeric
+
 __all__ = ["pytree_dataclass", "static_field", "concrete", "field_names", "is_static", "check_numeric"]
 
 # Set in the class's own namespace once it is a registered pytree dataclass.
@@ -48,7 +50,9 @@ def pytree_dataclass(cls=None, *, kw_only=False):
 
     Unknown keyword arguments raise `ValueError` naming the option and listing the
     valid ones, instead of the `TypeError` a plain dataclass gives. Idempotent: a
-    class that is already one is returned unchanged.
+    class that is already one is returned unchanged. The types of the fields are
+    checked by `check_numeric`, which the public bases (`Mechanism`, `Dynamics`)
+    call at construction.
     """
     if cls is None:
         return functools.partial(pytree_dataclass, kw_only=kw_only)
@@ -98,9 +102,10 @@ def check_numeric(obj):
     """Every numeric (non-static) field of `obj` a number, an array or None.
 
     Lists and tuples become float arrays (as pytree nodes they would not be leaves).
-    Anything else (a string, a dict) raises a one-line ValueError naming the class
-    and the field, at construction, instead of an error inside a trace. Static
-    fields must be hashable (they are part of the jit cache key).
+    Anything else (a string, a boolean, a dict, a list holding a string) raises a
+    one-line ValueError naming the class and the field, at construction, instead of
+    an error inside a trace or a silent 0 or 1. Static fields must be hashable
+    (they are part of the jit cache key).
     """
     name_of = type(obj).__name__
     for field in dataclasses.fields(obj):
@@ -116,7 +121,9 @@ def check_numeric(obj):
             continue
         if value is None or isinstance(value, jax.Array):  # tracers are jax.Arrays
             continue
-        if isinstance(value, (list, tuple)):
+        if is_not_numeric(value):
+            pass  # the error below
+        elif isinstance(value, (list, tuple)):
             try:
                 value = np.asarray(value, dtype=float)
             except (TypeError, ValueError):
@@ -124,9 +131,9 @@ def check_numeric(obj):
             if value is not None:
                 object.__setattr__(obj, field.name, value)
                 continue
-        elif isinstance(value, (bool, int, float, np.number, np.bool_)):
+        elif isinstance(value, (int, float, np.number)):
             continue
-        elif isinstance(value, np.ndarray) and value.dtype.kind in "biuf":
+        elif isinstance(value, np.ndarray) and value.dtype.kind in "iuf":
             continue
         raise ValueError(
             f"{name_of}.{field.name} must be a number or an array of numbers, "

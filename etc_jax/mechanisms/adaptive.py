@@ -1,4 +1,4 @@
-"""The paper's fully distributed adaptive ETM (paper-notes.md, Mechanism 1).
+"""The paper's fully distributed adaptive ETM (docs/model.md).
 
 Each agent broadcasts only its position. With q_i the sampled relative position
 error, sum_j L_ij xhat_j + k_i (xhat_i - x_0(t)):
@@ -31,7 +31,7 @@ from .._pytree import static_field
 from ._absolute_floor import AbsoluteFloor
 from .base import received, relative_error
 
-# The paper's xi for its six agents; paper-notes.md: 0.4 for every agent when N != 6.
+# The paper's xi for its six agents; docs/model.md: 0.4 for every agent when N != 6.
 PAPER_XI = (0.5, 0.2, 0.4, 0.3, 0.5, 0.6)
 DEFAULT_XI = 0.4
 GAIN_ERRORS = ("held", "current")
@@ -66,7 +66,7 @@ class AdaptiveProtocol(AbsoluteFloor):
     beta: Any = 30.0
     gamma: Any = 35.0
     xi: Any = None  # None: PAPER_XI for N = 6, DEFAULT_XI for each agent otherwise
-    c0: Any = 1.0  # not given by the paper (paper-notes.md)
+    c0: Any = 1.0  # not given by the paper (docs/model.md)
     d0: Any = 0.1  # not given by the paper
     w0: Any = 0.0  # not given by the paper
 

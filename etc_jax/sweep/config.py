@@ -10,14 +10,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 from pathlib import Path
 
 from .. import dynamics as dynamics_models
 from .. import mechanisms, plugins
+from .._pytree import field_names
+from ..checks import is_not_numeric
 from ..graphs import PAPER_INITIAL_RANGE
 from ..simulator import METHODS, SETTLING_TOLERANCE
-from ..topologies import FAMILIES, USES_P, check_builder
+from ..topologies import DIRECTED_FAMILIES, FAMILIES, USES_P, check_builder
 
 __all__ = ["ConfigError", "SweepConfig", "TopologySpec", "MechanismSpec", "ChannelSpec", "Draw", "load_config",
            "parse_config", "CHANNEL_FIELDS"]
@@ -39,12 +42,16 @@ class Draw:
 
     distribution: str
     values: tuple
+    per_agent: bool = False  # one draw per agent (dynamics parameters; leader first)
 
     def bounds(self):
         return (min(self.values), max(self.values))
 
     def describe(self):
-        return {self.distribution: list(self.values)}
+        out = {self.distribution: list(self.values)}
+        if self.per_agent:
+            out["per_agent"] = True
+        return out
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +64,7 @@ class TopologySpec:
     informed: float = 1  # a count (integer) or a fraction of the agents (0 < f < 1)
     leader_weight: tuple[float, float] = (1.0, 5.0)
     label: str = ""
+    directed: bool = False
 
     @property
     def is_paper(self):
@@ -76,10 +84,11 @@ class TopologySpec:
     def name(self):
         if self.label:
             return self.label
+        directed = ",directed" if self.directed else ""
         if self.family in USES_P:
             extra = f",k={self.neighbours}" if self.family == "small_world" else ""
-            return f"{self.family}(p={self.p:g}{extra})"
-        return self.family
+            return f"{self.family}(p={self.p:g}{extra}{directed})"
+        return f"{self.family}(directed)" if self.directed else self.family
 
 
 @dataclasses.dataclass(frozen=True)
@@ -239,6 +248,11 @@ class _Parser:
             self.fail(key, f"must be one of {', '.join(map(repr, choices))}, got {value!r}")
         return value
 
+    def boolean(self, key, value):
+        if not isinstance(value, bool):
+            self.fail(key, f"must be true or false, got {value!r}")
+        return value
+
     def interval(self, key, value):
         if not (isinstance(value, list) and len(value) == 2):
             self.fail(key, f"must be a range [low, high], got {value!r}")
@@ -278,14 +292,17 @@ class _Parser:
         for v in dt:
             if v > T:
                 self.fail("dt", f"= {v} is larger than T = {T}")
-        mechs = self.mechanisms(data["mechanism"])
+        mechs = self.mechanisms(data["mechanism"], dt)
         labels = [m.label for m in mechs]
         reference = data.get("reference")
         if reference is not None:
             reference = self.string("reference", reference, choices=labels)
         else:
             reference = next((m.label for m in mechs if m.kind == "adaptive"), None)
-        topo_raw = data.get("topology", {"family": "paper:G1"})
+        if "topology" not in data:
+            # No silent default graph: the results would be about a graph nobody chose.
+            self.fail("topology", 'is required: a [topology] table or [[topology]] blocks (e.g. family = "paper:G1")')
+        topo_raw = data["topology"]
         topo_list = topo_raw if isinstance(topo_raw, list) else [topo_raw]
         topologies = tuple(
             self.topology(f"topology[{i}]" if isinstance(topo_raw, list) else "topology", t)
@@ -328,7 +345,8 @@ class _Parser:
 
     def topology(self, key, raw):
         raw = self.table(key, raw)
-        allowed = {"family", "agents", "p", "neighbours", "weights", "informed", "leader_weight", "label"}
+        allowed = {"family", "agents", "p", "neighbours", "weights", "informed", "leader_weight", "label",
+                   "directed"}
         self.known(key, raw, allowed)
         family = self.string(f"{key}.family", raw.get("family", "paper:G1"))
         if not plugins.is_import_path(family) and family not in FAMILIES + PAPER_FAMILIES:
@@ -349,7 +367,11 @@ class _Parser:
             informed=self.informed(f"{key}.informed", raw.get("informed", 1)),
             leader_weight=self.interval(f"{key}.leader_weight", raw.get("leader_weight", [1.0, 5.0])),
             label=self.string(f"{key}.label", raw.get("label", "")),
+            directed=self.boolean(f"{key}.directed", raw.get("directed", False)),
         )
+        if spec.directed and family not in DIRECTED_FAMILIES:
+            self.fail(f"{key}.directed", f"is for the random families {', '.join(DIRECTED_FAMILIES)}, "
+                                         f"not {family!r}")
         if not spec.is_paper:
             if spec.weights[0] <= 0:
                 self.fail(f"{key}.weights", f"must be positive, got {list(spec.weights)}")
@@ -377,8 +399,23 @@ class _Parser:
             return value
         return self.integer(key, value, minimum=1)
 
-    def value_or_draw(self, key, value):
-        """A fixed value, or a table {uniform|loguniform|choice = [...]} drawn per replicate."""
+    def value_or_draw(self, key, value, per_agent=()):
+        """A fixed value, or a table {uniform|loguniform|choice = [...]} drawn per replicate.
+
+        For a name in `per_agent` the table may add `per_agent = true`: one draw
+        per agent (the leader's first)."""
+        if isinstance(value, dict) and "per_agent" in value:
+            value = dict(value)
+            flag = self.boolean(f"{key}.per_agent", value.pop("per_agent"))
+            if flag and key.rsplit(".", 1)[-1] not in per_agent:
+                choices = ", ".join(per_agent) if per_agent else "none"
+                self.fail(f"{key}.per_agent", f"is not available here; parameters that may be drawn "
+                                              f"per agent: {choices}")
+            draw = self.value_or_draw(key, value) if value else None
+            if not isinstance(draw, Draw):
+                self.fail(key, f"must be a draw {{{' | '.join(DISTRIBUTIONS)} = [...]}} with per_agent, "
+                               f"got {value!r}")
+            return dataclasses.replace(draw, per_agent=flag)
         if isinstance(value, dict):
             if len(value) != 1 or next(iter(value)) not in DISTRIBUTIONS:
                 self.fail(key, f"must be a value or one of {{{' | '.join(DISTRIBUTIONS)} = [...]}}, got {value!r}")
@@ -399,7 +436,7 @@ class _Parser:
             return tuple(self.number(key, v) for v in value)
         return self.number(key, value)
 
-    def mechanisms(self, raw):
+    def mechanisms(self, raw, dts=()):
         if isinstance(raw, dict):
             raw = [raw]
         if not isinstance(raw, list) or not raw:
@@ -431,7 +468,7 @@ class _Parser:
                 parsed = self.value_or_draw(f"{key}.{name}", value)
                 (drawn if isinstance(parsed, Draw) else fixed)[name] = parsed
             spec = MechanismSpec(kind=kind, label=label, fixed=fixed, drawn=drawn, grid=grid)
-            self.try_mechanism(key, cls, spec)
+            self.try_mechanism(key, cls, spec, dts)
             specs.append(spec)
         labels = [s.label for s in specs]
         for label in labels:
@@ -439,10 +476,14 @@ class _Parser:
                 self.fail("mechanism", f"has two blocks labelled {label!r}; give each a distinct label")
         return tuple(specs)
 
-    def try_mechanism(self, key, cls, spec):
-        """Build the mechanism at every grid point and draw bound, so that a bad
-        option or value fails now, naming the block, not halfway through a sweep."""
+    def try_mechanism(self, key, cls, spec, dts=()):
+        """Build the mechanism at every grid point and draw bound, and check it against
+        every step dt, so that a bad option or value fails now, naming the block, not
+        halfway through a sweep."""
         statics = {f.name for f in dataclasses.fields(cls) if f.metadata.get("static", False)}
+        for name, value in spec.fixed.items():
+            if name not in statics and name in field_names(cls) and is_not_numeric(value):
+                self.fail(f"{key}.{name}", f"must be a number or a list of numbers, got {value!r}")
         for name in spec.grid:
             if name in statics:
                 self.fail(f"{key}.grid.{name}", "is a fixed option, not a number; use one block per value")
@@ -454,9 +495,21 @@ class _Parser:
         for point in spec.grid_points():
             for corner in corners:
                 try:
-                    cls(**spec.fixed, **point, **corner)
+                    mechanism = cls(**spec.fixed, **point, **corner)
+                    for dt in dts:
+                        mechanism.check_step(dt)
                 except (TypeError, ValueError) as err:
-                    self.fail(key, f"({spec.kind}): {err}")
+                    self.fail(self.parameter_key(key, cls, spec, str(err)), f"({spec.kind}): {err}")
+
+    @staticmethod
+    def parameter_key(key, cls, spec, message):
+        """The config key of the parameter a mechanism's message names
+        ("Periodic.period must be ..." -> mechanism[0].grid.period), else the block."""
+        match = re.match(rf"{cls.__name__}\.(\w+)", message)
+        if match is None:
+            return key
+        name = match.group(1)
+        return f"{key}.grid.{name}" if name in spec.grid else f"{key}.{name}"
 
     def channel(self, key, raw, dts):
         """A [channel] block: each key a number, a draw or a list (a grid axis); a
@@ -513,7 +566,7 @@ class _Parser:
         for name, value in raw.items():
             if name == "model":
                 continue
-            parsed = self.value_or_draw(f"dynamics.{name}", value)
+            parsed = self.value_or_draw(f"dynamics.{name}", value, per_agent=cls.parameters)
             if isinstance(parsed, (str, tuple)):
                 self.fail(f"dynamics.{name}", f"must be a number or a draw, got {value!r}")
             (drawn if isinstance(parsed, Draw) else fixed)[name] = parsed
