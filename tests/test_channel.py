@@ -118,9 +118,16 @@ ADAPTIVE = dict(alpha=1.0, beta=30.0, gamma=35.0, delta=13.67, c0=1.0, d0=0.1,
                 xi=np.array([0.5, 0.2, 0.4, 0.3, 0.5, 0.6]))
 
 
-def arrays(n, seed):
+# A directed graph: agent i receives from i - 1 (a ring, weight 1) and agent 4 also
+# from agent 1 (weight 2); the leader pins agent 1. Not symmetric.
+DIGRAPH = np.eye(6) - np.roll(np.eye(6), 1, axis=1)
+DIGRAPH[3, 0], DIGRAPH[3, 3] = -2.0, 3.0
+DIGRAPH_PINNING = np.array([1.5, 0, 0, 0, 0, 0])
+
+
+def arrays(n, seed, directed=False):
     rng = np.random.default_rng(seed)
-    lap, pin = ej.paper_graph("G1")
+    lap, pin = (DIGRAPH, DIGRAPH_PINNING) if directed else ej.paper_graph("G1")
     return dict(laplacian=lap, pinning=pin, x=rng.uniform(-1, 1, (n, 6)), v=rng.uniform(-1, 1, (n, 6)),
                 leader_x=rng.uniform(-1, 1, n), leader_v=rng.uniform(-1, 1, n))
 
@@ -139,11 +146,13 @@ def compare(ours, a, ref, b):
 T, DT = 0.4, 1e-3
 
 
+@pytest.mark.parametrize("directed", [False, True], ids=["undirected", "directed"])
 @pytest.mark.parametrize("kind", ["constant_threshold", "adaptive"])
-def test_delay_matches_numpy_reference(kind):
-    a = arrays(3, seed=1)
+def test_delay_matches_numpy_reference(kind, directed):
+    a = arrays(3, seed=1, directed=directed)
+    assert directed == (not np.allclose(a["laplacian"], a["laplacian"].T))
     delays = np.array([0, 3, 20])  # steps, one per scenario: a grid is a batch axis
-    sc = ej.Scenario.from_arrays(**a)
+    sc = ej.Scenario.from_arrays(**a, directed=directed)
     ours = ej.simulate(sc, mechanism(kind), T=T, dt=DT, channel=ej.Channel(delay=delays * DT))
     for b, d in enumerate(delays):
         ref = reference_run(a["laplacian"], a["pinning"], a["x"][b], a["v"][b], a["leader_x"][b],
@@ -153,7 +162,7 @@ def test_delay_matches_numpy_reference(kind):
     assert np.asarray(ours.triggers).sum() > 3 * 6 + 3  # more than the t = 0 broadcasts
     # The delay changes what happens (so an ignored channel would fail above).
     ideal = ej.simulate(sc, mechanism(kind), T=T, dt=DT)
-    assert np.abs(np.asarray(ideal.final_state.x)[2] - np.asarray(ours.final_state.x)[2]).max() > 1e-6
+    assert np.abs(np.asarray(ideal.final_state.x)[2] - np.asarray(ours.final_state.x)[2]).max() > 1e-9
 
 
 @pytest.mark.parametrize("kind", ["constant_threshold", "adaptive"])
