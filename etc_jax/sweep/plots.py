@@ -429,7 +429,7 @@ def channel_curve(runs: pd.DataFrame, x: str):
     table = _one_effect(runs, x)
     if table[x].nunique() < 2:
         return None
-    fig = Figure(figsize=(15, 4.8), layout="constrained")
+    fig = Figure(figsize=(15, 6.0), layout="constrained")
     axes = fig.subplots(1, 3, sharex=True)
     mechanisms = list(dict.fromkeys(table["mechanism"]))
     colour = _colours(mechanisms)
@@ -457,11 +457,15 @@ def channel_curve(runs: pd.DataFrame, x: str):
     for ax in axes:
         ax.set_xlabel(CHANNEL_AXES[x])
         ax.grid(alpha=0.3)
-        if (table[x] > 0).all():
+        values = np.unique(table[x])
+        if (values > 0).all():
             ax.set_xscale("log")
-        elif (table[x] >= 0).all() and np.unique(table[x]).size > 2:
-            ax.set_xscale("symlog", linthresh=np.unique(table[x])[1])
-    axes[2].legend(fontsize=7)
+        elif values.size > 2 and values[0] == 0:
+            # Linear from 0 to the smallest positive value, logarithmic above it.
+            ax.set_xscale("symlog", linthresh=values[1])
+            ax.set_xlim(0, values[-1] * 1.3)
+    handles, labels = axes[2].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="outside lower center", ncol=4)
     fig.suptitle(f"Robustness against {CHANNEL_AXES[x]} (other channel effects off; medians over runs, "
                  f"{int(table.groupby(['mechanism', 'topology', x]).size().min())} runs per point at least)",
                  fontsize=10)
