@@ -306,6 +306,9 @@ def test_noise_hand_computed_first_step():
     (dict(quantisation=-1.0), "Channel.quantisation must be nonnegative"),
     (dict(noise=-1e-3), "Channel.noise must be nonnegative"),
     (dict(noise=float("nan")), "Channel.noise must be finite"),
+    (dict(delay="0.1"), "Channel.delay must be a number"),
+    (dict(dropout=True), "Channel.dropout must be a number"),
+    (dict(noise=[[0.1]]), "Channel.noise must be a number or one value per scenario"),
 ])
 def test_bad_channel_parameters(kwargs, message):
     with pytest.raises(ValueError, match=message):
