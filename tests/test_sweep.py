@@ -131,7 +131,7 @@ def test_every_shipped_config_parses():
         (dict(topology={"family": "erdos_renyi", "p": 1.5}), r"topology.p is a probability"),
         (dict(initial={"position": [-1.0]}), r"initial.position must be a range"),
         (dict(initial={"speed": [0, 1]}), r"initial.speed is not a known key"),
-        (dict(dynamics={"model": "cartpole"}), r"dynamics.model must be one of 'pendulum'"),
+        (dict(dynamics={"model": "cartpole"}), r"dynamics.model must be one of .*'pendulum'"),
         (dict(dynamics={"length": 2.0}), r"dynamics.length is not a known key"),
         (dict(dynamics={"l": -2.0}), r"dynamics Pendulum.l must be positive"),
         (dict(mechanism=[{"kind": "zhao"}]), r"mechanism\[0\].kind unknown mechanism kind 'zhao'"),

@@ -63,6 +63,8 @@ def write_figures_and_report(out: Path, runs, agents, summary, meta) -> list[str
     """Draw every figure (PNG and SVG) and write REPORT.md into `out`; the figure file names."""
     setting = plots.setting_of(meta["config"])
     figures = plots.all_figures(summary, agents, setting, seed=meta["config"]["seed"])
+    # A sweep with [channel] blocks: one figure per channel effect (needs runs.csv).
+    figures.update(plots.channel_figures(runs))
     names = []
     for stem, fig in figures.items():
         names += plots.save_figure(fig, out, stem)

@@ -35,7 +35,8 @@ from matplotlib.lines import Line2D
 from .tables import median_interval
 
 __all__ = ["BLOCK", "setting_of", "setting_line", "block_title", "point_label", "broken_curve",
-           "tradeoff", "parameter_curves", "agent_curve_table", "all_figures", "save_figure", "DPI"]
+           "tradeoff", "parameter_curves", "agent_curve_table", "all_figures", "save_figure", "DPI",
+           "channel_figures", "CHANNEL_AXES"]
 
 DPI = 150
 BLOCK = ["topology", "agents", "dt"]
@@ -400,3 +401,78 @@ def save_figure(fig, out_dir, stem) -> list[str]:
     with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "etc-jax"}):
         fig.savefig(out_dir / f"{stem}.svg", format="svg", metadata={"Date": None})
     return [f"{stem}.png", f"{stem}.svg"]
+
+
+CHANNEL_AXES = {
+    "channel_delay": "delay tau (s)",
+    "channel_dropout": "dropout probability p",
+    "channel_quantisation": "quantisation step Delta",
+    "channel_noise": "measurement noise sigma",
+}
+
+
+def _one_effect(runs, x):
+    """The runs where every channel effect but `x` is off (at its smallest value)."""
+    pick = runs[x].notna()
+    for other in CHANNEL_AXES:
+        if other != x and other in runs:
+            pick &= runs[other] == runs[other].min()
+    return runs[pick]
+
+
+def channel_curve(runs: pd.DataFrame, x: str):
+    """Against one channel effect (the others off): settled rate, median broadcasts
+    per agent among settled runs, and median minimum inter-event time, per
+    mechanism and topology."""
+    if x not in runs:
+        return None
+    table = _one_effect(runs, x)
+    if table[x].nunique() < 2:
+        return None
+    fig = Figure(figsize=(15, 6.0), layout="constrained")
+    axes = fig.subplots(1, 3, sharex=True)
+    mechanisms = list(dict.fromkeys(table["mechanism"]))
+    colour = _colours(mechanisms)
+    styles = dict(zip(sorted(table["topology"].unique()), ["-", "--", ":", "-."]))
+    settled = table[table["settled"].astype(bool)]
+    for (mech, topology), group in table.groupby(["mechanism", "topology"]):
+        style = dict(color=colour[mech], ls=styles.get(topology, "-"), marker="o", ms=4,
+                     label=f"{mech}, {topology}")
+        rate = group.groupby(x)["settled"].mean()
+        axes[0].plot(rate.index, rate.to_numpy(), **style)
+        ok = settled[(settled["mechanism"] == mech) & (settled["topology"] == topology)]
+        if len(ok):
+            per_agent = (ok["triggers_total"] / ok["agents"]).groupby(ok[x]).median()
+            axes[1].plot(per_agent.index, per_agent.to_numpy(), **style)
+        gap = group.assign(gap=group["min_inter_event"].replace(np.inf, np.nan)).groupby(x)["gap"].median()
+        axes[2].plot(gap.index, gap.to_numpy(), **style)
+    dt = table["dt"].min()
+    axes[2].axhline(dt, color="k", lw=0.8, ls=":", label=f"grid step dt = {dt:g} s")
+    axes[0].set_ylabel("settled rate (fraction of runs)")
+    axes[0].set_ylim(-0.03, 1.03)
+    axes[1].set_ylabel("broadcasts per agent, settled runs (median)")
+    axes[2].set_ylabel("minimum inter-event time (s, median)")
+    for ax in axes[1:]:
+        ax.set_yscale("log")
+    for ax in axes:
+        ax.set_xlabel(CHANNEL_AXES[x])
+        ax.grid(alpha=0.3)
+        values = np.unique(table[x])
+        if (values > 0).all():
+            ax.set_xscale("log")
+        elif values.size > 2 and values[0] == 0:
+            # Linear from 0 to the smallest positive value, logarithmic above it.
+            ax.set_xscale("symlog", linthresh=values[1])
+            ax.set_xlim(0, values[-1] * 1.3)
+    handles, labels = axes[2].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="outside lower center", ncol=4)
+    fig.suptitle(f"Robustness against {CHANNEL_AXES[x]} (other channel effects off; medians over runs, "
+                 f"{int(table.groupby(['mechanism', 'topology', x]).size().min())} runs per point at least)",
+                 fontsize=10)
+    return fig
+
+
+def channel_figures(runs: pd.DataFrame) -> dict:
+    """File stem -> Figure: one `channel_curve` per channel effect with several values."""
+    figures = {x: channel_curve(runs, x) for x in CHANNEL_AXES}
+    return {name: fig for name, fig in figures.items() if fig is not None}

@@ -32,9 +32,10 @@ from .. import plugins
 from ..simulator import simulate
 from . import tables
 from .config import SweepConfig
+from .config import CHANNEL_FIELDS
 from .executor import LocalExecutor
 from .outputs import write_figures_and_report
-from .plan import Group, build_mechanism, chunk_ranges, plan, sample_scenarios
+from .plan import Group, build_channel, build_mechanism, chunk_ranges, plan, sample_scenarios
 
 __all__ = ["run_sweep", "SweepResult", "SweepInterrupted", "config_hash"]
 
@@ -99,6 +100,11 @@ def _columns(config: SweepConfig):
         leader = f"leader_{name}"
         if draw.per_agent and leader not in config.dynamics_fixed and leader not in config.dynamics_drawn:
             params.append(f"dynamics_{leader}")  # drawn with the followers' values (agent 0)
+    if config.channels:
+        # Channel values are summary keys unless some block draws them per replicate.
+        drawn = {name for spec in config.channels for name in spec.drawn}
+        grid.extend(f"channel_{name}" for name in CHANNEL_FIELDS if name not in drawn)
+        params.extend(f"channel_{name}" for name in CHANNEL_FIELDS)
     return list(dict.fromkeys(grid)), list(dict.fromkeys(params))
 
 
@@ -194,15 +200,19 @@ def _chunk_tables(config: SweepConfig, group: Group, start, stop, param_columns)
     size = min(config.chunk, group.units(config.replicates))
     n = stop - start
     units = np.minimum(np.arange(start, start + size), stop - 1)
-    point_index, replicates = np.divmod(units, config.replicates)
+    point_index, channel_index, replicates = group.unit_indices(units, config.replicates)
     sc, info = sample_scenarios(config, group.topology, group.agents, replicates)
     mechanism, params = build_mechanism(config, group, point_index, replicates)
     params = {**params, **{f"dynamics_{k}": v for k, v in info["dynamics"].items()}}
-    res = simulate(sc, mechanism, T=config.T, dt=group.dt, method=config.method, tol=config.tol)
+    channel, keys, channel_columns = build_channel(config, group, channel_index, replicates)
+    params = {**params, **channel_columns}
+    res = simulate(sc, mechanism, T=config.T, dt=group.dt, method=config.method, tol=config.tol,
+                   channel=channel, key=keys)
     res, info, params = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], (res, info, params))
     replicates = replicates[:n]
     common = dict(label=group.mechanism.label, topology=group.topology.name(), dt=group.dt,
-                  replicates=replicates, params=params, param_columns=param_columns, res=res, info=info)
+                  replicates=replicates, params=params, param_columns=param_columns, res=res, info=info,
+                  with_lost=bool(config.channels))
     runs = tables.run_rows(sweep=config.name, kind=group.mechanism.kind, family=group.topology.family,
                            T=config.T, dtype=config.dtype, **common)
     agents = tables.agent_rows(**common)
@@ -299,7 +309,8 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
 
     runs = pd.concat([pd.read_csv(r) for r, _ in files], ignore_index=True)
     agents = pd.concat([pd.read_csv(a) for _, a in files], ignore_index=True)
-    summary = tables.summarize(runs, grid_columns, config.reference, config.seed)
+    channel_keys = [c for c in grid_columns if c.startswith("channel_")]
+    summary = tables.summarize(runs, grid_columns, config.reference, config.seed, paired_on=channel_keys)
     meta = {
         "config": config.as_dict(),
         "config_file": config.source,
