@@ -1,6 +1,7 @@
 """The public API as the README shows it."""
 
 import re
+import textwrap
 from pathlib import Path
 
 import jax
@@ -12,7 +13,10 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 def python_blocks():
-    return re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    """Every ```python block of the README (dedented: a block inside a list item is
+    indented). A recipe that needs what a test cannot have (a batch cluster) is
+    fenced ```py instead and is not run."""
+    return [textwrap.dedent(b) for b in re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)]
 
 
 def test_readme_examples_run_as_written():

@@ -439,7 +439,7 @@ def test_undirected_draws_are_unchanged_by_the_directed_option():
 
 # -- sweep configs ----------------------------------------------------------------------
 
-BASE = {"name": "t", "T": 0.05, "dt": 0.01, "replicates": 6,
+BASE = {"name": "t", "T": 0.05, "dt": 0.01, "replicates": 6, "topology": {"family": "paper:G1"},
         "mechanism": [{"kind": "continuous", "gain": 2.0}]}
 
 
@@ -450,8 +450,8 @@ def config(**sections):
 @pytest.mark.parametrize("sections,message", [
     (dict(dynamics={"model": "double_integrator", "a": 1.0}), r"sweeps/x.toml: dynamics.a is not a known key"),
     (dict(dynamics={"model": "duffing", "b": -1.0}), r"sweeps/x.toml: dynamics Duffing.b must be nonnegative"),
-    (dict(dynamics={"model": "vdp"}), r"sweeps/x.toml: dynamics.model must be one of 'pendulum', "
-                                      r"'double_integrator', 'duffing', 'van_der_pol'"),
+    (dict(dynamics={"model": "vdp"}), r"sweeps/x.toml: dynamics.model must be one of 'double_integrator', "
+                                      r"'duffing', 'pendulum', 'van_der_pol'"),
     (dict(dynamics={"l": {"uniform": [3.0, 5.0], "per_agent": "yes"}}),
      r"sweeps/x.toml: dynamics.l.per_agent must be true or false"),
     (dict(dynamics={"leader_l": {"uniform": [3.0, 5.0], "per_agent": True}}),
