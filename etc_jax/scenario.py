@@ -341,25 +341,7 @@ def _check_edge_shapes(edges, arrays) -> int | None:
         batches["weights"] = w.shape[0]
     if pin.ndim == 2:
         batches["pinning"] = pin.shape[0]
-    for name in ("x", "v"):
-        a = arrays[name]
-        if a.ndim not in (1, 2):
-            raise ValueError(f"{name} must have shape (N,) or (B, N), got {a.shape}")
-        if a.shape[-1] != n:
-            raise ValueError(f"{name} has {a.shape[-1]} agents but pinning has {n}")
-        if a.ndim == 2:
-            batches[name] = a.shape[0]
-    for name in ("leader_x", "leader_v"):
-        a = arrays[name]
-        if a.ndim not in (0, 1):
-            raise ValueError(f"{name} must be a scalar or have shape (B,), got {a.shape}")
-        if a.ndim == 1:
-            batches[name] = a.shape[0]
-    sizes = set(batches.values())
-    if len(sizes) > 1:
-        detail = ", ".join(f"{k} has {b}" for k, b in batches.items())
-        raise ValueError(f"batch sizes differ: {detail}")
-    return sizes.pop() if sizes else None
+    return _agent_arrays_batch(arrays, ("x", "v"), n, "pinning", batches)
 
 
 def check_edges(edges, weights, pinning, *, directed=False, batched=True):
@@ -531,12 +513,19 @@ def _check_shapes(arrays) -> int | None:
     if n < 1:
         raise ValueError("laplacian must have at least one agent")
     batches = {"laplacian": lap.shape[0]} if lap.ndim == 3 else {}
-    for name in ("pinning", "x", "v"):
+    return _agent_arrays_batch(arrays, ("pinning", "x", "v"), n, "the laplacian", batches)
+
+
+def _agent_arrays_batch(arrays, per_agent, n, source, batches) -> int | None:
+    """Check the per-agent arrays `per_agent` ((N,) or (B, N), N from `source`) and the
+    leader's states (scalars or (B,)); with the batch sizes found so far in `batches`,
+    the one batch size of the inputs (None: unbatched), or a ValueError naming them."""
+    for name in per_agent:
         a = arrays[name]
         if a.ndim not in (1, 2):
             raise ValueError(f"{name} must have shape (N,) or (B, N), got {a.shape}")
         if a.shape[-1] != n:
-            raise ValueError(f"{name} has {a.shape[-1]} agents but the laplacian has {n}")
+            raise ValueError(f"{name} has {a.shape[-1]} agents but {source} has {n}")
         if a.ndim == 2:
             batches[name] = a.shape[0]
     for name in ("leader_x", "leader_v"):
