@@ -9,12 +9,12 @@ Importing etc_jax changes no JAX setting. On a multi-core CPU, call
 device per core (`etc_jax.sharding`).
 """
 
-from . import sharding  # noqa: E402
-from . import mechanisms  # noqa: E402
-from .channel import Channel  # noqa: E402
-from .dynamics import DoubleIntegrator, Duffing, Pendulum, VanDerPol  # noqa: E402
-from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario  # noqa: E402
-from .mechanisms import (  # noqa: E402
+from . import sharding
+from . import mechanisms
+from .channel import Channel
+from .dynamics import DoubleIntegrator, Duffing, Pendulum, VanDerPol
+from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario
+from .mechanisms import (
     AdaptiveETM,
     AdaptiveLocalETM,
     ConstantThresholdETM,
@@ -25,10 +25,10 @@ from .mechanisms import (  # noqa: E402
     OpenLoop,
     Periodic,
 )
-from .scenario import EdgeLaplacian, Scenario, check_graph  # noqa: E402
-from .options import ExecutionOptions  # noqa: E402
-from .sharding import use_host_devices  # noqa: E402
-from .simulator import FinalState, SimulationResult, Trajectory, simulate  # noqa: E402
+from .scenario import EdgeLaplacian, Scenario, check_graph
+from .options import ExecutionOptions
+from .sharding import use_host_devices
+from .simulator import FinalState, SimulationResult, Trajectory, simulate
 
 __version__ = "0.1.0"
 
