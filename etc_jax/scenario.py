@@ -406,8 +406,7 @@ def check_edges(edges, weights, pinning, *, directed=False, batched=True):
         labels = labels.reshape(g, n)
         reached = labels == labels[:, :1]
         if not reached.all():
-            b = int(np.argwhere(~reached.all(axis=1))[0, 0])
-            missing = np.flatnonzero(~reached[b])
+            b, missing = _first_unreached(reached)
             raise ValueError(f"{where(b)}follower graph is not connected: agents {_few(missing)} "
                              "(numbered from 0) cannot be reached from agent 0")
         return
@@ -423,8 +422,7 @@ def check_edges(edges, weights, pinning, *, directed=False, batched=True):
     reached[order] = True
     reached = reached[:leader].reshape(g, n)
     if not reached.all():
-        b = int(np.argwhere(~reached.all(axis=1))[0, 0])
-        missing = np.flatnonzero(~reached[b])
+        b, missing = _first_unreached(reached)
         raise ValueError(f"{where(b)}agents {_few(missing)} (numbered from 0) receive nothing that "
                          "started at the leader: no directed path leader -> ... -> agent "
                          "(edge (i, j) means i receives from j)")
@@ -658,10 +656,9 @@ def check_graph(laplacian, pinning, *, eps=None, directed=False):
         first[:, 0] = True
         reached = _reachable(first, (lap3 < -tol).astype(np.float32))
         if not reached.all():
-            b = int(np.argwhere(~reached.all(axis=1))[0, 0])
-            missing = np.flatnonzero(~reached[b]) + 1
+            b, missing = _first_unreached(reached)
             raise ValueError(
-                f"{where(b)}follower graph is not connected: agents {missing.tolist()} "
+                f"{where(b)}follower graph is not connected: agents {(missing + 1).tolist()} "
                 "cannot be reached from agent 1"
             )
     negative = pin2 < 0
@@ -681,10 +678,9 @@ def check_graph(laplacian, pinning, *, eps=None, directed=False):
         flow = np.swapaxes(lap3 < -tol, 1, 2).astype(np.float32)
         reached = _reachable(pin2 > 0, flow)
         if not reached.all():
-            b = int(np.argwhere(~reached.all(axis=1))[0, 0])
-            missing = np.flatnonzero(~reached[b]) + 1
+            b, missing = _first_unreached(reached)
             raise ValueError(
-                f"{where(b)}agents {missing.tolist()} cannot be reached from the leader along "
+                f"{where(b)}agents {(missing + 1).tolist()} cannot be reached from the leader along "
                 "directed links (leader -> pinned agents, then j -> i where L_ij < 0; "
                 "agents numbered from 1)"
             )
@@ -695,6 +691,13 @@ def _input_eps(array) -> float:
     if dtype is not None and np.issubdtype(dtype, np.floating) and np.finfo(dtype).bits < 64:
         return float(np.finfo(dtype).eps)
     return float(np.finfo(np.float64).eps)
+
+
+def _first_unreached(reached):
+    """(scenario, unreached agents indexed from 0) of the first graph of a (B, N)
+    reached mask that leaves agents unreached."""
+    b = int(np.argwhere(~reached.all(axis=1))[0, 0])
+    return b, np.flatnonzero(~reached[b])
 
 
 def _reachable(reached, adjacency):
