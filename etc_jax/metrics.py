@@ -33,6 +33,7 @@ __all__ = [
     "Divergence",
     "ControlEnergy",
     "CouplingGain",
+    "EventCap",
     "exact_metrics",
     "NO_GAP",
 ]
@@ -161,7 +162,26 @@ class CouplingGain(NamedTuple):
         return dict(gain=jnp.asarray(end.mech.coupling_gain(end.sc), end.sc.dtype))
 
 
+class EventCap(NamedTuple):
+    """`event_overflow` (int32: grid steps where the cap of located events per
+    step was reached and the rest of the step fell back to the grid rule) and
+    `zeno_suspected` (bool: that happened at least once, so events may accumulate
+    and the counts no longer measure the continuous-time rule). On the grid there
+    is no cap (`StepInfo.overflow` is None): 0 and False."""
+
+    def init(self, start):
+        return jnp.zeros((), jnp.int32)
+
+    def update(self, overflow, info):
+        if info.overflow is None:
+            return overflow
+        return overflow + info.overflow.astype(jnp.int32)
+
+    def finalize(self, overflow, end):
+        return dict(zeno_suspected=overflow > 0, event_overflow=overflow)
+
+
 def exact_metrics(tol) -> tuple:
     """The metrics of `SimulationResult`, with settling tolerance `tol`."""
     return (Triggers(), InterEvent(), Settling(tol), MaxError(), FinalError(), Divergence(),
-            ControlEnergy(), CouplingGain())
+            ControlEnergy(), CouplingGain(), EventCap())

@@ -59,11 +59,20 @@ __all__ = [
     "Trajectory",
     "ExecutionOptions",
     "METHODS",
+    "EVENTS",
+    "MAX_EVENTS_PER_STEP",
     "SETTLING_TOLERANCE",
     "DIVERGENCE_BOUND",
 ]
 
 METHODS = ("rk4", "euler")
+# When triggers are checked: at grid times only, or located in continuous time.
+EVENTS = ("grid", "located")
+# Located events: at most this many events per grid step and scenario; at the cap
+# the rest of the step falls back to the grid rule and the run is flagged
+# (`zeno_suspected`, `event_overflow`), so that accumulating events cannot hang
+# or slow the batch without bound.
+MAX_EVENTS_PER_STEP = 32
 # Settling: e(t) <= tol for the rest of the horizon (docs/model.md).
 SETTLING_TOLERANCE = 1e-2
 # A scenario has diverged when a state is non-finite or e(t) exceeds this bound.
@@ -104,6 +113,8 @@ class SimulationResult(NamedTuple):
     min_inter_event: Any  # smallest gap between two broadcasts of one agent; inf if none
     resolution_limited: Any  # (N,) broadcasts exactly one step after the previous one
     lost: Any  # (N,) int32, broadcasts lost by the channel (0 on the ideal channel)
+    zeno_suspected: Any  # located events: the cap per step was reached at least once (False on the grid)
+    event_overflow: Any  # int32, grid steps where the cap of located events was reached (0 on the grid)
     control_energy: Any  # integral of sum_i u_i^2 dt
     gain: Any  # the constant coupling gain used (NaN when adaptive)
     final_state: FinalState
@@ -122,6 +133,8 @@ def simulate(
     dt: float = 1e-3,
     *,
     method: str = "rk4",
+    events: str = "grid",
+    max_events_per_step: int = MAX_EVENTS_PER_STEP,
     record_every: int | None = None,
     tol: float = SETTLING_TOLERANCE,
     divergence_bound: float = DIVERGENCE_BOUND,
@@ -149,6 +162,11 @@ def simulate(
     `key` (a `jax.random.key`, or one per scenario): required when the channel
     draws random numbers (dropout or noise > 0), otherwise ignored; scenario r of
     a batch draws from `fold_in(key, r)` (a single scenario is r = 0).
+
+    `events`: "grid" (default) checks triggers at grid times t_k = k dt only;
+    "located" finds each trigger's instant in continuous time, with at most
+    `max_events_per_step` located events per grid step and scenario (README,
+    "Located events").
     """
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
@@ -158,6 +176,12 @@ def simulate(
     mechanism.check_step(dt)
     if method not in METHODS:
         raise ValueError(f"method={method!r} is not an option; choose one of {METHODS}")
+    if not isinstance(events, str) or events not in EVENTS:
+        raise ValueError(f"events={events!r} is not an option; choose one of {EVENTS}")
+    if (isinstance(max_events_per_step, bool) or not isinstance(max_events_per_step, (int, np.integer))
+            or max_events_per_step < 1):
+        raise ValueError(f"max_events_per_step must be a positive int, got {max_events_per_step!r}")
+    max_events_per_step = int(max_events_per_step)
     if record_every is not None:
         if isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer)):
             raise ValueError(f"record_every must be None or a positive int, got {record_every!r}")
@@ -180,6 +204,8 @@ def simulate(
     if channel is not None:
         batch = _common_batch(batch, channel.batch_size(), "the channel parameters")
     size = 1 if batch is None else batch
+    if events == "located":
+        raise NotImplementedError("events='located' is not built yet; use events='grid'")
     plan, links = _channel.prepare(channel, key, dt, n_steps, size, scenario.dtype)
     mechanism = mechanism.prepared(scenario.n_agents, scenario.dtype, size)
     if batch is None:

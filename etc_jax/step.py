@@ -114,6 +114,9 @@ class StepInfo(NamedTuple):
     error: Any  # e(t_{k+1}) of the advanced state, before the divergence freeze
     diverged: Any  # diverged at or before this step
     blew_up: Any  # diverged in this step
+    # Located events: the step reached `max_events_per_step` located events and
+    # finished on the grid rule (a bool); None on the grid, where there is no cap.
+    overflow: Any = None
 
 
 class HardGate(NamedTuple):

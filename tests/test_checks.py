@@ -84,11 +84,22 @@ def test_dynamics_checks():
         (dict(record_every=2.5), r"record_every must be None or a positive int"),
         (dict(tol=-1.0), r"tol must be positive"),
         (dict(T="1"), r"T must be a number"),
+        (dict(events="continuous"), r"events='continuous' is not an option"),
+        (dict(events=None), r"events=None is not an option"),
+        (dict(max_events_per_step=0), r"max_events_per_step must be a positive int, got 0"),
+        (dict(max_events_per_step=True), r"max_events_per_step must be a positive int, got True"),
+        (dict(max_events_per_step=2.0), r"max_events_per_step must be a positive int, got 2.0"),
     ],
 )
 def test_simulate_checks(kwargs, message):
     with pytest.raises(ValueError, match=message):
         ej.simulate(build(), ej.AdaptiveETM(), **{"T": 1.0, "dt": 1e-3, **kwargs})
+
+
+def test_grid_results_carry_the_event_cap_fields():
+    res = ej.simulate(build(), ej.AdaptiveETM(), T=0.01, dt=1e-3, max_events_per_step=4)
+    assert res.zeno_suspected.dtype == bool and not bool(res.zeno_suspected)
+    assert res.event_overflow.dtype == np.int32 and int(res.event_overflow) == 0
 
 
 @pytest.mark.parametrize(
