@@ -12,6 +12,11 @@ indexed from 0.
 `Scenario.from_edges` is the way in for large sparse graphs: the Laplacian is then
 an `EdgeLaplacian` (a padded neighbour list) instead of an N x N matrix, checked
 and built without ever forming one. `Scenario.apply_laplacian` works on both.
+
+A switching scenario (`from_arrays(..., dwell=...)`) holds K graphs and changes
+the active one every `dwell` seconds (`Switching`); the step core asks for the
+scenario of the active graph (`Scenario.at_step`), so mechanisms only ever see one
+ordinary graph and apply it through `apply_laplacian` as always.
 """
 
 from __future__ import annotations
@@ -24,10 +29,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from ._pytree import pytree_dataclass, static_field
+from ._pytree import concrete, pytree_dataclass, static_field
 from .dynamics import Pendulum, check_dynamics
 
-__all__ = ["Scenario", "EdgeLaplacian", "check_graph", "check_edges", "default_float"]
+__all__ = ["Scenario", "EdgeLaplacian", "Switching", "check_graph", "check_edges", "default_float",
+           "SWITCHING_ORDERS"]
 
 
 def default_float():
@@ -98,6 +104,82 @@ class EdgeLaplacian:
         return out.reshape(lead + (n, n))
 
 
+SWITCHING_ORDERS = ("cyclic", "random")
+# The stream of the key a random switching order draws from (fold_in(key_r, this)),
+# apart from the channel's per-step streams fold_in(key_r, k), k < 2^31 - 1.
+SWITCHING_STREAM = 2**31 - 1
+
+
+@pytree_dataclass
+class Switching:
+    """The K graphs of a switching scenario and when each is active.
+
+    `laplacians` and `pinnings`: tuples of K arrays, graph j's Laplacian ((N, N), or
+    (B, N, N) in a batch; or K `EdgeLaplacian`s of one width) and pinning ((N,) or
+    (B, N)); K is part of the pytree's structure, so a batch holds one K. `dwell`
+    (seconds, () or (B,)): graph changes happen at t = m dwell, m = 1, 2, ...; the
+    interval [m dwell, (m + 1) dwell) is dwell interval m. `order` (static):
+    "cyclic" runs graph m mod K in interval m; "random" cuts the intervals into
+    cycles of K and runs, in cycle c, the K graphs in the order of a permutation
+    drawn from `key` ((2,) or (B, 2) uint32 key data) folded with c, so that every
+    graph is active once per cycle in either order.
+    """
+
+    laplacians: tuple
+    pinnings: tuple
+    dwell: Any
+    key: Any
+    order: str = static_field("cyclic")
+
+    @property
+    def n_graphs(self) -> int:
+        return len(self.laplacians)
+
+    def index(self, k, dt):
+        """The active graph's index (int32) at grid step k of step dt (one scenario).
+
+        Masks and integer arithmetic only, no Python branch on k: dwell interval
+        m = k // (dwell / dt), then graph m mod K (cyclic) or the graph at position
+        m mod K of cycle m // K's permutation (random). A permutation of K graphs is
+        the ranks of K random words (ties, rare, broken by the graph's index), which
+        is elementwise work (no sort) under the batch-last evaluator.
+        """
+        n = self.n_graphs
+        steps = jnp.maximum(jnp.round(self.dwell / dt).astype(jnp.int32), 1)
+        m = jnp.asarray(k).astype(jnp.int32) // steps
+        position = m % n
+        if self.order == "cyclic":
+            return position
+        cycle_key = jax.random.fold_in(jax.random.wrap_key_data(self.key), m // n)
+        words = jax.random.bits(cycle_key, (n,), jnp.uint32)
+        j = jnp.arange(n)
+        before = (words[None, :] < words[:, None]) | ((words[None, :] == words[:, None]) & (j[None, :] < j[:, None]))
+        rank = jnp.sum(before.astype(jnp.int32), axis=1)  # graph j runs at position rank[j]
+        return jnp.sum(jnp.where(rank == position, j, 0))
+
+    def select(self, index):
+        """(Laplacian, pinning) of graph `index`: a chain of masks over the K graphs."""
+        lap, pin = self.laplacians[0], self.pinnings[0]
+        for j in range(1, self.n_graphs):
+            chosen = index == j
+            lap = jax.tree_util.tree_map(lambda new, old: jnp.where(chosen, new, old), self.laplacians[j], lap)
+            pin = jnp.where(chosen, self.pinnings[j], pin)
+        return lap, pin
+
+    def check_step(self, dt):
+        """A ValueError naming `dwell` unless every dwell time is a positive multiple of dt."""
+        dwell = concrete(self.dwell)
+        if dwell is None:
+            return
+        ratio = np.asarray(dwell, np.float64) / dt
+        bad = np.abs(ratio - np.round(ratio)) > 1e-9 * np.maximum(1.0, np.abs(ratio))  # as Periodic.period
+        bad |= np.round(ratio) < 1
+        if np.any(bad):
+            value = float(np.asarray(dwell).reshape(-1)[int(np.argmax(np.asarray(bad).reshape(-1)))])
+            raise ValueError(f"dwell = {value:g} is not a positive multiple of dt = {dt:g} (graphs switch "
+                             "at grid times only)")
+
+
 @pytree_dataclass
 class Scenario:
     """One scenario, or a batch of them along a leading axis of every leaf.
@@ -114,6 +196,11 @@ class Scenario:
 
     `laplacian` may instead be an `EdgeLaplacian` (`from_edges`); which one is part
     of the pytree's structure, so code dispatching on it is not a traced branch.
+
+    `switching` (`Switching`, None for one fixed graph): the K graphs of a switching
+    scenario; `laplacian` and `pinning` then hold graph 0's, the one the cyclic
+    order starts from. The step core runs `at_step(k, dt)`, the scenario of the
+    graph active at step k.
     """
 
     laplacian: Any
@@ -123,6 +210,7 @@ class Scenario:
     leader_x: Any
     leader_v: Any
     dynamics: Any = Pendulum()
+    switching: Any = None
     directed: bool = static_field(False)
     default_gain_problem: str = static_field("")
 
@@ -185,12 +273,41 @@ class Scenario:
             return self.laplacian @ own
         return self.laplacian_diagonal * (own - received) + self.laplacian @ received
 
+    def at_step(self, k, dt) -> "Scenario":
+        """The scenario of the graph active at grid step k (step dt): itself for one
+        fixed graph; for a switching scenario, an ordinary one (`switching=None`)
+        holding the active graph's Laplacian and pinning, chosen by masks."""
+        if self.switching is None:
+            return self
+        laplacian, pinning = self.switching.select(self.switching.index(k, dt))
+        return dataclasses.replace(self, laplacian=laplacian, pinning=pinning, switching=None)
+
+    def graph(self, j: int) -> "Scenario":
+        """Graph j of a switching scenario as an ordinary scenario (same states)."""
+        if self.switching is None:
+            raise ValueError("graph(j) is for a switching scenario (from_arrays(..., dwell=...))")
+        return dataclasses.replace(self, laplacian=self.switching.laplacians[j],
+                                   pinning=self.switching.pinnings[j], switching=None)
+
+    def check_step(self, dt: float):
+        """Raise ValueError if the scenario cannot run on a grid of step dt (a dwell
+        time that is not a multiple of dt); called by `simulate` before compiling."""
+        if self.switching is not None:
+            self.switching.check_step(dt)
+
     def with_edge_list(self, width: int = 1) -> "Scenario":
         """The same scenario with its Laplacian held as an `EdgeLaplacian` (same stored
         values; results agree with the dense ones to rounding), padded to at least
-        `width` neighbour slots (so that batches of other graphs keep one shape)."""
+        `width` neighbour slots (so that batches of other graphs keep one shape).
+        A switching scenario's K graphs are padded to one width."""
         if self.is_edge_list:
             return self
+        if self.switching is not None:
+            graphs = [edge_list_of(lap, width, self.directed) for lap in self.switching.laplacians]
+            width = max(g.max_degree for g in graphs)
+            graphs = tuple(edge_list_of(lap, width, self.directed) for lap in self.switching.laplacians)
+            return dataclasses.replace(self, laplacian=graphs[0],
+                                       switching=dataclasses.replace(self.switching, laplacians=graphs))
         return dataclasses.replace(self, laplacian=edge_list_of(self.laplacian, width, self.directed))
 
     def take(self, index) -> "Scenario":
@@ -201,7 +318,7 @@ class Scenario:
 
     @classmethod
     def from_arrays(cls, *, laplacian, pinning, x, v, leader_x, leader_v, dynamics=None,
-                    directed=False):
+                    directed=False, dwell=None, order="cyclic", key=None):
         """Check the inputs and build a Scenario in the default float dtype.
 
         Any input may carry one leading batch axis; unbatched inputs are shared by
@@ -209,12 +326,29 @@ class Scenario:
         Laplacian (L_ij < 0: agent i receives from j) and requires every follower
         to be reachable from the leader along directed links instead of a
         connected graph (`check_graph`).
+
+        Switching topologies: with `dwell` (seconds, a multiple of the simulation's
+        dt, one value or one per scenario) the scenario holds K graphs, laplacian
+        (K, N, N) or (B, K, N, N) and pinning (K, N) or (B, K, N), and the active
+        graph changes every `dwell` seconds, in the order `order` ("cyclic": 0, 1,
+        ..., K-1, 0, ...; "random": each cycle of K dwell intervals runs every graph
+        once, in an order drawn from `key`, one key or one per scenario; scenario b
+        of a batch draws from fold_in(key, b)). Each graph is checked as a Laplacian
+        but need not be connected on its own; the union of the K graphs (the sum of
+        their Laplacians and pinning weights), the graph of one cycle, must have
+        every follower reached from the leader (`Switching`).
         """
         if not isinstance(directed, (bool, np.bool_)):
             raise ValueError(f"directed must be True or False, got {directed!r}")
         directed = bool(directed)
         dynamics = Pendulum() if dynamics is None else dynamics
         check_dynamics(dynamics)
+        if dwell is not None:
+            return cls._switching(laplacian=laplacian, pinning=pinning, x=x, v=v, leader_x=leader_x,
+                                  leader_v=leader_v, dynamics=dynamics, directed=directed, dwell=dwell,
+                                  order=order, key=key)
+        if order != "cyclic" or key is not None:
+            raise ValueError("order and key are for a switching scenario: give dwell= as well")
         arrays = {
             "laplacian": laplacian,
             "pinning": pinning,
@@ -241,6 +375,85 @@ class Scenario:
         return cls(dynamics=dyn, directed=directed,
                    default_gain_problem=_default_gain_problem(dyn, batch), **out)
 
+
+    @classmethod
+    def _switching(cls, *, laplacian, pinning, x, v, leader_x, leader_v, dynamics, directed, dwell,
+                   order, key):
+        """`from_arrays` with K graphs (see there)."""
+        if order not in SWITCHING_ORDERS:
+            raise ValueError(f"order={order!r} is not an option; choose one of {SWITCHING_ORDERS}")
+        eps = _input_eps(laplacian)
+        arrays = {"laplacian": laplacian, "pinning": pinning, "x": x, "v": v, "leader_x": leader_x,
+                  "leader_v": leader_v, "dwell": dwell}
+        arrays = {name: _as_float_array(name, value) for name, value in arrays.items()}
+        lap, pin = arrays["laplacian"], arrays["pinning"]
+        if lap.ndim not in (3, 4) or lap.shape[-1] != lap.shape[-2]:
+            raise ValueError(f"laplacian of a switching scenario (dwell given) must have shape (K, N, N) "
+                             f"or (B, K, N, N), one N x N Laplacian per graph, got {lap.shape}")
+        k_graphs, n = lap.shape[-3], lap.shape[-1]
+        if k_graphs < 1 or n < 1:
+            raise ValueError(f"laplacian must hold at least one graph of at least one agent, got {lap.shape}")
+        if pin.ndim not in (2, 3) or pin.shape[-2:] != (k_graphs, n):
+            raise ValueError(f"pinning of a switching scenario must have shape (K, N) or (B, K, N), one row "
+                             f"per graph: ({k_graphs}, {n}) for this laplacian, got {pin.shape}")
+        batches = {}
+        if lap.ndim == 4:
+            batches["laplacian"] = lap.shape[0]
+        if pin.ndim == 3:
+            batches["pinning"] = pin.shape[0]
+        dw = arrays["dwell"]
+        if dw.ndim > 1:
+            raise ValueError(f"dwell must be a number or have shape (B,), got {dw.shape}")
+        if dw.ndim == 1:
+            batches["dwell"] = dw.shape[0]
+        if np.any(dw <= 0):
+            first = float(dw.reshape(-1)[np.argmax(dw.reshape(-1) <= 0)])
+            raise ValueError(f"dwell must be positive (seconds), got {first:g}")
+        batch = _agent_arrays_batch(arrays, ("x", "v"), n, "the laplacian", batches)
+        lead = () if batch is None else (batch,)
+        size = 1 if batch is None else batch
+        lap4 = np.broadcast_to(lap, (size, k_graphs, n, n))
+        pin3 = np.broadcast_to(pin, (size, k_graphs, n))
+
+        def graph_label(flat):
+            b, j = divmod(int(flat), k_graphs)
+            return f"scenario {b}, graph {j}: " if batch is not None else f"graph {j}: "
+
+        # Each graph alone: a valid Laplacian, connected or not.
+        check_graph(lap4.reshape(-1, n, n), pin3.reshape(-1, n), eps=eps, directed=directed, reach=False,
+                    label=graph_label)
+        # The union over a cycle: every follower reached from the leader.
+        union = f"the union of the {k_graphs} graphs (one cycle of the switching)"
+        check_graph(lap4.sum(axis=1), pin3.sum(axis=1), eps=eps, directed=directed,
+                    label=lambda b: f"scenario {b}: {union}: " if batch is not None else f"{union}: ")
+
+        keys = np.zeros(lead + (2,), np.uint32)
+        if order == "random":
+            if key is None:
+                raise ValueError('key is required for order="random" (the order is drawn from it): pass '
+                                 "key=jax.random.key(seed)")
+            from .channel import _scenario_keys  # the channel's convention: fold_in(key, b)
+
+            data = _scenario_keys(key, size)
+            stream = jax.vmap(lambda d: jax.random.key_data(
+                jax.random.fold_in(jax.random.wrap_key_data(d), SWITCHING_STREAM)))(data)
+            keys = np.asarray(stream).reshape(lead + (2,))
+        elif key is not None:
+            raise ValueError('key is only used by order="random"; the cyclic order draws nothing')
+
+        dtype = default_float()
+        states = {name: jnp.asarray(np.broadcast_to(arrays[name], lead + shape), dtype=dtype)
+                  for name, shape in (("x", (n,)), ("v", (n,)), ("leader_x", ()), ("leader_v", ()))}
+        laps = tuple(jnp.asarray(lap4[:, j].reshape(lead + (n, n)), dtype=dtype) for j in range(k_graphs))
+        pins = tuple(jnp.asarray(pin3[:, j].reshape(lead + (n,)), dtype=dtype) for j in range(k_graphs))
+        switching = Switching(laplacians=laps, pinnings=pins,
+                              dwell=jnp.asarray(np.broadcast_to(dw, lead), dtype=dtype),
+                              key=jnp.asarray(keys, jnp.uint32), order=order)
+        dyn = _dynamics_leaves(dynamics, n, batch, dtype)
+        problem = _default_gain_problem(dyn, batch) or _switching_gain_problem(lap4, pin3, eps, directed,
+                                                                                batch is not None)
+        return cls(laplacian=laps[0], pinning=pins[0], dynamics=dyn, switching=switching, directed=directed,
+                   default_gain_problem=problem, **states)
 
     @classmethod
     def from_edges(cls, *, edges, weights, pinning, x, v, leader_x, leader_v, directed=False,
@@ -603,13 +816,40 @@ def _default_gain_problem(dynamics, batch) -> str:
     return ""
 
 
-def check_graph(laplacian, pinning, *, eps=None, directed=False):
+def _switching_gain_problem(lap4, pin3, eps, directed, batched) -> str:
+    """Why the spectral default gain is not defined for these switching graphs ("" when
+    it is). The default is the largest over the graphs of each one's spectral gain,
+    margin * 2 rho_f / lambda_min(H_j + H_j^T): with V = e^T e common to every graph,
+    each graph alone must then have H_j + H_j^T positive definite, i.e. reach every
+    follower from the leader. A digraph's condition weighs each graph by its own P_j,
+    which gives no common Lyapunov function, so there is no default for digraphs."""
+    if directed:
+        return ("a directed switching scenario has no common spectral default gain (each digraph's "
+                "condition uses its own weights P_j, which give no common Lyapunov function)")
+    size, k_graphs, n = pin3.shape
+    scale = np.maximum(1.0, np.abs(lap4).max(axis=(2, 3)))[:, :, None, None]
+    links = (lap4 < -16 * n * eps * scale).reshape(-1, n, n).astype(np.float32)
+    reached = _reachable((pin3 > 0).reshape(-1, n), links)
+    if reached.all():
+        return ""
+    flat, missing = _first_unreached(reached)
+    b, j = divmod(flat, k_graphs)
+    where = f"scenario {b}, " if batched else ""
+    return (f"{where}graph {j} alone does not reach agents {(missing + 1).tolist()} from the leader, so "
+            "no spectral gain holds for every graph (the default is the largest over graphs of margin * "
+            "2 rho_f / lambda_min(H_j + H_j^T), defined when each graph alone reaches every follower)")
+
+
+def check_graph(laplacian, pinning, *, eps=None, directed=False, reach=True, label=None):
     """Check Laplacians (N, N) or (B, N, N) and pinning (N,) or (B, N); raise ValueError.
 
     Checks, in order: symmetric (undirected only), no positive off-diagonal entry,
     rows sum to zero, follower graph connected (undirected), pinning nonnegative, at
     least one informed follower, and for a directed graph every follower reachable
     from the leader (leader -> pinned agents, then j -> i wherever L_ij < 0).
+    `reach=False` leaves out the connectivity, informed-follower and reachability
+    checks (one graph of a switching scenario). `label(b)`: the prefix naming graph
+    b in messages (default "scenario b: " for a batch).
     Equalities are checked to 16 N eps relative to the largest entry, with eps the
     machine epsilon of the input's precision (float32 Laplacians built in JAX pass).
     """
@@ -624,6 +864,8 @@ def check_graph(laplacian, pinning, *, eps=None, directed=False):
     tol = 16 * n * eps * scale
 
     def where(b):
+        if label is not None:
+            return label(b)
         return f"scenario {b}: " if batched else ""
 
     if not directed:
@@ -651,7 +893,7 @@ def check_graph(laplacian, pinning, *, eps=None, directed=False):
             f"{where(b)}row {i + 1} of the laplacian sums to {rowsum[b, i]:g}, not 0 "
             "(a Laplacian's rows sum to zero; agents numbered from 1)"
         )
-    if not directed:
+    if not directed and reach:
         first = np.zeros(lap3.shape[:2], dtype=bool)
         first[:, 0] = True
         reached = _reachable(first, (lap3 < -tol).astype(np.float32))
@@ -668,12 +910,12 @@ def check_graph(laplacian, pinning, *, eps=None, directed=False):
             f"{where(b)}pinning weight of agent {i + 1} is negative ({pin2[b, i]:g})"
         )
     uninformed = ~(pin2 > 0).any(axis=1)
-    if uninformed.any():
+    if uninformed.any() and reach:
         b = int(np.argwhere(uninformed)[0, 0])
         raise ValueError(
             f"{where(b)}no follower is linked to the leader: every pinning weight is 0"
         )
-    if directed:
+    if directed and reach:
         # Information flows j -> i where L_ij < 0: the flow adjacency is L's transpose.
         flow = np.swapaxes(lap3 < -tol, 1, 2).astype(np.float32)
         reached = _reachable(pin2 > 0, flow)

@@ -156,6 +156,7 @@ def simulate(
         raise ValueError(f"mechanism must be a Mechanism, got {type(mechanism).__name__}")
     n_steps = grid_steps(T, dt)
     mechanism.check_step(dt)
+    scenario.check_step(dt)
     if method not in METHODS:
         raise ValueError(f"method={method!r} is not an option; choose one of {METHODS}")
     if record_every is not None:
@@ -390,7 +391,7 @@ def _shared_leaves(sc: Scenario):
             return False
 
     def shared(path, a):
-        return path[0].name in ("laplacian", "pinning", "dynamics") and same(a)
+        return path[0].name in ("laplacian", "pinning", "dynamics", "switching") and same(a)
 
     return jax.tree_util.tree_map_with_path(shared, sc)
 
@@ -406,7 +407,8 @@ def _bytes_per_scenario(sc: Scenario, shared, mech, n_steps: int, record_every: 
     inputs += sum(per_leaf(a) for a in jax.tree_util.tree_leaves(mech))
     # The Laplacian and a transposed copy (large N; an edge list: its gathered
     # neighbour values), and the step's temporaries.
-    work = (2 * sc.laplacian_entries + _TEMPORARIES_PER_AGENT * n) * item
+    graphs = 1 if sc.switching is None else 1 + sc.switching.n_graphs  # the K graphs and the active one
+    work = (2 * graphs * sc.laplacian_entries + _TEMPORARIES_PER_AGENT * n) * item
     if plan is not None:
         # The channel's ring buffer (at most position and velocity per slot).
         work += 2 * plan.slots * n * item

@@ -36,6 +36,12 @@ the mechanism sees the agents' noisy measurements; `channel.fire` replaces `fire
 and a `channel.Sample` (noise, received values) reaches `gate_value` and `rhs`.
 Without a link (`link=None`) every function here is what it was, bit for bit.
 
+Switching topologies: `grid_step` and `initial_carry` hand every mechanism call
+the scenario of the graph active at that grid time, `sc.at_step(k, dt)` (the
+trigger at t_k and the integration over [t_k, t_{k+1}] see the graph of step k; at
+a switch instant that is the new graph). For one fixed graph `at_step` is the
+scenario itself, so nothing changes.
+
 Trade-offs taken:
 - Branch-free: masks (`jnp.where`) for triggers and for freezing a diverged
   scenario; under a batch a `lax.cond` would run both branches anyway.
@@ -305,6 +311,7 @@ def initial_carry(sc, mech, gate, metrics, dt, k0, last_event, link=None) -> Ste
     at t = 0 (measured, quantised), held by everybody."""
     y = initial_ode(sc, mech)
     start = Start(sc, mech, y, ode_error(y))
+    sc = sc.at_step(k0, dt)
     if link is not None:
         plan, params = link
         sample = _channel.Sample(*_channel.noise(plan, params, k0, sc.n_agents, sc.dtype), None)
@@ -337,6 +344,8 @@ def grid_step(sc, mech, gate, metrics, dt, bound, method, options: ExecutionOpti
     """
     k, y = carry.step, carry.ode
     t = k * dt
+    switching = sc
+    sc = switching.at_step(k, dt)  # the graph active on [t_k, t_{k+1})
     trigger_view = control_view = None
     if link is not None:
         plan, params = link
@@ -363,7 +372,8 @@ def grid_step(sc, mech, gate, metrics, dt, bound, method, options: ExecutionOpti
         ahead_view = None
         if link is not None:
             ahead_view = _channel.sample(plan, params, state, k + 1, 1, sc.n_agents, sc.dtype)
-        ahead = gate_value(sc, mech, gate, dt, k + 1, y_next, held, last_event, ahead_view)
+        ahead = gate_value(switching.at_step(k + 1, dt), mech, gate, dt, k + 1, y_next, held, last_event,
+                           ahead_view)
     else:
         ahead = carry.ahead
     info = StepInfo(k=k, fire=w, last_event=carry.last_event, ode=y_next, error=e_next,

@@ -47,11 +47,22 @@ def spectral_gain(sc, margin):
 
     the same bound for the Lyapunov function e^T P e (P = I: the undirected one).
 
+    Switching scenarios (undirected): the largest of the K graphs' gains, valid
+    under any switching when each graph alone reaches every follower.
+
     Edge-list scenarios (`Scenario.from_edges`): the same quantities without an
     N x N matrix, lambda_min by an iterative lower-bound estimate and p by a sparse
     solve (`etc_jax._spectrum`); NaN (a NaN gain) where the estimate does not
     converge: pass `gain` then.
     """
+    if sc.switching is not None:
+        # Switching graphs: V = e^T e is common to every graph, so the gain must meet
+        # each graph's bound: the largest of them (undirected only; the scenario says
+        # why there is none otherwise, see `Scenario.default_gain_problem`).
+        if sc.directed:
+            raise ValueError("spectral_gain: a directed switching scenario has no common spectral gain; "
+                             "pass gain=")
+        return jnp.max(jnp.stack([spectral_gain(sc.graph(j), margin) for j in range(sc.switching.n_graphs)]))
     if sc.is_edge_list:
         lam_min, p_max = _spectrum.lambda_min_sym_of(sc)
         return margin * 2.0 * sc.dynamics.lipschitz * p_max / lam_min
