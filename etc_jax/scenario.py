@@ -172,7 +172,9 @@ class Switching:
         if dwell is None:
             return
         ratio = np.asarray(dwell, np.float64) / dt
-        bad = np.abs(ratio - np.round(ratio)) > 1e-9 * np.maximum(1.0, np.abs(ratio))  # as Periodic.period
+        # As Periodic.period, and the rounding of a dwell time stored in float32.
+        rtol = max(1e-9, 8 * float(np.finfo(np.asarray(dwell).dtype).eps))
+        bad = np.abs(ratio - np.round(ratio)) > rtol * np.maximum(1.0, np.abs(ratio))
         bad |= np.round(ratio) < 1
         if np.any(bad):
             value = float(np.asarray(dwell).reshape(-1)[int(np.argmax(np.asarray(bad).reshape(-1)))])

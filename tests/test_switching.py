@@ -220,3 +220,78 @@ def test_dwell_must_be_a_multiple_of_dt():
         ej.simulate(sc, mechanism("periodic"), T=0.1, dt=DT)
     with pytest.raises(ValueError, match=r"^dwell = 0.0005 is not a positive multiple"):
         ej.simulate(switching([(LA, KA), (LB, KB)], dwell=0.0005), mechanism("periodic"), T=0.1, dt=DT)
+
+
+# -- sweeps: [topology] switching = {graphs, dwell, order} ---------------------------------------------
+
+SWEEP = {
+    "name": "switching", "seed": 5, "replicates": 3, "T": 0.2, "dt": 0.01,
+    "topology": [
+        {"family": "erdos_renyi", "agents": 5, "p": 0.4, "informed": 2},
+        {"family": "erdos_renyi", "agents": 5, "p": 0.4, "informed": 2,
+         "switching": {"graphs": 3, "dwell": 0.05, "order": "random"}},
+    ],
+    "mechanism": [{"kind": "constant_threshold", "rho": 0.1}],
+}
+
+
+def sweep_config(**topology):
+    from etc_jax.sweep import parse_config
+
+    blocks = [SWEEP["topology"][0], {**SWEEP["topology"][1], **topology}]
+    return parse_config({**SWEEP, "topology": blocks}, source="sw.toml")
+
+
+@pytest.mark.parametrize("switching, message", [
+    ({"graphs": 1, "dwell": 0.05}, r"sw.toml: topology\[1\].switching.graphs must be at least 2"),
+    ({"dwell": 0.05}, r"topology\[1\].switching.graphs is required"),
+    ({"graphs": 2}, r"topology\[1\].switching.dwell is required"),
+    ({"graphs": 2, "dwell": -0.1}, r"topology\[1\].switching.dwell must be positive"),
+    ({"graphs": 2, "dwell": 0.015}, r"topology\[1\].switching.dwell = 0.015 is not a multiple of dt = 0.01"),
+    ({"graphs": 2, "dwell": 0.05, "order": "shuffled"}, r"topology\[1\].switching.order must be one of"),
+    ({"graphs": 2, "dwell": 0.05, "period": 1}, r"topology\[1\].switching.period is not a known key"),
+    (3, r"topology\[1\].switching must be a table"),
+])
+def test_config_errors_name_the_key(switching, message):
+    from etc_jax.sweep import ConfigError
+
+    with pytest.raises(ConfigError, match=message):
+        sweep_config(switching=switching)
+    with pytest.raises(ConfigError, match=r"topology\[1\].switching draws K graphs of a random family"):
+        sweep_config(family="paper:G1", switching={"graphs": 2, "dwell": 0.05})
+
+
+def test_sweep_graphs_are_drawn_per_replicate_with_common_random_numbers():
+    from etc_jax.sweep.plan import replicate_keys, sample_scenarios
+
+    config = sweep_config()
+    static, switching = config.topologies
+    assert switching.name() == "erdos_renyi(p=0.4,switching=3x0.05s random)"
+    replicates = np.arange(3)
+    fixed, _ = sample_scenarios(config, static, 5, replicates)
+    sc, info = sample_scenarios(config, switching, 5, replicates)
+    assert sc.switching.n_graphs == 3
+    # Graph 0 is the graph the fixed block draws for the same replicate; the others differ.
+    np.testing.assert_array_equal(sc.switching.laplacians[0], fixed.laplacian)
+    assert not np.array_equal(sc.switching.laplacians[1], sc.switching.laplacians[0])
+    np.testing.assert_array_equal(sc.x, fixed.x)
+    # The order's key: the replicate's stream 6, then the documented switching stream.
+    keys = replicate_keys(5, replicates, 6)
+    for b in range(3):
+        expected = jax.random.key_data(jax.random.fold_in(keys[b], 2**31 - 1))
+        np.testing.assert_array_equal(sc.switching.key[b], expected)
+    np.testing.assert_array_equal(info["switching"]["switching_dwell"], [0.05] * 3)
+    again, _ = sample_scenarios(config, switching, 5, np.array([2]))
+    np.testing.assert_array_equal(again.switching.laplacians[2][0], sc.switching.laplacians[2][2])
+
+
+def test_sweep_tables_carry_the_switching_columns(tmp_path):
+    from etc_jax.sweep import run_sweep
+
+    sweep = run_sweep(sweep_config(), out_dir=tmp_path, progress=False)
+    runs = sweep.runs
+    fixed = runs["topology"] == "erdos_renyi(p=0.4)"
+    assert runs.loc[fixed, "switching_graphs"].isna().all()
+    assert (runs.loc[~fixed, "switching_graphs"] == 3).all()
+    np.testing.assert_allclose(runs.loc[~fixed, "switching_dwell"], 0.05)
+    assert {"switching_graphs", "switching_dwell"} <= set(sweep.summary.columns)

@@ -19,6 +19,7 @@ from .. import mechanisms, plugins
 from .._pytree import field_names
 from ..checks import is_not_numeric
 from ..graphs import PAPER_INITIAL_RANGE
+from ..scenario import SWITCHING_ORDERS
 from ..simulator import METHODS, SETTLING_TOLERANCE
 from ..topologies import DIRECTED_FAMILIES, FAMILIES, USES_P, check_builder
 
@@ -65,6 +66,7 @@ class TopologySpec:
     leader_weight: tuple[float, float] = (1.0, 5.0)
     label: str = ""
     directed: bool = False
+    switching: tuple | None = None  # (graphs K, dwell in seconds, order), None: one fixed graph
 
     @property
     def is_paper(self):
@@ -85,10 +87,13 @@ class TopologySpec:
         if self.label:
             return self.label
         directed = ",directed" if self.directed else ""
+        if self.switching is not None:
+            graphs, dwell, order = self.switching
+            directed += f",switching={graphs}x{dwell:g}s {order}"
         if self.family in USES_P:
             extra = f",k={self.neighbours}" if self.family == "small_world" else ""
             return f"{self.family}(p={self.p:g}{extra}{directed})"
-        return f"{self.family}(directed)" if self.directed else self.family
+        return f"{self.family}({directed[1:]})" if directed else self.family
 
 
 @dataclasses.dataclass(frozen=True)
@@ -305,7 +310,7 @@ class _Parser:
         topo_raw = data["topology"]
         topo_list = topo_raw if isinstance(topo_raw, list) else [topo_raw]
         topologies = tuple(
-            self.topology(f"topology[{i}]" if isinstance(topo_raw, list) else "topology", t)
+            self.topology(f"topology[{i}]" if isinstance(topo_raw, list) else "topology", t, dt)
             for i, t in enumerate(topo_list)
         )
         names = [t.name() for t in topologies]
@@ -343,10 +348,10 @@ class _Parser:
             channels=channels,
         )
 
-    def topology(self, key, raw):
+    def topology(self, key, raw, dts=()):
         raw = self.table(key, raw)
         allowed = {"family", "agents", "p", "neighbours", "weights", "informed", "leader_weight", "label",
-                   "directed"}
+                   "directed", "switching"}
         self.known(key, raw, allowed)
         family = self.string(f"{key}.family", raw.get("family", "paper:G1"))
         if not plugins.is_import_path(family) and family not in FAMILIES + PAPER_FAMILIES:
@@ -368,6 +373,8 @@ class _Parser:
             leader_weight=self.interval(f"{key}.leader_weight", raw.get("leader_weight", [1.0, 5.0])),
             label=self.string(f"{key}.label", raw.get("label", "")),
             directed=self.boolean(f"{key}.directed", raw.get("directed", False)),
+            switching=self.switching(f"{key}.switching", raw["switching"], family, dts)
+            if "switching" in raw else None,
         )
         if spec.directed and family not in DIRECTED_FAMILIES:
             self.fail(f"{key}.directed", f"is for the random families {', '.join(DIRECTED_FAMILIES)}, "
@@ -391,6 +398,25 @@ class _Parser:
             if family in ("erdos_renyi", "small_world") and spec.p > 1:
                 self.fail(f"{key}.p", f"is a probability for family {family!r}, got {spec.p}")
         return spec
+
+    def switching(self, key, raw, family, dts):
+        """{graphs = K, dwell = seconds, order = "cyclic" | "random"}: K graphs of the
+        family per replicate; dwell a multiple of every dt."""
+        raw = self.table(key, raw)
+        self.known(key, raw, {"graphs", "dwell", "order"})
+        if family in PAPER_FAMILIES:
+            self.fail(key, f"draws K graphs of a random family; {family!r} is one fixed graph")
+        for name in ("graphs", "dwell"):
+            if name not in raw:
+                self.fail(f"{key}.{name}", "is required")
+        graphs = self.integer(f"{key}.graphs", raw["graphs"], minimum=2)
+        dwell = self.number(f"{key}.dwell", raw["dwell"], positive=True)
+        order = self.string(f"{key}.order", raw.get("order", "cyclic"), SWITCHING_ORDERS)
+        for dt in dts:
+            steps = round(dwell / dt)
+            if steps < 1 or abs(dwell / dt - steps) > 1e-9 * max(steps, 1):  # as Scenario
+                self.fail(f"{key}.dwell", f"= {dwell} is not a multiple of dt = {dt}")
+        return (graphs, dwell, order)
 
     def informed(self, key, value):
         if isinstance(value, float) and not isinstance(value, bool):

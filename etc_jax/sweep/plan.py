@@ -14,6 +14,9 @@ the parameter's name, so two mechanisms that draw `gain` draw the same values.
 The channel (delays, dropouts, noise) of replicate r draws from
 `fold_in(fold_in(key(seed), r), 4)` and its drawn parameters from stream 5, so
 every mechanism meets the same channel on the same replicate.
+A switching topology's graph j of replicate r is drawn from the topology stream
+salted with j (graph 0 from the topology stream itself: the graph a fixed
+topology block would draw), its random order from stream 6.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ __all__ = ["Group", "plan", "chunk_ranges", "sample_scenarios", "draw_parameters
            "build_mechanism", "build_channel"]
 
 # Independent random streams of one replicate.
-_TOPOLOGY, _INITIAL, _MECHANISM, _DYNAMICS, _CHANNEL, _CHANNEL_PARAMETERS = 0, 1, 2, 3, 4, 5
+_TOPOLOGY, _INITIAL, _MECHANISM, _DYNAMICS, _CHANNEL, _CHANNEL_PARAMETERS, _SWITCHING = 0, 1, 2, 3, 4, 5, 6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,7 +138,10 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
 
     Returns (Scenario batch, info) where info holds numpy arrays: edges, informed,
     lambda_min_H, lambda_max_H, redraws, repaired per scenario; degree, weighted_degree,
-    leader_weight per agent; and the drawn dynamics parameters ("dynamics").
+    leader_weight per agent; the drawn dynamics parameters ("dynamics"); and for a
+    switching topology its columns ("switching": switching_graphs, switching_dwell).
+    With switching, the graph facts are graph 0's, except redraws (summed over the
+    K graphs) and repaired (any of them).
     """
     replicates = np.asarray(replicates)
     b = len(replicates)
@@ -146,29 +152,37 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
         redraws = np.zeros(b, int)
         repaired = np.zeros(b, bool)
     else:
-        topo = random_topologies(
-            replicate_keys(config.seed, replicates, _TOPOLOGY), topology.family, agents,
-            p=topology.p, neighbours=topology.neighbours, weights=topology.weights,
-            informed=topology.informed_count(agents), leader_weight=topology.leader_weight,
-            directed=topology.directed,
-        )
-        laplacian = np.asarray(topo.laplacian, np.float64)
-        # Rows were summed in float32; make them sum to zero in float64 too.
-        laplacian = laplacian - np.einsum("bi,ij->bij", laplacian.sum(axis=2), np.eye(agents))
-        pinning = np.asarray(topo.pinning, np.float64)
-        redraws = np.asarray(topo.redraws)
-        repaired = np.asarray(topo.repaired)
+        keys = replicate_keys(config.seed, replicates, _TOPOLOGY)
+        graphs = 1 if topology.switching is None else topology.switching[0]
+        drawn = [_random_graphs(keys if j == 0 else _salted(keys, jnp.uint32(j)), topology, agents)
+                 for j in range(graphs)]
+        laplacian, pinning = drawn[0][0], drawn[0][1]
+        redraws = sum(d[2] for d in drawn)
+        repaired = np.any([d[3] for d in drawn], axis=0)
 
     x, v, x0, v0 = _initial_states(replicate_keys(config.seed, replicates, _INITIAL), agents,
                                    config.initial_position, config.initial_velocity)
-    drawn = draw_dynamics(config, replicates, agents)
-    dynamics = dynamics_models.get(config.dynamics_model)(**config.dynamics_fixed, **drawn)
-    sc = Scenario.from_arrays(laplacian=laplacian, pinning=pinning, x=np.asarray(x), v=np.asarray(v),
-                              leader_x=np.asarray(x0), leader_v=np.asarray(v0), dynamics=dynamics,
-                              directed=topology.directed)
+    dynamics_drawn = draw_dynamics(config, replicates, agents)
+    dynamics = dynamics_models.get(config.dynamics_model)(**config.dynamics_fixed, **dynamics_drawn)
+    switching = {}
+    if topology.switching is None:
+        sc = Scenario.from_arrays(laplacian=laplacian, pinning=pinning, x=np.asarray(x), v=np.asarray(v),
+                                  leader_x=np.asarray(x0), leader_v=np.asarray(v0), dynamics=dynamics,
+                                  directed=topology.directed)
+        all_laplacians = laplacian
+    else:
+        k_graphs, dwell, order = topology.switching
+        all_laplacians = np.stack([d[0] for d in drawn], axis=1)  # (B, K, N, N)
+        sc = Scenario.from_arrays(laplacian=all_laplacians, pinning=np.stack([d[1] for d in drawn], axis=1),
+                                  x=np.asarray(x), v=np.asarray(v), leader_x=np.asarray(x0),
+                                  leader_v=np.asarray(v0), dynamics=dynamics, directed=topology.directed,
+                                  dwell=dwell, order=order,
+                                  key=replicate_keys(config.seed, replicates, _SWITCHING) if order == "random"
+                                  else None)
+        switching = {"switching_graphs": np.full(b, float(k_graphs)), "switching_dwell": np.full(b, dwell)}
 
     off_diagonal = laplacian * (1 - np.eye(agents))
-    max_degree = int((off_diagonal < 0).sum(axis=2).max())
+    max_degree = int((all_laplacians * (1 - np.eye(agents)) < 0).sum(axis=-1).max())
     if not topology.is_paper and prefers_edge_list(agents, max_degree):
         # Same stored values, cheaper to apply at this size. Slots rounded up to a
         # power of two, so that chunks of other graphs rarely need a new compilation.
@@ -192,9 +206,24 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
         "degree": (off_diagonal < 0).sum(axis=2),
         "weighted_degree": np.diagonal(laplacian, axis1=1, axis2=2).copy(),
         "leader_weight": pinning.copy(),
-        "dynamics": drawn,
+        "dynamics": dynamics_drawn,
+        "switching": switching,
     }
     return sc, info
+
+
+def _random_graphs(keys, topology: TopologySpec, agents):
+    """(laplacian (B, N, N), pinning (B, N), redraws, repaired) of one graph per key."""
+    topo = random_topologies(
+        keys, topology.family, agents,
+        p=topology.p, neighbours=topology.neighbours, weights=topology.weights,
+        informed=topology.informed_count(agents), leader_weight=topology.leader_weight,
+        directed=topology.directed,
+    )
+    laplacian = np.asarray(topo.laplacian, np.float64)
+    # Rows were summed in float32; make them sum to zero in float64 too.
+    laplacian = laplacian - np.einsum("bi,ij->bij", laplacian.sum(axis=2), np.eye(agents))
+    return laplacian, np.asarray(topo.pinning, np.float64), np.asarray(topo.redraws), np.asarray(topo.repaired)
 
 
 def draw_dynamics(config: SweepConfig, replicates, agents):

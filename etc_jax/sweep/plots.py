@@ -382,7 +382,10 @@ def all_figures(summary, agents, setting, seed=0) -> dict:
     figures = {}
     for (topology, n, dt), block in summary.groupby(BLOCK, sort=False):
         figures[block_stem(topology, n, dt, setting)] = tradeoff(block, setting, block_title(topology, n, dt, setting))
-    axes = list(setting["grid_columns"]) + (["dt"] if len(setting["dt"]) > 1 else [])
+    # Switching columns vary with the topology block, which the trade-off figures
+    # separate already: no curves against them.
+    axes = [c for c in setting["grid_columns"] if not c.startswith("switching_")]
+    axes += ["dt"] if len(setting["dt"]) > 1 else []
     for x in axes:
         figures[f"{x}_triggers"] = parameter_curves(summary, x, setting)
         if agents is not None and len(agents):

@@ -105,7 +105,17 @@ def _columns(config: SweepConfig):
         drawn = {name for spec in config.channels for name in spec.drawn}
         grid.extend(f"channel_{name}" for name in CHANNEL_FIELDS if name not in drawn)
         params.extend(f"channel_{name}" for name in CHANNEL_FIELDS)
+    switching = {t.switching[:2] if t.switching else None for t in config.topologies}
+    if switching != {None}:
+        # Empty (NaN) for a fixed graph; summary keys when they vary between blocks.
+        params.extend(SWITCHING_COLUMNS)
+        if len(switching) > 1:
+            grid.extend(SWITCHING_COLUMNS)
     return list(dict.fromkeys(grid)), list(dict.fromkeys(params))
+
+
+# The columns of a switching topology (README, "Switching topologies").
+SWITCHING_COLUMNS = ("switching_graphs", "switching_dwell")
 
 
 class SweepInterrupted(KeyboardInterrupt):
@@ -203,7 +213,7 @@ def _chunk_tables(config: SweepConfig, group: Group, start, stop, param_columns)
     point_index, channel_index, replicates = group.unit_indices(units, config.replicates)
     sc, info = sample_scenarios(config, group.topology, group.agents, replicates)
     mechanism, params = build_mechanism(config, group, point_index, replicates)
-    params = {**params, **{f"dynamics_{k}": v for k, v in info["dynamics"].items()}}
+    params = {**params, **{f"dynamics_{k}": v for k, v in info["dynamics"].items()}, **info["switching"]}
     channel, keys, channel_columns = build_channel(config, group, channel_index, replicates)
     params = {**params, **channel_columns}
     res = simulate(sc, mechanism, T=config.T, dt=group.dt, method=config.method, tol=config.tol,
