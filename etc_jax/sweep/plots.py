@@ -74,6 +74,13 @@ def _grid_text(row, columns):
     return " ".join(parts)
 
 
+def _channel_text(row, columns):
+    """The channel effects of a trade-off point ('delay=0.004'; 'ideal' with every one
+    off), for blocks whose points differ in the channel (`columns`: channel_*)."""
+    parts = [f"{c[len('channel_'):]}={row[c]:g}" for c in columns if pd.notna(row[c]) and row[c] != 0]
+    return " ".join(parts) if parts else "ideal"
+
+
 def point_label(row, grid_columns) -> str:
     """'constant_threshold rho=0.05', or the label alone for a mechanism without a grid."""
     text = _grid_text(row, grid_columns)
@@ -128,7 +135,8 @@ OFFSETS = ((4, 3), (4, -9), (-4, 3), (-4, -9))  # label offsets (points), cycled
 
 
 def _compact(points):
-    """[(mechanism, 'rho=0.1'), (mechanism, 'rho=0.2')] -> ['mechanism at rho=0.1, 0.2']."""
+    """[(mechanism, 'rho=0.1'), (mechanism, 'rho=0.2')] -> ['mechanism at rho=0.1, 0.2']; texts
+    of other keys or of several values ('delay=0.01', 'ideal') are listed after a ';'."""
     out = {}
     for mech, text in points:
         out.setdefault(mech, []).append(text)
@@ -138,22 +146,21 @@ def _compact(points):
         if not texts:
             items.append(mech)
             continue
-        key = texts[0].split("=")[0] + "="
-        values = [t[len(key):] if t.startswith(key) and " " not in t else t for t in texts]
-        items.append(f"{mech} at {key}{' '.join(v + ',' for v in values).rstrip(',')}")
+        groups = {}
+        for t in texts:
+            key, value = t.split("=", 1) if "=" in t and " " not in t else ("", t)
+            groups.setdefault(key, []).append(value)
+        parts = [f"{key}={', '.join(values)}" if key else ", ".join(values) for key, values in groups.items()]
+        items.append(f"{mech} at {'; '.join(parts)}")
     return items
 
 
 def _wrap(names, width=70):
-    out, line = [], ""
-    for i, name in enumerate(names):
-        piece = name if not line else f" {name}" if i == 1 else f", {name}"
-        if len(line) + len(piece) > width:
-            out.append(line + ",")
-            line = name
-        else:
-            line += piece
-    return out + ([line] if line else [])
+    """'header: a, b, c' in lines of at most `width` characters (broken between words)."""
+    import textwrap
+
+    text = names[0] + (" " + ", ".join(names[1:]) if len(names) > 1 else "")
+    return textwrap.wrap(text, width, break_on_hyphens=False)
 
 
 # -- trade-off per block ------------------------------------------------------------------
@@ -167,9 +174,12 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     if block.empty:
         return None
     grid = setting["grid_columns"]
+    # Channel values are summary keys too: label the points by them where they vary.
+    channel = [c for c in CHANNEL_AXES if c in block and block[c].nunique(dropna=True) > 1]
     order = _order(block["mechanism"].unique(), setting)
     colour = _colours(order)
-    fig = Figure(figsize=(12, 5.2), layout="constrained")
+    # Many points (a channel grid): a larger canvas, so that their labels overlap less.
+    fig = Figure(figsize=(12, 5.2) if len(block) <= 20 else (16, 9), layout="constrained")
     left, right = fig.subplots(1, 2)
     not_left, not_right = [], []
     handles = []
@@ -185,6 +195,8 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
             inward = dict(align, ha="left" if row["settled_rate"] < 0.5 else "right",
                           xytext=(4 if row["settled_rate"] < 0.5 else -4, dy))
             text = _grid_text(row, grid)
+            if channel:
+                text = f"{text} {_channel_text(row, channel)}".strip()
             name = (mech, text)
             most_diverged = row["diverged_rate"] > MAJORITY
             style = dict(color=colour[mech], marker="x" if most_diverged else marker, ms=7 if most_diverged else 6,
@@ -447,14 +459,17 @@ def channel_curve(runs: pd.DataFrame, x: str):
         if len(ok):
             per_agent = (ok["triggers_total"] / ok["agents"]).groupby(ok[x]).median()
             axes[1].plot(per_agent.index, per_agent.to_numpy(), **style)
-        gap = group.assign(gap=group["min_inter_event"].replace(np.inf, np.nan)).groupby(x)["gap"].median()
+        # Only runs that did not diverge: a diverged run stops broadcasting, and its gaps
+        # before the blow-up say nothing about the rule (as broadcasts use settled runs).
+        alive = group[~group["diverged"].astype(bool)]
+        gap = alive.assign(gap=alive["min_inter_event"].replace(np.inf, np.nan)).groupby(x)["gap"].median()
         axes[2].plot(gap.index, gap.to_numpy(), **style)
     dt = table["dt"].min()
     axes[2].axhline(dt, color="k", lw=0.8, ls=":", label=f"grid step dt = {dt:g} s")
     axes[0].set_ylabel("settled rate (fraction of runs)")
     axes[0].set_ylim(-0.03, 1.03)
     axes[1].set_ylabel("broadcasts per agent, settled runs (median)")
-    axes[2].set_ylabel("minimum inter-event time (s, median)")
+    axes[2].set_ylabel("minimum inter-event time (s), median of non-diverged runs")
     for ax in axes[1:]:
         ax.set_yscale("log")
     for ax in axes:
@@ -469,9 +484,15 @@ def channel_curve(runs: pd.DataFrame, x: str):
             ax.set_xlim(0, values[-1] * 1.3)
     handles, labels = axes[2].get_legend_handles_labels()
     fig.legend(handles, labels, fontsize=7, loc="outside lower center", ncol=4)
-    fig.suptitle(f"Robustness against {CHANNEL_AXES[x]} (other channel effects off; medians over runs, "
-                 f"{int(table.groupby(['mechanism', 'topology', x]).size().min())} runs per point at least)",
-                 fontsize=10)
+    per_point = table.groupby(["mechanism", "topology", x]).size()
+    runs_text = (f"{per_point.min()} runs per point" if per_point.min() == per_point.max()
+                 else f"{per_point.min()}-{per_point.max()} runs per point")
+    agents = ", ".join(str(n) for n in sorted(table["agents"].unique()))
+    horizon = ", ".join(f"{t:g}" for t in sorted(table["T"].unique())) if "T" in table else "?"
+    fig.suptitle(f"Robustness against {CHANNEL_AXES[x]}, other channel effects off: T = {horizon} s, "
+                 f"N = {agents} agents, dt = {dt:g} s, {runs_text}\nsettled rate over all runs; broadcasts "
+                 "per agent over settled runs; minimum inter-event time over runs that did not diverge "
+                 "(medians)", fontsize=10)
     return fig
 
 
