@@ -71,6 +71,7 @@ class TuneSettings:
 
 def _loss_fn(base, scenarios, settings: TuneSettings, *, T, dt, tol, method):
     n_steps = grid_steps(T, dt)
+    scenarios.check_step(dt)  # a switching scenario's dwell time on the grid
     n = scenarios.n_agents
     batch = scenarios.batch_size
     names = list(settings.boxes)
