@@ -295,3 +295,12 @@ def test_sweep_tables_carry_the_switching_columns(tmp_path):
     assert (runs.loc[~fixed, "switching_graphs"] == 3).all()
     np.testing.assert_allclose(runs.loc[~fixed, "switching_dwell"], 0.05)
     assert {"switching_graphs", "switching_dwell"} <= set(sweep.summary.columns)
+
+
+def test_cyclic_switching_stays_in_the_batch_last_evaluator():
+    # strict_batch_last raises where a primitive would fall back to jax.vmap: choosing
+    # the active graph is masks and integer arithmetic only.
+    strict = ej.ExecutionOptions(strict_batch_last=True)
+    sc = switching([(LA, KA), (LB, KB), (LC, KC)], dwell=0.01)
+    for mech in (mechanism("constant_threshold"), ej.AdaptiveETM()):
+        ej.simulate(sc, mech, T=0.03, dt=DT, options=strict)

@@ -69,16 +69,27 @@ def block_title(topology, agents, dt, setting):
     return f"{topology}, N = {agents}{extra}"
 
 
-def _grid_text(row, columns):
-    parts = [f"{c}={row[c]:g}" for c in columns if c in row and pd.notna(row[c])]
+def _grid_text(row, columns, sep="="):
+    """'rho=0.1'. Channel columns (channel_*) name only the effects that are on
+    ('delay=0.004'), or say 'ideal' when every one listed is off."""
+    parts, channel, effects = [], False, []
+    for c in columns:
+        if c not in row or pd.isna(row[c]):
+            continue
+        if c.startswith("channel_"):
+            channel = True
+            if row[c] != 0:
+                effects.append(f"{c[len('channel_'):]}{sep}{row[c]:g}")
+        else:
+            parts.append(f"{c}{sep}{row[c]:g}")
+    if channel:
+        parts += effects or ["ideal"]
     return " ".join(parts)
 
 
-def _channel_text(row, columns):
-    """The channel effects of a trade-off point ('delay=0.004'; 'ideal' with every one
-    off), for blocks whose points differ in the channel (`columns`: channel_*)."""
-    parts = [f"{c[len('channel_'):]}={row[c]:g}" for c in columns if pd.notna(row[c]) and row[c] != 0]
-    return " ".join(parts) if parts else "ideal"
+def varying_channel_columns(block) -> list:
+    """The channel columns whose values differ between the points of `block`."""
+    return [c for c in CHANNEL_AXES if c in block and block[c].nunique(dropna=True) > 1]
 
 
 def point_label(row, grid_columns) -> str:
@@ -173,9 +184,8 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     median broadcasts against median settling time, both among settled runs."""
     if block.empty:
         return None
-    grid = setting["grid_columns"]
     # Channel values are summary keys too: label the points by them where they vary.
-    channel = [c for c in CHANNEL_AXES if c in block and block[c].nunique(dropna=True) > 1]
+    grid = list(setting["grid_columns"]) + varying_channel_columns(block)
     order = _order(block["mechanism"].unique(), setting)
     colour = _colours(order)
     # Many points (a channel grid): a larger canvas, so that their labels overlap less.
@@ -195,8 +205,6 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
             inward = dict(align, ha="left" if row["settled_rate"] < 0.5 else "right",
                           xytext=(4 if row["settled_rate"] < 0.5 else -4, dy))
             text = _grid_text(row, grid)
-            if channel:
-                text = f"{text} {_channel_text(row, channel)}".strip()
             name = (mech, text)
             most_diverged = row["diverged_rate"] > MAJORITY
             style = dict(color=colour[mech], marker="x" if most_diverged else marker, ms=7 if most_diverged else 6,

@@ -12,7 +12,7 @@ import pandas as pd
 
 from ..reports.markdown import fmt, percent, table
 from ..reports.stats import Rate
-from .plots import BLOCK, block_stem, block_title, point_label, setting_line
+from .plots import BLOCK, _grid_text, block_stem, block_title, point_label, setting_line, varying_channel_columns
 from .tables import BOOTSTRAP_RESAMPLES
 
 __all__ = ["sweep_report", "STEP_LIMIT", "MOST"]
@@ -75,8 +75,7 @@ def _block_table(block, grid, reference):
 def _grid_values(rows, grid):
     parts = []
     for _, row in rows.iterrows():
-        text = " ".join(f"{c} = {row[c]:g}" for c in grid if c in row and pd.notna(row[c]))
-        parts.append(text)
+        parts.append(_grid_text(row, grid, sep=" = "))
     return parts
 
 
@@ -203,8 +202,12 @@ def _setting(meta, setting):
         if t["family"].startswith("paper:"):
             lines.append(f"- Topology `{name}`: the paper's graph and pinning, 6 followers.")
         else:
-            lines.append(f"- Topology `{t['family']}`: agents {t['agents']}, p = {t['p']}, weights {t['weights']}, "
-                         f"informed {t['informed']}, leader weights {t['leader_weight']}"
+            kind = ", directed" if t.get("directed") else ""
+            if t.get("switching"):
+                graphs, dwell, order = t["switching"]
+                kind += f", switching between {graphs} graphs every {dwell:g} s ({order} order)"
+            lines.append(f"- Topology `{name}` ({t['family']}{kind}): agents {t['agents']}, p = {t['p']}, "
+                         f"weights {t['weights']}, informed {t['informed']}, leader weights {t['leader_weight']}"
                          + (f", neighbours {t['neighbours']}" if t["family"] == "small_world" else "") + ".")
     lines.append(f"- Initial states uniform in position {config['initial_position']}, velocity "
                  f"{config['initial_velocity']}; dynamics {config['dynamics_model']}"
@@ -245,9 +248,11 @@ def sweep_report(summary: pd.DataFrame, runs: pd.DataFrame, meta: dict, setting:
     out += ["## Results by block", ""]
     for (topology, n, dt), block in summary.groupby(BLOCK, sort=False):
         block_runs = runs[(runs["topology"] == topology) & (runs["agents"] == n) & (runs["dt"] == dt)]
+        # Points that differ in the channel are told apart by it (as in the figures).
+        block_grid = list(grid) + varying_channel_columns(block)
         out += [f"### {block_title(topology, n, dt, setting)}", "",
-                _findings(block, block_runs, grid, reference, open_loops, dt), "",
-                _block_table(block, grid, reference), ""]
+                _findings(block, block_runs, block_grid, reference, open_loops, dt), "",
+                _block_table(block, block_grid, reference), ""]
         stem = block_stem(topology, n, dt, setting)
         if stem in figures:
             out += [f"![trade-off, {topology}, N = {n}]({stem}.png)", ""]
