@@ -110,6 +110,31 @@ SWITCHING_ORDERS = ("cyclic", "random")
 SWITCHING_STREAM = 2**31 - 1
 
 
+def _mix32(x):
+    """A 32-bit integer hash (Wellons' "lowbias32": xor-shifts and two odd multipliers)."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x7FEB352D)
+    x = x ^ (x >> 15)
+    x = x * jnp.uint32(0x846CA68B)
+    return x ^ (x >> 16)
+
+
+def cycle_words(key, cycle, n):
+    """The K = n random words of one cycle of a random switching order: from the
+    scenario's (2,) uint32 key data (k0, k1) and the cycle c (uint32), word j is
+    mix(mix(mix(c ^ k0) ^ k1 ^ (j * 0x9E3779B9))), mix = `_mix32`, in uint32
+    arithmetic (wrapping). A counter-based hash instead of `jax.random` inside the
+    step: it is elementwise integer work, so the batch-last evaluator keeps it
+    (jax.random's key primitives would go through `jax.vmap` at every step). At
+    N = 6, B = 256 on a loaded 2-core machine a random order ran in 2.2 times the
+    fixed graph's time with jax.random (one run), 1.26 times with the hash (best
+    of 5, interleaved; the cyclic order 1.07 times).
+    The key itself is a `jax.random` draw (`from_arrays`)."""
+    j = jnp.arange(n, dtype=jnp.uint32)
+    seed = _mix32(_mix32(cycle ^ key[0]) ^ key[1] ^ (j * jnp.uint32(0x9E3779B9)))
+    return _mix32(seed)
+
+
 @pytree_dataclass
 class Switching:
     """The K graphs of a switching scenario and when each is active.
@@ -121,8 +146,8 @@ class Switching:
     interval [m dwell, (m + 1) dwell) is dwell interval m. `order` (static):
     "cyclic" runs graph m mod K in interval m; "random" cuts the intervals into
     cycles of K and runs, in cycle c, the K graphs in the order of a permutation
-    drawn from `key` ((2,) or (B, 2) uint32 key data) folded with c, so that every
-    graph is active once per cycle in either order.
+    drawn from `key` ((2,) or (B, 2) uint32 key data) and c (`cycle_words`), so that
+    every graph is active once per cycle in either order.
     """
 
     laplacians: tuple
@@ -141,8 +166,8 @@ class Switching:
         Masks and integer arithmetic only, no Python branch on k: dwell interval
         m = k // (dwell / dt), then graph m mod K (cyclic) or the graph at position
         m mod K of cycle m // K's permutation (random). A permutation of K graphs is
-        the ranks of K random words (ties, rare, broken by the graph's index), which
-        is elementwise work (no sort) under the batch-last evaluator.
+        the ranks of K random words (`cycle_words`; ties, rare, broken by the graph's
+        index), which is elementwise work (no sort) under the batch-last evaluator.
         """
         n = self.n_graphs
         steps = jnp.maximum(jnp.round(self.dwell / dt).astype(jnp.int32), 1)
@@ -150,8 +175,7 @@ class Switching:
         position = m % n
         if self.order == "cyclic":
             return position
-        cycle_key = jax.random.fold_in(jax.random.wrap_key_data(self.key), m // n)
-        words = jax.random.bits(cycle_key, (n,), jnp.uint32)
+        words = cycle_words(self.key, (m // n).astype(jnp.uint32), n)
         j = jnp.arange(n)
         before = (words[None, :] < words[:, None]) | ((words[None, :] == words[:, None]) & (j[None, :] < j[:, None]))
         rank = jnp.sum(before.astype(jnp.int32), axis=1)  # graph j runs at position rank[j]

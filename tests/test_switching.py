@@ -5,9 +5,10 @@ threshold and periodic rules with the baseline controller) for one fixed graph i
 plain numpy; a switching run is checked against segments chained by hand: graph 1
 for the dwell time, then graph 2 from the state at the switch (held values,
 counts, time of the last broadcast kept), and so on. The random order is
-reproduced from its documented derivation with jax.random (scenario b's key
-fold_in(key, b), its stream fold_in(., 2^31 - 1), cycle c's words bits(fold_in(.,
-c), (K,)), the graphs sorted by word); nothing of etc_jax is used for it.
+reproduced from its documented derivation (scenario b's key fold_in(key, b), its
+stream fold_in(., 2^31 - 1) with jax.random, then cycle c's words from the
+documented integer hash in numpy, the graphs sorted by word); nothing of etc_jax
+is used for it.
 """
 
 import jax
@@ -124,12 +125,26 @@ def test_cyclic_order_wraps_around():
     compare(ours, ref)
 
 
+def mix32(x):
+    """lowbias32, in numpy uint32 arithmetic (wrapping)."""
+    x = np.asarray(x, np.uint32)
+    x = x ^ (x >> np.uint32(16))
+    x = (x * np.uint32(0x7FEB352D)).astype(np.uint32)
+    x = x ^ (x >> np.uint32(15))
+    x = (x * np.uint32(0x846CA68B)).astype(np.uint32)
+    return x ^ (x >> np.uint32(16))
+
+
 def documented_order(key, b, cycles, n_graphs):
     stream = jax.random.fold_in(jax.random.fold_in(key, b), 2**31 - 1)
+    k0, k1 = np.asarray(jax.random.key_data(stream), np.uint32)
+    j = np.arange(n_graphs, dtype=np.uint32)
     order = []
-    for c in range(cycles):
-        words = np.asarray(jax.random.bits(jax.random.fold_in(stream, c), (n_graphs,), np.uint32))
-        order.extend(np.argsort(words, kind="stable").tolist())
+    with np.errstate(over="ignore"):
+        for c in range(cycles):
+            golden = (j * np.uint32(0x9E3779B9)).astype(np.uint32)
+            words = mix32(mix32(mix32(np.uint32(c) ^ k0) ^ k1 ^ golden))
+            order.extend(np.argsort(words, kind="stable").tolist())
     return order
 
 
@@ -297,10 +312,12 @@ def test_sweep_tables_carry_the_switching_columns(tmp_path):
     assert {"switching_graphs", "switching_dwell"} <= set(sweep.summary.columns)
 
 
-def test_cyclic_switching_stays_in_the_batch_last_evaluator():
+@pytest.mark.parametrize("order", ["cyclic", "random"])
+def test_switching_stays_in_the_batch_last_evaluator(order):
     # strict_batch_last raises where a primitive would fall back to jax.vmap: choosing
-    # the active graph is masks and integer arithmetic only.
+    # the active graph (and the random order's words) is masks and integer arithmetic.
     strict = ej.ExecutionOptions(strict_batch_last=True)
-    sc = switching([(LA, KA), (LB, KB), (LC, KC)], dwell=0.01)
+    key = jax.random.key(2) if order == "random" else None
+    sc = switching([(LA, KA), (LB, KB), (LC, KC)], dwell=0.01, order=order, key=key)
     for mech in (mechanism("constant_threshold"), ej.AdaptiveETM()):
         ej.simulate(sc, mech, T=0.03, dt=DT, options=strict)
