@@ -129,18 +129,23 @@ def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: 
         else:
             part = lambda a: _padded(a[i * chunk:(i + 1) * chunk], chunk)  # noqa: E731
             args = jax.tree_util.tree_map(part, (sc_batched, mechanism))
-        outs.append(fn(args[0], sc_shared, args[1], constants, devices=devs))
+        out = fn(args[0], sc_shared, args[1], constants, devices=devs)
+        if len(devs) > 1:
+            # Results come back on the first device, as from a one-device run: a result
+            # spread over several devices cannot be combined with arrays committed to
+            # one of them, and results (metrics per scenario) are small. Each chunk is
+            # moved before the chunks are joined: concatenating chunks still spread
+            # over the devices compiles to an all-to-all collective, whose rendezvous
+            # XLA:CPU aborts the process on (after 40 s) when a loaded machine keeps
+            # one device's thread away (seen at N = 16384 on 2 busy cores).
+            out = jax.device_put(out, devs[0])
+        outs.append(out)
     if n_chunks == 1:
         out = outs[0]
     else:
         out = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *outs)
     if n_chunks * chunk != batch:
         out = jax.tree_util.tree_map(lambda a: a[:batch], out)
-    if len(devs) > 1:
-        # Results come back on the first device, as from a one-device run: a result
-        # spread over several devices cannot be combined with arrays committed to
-        # one of them, and results (metrics per scenario) are small.
-        out = jax.device_put(out, devs[0])
     LAST_PLAN.update(batch=batch, devices=len(devs), chunk=chunk, chunks=n_chunks)
     return out
 
