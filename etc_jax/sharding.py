@@ -96,7 +96,9 @@ def batch_devices(devices=None) -> tuple:
 def chunk_size(batch: int, n_devices: int, bytes_per_scenario: int, max_batch: int | None = None) -> int:
     """Scenarios per call: `n_devices` shares of a multiple of LANES scenarios each,
     covering the batch or limited by `max_batch` (rounded down to whole shares, but
-    at least one share) or by the memory budget and CHUNK_PER_DEVICE."""
+    at least one share) or by the memory budget and CHUNK_PER_DEVICE; within the
+    limit, the chunks of one batch are made about equal (the fewest chunks, the
+    least padding)."""
     if max_batch is not None:
         if isinstance(max_batch, bool) or not isinstance(max_batch, (int, np.integer)) or max_batch < 1:
             raise ValueError(f"max_batch must be a positive int, got {max_batch!r}")
@@ -105,7 +107,11 @@ def chunk_size(batch: int, n_devices: int, bytes_per_scenario: int, max_batch: i
         limit = min(MEMORY_BUDGET // max(1, bytes_per_scenario) // n_devices, CHUNK_PER_DEVICE)
     limit = max(LANES, limit // LANES * LANES)
     needed = math.ceil(math.ceil(batch / n_devices) / LANES) * LANES
-    return min(limit, needed) * n_devices
+    # As few chunks as the limit allows, all of about the same size: the limit
+    # itself could leave the last chunk mostly padding (a batch of 256 in chunks
+    # of 160 computes 320 scenarios; two chunks of 128 compute 256).
+    chunks = math.ceil(needed / limit)
+    return math.ceil(needed / chunks / LANES) * LANES * n_devices
 
 
 def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: int, *,

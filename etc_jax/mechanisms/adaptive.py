@@ -26,6 +26,7 @@ import dataclasses
 from typing import Any, NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
 from .._pytree import static_field
 from ._absolute_floor import AbsoluteFloor
@@ -82,7 +83,8 @@ class AdaptiveProtocol(AbsoluteFloor):
     def for_agents(self, n_agents):
         if self.xi is not None:
             return self
-        xi = PAPER_XI if n_agents == len(PAPER_XI) else (DEFAULT_XI,) * n_agents
+        # np.full, not a tuple: jnp.asarray of N Python floats costs ~0.3 s at N = 16384.
+        xi = np.asarray(PAPER_XI) if n_agents == len(PAPER_XI) else np.full(n_agents, DEFAULT_XI)
         return dataclasses.replace(self, xi=jnp.asarray(xi))
 
     def init(self, sc):
