@@ -241,6 +241,58 @@ def test_chunk_size_does_not_change_the_tables(reference_run, tmp_path):
     assert_same_tables(tables_of(reference_run.out_dir), tables_of(small.out_dir))
 
 
+def test_group_chunk_shrinks_with_the_agents_to_fit_the_budget():
+    from etc_jax.sweep.plan import chunk_bytes_per_scenario, group_chunk, plan
+
+    topology = [{"family": "erdos_renyi", "agents": [6, 50, 400, 3000], "p": 0.1}]
+    config = tiny(chunk=1024, replicates=4096, topology=topology)
+    groups = {g.agents: g for g in plan(config)}
+    budget = 2**30
+    chunks = {n: group_chunk(config, g, budget) for n, g in groups.items()}
+    # The bound by hand: N = 400 in float32 is 64 * 400^2 + (3 * 400^2 + 128 * 400) * 4 bytes.
+    assert chunk_bytes_per_scenario(400, 4) == 64 * 160000 + (480000 + 51200) * 4
+    assert chunks[6] == chunks[50] == 1024  # the configured chunk where it fits
+    assert chunks[400] == (budget // chunk_bytes_per_scenario(400, 4)) // 16 * 16 == 80
+    assert chunks[3000] == 1  # never below one scenario
+    assert all(chunks[n] * chunk_bytes_per_scenario(n, 4) <= budget for n in (6, 50, 400, 3000))
+    # float64 needs more: a smaller chunk.
+    wide = tiny(chunk=1024, replicates=4096, dtype="float64", topology=topology)
+    wide_group = next(g for g in plan(wide) if g.agents == 400)
+    assert group_chunk(wide, wide_group, budget) == 64 < chunks[400]
+
+
+def test_a_chunk_that_shrinks_to_fit_memory_gives_the_same_tables_and_never_mixes(
+        reference_run, tmp_path, monkeypatch):
+    from etc_jax import sharding
+    from etc_jax.sweep.plan import chunk_bytes_per_scenario
+
+    # A budget that fits 7 scenarios of 6 agents (paper:G1) and 8 of 5 (erdos_renyi).
+    monkeypatch.setattr(sharding, "MEMORY_BUDGET", 7 * chunk_bytes_per_scenario(6, 4) + 1)
+    calls = []
+
+    def crash(group, start, stop):
+        calls.append((group.index, start, stop))
+        if len(calls) == 2:
+            raise KeyboardInterrupt("simulated crash")
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(tiny(), tmp_path, progress=False, on_chunk=crash)
+    assert calls == [(0, 0, 7), (0, 7, 9)]  # 9 replicates in chunks of 7, not one of 64
+    names = sorted(p.name for p in (tmp_path / "chunks").glob("*/*.runs.csv"))
+    assert names == ["g000-u0000000-0000007.runs.csv", "g000-u0000007-0000009.runs.csv"]
+    # Resumed with the budget that fits the configured chunk: other ranges, none reused.
+    monkeypatch.undo()
+    resumed = run_sweep(tiny(), tmp_path, progress=False)
+    assert resumed.meta["chunks_reused"] == 0
+    assert resumed.meta["chunks"] == reference_run.meta["chunks"]
+    assert_same_tables(tables_of(reference_run.out_dir), tables_of(tmp_path))
+    # And the shrunk chunks, run to the end, give the same tables too.
+    monkeypatch.setattr(sharding, "MEMORY_BUDGET", 7 * chunk_bytes_per_scenario(6, 4) + 1)
+    small = run_sweep(tiny(), tmp_path / "small", progress=False)
+    assert small.meta["chunks"] > reference_run.meta["chunks"]
+    assert_same_tables(tables_of(reference_run.out_dir), tables_of(tmp_path / "small"))
+
+
 def test_resume_after_a_crash_gives_the_same_tables(reference_run, tmp_path):
     config = tiny(chunk=7)
     calls = []

@@ -27,12 +27,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import dynamics as dynamics_models
+from .. import sharding
 from ..graphs import draw_initial_state, paper_graph
 from ..scenario import Scenario
+from ..simulator import _TEMPORARIES_PER_AGENT
 from ..topologies import prefers_edge_list, random_topologies
 from .config import Draw, MechanismSpec, SweepConfig, TopologySpec
 
-__all__ = ["Group", "plan", "chunk_ranges", "sample_scenarios", "draw_parameters", "draw_dynamics",
+__all__ = ["Group", "plan", "chunk_ranges", "group_chunk", "chunk_bytes_per_scenario", "sample_scenarios", "draw_parameters", "draw_dynamics",
            "build_mechanism", "build_channel"]
 
 # Independent random streams of one replicate.
@@ -77,6 +79,45 @@ def plan(config: SweepConfig) -> list[Group]:
 
 def chunk_ranges(n_units, chunk):
     return [(start, min(start + chunk, n_units)) for start in range(0, n_units, chunk)]
+
+
+# Bytes per scenario and entry of its N x N Laplacian that building a chunk keeps
+# alive at once on the host: the drawn graph (float32, in JAX), its float64 copy
+# with rows summed to zero, the checks of `Scenario.from_arrays` (float64 copies
+# and masks), H for the eigenvalues and their workspace. Measured with tracemalloc
+# at N = 64 and 200: ~35 bytes of numpy arrays per entry, plus JAX's buffers;
+# 64 is a round bound above both.
+_HOST_BYTES_PER_ENTRY = 64
+
+
+def chunk_bytes_per_scenario(agents: int, itemsize: int) -> int:
+    """A generous estimate of the memory one scenario of a sweep chunk needs: the
+    host arrays that draw and check its graph (every random family is drawn as an
+    N x N Laplacian, also those simulated as edge lists) and the simulator's state
+    (as `simulate` estimates it for a Laplacian per scenario)."""
+    entries = agents * agents
+    return _HOST_BYTES_PER_ENTRY * entries + (3 * entries + _TEMPORARIES_PER_AGENT * agents) * itemsize
+
+
+def group_chunk(config: SweepConfig, group: Group, budget: int | None = None) -> int:
+    """Scenarios per chunk of `group`: the configured `chunk`, or fewer where that
+    many scenarios of this size would not fit `budget` (bytes; default
+    `sharding.MEMORY_BUDGET`, the environment variable ETC_JAX_MEMORY_BUDGET).
+
+    The largest chunk <= config.chunk that fits, rounded down to a multiple of
+    `sharding.LANES` when it is at least that (the simulator pads a batch to whole
+    multiples), and never below 1. Results do not depend on it (a scenario's row is
+    the same whatever the chunk); the chunk files are named by their unit range,
+    so a rerun with another budget computes the ranges it has not got and never
+    reads a file as another range.
+    """
+    budget = sharding.MEMORY_BUDGET if budget is None else budget
+    itemsize = 8 if config.dtype == "float64" else 4
+    fits = max(1, budget // chunk_bytes_per_scenario(group.agents, itemsize))
+    chunk = min(config.chunk, group.units(config.replicates), fits)
+    if chunk < config.chunk and chunk >= sharding.LANES:
+        chunk = chunk // sharding.LANES * sharding.LANES
+    return max(1, chunk)
 
 
 @jax.jit

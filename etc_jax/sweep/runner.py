@@ -1,9 +1,11 @@
 """Running a sweep: chunks, resume, tables, plots, metadata.
 
 Each finished chunk is written atomically (a temporary file, then `os.replace`)
-under ``<out>/chunks/<hash>/``, where the hash covers the config as run (with
-command-line overrides), the chunk size, the source of etc_jax itself and the
-source file of every plugin the config names by import path. A rerun
+under ``<out>/chunks/<hash>/``, named by its group and unit range, where the hash
+covers the config as run (with command-line overrides), the chunk size, the
+source of etc_jax itself and the source file of every plugin the config names by
+import path. A group's chunk is the configured one, or fewer scenarios where that
+many of its size would not fit the memory budget (`plan.group_chunk`). A rerun
 skips finished chunks; a changed config or code gets a new hash and never mixes
 with old chunks. The final tables are always assembled from the chunk files, so
 an interrupted and resumed sweep gives the same tables as an uninterrupted one.
@@ -35,7 +37,7 @@ from .config import SweepConfig
 from .config import CHANNEL_FIELDS
 from .executor import LocalExecutor
 from .outputs import write_figures_and_report
-from .plan import Group, build_channel, build_mechanism, chunk_ranges, plan, sample_scenarios
+from .plan import Group, build_channel, build_mechanism, chunk_ranges, group_chunk, plan, sample_scenarios
 
 __all__ = ["run_sweep", "SweepResult", "SweepInterrupted", "config_hash"]
 
@@ -187,17 +189,19 @@ class _Progress:
             self.open_line = False
 
 
-def _run_chunk(config: SweepConfig, group: Group, start, stop, param_columns):
-    """The (runs, agents) tables of one chunk. Runs wherever the executor puts it
+def _run_chunk(config: SweepConfig, group: Group, start, stop, param_columns, size):
+    """The (runs, agents) tables of one chunk, computed as a batch of `size` (the
+    group's chunk, chosen by the runner). Runs wherever the executor puts it
     (this process or a Dask worker), so it sets the dtype itself."""
     with jax.enable_x64(config.dtype == "float64"):
-        return _chunk_tables(config, group, start, stop, param_columns)
+        return _chunk_tables(config, group, start, stop, param_columns, size)
 
 
-def _chunk_tables(config: SweepConfig, group: Group, start, stop, param_columns):
+def _chunk_tables(config: SweepConfig, group: Group, start, stop, param_columns, size):
     # Every chunk of a group has the same batch shape (the last is padded with
-    # copies of its last unit, then trimmed), so the group compiles once.
-    size = min(config.chunk, group.units(config.replicates))
+    # copies of its last unit, then trimmed), so the group compiles once. `size`
+    # comes from the runner, not from this process's memory budget, which may
+    # differ on a Dask worker.
     n = stop - start
     units = np.minimum(np.arange(start, start + size), stop - 1)
     point_index, channel_index, replicates = group.unit_indices(units, config.replicates)
@@ -262,12 +266,17 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     grid_columns, param_columns = _columns(config)
 
     groups = plan(config)
-    work = [(g, a, b) for g in groups for a, b in chunk_ranges(g.units(config.replicates), config.chunk)]
+    # Per group, the configured chunk or fewer scenarios where a chunk of that size
+    # would not fit the memory budget (large N).
+    chunks = {g.index: group_chunk(config, g) for g in groups}
+    work = [(g, a, b) for g in groups for a, b in chunk_ranges(g.units(config.replicates), chunks[g.index])]
     bar = _Progress(config.name, len(work), sum(g.units(config.replicates) for g in groups), progress)
     started = time.perf_counter()
     files, pending, reused_sizes = [], [], []
-    for i, (group, start, stop) in enumerate(work):
-        stem = chunk_dir / f"g{group.index:03d}-c{i:05d}"
+    for group, start, stop in work:
+        # Named by group and unit range (not by position in the work list), so that
+        # chunks of another size (another memory budget) are never taken for these.
+        stem = chunk_dir / f"g{group.index:03d}-u{start:07d}-{stop:07d}"
         runs_path, agents_path = stem.with_suffix(".runs.csv"), stem.with_suffix(".agents.csv")
         files.append((runs_path, agents_path))
         if runs_path.exists() and agents_path.exists():
@@ -279,7 +288,8 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     for size in reused_sizes:
         bar.update(size, 0.0, computed=False)
     executor = LocalExecutor() if executor is None else executor
-    arguments = [(config, group, start, stop, param_columns) for group, start, stop, _, _ in pending]
+    arguments = [(config, group, start, stop, param_columns, chunks[group.index])
+                 for group, start, stop, _, _ in pending]
     compiled = set()
 
     def starting(index):
