@@ -50,6 +50,10 @@ def test_chunk_size_is_whole_shares_per_device_and_respects_the_budget():
     assert sharding.chunk_size(100, 2, 100, max_batch=5) == 2 * lanes  # at least one share each
     assert sharding.chunk_size(10**6, 2, sharding.MEMORY_BUDGET // 1024) == 1024
     assert sharding.chunk_size(10**6, 2, 1) == 2 * sharding.CHUNK_PER_DEVICE
+    # A limit of 80 per device: 256 scenarios as 2 equal chunks of 128, not 160 + 96
+    # padded to 2 x 160.
+    assert sharding.chunk_size(256, 2, sharding.MEMORY_BUDGET // 160) == 128
+    assert sharding.chunk_size(100, 1, 100, max_batch=96) == 64  # 2 x 64, not 96 + 96
     with pytest.raises(ValueError, match="max_batch"):
         sharding.chunk_size(10, 1, 100, max_batch=0)
 
