@@ -34,7 +34,8 @@ from ..simulator import _TEMPORARIES_PER_AGENT
 from ..topologies import prefers_edge_list, random_topologies
 from .config import Draw, MechanismSpec, SweepConfig, TopologySpec
 
-__all__ = ["Group", "plan", "chunk_ranges", "group_chunk", "chunk_bytes_per_scenario", "sample_scenarios", "draw_parameters", "draw_dynamics",
+__all__ = ["Group", "plan", "chunk_ranges", "group_chunk", "chunk_bytes_per_scenario",
+           "sample_scenarios", "draw_parameters", "draw_dynamics",
            "build_mechanism", "build_channel"]
 
 # Independent random streams of one replicate.
