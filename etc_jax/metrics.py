@@ -33,6 +33,7 @@ __all__ = [
     "Divergence",
     "ControlEnergy",
     "CouplingGain",
+    "EventCap",
     "exact_metrics",
     "NO_GAP",
 ]
@@ -47,7 +48,8 @@ class Triggers(NamedTuple):
         return jnp.zeros(start.sc.x.shape, jnp.int32)
 
     def update(self, count, info):
-        return count + info.fire
+        # Located events: several broadcasts of one agent in a step.
+        return count + (info.fire if info.events is None else info.events)
 
     def finalize(self, count, end):
         return dict(triggers=count)
@@ -55,13 +57,25 @@ class Triggers(NamedTuple):
 
 class InterEvent(NamedTuple):
     """`min_inter_event` (smallest gap between two broadcasts of one agent; inf if
-    none) and `resolution_limited` ((N,) broadcasts one step after the previous)."""
+    none) and `resolution_limited` ((N,) broadcasts one step after the previous).
+
+    `located`: events located in continuous time (`etc_jax.events`); the gap is a
+    true time, from the step's `StepInfo.min_gap`, and `resolution_limited`
+    counts broadcasts less than dt after the agent's previous one
+    (`StepInfo.short_gaps`: those the grid could not have resolved).
+    """
+
+    located: bool = False
 
     def init(self, start):
+        if self.located:
+            return (jnp.asarray(jnp.inf, start.sc.dtype), jnp.zeros(start.sc.x.shape, jnp.int32))
         return (jnp.asarray(NO_GAP, jnp.int32), jnp.zeros(start.sc.x.shape, jnp.int32))
 
     def update(self, state, info):
         min_gap, resolution_limited = state
+        if self.located:
+            return (jnp.minimum(min_gap, info.min_gap), resolution_limited + info.short_gaps)
         had_previous = info.last_event >= 0
         gap = info.k - info.last_event
         refire = info.fire & had_previous
@@ -71,6 +85,8 @@ class InterEvent(NamedTuple):
 
     def finalize(self, state, end):
         min_gap, resolution_limited = state
+        if self.located:
+            return dict(min_inter_event=min_gap, resolution_limited=resolution_limited)
         inf = jnp.asarray(jnp.inf, end.sc.dtype)
         return dict(min_inter_event=jnp.where(min_gap == NO_GAP, inf, min_gap * end.dt),
                     resolution_limited=resolution_limited)
@@ -161,7 +177,27 @@ class CouplingGain(NamedTuple):
         return dict(gain=jnp.asarray(end.mech.coupling_gain(end.sc), end.sc.dtype))
 
 
-def exact_metrics(tol) -> tuple:
-    """The metrics of `SimulationResult`, with settling tolerance `tol`."""
-    return (Triggers(), InterEvent(), Settling(tol), MaxError(), FinalError(), Divergence(),
-            ControlEnergy(), CouplingGain())
+class EventCap(NamedTuple):
+    """`event_overflow` (int32: grid steps where the cap of located events per
+    step was reached and the rest of the step fell back to the grid rule) and
+    `zeno_suspected` (bool: that happened at least once, so events may accumulate
+    and the counts no longer measure the continuous-time rule). On the grid there
+    is no cap (`StepInfo.overflow` is None): 0 and False."""
+
+    def init(self, start):
+        return jnp.zeros((), jnp.int32)
+
+    def update(self, overflow, info):
+        if info.overflow is None:
+            return overflow
+        return overflow + info.overflow.astype(jnp.int32)
+
+    def finalize(self, overflow, end):
+        return dict(zeno_suspected=overflow > 0, event_overflow=overflow)
+
+
+def exact_metrics(tol, located: bool = False) -> tuple:
+    """The metrics of `SimulationResult`, with settling tolerance `tol`;
+    `located`: for events located in continuous time (`etc_jax.events`)."""
+    return (Triggers(), InterEvent(located), Settling(tol), MaxError(), FinalError(), Divergence(),
+            ControlEnergy(), CouplingGain(), EventCap())

@@ -43,6 +43,7 @@ import numpy as np
 from jax import lax
 
 from . import channel as _channel
+from . import events as _events
 from . import metrics as _metrics
 from . import sharding
 from ._batch_last import vmap_last
@@ -59,11 +60,20 @@ __all__ = [
     "Trajectory",
     "ExecutionOptions",
     "METHODS",
+    "EVENTS",
+    "MAX_EVENTS_PER_STEP",
     "SETTLING_TOLERANCE",
     "DIVERGENCE_BOUND",
 ]
 
 METHODS = ("rk4", "euler")
+# When triggers are checked: at grid times only, or located in continuous time.
+EVENTS = ("grid", "located")
+# Located events: at most this many events per grid step and scenario; at the cap
+# the rest of the step falls back to the grid rule and the run is flagged
+# (`zeno_suspected`, `event_overflow`), so that accumulating events cannot hang
+# or slow the batch without bound.
+MAX_EVENTS_PER_STEP = 32
 # Settling: e(t) <= tol for the rest of the horizon (docs/model.md).
 SETTLING_TOLERANCE = 1e-2
 # A scenario has diverged when a state is non-finite or e(t) exceeds this bound.
@@ -104,6 +114,8 @@ class SimulationResult(NamedTuple):
     min_inter_event: Any  # smallest gap between two broadcasts of one agent; inf if none
     resolution_limited: Any  # (N,) broadcasts exactly one step after the previous one
     lost: Any  # (N,) int32, broadcasts lost by the channel (0 on the ideal channel)
+    zeno_suspected: Any  # located events: the cap per step was reached at least once (False on the grid)
+    event_overflow: Any  # int32, grid steps where the cap of located events was reached (0 on the grid)
     control_energy: Any  # integral of sum_i u_i^2 dt
     gain: Any  # the constant coupling gain used (NaN when adaptive)
     final_state: FinalState
@@ -122,6 +134,8 @@ def simulate(
     dt: float = 1e-3,
     *,
     method: str = "rk4",
+    events: str = "grid",
+    max_events_per_step: int = MAX_EVENTS_PER_STEP,
     record_every: int | None = None,
     tol: float = SETTLING_TOLERANCE,
     divergence_bound: float = DIVERGENCE_BOUND,
@@ -149,15 +163,30 @@ def simulate(
     `key` (a `jax.random.key`, or one per scenario): required when the channel
     draws random numbers (dropout or noise > 0), otherwise ignored; scenario r of
     a batch draws from `fold_in(key, r)` (a single scenario is r = 0).
+
+    `events`: "grid" (default) checks triggers at grid times t_k = k dt only;
+    "located" finds each trigger's instant in continuous time, with at most
+    `max_events_per_step` located events per grid step and scenario (README,
+    "Located events").
     """
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     if not isinstance(mechanism, Mechanism):
         raise ValueError(f"mechanism must be a Mechanism, got {type(mechanism).__name__}")
     n_steps = grid_steps(T, dt)
-    mechanism.check_step(dt)
     if method not in METHODS:
         raise ValueError(f"method={method!r} is not an option; choose one of {METHODS}")
+    if not isinstance(events, str) or events not in EVENTS:
+        raise ValueError(f"events={events!r} is not an option; choose one of {EVENTS}")
+    if (isinstance(max_events_per_step, bool) or not isinstance(max_events_per_step, (int, np.integer))
+            or max_events_per_step < 1):
+        raise ValueError(f"max_events_per_step must be a positive int, got {max_events_per_step!r}")
+    max_events_per_step = int(max_events_per_step)
+    if events == "grid":
+        # Located events need no grid alignment (e.g. a period that is not a multiple of dt).
+        mechanism.check_step(dt)
+    if events == "located" and channel is not None:
+        raise ValueError("channel= is not supported with events='located'; use events='grid'")
     if record_every is not None:
         if isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer)):
             raise ValueError(f"record_every must be None or a positive int, got {record_every!r}")
@@ -195,7 +224,8 @@ def simulate(
     mechanism = _bind_batch(*sharding.split(scenario, shared_sc), mechanism)
     constants = tuple(jnp.asarray(c, scenario.dtype) for c in (dt, tol, divergence_bound))
     static = dict(n_steps=n_steps, method=method, record_every=record_every,
-                  options=options, plan=plan)
+                  options=options, plan=plan,
+                  located=None if events == "grid" else max_events_per_step)
     per_scenario = (mechanism, links)
     result = sharding.run_batched(
         functools.partial(_run_batch, **static),
@@ -281,16 +311,22 @@ def _sample(carry, count, dt):
 
 
 def _simulate_one(sc, mech, dt, tol, bound, *, n_steps, method, record_every, options=None, plan=None,
-                  links=None):
+                  links=None, located=None):
     """One scenario; `mech` is bound to it already (`Mechanism.bind`, `_bind_batch`);
-    `plan`, `links`: its channel (`etc_jax.channel.prepare`), or None."""
+    `plan`, `links`: its channel (`etc_jax.channel.prepare`), or None; `located`:
+    None on the grid, else the cap of located events per step (`etc_jax.events`)."""
     options = ExecutionOptions() if options is None else options
     gate = HardGate()
-    metrics = _metrics.exact_metrics(tol)
+    metrics = _metrics.exact_metrics(tol, located=located is not None)
     link = None if plan is None else (plan, links)
-    step = functools.partial(grid_step, sc, mech, gate, metrics, dt, bound, method, options, link=link)
     no_event = jnp.zeros(sc.x.shape, jnp.int32) - 1
-    carry = initial_carry(sc, mech, gate, metrics, dt, jnp.zeros((), jnp.int32), no_event, link)
+    if located is None:
+        step = functools.partial(grid_step, sc, mech, gate, metrics, dt, bound, method, options, link=link)
+        carry = initial_carry(sc, mech, gate, metrics, dt, jnp.zeros((), jnp.int32), no_event, link)
+    else:
+        step = functools.partial(_events.located_step, sc, mech, gate, metrics, dt, bound, method, options,
+                                 cap=located)
+        carry = _events.initial_carry(sc, mech, gate, metrics, dt, jnp.zeros((), jnp.int32), no_event, link)
     run = functools.partial(_run_steps, step, unroll=options.scan_unroll)
     trajectory = None
     if record_every is None:
@@ -329,17 +365,17 @@ def _result(sc, mech, metrics, carry, dt, n_steps, trajectory) -> SimulationResu
     )
 
 
-_STATIC = ("n_steps", "method", "record_every", "options", "devices", "plan")
+_STATIC = ("n_steps", "method", "record_every", "options", "devices", "plan", "located")
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
 def _run_batch(sc_batched, sc_shared, mech, constants, *, n_steps, method, record_every,
-               options, devices, plan=None):
+               options, devices, plan=None, located=None):
     """The batch on `devices`: leaves of `sc_batched` and `mech` (the mechanism and
     the channel's links) have the batch axis first; `sc_shared` holds the scenario
     leaves shared by the whole batch."""
     one = functools.partial(_simulate_one, n_steps=n_steps, method=method, record_every=record_every,
-                            options=options, plan=plan)
+                            options=options, plan=plan, located=located)
 
     def local(sc_b, mech, sc_s, constants):
         leaves = jax.tree_util.tree_leaves((sc_b, mech))

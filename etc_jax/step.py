@@ -70,9 +70,11 @@ __all__ = [
     "initial_ode",
     "rhs",
     "integrate",
+    "trigger_values",
     "gate_value",
     "fire",
     "advance",
+    "freeze",
     "Start",
     "End",
     "initial_carry",
@@ -102,6 +104,10 @@ class StepCarry(NamedTuple):
     ahead: Any  # (N,) the gate at this step's grid time, when evaluated one step ahead
     metrics: tuple  # one state per metric, in the order of the metrics given
     channel: Any = None  # `channel.ChannelState`, or None on the ideal channel
+    # Located events (`etc_jax.events`): (N,) time of each agent's last broadcast
+    # after the start of its step `last_event` (seconds, in [0, dt]); None on the
+    # grid, where broadcasts happen at grid times only.
+    event_offset: Any = None
 
 
 class StepInfo(NamedTuple):
@@ -114,6 +120,12 @@ class StepInfo(NamedTuple):
     error: Any  # e(t_{k+1}) of the advanced state, before the divergence freeze
     diverged: Any  # diverged at or before this step
     blew_up: Any  # diverged in this step
+    # Located events (`etc_jax.events`); None on the grid, where `fire` and
+    # `last_event` say it all (one broadcast at most per agent and step):
+    overflow: Any = None  # () the step reached the cap of located events (bool)
+    events: Any = None  # (N,) int32 broadcasts of each agent in [t_k, t_{k+1})
+    min_gap: Any = None  # () smallest time between two broadcasts of one agent in the step (inf if none)
+    short_gaps: Any = None  # (N,) int32 broadcasts less than dt after the agent's previous one
 
 
 class HardGate(NamedTuple):
@@ -168,12 +180,16 @@ def initial_ode(sc, mech) -> Ode:
     return Ode(sc.x, sc.v, sc.leader_x, sc.leader_v, mech.init(sc), jnp.zeros((), sc.dtype))
 
 
-def rhs(sc, mech, dt, t, y: Ode, held, sample=None) -> Ode:
+def rhs(sc, mech, dt, t, y: Ode, held, sample=None, follow=False) -> Ode:
     """Time derivatives of every continuous state at time t, held values fixed.
 
     `sample` (`channel.Sample`, None on the ideal channel): the mechanism sees the
-    measured states and the received values; f sees the true state.
+    measured states and the received values; f sees the true state. `follow`:
+    the held values are the current ones at every instant (continuous
+    communication, located events), `held` is ignored.
     """
+    if follow:
+        held = mech.broadcast(y.x, y.v)
     if sample is None:
         s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
     else:
@@ -196,14 +212,14 @@ def _axpy(y, a, k):
 
 
 def integrate(sc, mech, method, t, y: Ode, h, held, options: ExecutionOptions, dt=None,
-              sample=None) -> Ode:
+              sample=None, follow=False) -> Ode:
     """y at t + h from y at t by one RK4 (or Euler) step, held values constant.
 
     `dt` is the grid step that the mechanism sees (`Snapshot.dt`); default h. A
     sub-interval of a grid step (located events) passes h < dt. `sample`: the
-    channel's view of the step (see `rhs`), constant over it.
+    channel's view of the step (see `rhs`), constant over it; `follow`: see `rhs`.
     """
-    rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt, sample=sample)
+    rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt, sample=sample, follow=follow)
     if options.stage_loop and method == "rk4" and sc.n_agents <= options.stage_loop_max_agents:
         return _rk4_loop(rhs_, t, y, h, held)
     k1 = rhs_(t, y, held)
@@ -243,17 +259,29 @@ def _rk4_loop(rhs_, t, y, h, held):
     return jax.tree_util.tree_map(lambda yi, a: yi + h / 6 * a, y, acc)
 
 
+def trigger_values(sc, mech, dt, t, since, y: Ode, held, sample=None, frozen=False, located=False):
+    """(N,) the trigger functions E_i at time t, from the state `y` at t, the held
+    values and the time `since` each agent's last broadcast; `sample` as in `rhs`;
+    `frozen`: the state is read through `lax.stop_gradient`; `located`: the rule
+    as checked in continuous time (`Mechanism.located_trigger_function`)."""
+    if sample is None:
+        s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
+    else:
+        x, v = _channel.measured(sample, y.x, y.v)
+        s = Snapshot(t, x, v, y.leader_x, y.leader_v, held, y.mechanism, dt, sample.received)
+    if frozen:
+        s = lax.stop_gradient(s)
+    if located:
+        return mech.located_trigger_function(sc, s, since)
+    return mech.trigger_function(sc, s, since)
+
+
 def gate_value(sc, mech, gate, dt, k, y: Ode, held, last_event, sample=None):
     """The gate's weight at t_k = k dt, from the state at t_k and the values held
     since t_{k-1} (before the t = 0 and divergence masks); `sample` as in `rhs`."""
-    if sample is None:
-        s = Snapshot(k * dt, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
-    else:
-        x, v = _channel.measured(sample, y.x, y.v)
-        s = Snapshot(k * dt, x, v, y.leader_x, y.leader_v, held, y.mechanism, dt, sample.received)
-    if getattr(gate, "frozen", False):
-        s = lax.stop_gradient(s)
-    return gate.weight(mech.trigger_function(sc, s, (k - last_event) * dt))
+    value = trigger_values(sc, mech, dt, k * dt, (k - last_event) * dt, y, held, sample,
+                           frozen=getattr(gate, "frozen", False))
+    return gate.weight(value)
 
 
 def fire(mech, gate, w, k, y: Ode, held, last_event):
@@ -270,6 +298,12 @@ def advance(sc, mech, method, t, y: Ode, dt, held, bound, diverged, options, sam
     keeps its last finite state (the step is computed, then discarded by a mask).
     """
     y_next = integrate(sc, mech, method, t, y, dt, held, options, sample=sample)
+    return freeze(y_next, y, bound, diverged)
+
+
+def freeze(y_next: Ode, y: Ode, bound, diverged):
+    """The divergence freeze of a grid step from `y` to `y_next`: (state at the
+    step's end, its error before the freeze, diverged, blew_up)."""
     e_next = ode_error(y_next)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(y_next)]))
     # `~(e <= bound)` is also true for a NaN error.

@@ -15,6 +15,8 @@ The simulator calls only these methods:
     broadcast(x, v)                 -> held    what an agent sends when it fires,
                                                a pytree of (N,) arrays
     trigger_function(sc, s, since)  -> (N,)    agent i fires where this is >= 0
+    located_trigger_function(...)   -> (N,)    the same, for located events
+                                               (default: trigger_function)
     derivatives(sc, s)              -> (u, dstate)
                                                control input (N,) and d(state)/dt
     coupling_gain(sc)               -> ()      the constant gain used (NaN if adaptive)
@@ -47,7 +49,7 @@ from .._pytree import check_numeric, concrete, pytree_dataclass
 __all__ = ["Mechanism", "Snapshot", "relative_error", "received", "registry", "missing_members"]
 
 # Class-level settings of a rule, never dataclass fields (even when annotated).
-_CLASS_SETTINGS = ("kind", "param_ndim", "initial_broadcast")
+_CLASS_SETTINGS = ("kind", "param_ndim", "initial_broadcast", "continuous_hold")
 
 _REGISTRY: dict[str, type] = {}
 _MISSING: dict[type, tuple] = {}  # class -> its unimplemented members (a cache)
@@ -96,6 +98,11 @@ class Mechanism:
     param_ndim: ClassVar[dict] = {}
     # Whether every agent broadcasts at t = 0 (docs/model.md); the open loop does not.
     initial_broadcast: ClassVar[bool] = True
+    # Whether the rule is continuous communication: with events located in
+    # continuous time (`simulate(events="located")`) its held values are the
+    # current ones at every instant (the plain closed-loop ODE) instead of values
+    # held between located events. On the grid it changes nothing.
+    continuous_hold: ClassVar[bool] = False
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -147,6 +154,13 @@ class Mechanism:
     @abc.abstractmethod
     def derivatives(self, sc, s: Snapshot):  # pragma: no cover - interface
         """(u, dstate): the control input (N,) and the rate of the mechanism's state."""
+
+    def located_trigger_function(self, sc, s: Snapshot, since):
+        """(N,): the trigger checked in continuous time (`simulate(events="located")`),
+        where `since` is a true time, not a multiple of dt. Default:
+        `trigger_function`; a rule whose grid trigger guards against the grid's
+        rounding (e.g. `Periodic`) overrides it."""
+        return self.trigger_function(sc, s, since)
 
     def coupling_gain(self, sc):
         return jnp.asarray(jnp.nan, sc.dtype)

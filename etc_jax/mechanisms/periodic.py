@@ -2,8 +2,10 @@
 
 Every agent broadcasts position and velocity at t = 0, period, 2 period, ... (all
 agents in step), and the controller is the baseline controller of `_baseline.py`.
-Below a horizon T that is ceil(T / period) broadcasts per agent. period must be
-a multiple of the simulator's step dt (`check_step`).
+Below a horizon T that is ceil(T / period) broadcasts per agent. On the grid,
+period must be a multiple of the simulator's step dt (`check_step`); with
+located events (`simulate(events="located")`) it is any positive time, and the
+broadcasts are at exact multiples of it.
 
 The trigger compares the time since the agent's last broadcast with the period
 less half a grid step (`s.dt`): `since` is a multiple of dt up to floating-point
@@ -52,4 +54,9 @@ class Periodic(_baseline.BaselineControlled):
     def trigger_function(self, sc, s, since):
         # Fires at since = period (a whole number of steps, checked by `check_step`).
         return since - (self.period - 0.5 * s.dt)
+
+    def located_trigger_function(self, sc, s, since):
+        # Located events: `since` is a true time, the root is since = period
+        # exactly (linear in time, so the root finder lands on it at once).
+        return since - self.period
 
