@@ -362,6 +362,77 @@ def _scan(ev, eqn, ins):
     return list(zip(carry, carry_flags)) + list(zip(ys, found[nk:]))
 
 
+def _while(ev, eqn, ins):
+    """A while loop inside the function: its condition and body are evaluated
+    batch-last too.
+
+    With a predicate that is shared by the batch it stays one loop with a
+    batch-last body. With a batched predicate (each scenario loops for its own
+    number of iterations) every carry is batched and the loop runs while some
+    scenario's predicate holds, each scenario's carry updated only where its own
+    predicate held, as `jax.vmap` does. The predicate of each iteration is
+    computed at the end of the previous one (or before the loop) and carried in
+    the loop state, not recomputed inside the body from the same carry: XLA
+    fuses the two evaluations differently, and a mask from the body's own copy
+    was seen to disagree with the loop's condition after fusion.
+    """
+    p = eqn.params
+    if set(p) - {"cond_jaxpr", "body_jaxpr", "cond_nconsts", "body_nconsts"}:
+        return None
+    cn, bn = p["cond_nconsts"], p["body_nconsts"]
+    cond_consts, body_consts, init = ins[:cn], ins[cn:cn + bn], ins[cn + bn:]
+    cond, body = p["cond_jaxpr"], p["body_jaxpr"]
+    carry_vars = eqn.invars[cn + bn:]
+    nk = len(init)
+
+    def values(carry, flags):
+        return [ev.batched(v, b, var.aval.shape) if f else v
+                for (v, b), f, var in zip(carry, flags, carry_vars)]
+
+    def predicate(carry, flags):
+        (pred, batched), = ev.run(cond.jaxpr, cond.consts, cond_consts + list(zip(carry, flags)))
+        return pred, batched
+
+    def step(carry, flags, found):
+        outs = ev.run(body.jaxpr, body.consts, body_consts + list(zip(carry, flags)))
+        found[:] = [b for _, b in outs]
+        return values(outs, flags)
+
+    # Which carries are batched: those batched initially or made so by the body
+    # (a fixed point, as for `_scan`); all of them under a batched predicate.
+    flags = [b for _, b in init]
+    for _ in range(nk + 2):
+        found, pred_flag = [], []
+
+        def trace(c):
+            pred_flag.append(predicate(c, flags)[1])
+            return step(c, flags, found)
+
+        jax.make_jaxpr(trace)(values(init, flags))
+        grown = [a or b or pred_flag[0] for a, b in zip(flags, found)]
+        if grown == flags:
+            break
+        flags = grown
+    batched_pred = pred_flag[0]
+    start = values(init, flags)
+    if not batched_pred:
+        out = lax.while_loop(lambda c: predicate(c, flags)[0], lambda c: step(c, flags, []), start)
+        return [(v, f) for v, f in zip(out, flags)]
+
+    def loop_cond(state):
+        _, pred = state
+        return jnp.any(pred)
+
+    def loop_body(state):
+        carry, pred = state
+        new = step(carry, flags, [])
+        carry = [jnp.where(pred, a, b) for a, b in zip(new, carry)]
+        return carry, predicate(carry, flags)[0]
+
+    out, _ = lax.while_loop(loop_cond, loop_body, (start, predicate(start, flags)[0]))
+    return [(v, True) for v in out]
+
+
 def _dot_general(ev, eqn, ins):
     (lhs, lhs_batched), (rhs, rhs_batched) = ins
     (lc, rc), (lb, rb) = eqn.params["dimension_numbers"]
@@ -488,6 +559,7 @@ _RULES = {
     P.concatenate_p: _concatenate,
     P.cond_p: _cond,
     P.scan_p: _scan,
+    P.while_p: _while,
     P.dot_general_p: _dot_general,
     P.gather_p: _gather,
     **{p: _same_params for p in _REDUCTIONS},
