@@ -21,13 +21,13 @@ at each t_k:
 `grid_step` composes these; the exact simulator (`etc_jax.simulator`) and the
 smoothed one (`etc_jax.smooth`) differ only in the gate and in their metrics.
 
-Seams for what is planned on top of this core (not built yet):
-- Located events: an inner bounded loop inside one grid step (find the earliest
-  root of a trigger function in the step, `integrate` to it over a sub-interval,
-  `fire` the agents whose trigger crossed, re-evaluate for a cascade, go on to the
-  step's end) replaces the single fire-then-integrate of `grid_step`, reusing
-  `gate_value`, `fire` and `integrate(h=...)` unchanged: `integrate` takes the
-  sub-interval length `h` separately from the grid step `dt` that triggers see.
+Located events (`etc_jax.events`, built): a bounded inner loop inside one grid
+step (find the earliest root of a trigger function in the step, `integrate` to
+it over a sub-interval, `fire` the agents whose trigger holds, re-evaluate for a
+cascade, go on to the step's end, `freeze` at the step's end) replaces the single
+fire-then-integrate of `grid_step`, reusing `trigger_values`, `fire`,
+`integrate(h=..., dt=...)` and `freeze` unchanged: `integrate` takes the
+sub-interval length `h` separately from the grid step `dt` that triggers see.
 
 An imperfect channel (`etc_jax.channel`, built): with a `channel.Link` given,
 what a broadcast changes is two things, what the sender holds (`held`) and what
