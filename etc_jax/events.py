@@ -112,9 +112,13 @@ def locate(sc, mech, method, options, dt, k, h0, y0, held, last_event, offset, v
     """The earliest h in (0, dt - h0] where some E_i(t_k + h0 + h) >= 0, from y0 at
     t_k + h0 with `held` constant (`values`: E at h = 0).
 
-    Returns (found, h_root, y at h0 + h_root, y at the step's end). h_root is the
-    upper end of the final bracket (some E_i >= 0 there), within `tol_h` of the
-    crossing (or an exact root).
+    Returns (found, h_root, y at h0 + h_root, E there, y at the step's end).
+    h_root is the upper end of the final bracket (some E_i >= 0 there), within
+    `tol_h` of the crossing (or an exact root). E at h_root is returned as
+    evaluated here, so that the agents found are the ones that fire: evaluated
+    again at the new instant, from a time rounded differently, a trigger at
+    zero could come out just below it (seen in float32), and the instant would
+    pass with nobody firing.
     """
     t0 = k * dt + h0
     since0 = _since(k, h0, last_event, offset, dt)
@@ -123,27 +127,28 @@ def locate(sc, mech, method, options, dt, k, h0, y0, held, last_event, offset, v
     def state_at(h):
         return integrate(sc, mech, method, t0, y0, h, held, options, dt=dt)
 
-    def g(h, y):
-        return jnp.max(trigger_values(sc, mech, dt, t0 + h, since0 + h, y, held, located=True))
+    def trig(h, y):
+        return trigger_values(sc, mech, dt, t0 + h, since0 + h, y, held, located=True)
 
     # The samples (see LOCATE_SAMPLES); the last is the step's end.
-    hs, ys, gs = [jnp.zeros_like(h_rem)], [y0], [jnp.max(values)]
+    hs, ys, es = [jnp.zeros_like(h_rem)], [y0], [values]
     for j in range(1, LOCATE_SAMPLES + 1):
         h = h_rem if j == LOCATE_SAMPLES else h_rem * (j / LOCATE_SAMPLES)
         y = state_at(h)
         hs.append(h)
         ys.append(y)
-        gs.append(g(h, y))
+        es.append(trig(h, y))
+    gs = [jnp.max(e) for e in es]
     y_end = ys[-1]
     # The earliest sample with some E_i >= 0 (written as masks from the last back).
     found = jnp.zeros((), bool)
-    lo, glo, hi, ghi, y_hi = hs[0], gs[0], hs[-1], gs[-1], y_end
+    lo, glo, hi, ghi, y_hi, e_hi = hs[0], gs[0], hs[-1], gs[-1], y_end, es[-1]
     for j in range(LOCATE_SAMPLES, 0, -1):
         hit = gs[j] >= 0
         found = found | hit
         lo, glo = jnp.where(hit, hs[j - 1], lo), jnp.where(hit, gs[j - 1], glo)
         hi, ghi = jnp.where(hit, hs[j], hi), jnp.where(hit, gs[j], ghi)
-        y_hi = _where(hit, ys[j], y_hi)
+        y_hi, e_hi = _where(hit, ys[j], y_hi), jnp.where(hit, es[j], e_hi)
     found = found & (h_rem > 0)
 
     class Bracket(NamedTuple):
@@ -152,6 +157,7 @@ def locate(sc, mech, method, options, dt, k, h0, y0, held, last_event, offset, v
         hi: Any
         ghi: Any
         y_hi: Any
+        e_hi: Any  # (N,) E at hi
         side: Any  # +1: hi moved last, -1: lo moved last, 0: neither yet
         iteration: Any
 
@@ -165,20 +171,21 @@ def locate(sc, mech, method, options, dt, k, h0, y0, held, last_event, offset, v
         ok = (b.glo < 0) & jnp.isfinite(secant) & (secant > b.lo) & (secant < b.hi)
         c = jnp.where(ok, secant, b.lo + width / 2)
         yc = state_at(c)
-        gc = g(c, yc)
+        ec = trig(c, yc)
+        gc = jnp.max(ec)
         up = gc >= 0  # the crossing is at or before c
         # Illinois: an end kept twice in a row has its value halved.
         glo = jnp.where(up, jnp.where(b.side == 1, b.glo / 2, b.glo), gc)
         ghi = jnp.where(up, gc, jnp.where(b.side == -1, b.ghi / 2, b.ghi))
         new = Bracket(lo=jnp.where(up, b.lo, c), glo=glo, hi=jnp.where(up, c, b.hi), ghi=ghi,
-                      y_hi=_where(up, yc, b.y_hi), side=jnp.where(up, 1, -1).astype(jnp.int32),
+                      y_hi=_where(up, yc, b.y_hi), e_hi=jnp.where(up, ec, b.e_hi), side=jnp.where(up, 1, -1).astype(jnp.int32),
                       iteration=b.iteration + 1)
         keep = work(b)
         return _where(keep, new, b)
 
-    b = Bracket(lo, glo, hi, ghi, y_hi, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+    b = Bracket(lo, glo, hi, ghi, y_hi, e_hi, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
     b = lax.while_loop(work, body, b)
-    return found, b.hi, b.y_hi, y_end
+    return found, b.hi, b.y_hi, b.e_hi, y_end
 
 
 def _fire(mech, gate, mask, k, h, y, dt, slack, state: _Instant):
@@ -246,7 +253,7 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
             new = ((s.values >= 0) | s.force) & ~s.fired_here
             cascade = jnp.any(new)
             fired = _fire(mech, gate, new, k, s.h, s.y, dt, slack, s)
-            found, h_root, y_root, y_end = locate(sc, mech, method, options, dt, k, s.h, s.y, s.held,
+            found, h_root, y_root, e_root, y_end = locate(sc, mech, method, options, dt, k, s.h, s.y, s.held,
                                                   s.last_event, s.offset, s.values, tol_h)
             over = ~cascade & found & (s.located >= cap)
             to_root = ~cascade & found & ~over
@@ -260,6 +267,8 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
             nxt = _where(cascade, fired._replace(force=jnp.zeros((), bool)), moved)
             since = _since(k, nxt.h, nxt.last_event, nxt.offset, dt)
             values = trigger_values(sc, mech, dt, k * dt + nxt.h, since, nxt.y, nxt.held, located=True)
+            # At a located root, the values the root finder saw (see `locate`).
+            values = jnp.where(~cascade & to_root, e_root, values)
             nxt = nxt._replace(values=values, iteration=s.iteration + 1)
             return _where(work(s), nxt, s)
 
