@@ -146,11 +146,33 @@ def test_every_shipped_config_parses():
         (dict(mechanism=[{"kind": "adaptive", "c0": {"normal": [0, 1]}}]), r"mechanism\[0\].c0 must be a value or one of"),
         (dict(mechanism=[{"kind": "adaptive", "beta": {"loguniform": [0.0, 1.0]}}]), r"beta.loguniform needs a positive range"),
         (dict(mechanism=[{"kind": "adaptive"}, {"kind": "adaptive"}]), r"two blocks labelled 'adaptive'"),
+        (dict(events="continuous"), r"tiny.toml: events must be one of 'grid', 'located', got 'continuous'"),
+        (dict(events=["grid", 1]), r"tiny.toml: events must be a string, got 1"),
+        (dict(events=[]), r"tiny.toml: events must not be an empty list"),
+        (dict(max_events_per_step=0), r"tiny.toml: max_events_per_step must be at least 1, got 0"),
+        (dict(max_events_per_step=True), r"tiny.toml: max_events_per_step must be an integer, got True"),
+        (dict(max_events_per_step=8.0), r"tiny.toml: max_events_per_step must be an integer, got 8.0"),
     ],
 )
 def test_config_errors_name_the_file_and_key(changes, message):
     with pytest.raises(ConfigError, match=message):
         tiny(**changes)
+
+
+def test_events_is_a_grid_axis_like_dt():
+    from etc_jax.simulator import MAX_EVENTS_PER_STEP
+    from etc_jax.sweep.plan import plan
+
+    assert tiny().events == ("grid",) and tiny().max_events_per_step == MAX_EVENTS_PER_STEP
+    config = tiny(events=["grid", "located"], dt=[0.01, 0.005], max_events_per_step=4)
+    assert config.events == ("grid", "located") and config.max_events_per_step == 4
+    assert parse_config({**TINY, "events": "located"}).events == ("located",)
+    groups = plan(config)
+    # 2 topologies x 2 steps x 2 modes x 4 mechanism blocks, every combination once
+    assert len(groups) == 2 * 2 * 2 * 4
+    combos = {(g.topology.name(), g.dt, g.events, g.mechanism.label) for g in groups}
+    assert len(combos) == len(groups)
+    assert {g.events for g in groups} == {"grid", "located"}
 
 
 def test_missing_and_broken_files(tmp_path):
@@ -186,6 +208,11 @@ def test_tables_have_the_documented_columns_and_rows(reference_run):
                                     "triggers_ci_low", "triggers_ci_high", "settling_time_median",
                                     "paired_triggers_median"}
     assert (summary["count"] == 9).all()
+    # On the grid there is no cap of located events: never flagged.
+    assert (runs["events"] == "grid").all() and (agents["events"] == "grid").all()
+    assert not runs["zeno_suspected"].any() and (runs["event_overflow"] == 0).all()
+    assert (summary["events"] == "grid").all()
+    assert (summary["zeno_suspected_rate"] == 0).all() and (summary["event_overflow_total"] == 0).all()
     meta = json.loads((reference_run.out_dir / "meta.json").read_text())
     for key in ("config", "versions", "devices", "dtype", "git_commit", "wall_seconds", "scenarios_per_second"):
         assert key in meta

@@ -257,3 +257,67 @@ def test_step_sentence_blames_the_step_only_where_dt_gain_lambda_max_exceeds_the
     assert "the other 1 have dt a lambda_max(H) > 2" in text
     adaptive = pd.DataFrame({"mechanism": "a", "diverged": [True], "gain": [np.nan], "lambda_max_H": [5.0]})
     assert "no constant gain" in _step_sentence("a", None, adaptive, [], dt)
+
+
+def test_summary_splits_event_modes_pairs_within_a_mode_and_counts_the_cap():
+    from etc_jax.sweep.tables import summarize
+
+    rows = []
+    # Two mechanisms, two event modes, three replicates; counts chosen so that the
+    # paired differences are known by hand: ct - ref = 5 on the grid, -2 located.
+    for events, ref_counts, ct_counts, zeno, overflow in (
+            ("grid", [10, 20, 30], [15, 25, 35], [False] * 3, [0, 0, 0]),
+            ("located", [12, 22, 32], [10, 20, 30], [True, False, False], [7, 0, 0])):
+        for mech, counts in (("ref", ref_counts), ("ct", ct_counts)):
+            for r, c in enumerate(counts):
+                rows.append(dict(mechanism=mech, topology="g", agents=6, dt=0.01, events=events, replicate=r,
+                                 triggers_total=c, settling_time=1.0, settled=True, diverged=False,
+                                 final_error=1e-3, zeno_suspected=zeno[r] and mech == "ct",
+                                 event_overflow=overflow[r] if mech == "ct" else 0))
+    summary = summarize(pd.DataFrame(rows), [], "ref", seed=0).set_index(["mechanism", "events"])
+    assert len(summary) == 4
+    assert summary.loc[("ct", "grid"), "paired_triggers_median"] == 5
+    assert summary.loc[("ct", "located"), "paired_triggers_median"] == -2
+    assert summary.loc[("ct", "located"), "zeno_suspected_rate"] == pytest.approx(1 / 3)
+    assert summary.loc[("ct", "located"), "event_overflow_total"] == 7
+    assert summary.loc[("ct", "grid"), "zeno_suspected_rate"] == 0
+    assert summary.loc[("ref", "located"), "event_overflow_total"] == 0
+
+
+def test_figures_and_titles_name_the_event_mode_only_when_there_are_several():
+    both = dict(SETTING, events=["grid", "located"], max_events_per_step=32)
+    assert plots.block_title("g", 4, 0.001, SETTING, "grid") == "g, N = 4"
+    assert plots.block_title("g", 4, 0.001, both, "located") == "g, N = 4, located events"
+    assert plots.block_stem("g", 4, 0.001, both, "located") == "tradeoff_g_N4_located"
+    assert "grid and located events (at most 32 per step)" in plots.setting_line(both)
+    assert "events" not in plots.setting_line(SETTING)
+    # One panel per mode: a table with both modes gives two columns of panels.
+    summary = pd.concat([synthetic_summary().assign(events=m) for m in ("grid", "located")])
+    fig = plots.parameter_curves(summary, "rho", both)
+    titles = [ax.get_title() for ax in fig.axes if ax.get_title()]
+    assert titles == ["g, N = 4, grid events", "g, N = 4, located events"]
+
+
+def test_events_convergence_draws_one_line_per_mode_per_mechanism_and_rings_the_cap():
+    rows = []
+    for events, counts, zeno in (("grid", [100.0, 200.0, 400.0], [0.0, 0.0, 0.0]),
+                                 ("located", [50.0, 51.0, 51.0], [0.0, 0.0, 0.25])):
+        for dt, c, z in zip((1e-2, 1e-3, 1e-4), counts, zeno):
+            rows.append(dict(mechanism="ct", rho=0.1, topology="g", agents=4, dt=dt, events=events, count=8,
+                             triggers_ok_median=c, triggers_ok_ci_low=c - 1, triggers_ok_ci_high=c + 1,
+                             diverged_rate=0.0, zeno_suspected_rate=z))
+    setting = dict(SETTING, dt=[1e-2, 1e-3, 1e-4], events=["grid", "located"], max_events_per_step=32,
+                   mechanisms=["ct"])
+    fig = plots.events_convergence(pd.DataFrame(rows), setting)
+    (ax,) = fig.axes
+    lines = {line.get_label(): line for line in ax.get_lines()}
+    # Drawn in increasing dt.
+    np.testing.assert_array_equal(lines["located events"].get_xdata(), [1e-4, 1e-3, 1e-2])
+    np.testing.assert_array_equal(lines["located events"].get_ydata(), [51.0, 51.0, 50.0])
+    np.testing.assert_array_equal(lines["grid events"].get_ydata(), [400.0, 200.0, 100.0])
+    assert lines["grid events"].get_linestyle() == "--" and lines["located events"].get_linestyle() == "-"
+    assert "located: cap reached in 25 % of runs at dt = 0.0001" in ax.texts[0].get_text()
+    assert ax.get_title() == "ct rho=0.1, g, N = 4"
+    assert "T = 2 s, 8 runs per point" in fig._suptitle.get_text()
+    # One mode or one dt: nothing to compare.
+    assert plots.events_convergence(pd.DataFrame(rows)[lambda t: t.events == "grid"], setting) is None

@@ -19,7 +19,7 @@ from .. import mechanisms, plugins
 from .._pytree import field_names
 from ..checks import is_not_numeric
 from ..graphs import PAPER_INITIAL_RANGE
-from ..simulator import METHODS, SETTLING_TOLERANCE
+from ..simulator import EVENTS, MAX_EVENTS_PER_STEP, METHODS, SETTLING_TOLERANCE
 from ..topologies import DIRECTED_FAMILIES, FAMILIES, USES_P, check_builder
 
 __all__ = ["ConfigError", "SweepConfig", "TopologySpec", "MechanismSpec", "ChannelSpec", "Draw", "load_config",
@@ -148,6 +148,8 @@ class SweepConfig:
     description: str = ""
     source: str = "<config>"
     channels: tuple = ()  # ChannelSpec blocks; () is the ideal channel (no channel columns)
+    events: tuple[str, ...] = ("grid",)  # trigger modes, a grid axis like dt ("grid", "located")
+    max_events_per_step: int = MAX_EVENTS_PER_STEP  # located events: the cap per grid step and scenario
 
     def channel_blocks(self) -> list:
         """(block index, its grid points) of every [channel] block; [None] without a channel."""
@@ -275,7 +277,8 @@ class _Parser:
     # -- sections -------------------------------------------------------------------
     def config(self, data):
         top = {"name", "description", "seed", "replicates", "T", "dt", "dtype", "chunk", "method",
-               "tol", "reference", "topology", "initial", "dynamics", "mechanism", "channel"}
+               "tol", "reference", "topology", "initial", "dynamics", "mechanism", "channel", "events",
+               "max_events_per_step"}
         self.known("", data, top)
         for required in ("name", "mechanism"):
             if required not in data:
@@ -292,6 +295,13 @@ class _Parser:
         for v in dt:
             if v > T:
                 self.fail("dt", f"= {v} is larger than T = {T}")
+        events_raw = data.get("events", "grid")
+        events_list = events_raw if isinstance(events_raw, list) else [events_raw]
+        if not events_list:
+            self.fail("events", "must not be an empty list")
+        events = tuple(dict.fromkeys(self.string("events", v, EVENTS) for v in events_list))
+        max_events = self.integer("max_events_per_step", data.get("max_events_per_step", MAX_EVENTS_PER_STEP),
+                                  minimum=1)
         mechs = self.mechanisms(data["mechanism"], dt)
         labels = [m.label for m in mechs]
         reference = data.get("reference")
@@ -341,6 +351,8 @@ class _Parser:
             reference=reference,
             source=self.source,
             channels=channels,
+            events=events,
+            max_events_per_step=max_events,
         )
 
     def topology(self, key, raw):

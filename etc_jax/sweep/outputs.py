@@ -49,6 +49,10 @@ def load_sweep(path) -> SweepTables:
             raise ValueError(f"{folder / required}: not found; is {folder} the output folder of a sweep?")
     frames = {name: pd.read_csv(folder / f"{name}.csv") if (folder / f"{name}.csv").is_file() else pd.DataFrame()
               for name in TABLES}
+    for name, frame in frames.items():
+        if len(frame.columns) and "events" not in frame:
+            # Written before located events existed: every run was on the grid.
+            frames[name] = frame.assign(events="grid")
     meta = json.loads((folder / "meta.json").read_text())
     return SweepTables(frames["runs"], frames["agents"], frames["summary"], meta)
 

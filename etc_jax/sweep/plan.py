@@ -1,15 +1,15 @@
 """The plan of a sweep and the scenarios of its replicates.
 
-A sweep is a list of groups, one per (topology block, agent count, dt, channel
-block, mechanism block). A group's units are (mechanism grid point, channel grid
+A sweep is a list of groups, one per (topology block, agent count, dt, event
+mode, channel block, mechanism block). A group's units are (mechanism grid point, channel grid
 point, replicate) triples, replicate fastest; its units are cut into chunks of
 `chunk` scenarios, each one compiled call (a channel grid is a batch axis, so a
 channel block compiles once per mechanism).
 
 Common random numbers: replicate r's scenario (topology, initial state, drawn
 dynamics) comes from `fold_in(key(seed), r)` alone, so it is the same for every
-mechanism and grid point and whatever the chunk size; differences between
-mechanisms are paired. A drawn mechanism parameter comes from the same key and
+mechanism, grid point and event mode and whatever the chunk size; differences
+between mechanisms (and between grid and located events) are paired. A drawn mechanism parameter comes from the same key and
 the parameter's name, so two mechanisms that draw `gain` draw the same values.
 The channel (delays, dropouts, noise) of replicate r draws from
 `fold_in(fold_in(key(seed), r), 4)` and its drawn parameters from stream 5, so
@@ -48,6 +48,7 @@ class Group:
     mechanism: MechanismSpec
     points: tuple  # grid points (dicts)
     channel: tuple | None = None  # (channel block index, its grid points), None: ideal
+    events: str = "grid"  # when triggers are checked (`simulate(events=...)`)
 
     @property
     def channel_count(self):
@@ -68,10 +69,11 @@ def plan(config: SweepConfig) -> list[Group]:
     for topology in config.topologies:
         for agents in topology.agents:
             for dt in config.dt:
-                for channel in config.channel_blocks():
-                    for mech in config.mechanisms:
-                        groups.append(Group(len(groups), topology, agents, dt, mech, tuple(mech.grid_points()),
-                                            channel))
+                for events in config.events:
+                    for channel in config.channel_blocks():
+                        for mech in config.mechanisms:
+                            groups.append(Group(len(groups), topology, agents, dt, mech,
+                                                tuple(mech.grid_points()), channel, events))
     return groups
 
 

@@ -12,8 +12,9 @@ never settled may broadcast little because it never gets near the leader, so
   and diverged rates in a panel below;
 - mechanisms without the grid parameter (the reference, the open loop) are
   horizontal lines whose legend entry gives their settled and diverged rates;
-- nothing is pooled across topology blocks, agent counts or steps: each
-  (topology, agents, dt) block has its own panel or figure, titled with N;
+- nothing is pooled across topology blocks, agent counts, steps or event modes:
+  each (topology, agents, dt, events) block has its own panel or figure, titled
+  with N;
 - every figure carries the setting (T, dt, runs per point, dtype, method,
   settling tolerance).
 
@@ -34,12 +35,13 @@ from matplotlib.lines import Line2D
 
 from .tables import median_interval
 
-__all__ = ["BLOCK", "setting_of", "setting_line", "block_title", "point_label", "broken_curve",
+__all__ = ["BLOCK", "setting_of", "setting_line", "block_title", "block_keys", "blocks", "block_stem", "stem_of", "title_of",
+           "point_label", "broken_curve",
            "tradeoff", "parameter_curves", "agent_curve_table", "all_figures", "save_figure", "DPI",
-           "channel_figures", "CHANNEL_AXES"]
+           "channel_figures", "CHANNEL_AXES", "events_convergence"]
 
 DPI = 150
-BLOCK = ["topology", "agents", "dt"]
+BLOCK = ["topology", "agents", "dt", "events"]
 MAJORITY = 0.5  # a point where more than this fraction diverged is not joined to its neighbours
 MARKERS = "osD^v<>pPX*h"
 
@@ -54,19 +56,55 @@ def setting_of(config: dict) -> dict:
         "seed": config["seed"], "reference": config.get("reference"), "grid_columns": grid,
         "mechanisms": [m["label"] for m in config["mechanisms"]],
         "grids": {m["label"]: list(m["grid"]) for m in config["mechanisms"]},
+        # Configs written before located events existed ran on the grid.
+        "events": list(config.get("events", ["grid"])),
+        "max_events_per_step": config.get("max_events_per_step"),
     }
+
+
+def _modes(setting):
+    return setting.get("events", ["grid"])
+
+
+def _events_text(setting):
+    """'' on the grid only; else the modes and the cap of located events."""
+    modes = _modes(setting)
+    if modes == ["grid"]:
+        return ""
+    cap = setting.get("max_events_per_step")
+    cap = f" (at most {cap} per step)" if cap else ""
+    return f", {' and '.join(modes)} events{cap if 'located' in modes else ''}"
 
 
 def setting_line(setting) -> str:
     dts = setting["dt"]
     dt = f"dt = {dts[0]:g} s" if len(dts) == 1 else f"dt in {{{', '.join(f'{d:g}' for d in dts)}}} s"
-    return (f"T = {setting['T']:g} s, {dt}, {setting['replicates']} runs per point, {setting['dtype']}, "
-            f"{setting['method']}; settled: e(t) <= {setting['tol']:g} from some time to T")
+    return (f"T = {setting['T']:g} s, {dt}{_events_text(setting)}, {setting['replicates']} runs per point, "
+            f"{setting['dtype']}, {setting['method']}; settled: e(t) <= {setting['tol']:g} from some time to T")
 
 
-def block_title(topology, agents, dt, setting):
+def block_title(topology, agents, dt, setting, events="grid"):
     extra = f", dt = {dt:g} s" if len(setting["dt"]) > 1 else ""
+    extra += f", {events} events" if len(_modes(setting)) > 1 else ""
     return f"{topology}, N = {agents}{extra}"
+
+
+def block_keys(table, drop=()):
+    """The keys of BLOCK that `table` has (a table written before located events
+    existed has no `events` column), less `drop`."""
+    return [k for k in BLOCK if k in table and k not in drop]
+
+
+def blocks(table, drop=()):
+    """(values of the block keys as a dict, rows) of every block of `table`."""
+    keys = block_keys(table, drop)
+    for key, rows in table.groupby(keys, sort=False):
+        yield dict(zip(keys, key if isinstance(key, tuple) else (key,))), rows
+
+
+def title_of(values, setting):
+    return block_title(values.get("topology"), values.get("agents"), values.get("dt", setting["dt"][0]), setting,
+                       values.get("events", "grid"))
 
 
 def _grid_text(row, columns):
@@ -260,21 +298,19 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
     one column of panels per block, with the settled and diverged rates below."""
     if x not in summary or summary[x].dropna().nunique() < 2:
         return None
-    block_keys = [k for k in BLOCK if k != x]
-    blocks = list(summary.groupby(block_keys, sort=False))
-    ncols = min(3, len(blocks))
-    nrows = math.ceil(len(blocks) / ncols)
+    panels = list(blocks(summary, drop=(x,)))
+    ncols = min(3, len(panels))
+    nrows = math.ceil(len(panels) / ncols)
     fig = Figure(figsize=(5.2 * ncols, 6.4 * nrows), layout="constrained")
     axes = fig.subplots(2 * nrows, ncols, squeeze=False, sharex="col",
                         gridspec_kw={"height_ratios": [2.2, 1] * nrows})
     reference = setting.get("reference")
     order = _order(summary["mechanism"].unique(), setting)
     colour = _colours(order)
-    for b, (key, block) in enumerate(blocks):
+    for b, (values, block) in enumerate(panels):
         shaded_label = f"more than {100 * MAJORITY:.0f} % of runs diverged: no count"
         top, bottom = axes[2 * (b // ncols), b % ncols], axes[2 * (b // ncols) + 1, b % ncols]
-        values = dict(zip(block_keys, key))
-        title = block_title(values.get("topology"), values.get("agents"), values.get("dt", setting["dt"][0]), setting)
+        title = title_of(values, setting)
         for (name, mech), group in _series(block, x, setting["grid_columns"]):
             c = colour[mech]
             gx, gy = broken_curve(group[x], group[f"{column}_median"], group["diverged_rate"])
@@ -322,7 +358,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
         if x == "dt":
             top.set_xscale("log")
             bottom.set_xscale("log")
-    for b in range(len(blocks), nrows * ncols):
+    for b in range(len(panels), nrows * ncols):
         axes[2 * (b // ncols), b % ncols].set_visible(False)
         axes[2 * (b // ncols) + 1, b % ncols].set_visible(False)
     fig.suptitle(
@@ -354,7 +390,7 @@ def agent_curve_table(agents: pd.DataFrame, summary: pd.DataFrame, grid_columns,
     """Agent `agent`'s broadcasts per block, mechanism and grid point, as columns
     `events_ok_median`, `_ci_low`, `_ci_high` (runs that did not diverge), with the
     summary's settled and diverged rates."""
-    keys = ["mechanism", *grid_columns, *BLOCK]
+    keys = ["mechanism", *grid_columns, *block_keys(agents)]
     one = agents[agents["agent"] == agent]
     rows = []
     for i, (key, group) in enumerate(one.groupby(keys, dropna=False, sort=False)):
@@ -368,20 +404,104 @@ def agent_curve_table(agents: pd.DataFrame, summary: pd.DataFrame, grid_columns,
     return table.merge(rates, on=keys, how="left")
 
 
+# -- broadcasts against dt, grid beside located events -------------------------------------
+
+MODE_STYLE = {"grid": dict(ls="--", marker="s", mfc="white"), "located": dict(ls="-", marker="o")}
+
+
+def events_convergence(summary: pd.DataFrame, setting) -> Figure | None:
+    """Median broadcasts (runs that did not diverge, 95 % bootstrap interval)
+    against dt, one panel per mechanism point (rows) and topology block (columns),
+    one line per event mode: located counts that stay put as dt shrinks measure
+    the rule; grid counts that move with dt measure the grid. A point where more
+    than half the runs diverged is not joined (a cross); a point where some runs
+    reached the cap of located events is ringed in red and its share given."""
+    if "events" not in summary or summary["events"].nunique() < 2 or summary["dt"].nunique() < 2:
+        return None
+    grid = setting["grid_columns"]
+    keys = [k for k in ("topology", "agents") if k in summary]
+    columns = list(summary.groupby(keys, sort=False).groups)
+    labels = summary.assign(point=[point_label(r, grid) for _, r in summary.iterrows()])
+    order = _order(labels["mechanism"].unique(), setting)
+    points = [p for m in order for p in dict.fromkeys(labels.loc[labels["mechanism"] == m, "point"])]
+    fig = Figure(figsize=(4.6 * len(columns), 2.5 * len(points) + 1.4), layout="constrained")
+    axes = fig.subplots(len(points), len(columns), squeeze=False, sharex=True)
+    runs = int(summary["count"].max())
+    for j, column in enumerate(columns):
+        column = column if isinstance(column, tuple) else (column,)
+        pick = np.ones(len(labels), bool)
+        for k, v in zip(keys, column):
+            pick &= (labels[k] == v).to_numpy()
+        for i, point in enumerate(points):
+            ax = axes[i, j]
+            rows = labels[pick & (labels["point"] == point).to_numpy()]
+            notes = []
+            for mode in ("grid", "located"):
+                curve = rows[rows["events"] == mode].sort_values("dt")
+                if curve.empty:
+                    continue
+                style = MODE_STYLE[mode]
+                x, y = broken_curve(curve["dt"], curve["triggers_ok_median"], curve["diverged_rate"])
+                colour = "tab:blue" if mode == "located" else "tab:gray"
+                ax.plot(x, y, color=colour, lw=1.2, ms=4.5, label=f"{mode} events", **style)
+                ax.errorbar(x, y, yerr=_errors(y, curve["triggers_ok_ci_low"], curve["triggers_ok_ci_high"]),
+                            color=colour, capsize=2, lw=0.8, fmt="none")
+                bad = curve["diverged_rate"].to_numpy() > MAJORITY
+                if bad.any():
+                    ax.plot(curve["dt"].to_numpy()[bad], curve["triggers_ok_median"].to_numpy()[bad], ls="",
+                            marker="x", color=colour, ms=7)
+                    notes.append(f"{mode}: most runs diverged at dt = "
+                                 + ", ".join(f"{d:g}" for d in curve["dt"].to_numpy()[bad]))
+                if "zeno_suspected_rate" in curve:
+                    zeno = curve["zeno_suspected_rate"].to_numpy() > 0
+                    if zeno.any():
+                        ax.plot(curve["dt"].to_numpy()[zeno], curve["triggers_ok_median"].to_numpy()[zeno], ls="",
+                                marker="o", ms=10, mfc="none", mec="tab:red", mew=1.2)
+                        notes.append(f"{mode}: cap reached in " + ", ".join(
+                            f"{percent(r)} of runs at dt = {d:g}"
+                            for d, r in zip(curve["dt"].to_numpy()[zeno], curve["zeno_suspected_rate"].to_numpy()[zeno])))
+            ax.set_xscale("log")
+            ax.grid(alpha=0.3, which="both")
+            ax.set_title(f"{point}, {', '.join(f'{v}' if k == 'topology' else f'N = {v}' for k, v in zip(keys, column))}",
+                         fontsize=8)
+            if notes:
+                ax.text(0.02, 0.02, "\n".join(notes), transform=ax.transAxes, fontsize=6, color="tab:red", va="bottom")
+            if j == 0:
+                ax.set_ylabel("broadcasts, all agents\n(median, not diverged)", fontsize=8)
+            if i == len(points) - 1:
+                ax.set_xlabel("time step dt (s)")
+            if i == 0 and j == 0:
+                ax.legend(fontsize=7, loc="best")
+    cap = setting.get("max_events_per_step")
+    fig.suptitle(f"{setting['name']}: broadcasts against dt, grid and located events "
+                 f"(T = {setting['T']:g} s, {runs} runs per point, {setting['dtype']}, {setting['method']}"
+                 + (f", at most {cap} located events per step" if cap else "") + ")\n"
+                 "median and 95 % bootstrap interval over the runs that did not diverge; red ring: some runs "
+                 "reached the cap (zeno_suspected)", fontsize=9)
+    return fig
+
+
 def _slug(text):
     return re.sub(r"[^A-Za-z0-9._-]+", "_", str(text).replace("=", "")).strip("_")
 
 
-def block_stem(topology, agents, dt, setting):
+def block_stem(topology, agents, dt, setting, events="grid"):
     stem = f"tradeoff_{_slug(topology)}_N{agents}"
-    return stem + (f"_dt{dt:g}" if len(setting["dt"]) > 1 else "")
+    stem += f"_dt{dt:g}" if len(setting["dt"]) > 1 else ""
+    return stem + (f"_{events}" if len(_modes(setting)) > 1 else "")
+
+
+def stem_of(values, setting):
+    return block_stem(values.get("topology"), values.get("agents"), values.get("dt", setting["dt"][0]), setting,
+                      values.get("events", "grid"))
 
 
 def all_figures(summary, agents, setting, seed=0) -> dict:
     """File stem -> Figure for every figure the tables support."""
     figures = {}
-    for (topology, n, dt), block in summary.groupby(BLOCK, sort=False):
-        figures[block_stem(topology, n, dt, setting)] = tradeoff(block, setting, block_title(topology, n, dt, setting))
+    for values, block in blocks(summary):
+        figures[stem_of(values, setting)] = tradeoff(block, setting, title_of(values, setting))
+    figures["dt_events_convergence"] = events_convergence(summary, setting)
     axes = list(setting["grid_columns"]) + (["dt"] if len(setting["dt"]) > 1 else [])
     for x in axes:
         figures[f"{x}_triggers"] = parameter_curves(summary, x, setting)

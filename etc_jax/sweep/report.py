@@ -12,7 +12,7 @@ import pandas as pd
 
 from ..reports.markdown import fmt, percent, table
 from ..reports.stats import Rate
-from .plots import BLOCK, block_stem, block_title, point_label, setting_line
+from .plots import blocks, point_label, setting_line, stem_of, title_of
 from .tables import BOOTSTRAP_RESAMPLES
 
 __all__ = ["sweep_report", "STEP_LIMIT", "MOST"]
@@ -221,6 +221,21 @@ def _setting(meta, setting):
     return "\n".join(lines)
 
 
+def _zeno_sentence(block, grid, setting):
+    """Located events: the points where some runs reached the cap of events per step."""
+    if "zeno_suspected_rate" not in block:
+        return ""
+    hit = block[block["zeno_suspected_rate"] > 0]
+    if hit.empty:
+        return ""
+    cap = setting.get("max_events_per_step")
+    parts = [f"{point_label(row, grid)}: {round(row['zeno_suspected_rate'] * row['count'])} of {int(row['count'])} runs, "
+             f"{int(row['event_overflow_total'])} steps in all" for _, row in hit.iterrows()]
+    return (f"Runs that reached the cap of {cap} located events in a grid step (`zeno_suspected`; the rest of "
+            f"such a step falls back to the grid rule, so their counts no longer measure the continuous-time "
+            f"rule): " + "; ".join(parts) + ".")
+
+
 def sweep_report(summary: pd.DataFrame, runs: pd.DataFrame, meta: dict, setting: dict, figures) -> str:
     """The Markdown text of REPORT.md. `figures`: the file stems that were written."""
     grid = setting["grid_columns"]
@@ -241,14 +256,22 @@ def sweep_report(summary: pd.DataFrame, runs: pd.DataFrame, meta: dict, setting:
             "- Paired differences are this mechanism minus the reference on the same replicates (the same "
             "graph, initial state and draws), with the number of pairs; for settling times only the pairs "
             "where both settled.",
-            "- Points are never pooled: each block is one topology, agent count and dt.", ""]
+            "- Points are never pooled: each block is one topology, agent count, dt and event mode.", ""]
     out += ["## Results by block", ""]
-    for (topology, n, dt), block in summary.groupby(BLOCK, sort=False):
-        block_runs = runs[(runs["topology"] == topology) & (runs["agents"] == n) & (runs["dt"] == dt)]
-        out += [f"### {block_title(topology, n, dt, setting)}", "",
+    for values, block in blocks(summary):
+        pick = np.ones(len(runs), bool)
+        for name, value in values.items():
+            if name in runs:
+                pick &= (runs[name] == value).to_numpy()
+        block_runs = runs[pick]
+        topology, n, dt = values["topology"], values["agents"], values["dt"]
+        out += [f"### {title_of(values, setting)}", "",
                 _findings(block, block_runs, grid, reference, open_loops, dt), "",
                 _block_table(block, grid, reference), ""]
-        stem = block_stem(topology, n, dt, setting)
+        zeno = _zeno_sentence(block, grid, setting)
+        if zeno:
+            out += [zeno, ""]
+        stem = stem_of(values, setting)
         if stem in figures:
             out += [f"![trade-off, {topology}, N = {n}]({stem}.png)", ""]
     curves = [s for s in figures if not s.startswith("tradeoff_")]

@@ -207,11 +207,12 @@ def _chunk_tables(config: SweepConfig, group: Group, start, stop, param_columns)
     channel, keys, channel_columns = build_channel(config, group, channel_index, replicates)
     params = {**params, **channel_columns}
     res = simulate(sc, mechanism, T=config.T, dt=group.dt, method=config.method, tol=config.tol,
-                   channel=channel, key=keys)
+                   channel=channel, key=keys, events=group.events,
+                   max_events_per_step=config.max_events_per_step)
     res, info, params = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], (res, info, params))
     replicates = replicates[:n]
     common = dict(label=group.mechanism.label, topology=group.topology.name(), dt=group.dt,
-                  replicates=replicates, params=params, param_columns=param_columns, res=res, info=info,
+                  events=group.events, replicates=replicates, params=params, param_columns=param_columns, res=res, info=info,
                   with_lost=bool(config.channels))
     runs = tables.run_rows(sweep=config.name, kind=group.mechanism.kind, family=group.topology.family,
                            T=config.T, dtype=config.dtype, **common)
@@ -288,7 +289,7 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
             # A group's chunks share one batch shape: its first computed chunk compiles.
             compiled.add(group.index)
             bar.compiling(f"{group.mechanism.label} on {group.topology.name()} "
-                          f"(N = {group.agents}, dt = {group.dt:g})")
+                          f"(N = {group.agents}, dt = {group.dt:g}, {group.events} events)")
 
     try:
         # closing: an interruption here stops the executor's work at once.

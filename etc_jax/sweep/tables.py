@@ -23,9 +23,13 @@ RUN_COLUMNS = [
     # added: what the mechanism is, how the topology was drawn, when a run blew up,
     # and the graph's fastest mode (whether dt resolves it: see the README, "Sweeps")
     "kind", "family", "redraws", "repaired", "diverged_time", "lambda_max_H",
+    # added: when triggers were checked (grid or located events), and whether the
+    # cap of located events per step was reached (README, "Located events")
+    "events", "zeno_suspected", "event_overflow",
 ]
 AGENT_COLUMNS = ["mechanism", "topology", "agents", "dt", "replicate", "agent", "triggers",
-                 "resolution_limited", "informed", "leader_weight", "degree", "weighted_degree", "diverged"]
+                 "resolution_limited", "informed", "leader_weight", "degree", "weighted_degree", "diverged",
+                 "events"]
 BOOTSTRAP_RESAMPLES = 1000
 # A mechanism's own final metrics (`Mechanism.final_metrics`, e.g. the adaptive
 # ETM's c and d) go after these columns: in runs.csv as final_<name>_min, _mean and
@@ -74,7 +78,7 @@ def _params_frame(param_columns, params, n):
 
 
 def run_rows(*, sweep, label, kind, topology, family, dt, T, dtype, replicates, params,
-             param_columns, res, info, with_lost=False) -> pd.DataFrame:
+             param_columns, res, info, with_lost=False, events="grid") -> pd.DataFrame:
     triggers = np.asarray(res.triggers)
     n_agents = triggers.shape[1]
     total = triggers.sum(axis=1)
@@ -113,6 +117,9 @@ def run_rows(*, sweep, label, kind, topology, family, dt, T, dtype, replicates, 
         "redraws": info["redraws"],
         "repaired": info["repaired"],
         "diverged_time": np.asarray(res.diverged_time, float),
+        "events": events,
+        "zeno_suspected": np.asarray(res.zeno_suspected, bool),
+        "event_overflow": np.asarray(res.event_overflow, np.int64),
     }
     final = _final_run_columns(_final_metrics(res, n))
     # With a channel: the broadcasts it lost (total over agents), after the issue's columns.
@@ -122,7 +129,7 @@ def run_rows(*, sweep, label, kind, topology, family, dt, T, dtype, replicates, 
 
 
 def agent_rows(*, label, topology, dt, replicates, params, param_columns, res, info,
-               with_lost=False) -> pd.DataFrame:
+               with_lost=False, events="grid") -> pd.DataFrame:
     triggers = np.asarray(res.triggers)
     n, n_agents = triggers.shape
     repeat = lambda a: np.repeat(np.asarray(a), n_agents)  # noqa: E731
@@ -142,6 +149,7 @@ def agent_rows(*, label, topology, dt, replicates, params, param_columns, res, i
         "degree": info["degree"].ravel(),
         "weighted_degree": info["weighted_degree"].ravel(),
         "diverged": repeat(res.diverged),
+        "events": events,
     }
     final = _final_agent_columns(_final_metrics(res, n), n_agents)
     lost = {"lost": np.asarray(res.lost).ravel()} if with_lost else {}
@@ -177,12 +185,15 @@ def _describe(prefix, values, rng):
 
 def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int,
               paired_on=()) -> pd.DataFrame:
-    """Per mechanism, grid point, topology, agent count and dt: rates, quantiles,
-    95% bootstrap intervals of the median (percentile method, seeded), and the
-    paired difference against `reference` on the same replicates (and the same
-    values of the columns `paired_on`, e.g. the channel's)."""
-    keys = ["mechanism", *grid_columns, "topology", "agents", "dt"]
-    pair_keys = ["topology", "agents", "dt", *paired_on, "replicate"]
+    """Per mechanism, grid point, topology, agent count, dt and event mode: rates,
+    quantiles, 95% bootstrap intervals of the median (percentile method, seeded),
+    and the paired difference against `reference` on the same replicates (in the
+    same event mode, and at the same values of the columns `paired_on`, e.g. the
+    channel's)."""
+    if "events" not in runs:  # a table written before located events existed
+        runs = runs.assign(events="grid")
+    keys = ["mechanism", *grid_columns, "topology", "agents", "dt", "events"]
+    pair_keys = ["topology", "agents", "dt", "events", *paired_on, "replicate"]
     ref = None
     if reference is not None and (runs["mechanism"] == reference).any():
         ref_runs = runs[runs["mechanism"] == reference]
@@ -225,6 +236,11 @@ def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int
             row[f"triggers_{name}_median"] = np.median(values) if values.size else np.nan
             row[f"triggers_{name}_ci_low"], row[f"triggers_{name}_ci_high"] = _bootstrap_median(values, rng)
         row["final_error_median"] = np.median(group["final_error"].to_numpy(float))
+        # Located events: the share of runs that reached the cap of events per step
+        # at least once, and the grid steps where it happened, over all runs.
+        zeno = group["zeno_suspected"].to_numpy(bool) if "zeno_suspected" in group else np.zeros(len(group), bool)
+        row["zeno_suspected_rate"] = zeno.mean()
+        row["event_overflow_total"] = (int(group["event_overflow"].sum()) if "event_overflow" in group else 0)
         rows.append(row)
     return pd.DataFrame(rows)
 
