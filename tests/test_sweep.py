@@ -152,6 +152,7 @@ def test_every_shipped_config_parses():
         (dict(max_events_per_step=0), r"tiny.toml: max_events_per_step must be at least 1, got 0"),
         (dict(max_events_per_step=True), r"tiny.toml: max_events_per_step must be an integer, got True"),
         (dict(max_events_per_step=8.0), r"tiny.toml: max_events_per_step must be an integer, got 8.0"),
+        (dict(events="located", channel={"delay": 0.01}), r"tiny.toml: events = 'located' cannot be combined with \[channel\]"),
     ],
 )
 def test_config_errors_name_the_file_and_key(changes, message):

@@ -330,6 +330,9 @@ class _Parser:
             self.channel(f"channel[{i}]" if isinstance(channel_raw, list) else "channel", c, dt)
             for i, c in enumerate(channel_list)
         )
+        if "located" in events and channels:
+            # Located events assume the ideal channel (simulate rejects the pair too).
+            self.fail("events", "= 'located' cannot be combined with [channel] blocks; use events = 'grid' there")
         return SweepConfig(
             name=name,
             description=self.string("description", data.get("description", "")),
