@@ -3,6 +3,7 @@
     python -m benchmarks.perf            # everything, ~10 minutes on 2 cores
     python -m benchmarks.perf --quick    # the main table and a few scaling points, ~2 minutes
     python -m benchmarks.perf --only sparse   # edge-list scenarios against N (sparse.csv)
+    python -m benchmarks.perf --only located  # grid beside located events (located.csv)
 
 Writes `perf.csv` (the side-by-side table, the ablation of the optimisations),
 `scaling.csv` (batch sizes, chunk sizes, agent counts, with peak memory) and three
@@ -48,6 +49,10 @@ DT = 1e-3
 MAIN_BATCH, MAIN_AGENTS = 4096, 6
 MECHANISMS = ("adaptive", "constant_threshold")
 RHO = 0.1
+# The located-events table (`--only located`): the exponential rule's parameters
+# and the relative baseline's rho where it chatters.
+EXPONENTIAL = dict(c0=0.01, c1=0.1, rate=0.5)
+CHATTERING_RHO = 0.05
 # The float32 matrix-product peak quoted for this machine (flop/s); the
 # benchmark measures its own as well (`matmul` row).
 QUOTED_PEAK = 1.1e11
@@ -235,23 +240,48 @@ def _etc_jax(case):
     b, n = case["batch"], case["agents"]
     arrays["laplacian"] = np.broadcast_to(arrays["laplacian"], (b, n, n))
     arrays["pinning"] = np.broadcast_to(arrays["pinning"], (b, n))
+    if case["graph"] == "zeno":
+        # The Zeno case: every scenario is the paper's G2 example (seed 0), where the
+        # adaptive ETM accumulates events at one agent in continuous time.
+        one = ej.paper_scenario("G2", seed=0)
+        arrays = dict(laplacian=np.broadcast_to(np.asarray(one.laplacian), (b, n, n)),
+                      pinning=np.broadcast_to(np.asarray(one.pinning), (b, n)),
+                      x=np.broadcast_to(np.asarray(one.x), (b, n)), v=np.broadcast_to(np.asarray(one.v), (b, n)),
+                      leader_x=np.full(b, float(one.leader_x)), leader_v=np.full(b, float(one.leader_v)))
     sc = ej.Scenario.from_arrays(**arrays)
-    mech = ej.AdaptiveETM() if case["mechanism"] == "adaptive" else ej.ConstantThresholdETM(rho=RHO)
+    mech = _mechanism(case["mechanism"])
     steps = case["steps"]
+    events = case.get("events", "grid")
     holder = {}
 
     def call():
-        res = ej.simulate(sc, mech, T=steps * DT, dt=DT, max_batch=case.get("max_batch"), options=options)
+        res = ej.simulate(sc, mech, T=steps * DT, dt=DT, max_batch=case.get("max_batch"), options=options,
+                          **({} if events == "grid" else dict(events=events)))
         holder["res"] = jax.block_until_ready(res)
 
     first, median, best = _timed(call, case["runs"])
     res = holder["res"]
     dev = jax.devices()[0]
+    triggers = int(np.asarray(res.triggers).sum())
     return dict(compile_s=first - median, run_s=median, run_min_s=best,
-                rate=b * steps / median, triggers_total=int(np.asarray(res.triggers).sum()),
+                rate=b * steps / median, triggers_total=triggers,
                 diverged=int(np.asarray(res.diverged).sum()),
+                events_per_s=triggers / median,
+                zeno_suspected=int(np.asarray(res.zeno_suspected).sum()),
+                event_overflow=int(np.asarray(res.event_overflow).sum()),
                 devices_used=sharding.LAST_PLAN.get("devices"),
                 device=f"{dev.platform} x{len(jax.devices())} ({platform.processor() or 'cpu'})")
+
+
+def _mechanism(name):
+    """The benchmark's rules by name: the paper's two, the exponential rule of
+    issue 10 and the relative baseline at rho = 0.05 (a chattering rule)."""
+    import etc_jax as ej
+
+    return {"adaptive": lambda: ej.AdaptiveETM(),
+            "constant_threshold": lambda: ej.ConstantThresholdETM(rho=RHO),
+            "exponential": lambda: ej.ExponentialETM(**EXPONENTIAL),
+            "chattering": lambda: ej.ConstantThresholdETM(rho=CHATTERING_RHO)}[name]()
 
 
 def _numpy(case):
@@ -532,6 +562,79 @@ def main_cases(quick):
                 cases.append(dict(base, impl=impl, mechanism=mech, dtype="float32", graph="shared",
                                   devices=2 if impl == "etc_jax" else 1, label=label))
     return cases
+
+
+def located_cases(quick):
+    """Grid beside located events on the target workload (N = 6, B = 4096, G1 and
+    G2 alternating, float32, RK4, two host devices), the same steps for both; the
+    Zeno case (G2's example, seed 0, in every scenario: events accumulate near
+    t = 0.018 s) over 0.1 s; and scipy's solve_ivp with events on a few scenarios."""
+    # Few steps: on two CPU cores a located step of the whole batch costs what its
+    # busiest scenario costs (up to the cap of events, each found by root finding),
+    # measured at about 10 s per step of 4096 scenarios; the rates are per
+    # scenario-step, so they compare whatever the step count.
+    steps = 5 if quick else 10
+    base = dict(impl="etc_jax", batch=MAIN_BATCH, agents=MAIN_AGENTS, graph="per_scenario", dtype="float32",
+                devices=2, steps=steps, runs=1, table="located")
+    cases = []
+    for mech in ("adaptive", "exponential", "chattering"):
+        for events in ("grid", "located"):
+            cases.append(dict(base, mechanism=mech, events=events, label=f"etc_jax, {events} events"))
+    for events in ("grid", "located"):
+        # 20 steps reach the accumulation point near t = 0.018 s.
+        cases.append(dict(base, mechanism="adaptive", events=events, graph="zeno", steps=20,
+                          label=f"etc_jax, {events} events [Zeno case]"))
+    for mech in ("adaptive", "constant_threshold"):
+        cases.append(dict(impl="scipy", mechanism=mech, dtype="float64", batch=2, agents=MAIN_AGENTS,
+                          graph="per_scenario", steps=1000, runs=1, table="located", events="located",
+                          label="scipy solve_ivp (RK45, events)"))
+    return cases
+
+
+LOCATED_COLUMNS = ["table", "label", "impl", "mechanism", "events", "dtype", "batch", "agents", "graph",
+                   "devices", "devices_used", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate",
+                   "ratio_located_vs_grid", "ratio_vs_scipy", "triggers_total", "events_per_s", "zeno_suspected",
+                   "event_overflow", "diverged", "peak_rss_mb", "load_start", "load_end", "device", "cpu",
+                   "cores", "versions", "commit", "date", "retried", "error", "skipped"]
+
+
+def located_ratios(rows):
+    """ratio_located_vs_grid: a located row's rate over the grid row of the same
+    mechanism and graph; ratio_vs_scipy: a located etc_jax row's rate over scipy's
+    (same mechanism) where there is one."""
+    grid = {(r["mechanism"], r["graph"]): r["rate"] for r in rows
+            if r.get("rate") and r["impl"] == "etc_jax" and r.get("events") == "grid"}
+    scipy = {r["mechanism"]: r["rate"] for r in rows if r.get("rate") and r["impl"] == "scipy"}
+    for r in rows:
+        if not r.get("rate") or r["impl"] != "etc_jax" or r.get("events") != "located":
+            continue
+        if (r["mechanism"], r["graph"]) in grid:
+            r["ratio_located_vs_grid"] = r["rate"] / grid[r["mechanism"], r["graph"]]
+        if r["mechanism"] in scipy and r["graph"] == "per_scenario":
+            r["ratio_vs_scipy"] = r["rate"] / scipy[r["mechanism"]]
+
+
+def run_located(out, quick, info):
+    rows = []
+    for case in located_cases(quick):
+        rows.append(spawn(case, timeout=600))
+        print(".", end="", flush=True)
+    print()
+    located_ratios(rows)
+    for r in rows:
+        r.update({k: info[k] for k in ("cpu", "cores", "versions", "commit", "date")})
+    write_csv(out / "located.csv", rows, LOCATED_COLUMNS)
+    print(f"\n{'implementation':40s} {'mechanism':18s} {'rate (steps/s)':>15s} {'located/grid':>12s} "
+          f"{'x scipy':>8s} {'events/s':>10s} {'zeno':>5s} {'load':>9s}")
+    for r in rows:
+        if r.get("error") or r.get("skipped"):
+            print(f"{r['label']:40s} {r['mechanism']:18s}  {r.get('error') or r.get('skipped')}")
+            continue
+        cell = lambda k, f: format(r[k], f) if r.get(k) is not None else ""  # noqa: E731
+        print(f"{r['label']:40s} {r['mechanism']:18s} {r['rate']:15.3g} {cell('ratio_located_vs_grid', '12.3f'):>12s} "
+              f"{cell('ratio_vs_scipy', '8.3g'):>8s} {cell('events_per_s', '10.3g'):>10s} "
+              f"{cell('zeno_suspected', 'd'):>5s} {r['load_start']:4.1f}-{r['load_end']:<4.1f}")
+    print(f"wrote {out / 'located.csv'}")
 
 
 # Cumulative: each row adds one optimisation to the one before (float32, two host
@@ -841,7 +944,7 @@ def main(argv=None, prog="python -m benchmarks.perf"):
     parser.add_argument("--quick", action="store_true", help="fewer steps, runs and scaling points")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default results/perf)")
     parser.add_argument("--only", default=None,
-                        help="comma-separated parts: main, ablation, scaling, sparse "
+                        help="comma-separated parts: main, ablation, scaling, sparse, located "
                              "(default: main, ablation, scaling; --quick: main, scaling)")
     parser.add_argument("--replot", action="store_true", help="redraw the plots from the CSV files")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
@@ -863,6 +966,9 @@ def main(argv=None, prog="python -m benchmarks.perf"):
     print(f"{info['cpu']}, {info['cores']} cores; load average {os.getloadavg()[0]:.2f}; {info['versions']}")
     if parts == {"sparse"}:
         run_sparse(out, args.quick, info)
+        return
+    if parts == {"located"}:
+        run_located(out, args.quick, info)
         return
 
     t_start = time.time()
@@ -895,6 +1001,8 @@ def main(argv=None, prog="python -m benchmarks.perf"):
     print()
     if "sparse" in parts:
         run_sparse(out, args.quick, info)
+    if "located" in parts:
+        run_located(out, args.quick, info)
     add_ratios(main_rows, flops, QUOTED_PEAK)
     for m in meta:
         m.update(table="meta", mechanism="", dtype="float32" if m["impl"] != "idle" else "", graph="",
