@@ -10,6 +10,10 @@ from a seed. The run has three parts, all in this file:
    trajectories, for the figures; the same at dt / 2 and dt / 4 for the Zeno
    check; a grid over rho for the baseline; the unstated initial values c0, d0;
 2. Monte Carlo: the same claims over random initial states on each graph;
+   with located events (`--no-located` skips it): the example, the rho grid and
+   the first `--located-replicates` draws again, triggers located in continuous
+   time, beside the grid; and the conditioning of the counts (count spread under
+   a 1-ulp perturbation of the initial state, `benchmarks.conditioning`);
 3. Theorem 1: lambda_max(Pi) at the paper's point and an optax search.
 
 The verdicts come from `etc_jax.reports.claims`, the report text from
@@ -64,6 +68,12 @@ class Setting:
     burst_window: float = 0.1  # seconds of G2 examined for accumulating events
     lmi_starts: int = 8
     lmi_steps: int = 2000
+    # Located events (continuous-time triggering) beside the grid: the paper's
+    # example, the rho grid and the first `located_replicates` Monte Carlo draws,
+    # and the count conditioning (`benchmarks.conditioning`). False: grid only.
+    located: bool = True
+    located_replicates: int = 100
+    max_events_per_step: int = ej.simulator.MAX_EVENTS_PER_STEP
 
     @property
     def dts(self):
@@ -313,6 +323,61 @@ def mc_runs(s: Setting):
     return out
 
 
+# -- part 2b: located events beside the grid --------------------------------------------------
+
+
+def _located(s: Setting, sc, mech):
+    return ej.simulate(sc, mech, T=s.T, dt=s.dt, events="located", max_events_per_step=s.max_events_per_step)
+
+
+def located_summary(res, index=None):
+    pick = (lambda a: np.asarray(a)) if index is None else (lambda a: np.asarray(a)[index])
+    return dict(summary(res, index), zeno_suspected=bool(pick(res.zeno_suspected)),
+                event_overflow=int(pick(res.event_overflow)))
+
+
+def located_runs(s: Setting):
+    """The claims that depend on event timing, rerun with located events: the
+    paper's example (adaptive ETM, both readings, and the baselines), the rho grid
+    of both forms, and the adaptive ETM (held reading) over the first
+    `located_replicates` Monte Carlo draws, grid and located on the same draws."""
+    out = {"seed_runs": {}, "rho_grid": {}, "monte_carlo": {}}
+    for graph in GRAPHS:
+        sc = ej.paper_scenario(graph, seed=s.seed)
+        for reading in READINGS:
+            out["seed_runs"][f"{graph}/adaptive_{reading}"] = located_summary(_located(s, sc, adaptive(reading)))
+        for form, rho in s.mc_baselines:
+            out["seed_runs"][f"{graph}/baseline_{form}_{rho:g}"] = located_summary(
+                _located(s, sc, baseline(form, rho)))
+        for form in FORMS:
+            res = _located(s, sc, baseline(form, list(s.rho_grid)))
+            out["rho_grid"][f"{graph}/{form}"] = {
+                "rho": list(s.rho_grid), "runs": [located_summary(res, i) for i in range(len(s.rho_grid))]}
+        sub = mc_scenarios(graph, s.seed, min(s.located_replicates, s.replicates))
+        for mode in ("grid", "located"):
+            res = ej.simulate(sub, adaptive("held"), T=s.T, dt=s.dt, events=mode,
+                              max_events_per_step=s.max_events_per_step)
+            out["monte_carlo"][f"{graph}/{mode}"] = {
+                "triggers_total": np.asarray(res.triggers).sum(axis=1).tolist(),
+                "min_inter_event": np.asarray(res.min_inter_event).tolist(),
+                "resolution_limited_total": np.asarray(res.resolution_limited).sum(axis=1).tolist(),
+                "settled": np.asarray(res.settled).tolist(),
+                "diverged": np.asarray(res.diverged).tolist(),
+                "zeno_suspected": np.asarray(res.zeno_suspected).tolist(),
+                "event_overflow": np.asarray(res.event_overflow).tolist(),
+            }
+    return out
+
+
+def conditioning_runs(s: Setting):
+    """Count spread under 1-ulp and 1000-ulp perturbations of the initial state
+    (`benchmarks.conditioning`): relative baseline rho = 0.1 on G1, T = 10 s."""
+    from benchmarks import conditioning
+
+    modes = ("grid", "located") if s.located else ("grid",)
+    return conditioning.measure(modes, copies=64, T=min(10.0, s.T), dt=s.dt, ulps=(1, 1000), log=log)
+
+
 # -- part 3: Theorem 1 ------------------------------------------------------------------------
 
 
@@ -390,6 +455,13 @@ def measure(s: Setting):
     sensitivity = timed("unstated c0, d0", lambda: sensitivity_runs(s))
     mc = timed("Monte Carlo", lambda: mc_runs(s))
     theorem = timed("Theorem 1", lambda: lmi_runs(s))
+    located = None
+    if s.located:
+        try:
+            located = timed("located events", lambda: located_runs(s))
+        except NotImplementedError as err:  # a build without located events
+            log(f"located events skipped: {err}")
+    conditioning = timed("count conditioning", lambda: conditioning_runs(s))
     measurements = {
         "setting": dataclasses.asdict(s) | {"dts": list(s.dts), "burst_dts": list(s.burst_dts)},
         "parameters": parameters(),
@@ -401,6 +473,8 @@ def measure(s: Setting):
         "sensitivity": sensitivity,
         "monte_carlo": mc,
         "lmi": theorem,
+        "located": located,
+        "conditioning": conditioning,
         "timings": dict(steps),
     }
     return measurements, traces
@@ -437,6 +511,10 @@ def parse(argv=None, prog="python -m benchmarks.paper"):
                    help="how many times dt is halved for the Zeno check")
     p.add_argument("--lmi-steps", type=int, default=defaults.lmi_steps,
                    help="Adam steps of the search for a point where Theorem 1's matrix is negative definite")
+    p.add_argument("--no-located", action="store_true",
+                   help="grid events only: skip the located-events reruns")
+    p.add_argument("--located-replicates", type=int, default=defaults.located_replicates,
+                   help="Monte Carlo replicates rerun with located events (and on the grid beside them)")
     p.add_argument("--lmi-starts", type=int, default=defaults.lmi_starts,
                    help="random starts of that search, run at once (start 0 is the paper's point)")
     a = p.parse_args(argv)
@@ -448,6 +526,7 @@ def parse(argv=None, prog="python -m benchmarks.paper"):
         seed=a.seed, T=a.T, replicates=a.replicates, halvings=a.halvings,
         halving_replicates=min(a.halving_replicates, a.replicates),
         rho_grid=tuple(a.rho_grid), lmi_steps=a.lmi_steps, lmi_starts=a.lmi_starts,
+        located=not a.no_located, located_replicates=max(1, min(a.located_replicates, a.replicates)),
     )
 
 

@@ -28,7 +28,8 @@ PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper")
     paper.main(["--out", str(out), "--T", "0.2", "--replicates", "6", "--halving-replicates", "3",
-                "--rho-grid", "0", "0.5", "--halvings", "1", "--lmi-steps", "10", "--lmi-starts", "2"])
+                "--rho-grid", "0", "0.5", "--halvings", "1", "--lmi-steps", "10", "--lmi-starts", "2",
+                "--no-located"])
     return out
 
 
@@ -114,3 +115,40 @@ def test_monte_carlo_replicate_r_is_drawn_from_fold_in_of_the_seed():
         np.testing.assert_array_equal(np.asarray(sc.leader_v[r]), np.float64(v0))
     laplacian, _ = ej.paper_graph("G2")
     np.testing.assert_array_equal(np.asarray(sc.laplacian[1]), laplacian)
+
+
+def test_located_section_sets_grid_beside_located_and_rests_zeno_on_located_gaps():
+    from etc_jax.reports import paper_report
+
+    def run(triggers, gap, limited, overflow, settled=True):
+        return dict(triggers=triggers, min_inter_event=gap, resolution_limited=limited, settled=settled,
+                    diverged=False, zeno_suspected=overflow > 0, event_overflow=overflow)
+
+    seed_grid, seed_loc = {}, {}
+    for graph in claims.GRAPHS:
+        for key in ("adaptive_held", "adaptive_current", "baseline_relative_0.1"):
+            seed_grid[f"{graph}/{key}"] = run([10, 10, 10, 10, 10, 10], 0.001, [3] * 6, 0)
+            # G2 held: the cap was reached in 4 steps; its smallest gap is a true time below dt.
+            overflow = 4 if (graph, key) == ("G2", "adaptive_held") else 0
+            seed_loc[f"{graph}/{key}"] = run([7] * 6, "2.5e-06" if overflow else 0.004, [0] * 6, overflow)
+    rho = {f"{g}/{f}/0.001": {"rho": [0.5], "runs": [run([40] + [0] * 5, 0.001, [0] * 6, 0)]}
+           for g in claims.GRAPHS for f in claims.FORMS}
+    loc_rho = {f"{g}/{f}": {"rho": [0.5], "runs": [run([25] + [0] * 5, 0.01, [0] * 6, 0)]}
+               for g in claims.GRAPHS for f in claims.FORMS}
+    mc = {f"{g}/{mode}": dict(triggers_total=[100, 120] if mode == "grid" else [90, 100],
+                              min_inter_event=[0.001, 0.002] if mode == "grid" else [0.0005, "inf"],
+                              resolution_limited_total=[1, 0], settled=[True, True], diverged=[False, False],
+                              zeno_suspected=[False, False], event_overflow=[0, 0])
+          for g in claims.GRAPHS for mode in ("grid", "located")}
+    m = {"setting": {"T": 1.0, "dt": 0.001, "seed": 0, "max_events_per_step": 32,
+                     "mc_baselines": [["relative", 0.1]]},
+         "seed_runs": seed_grid, "rho_grid": rho,
+         "located": {"seed_runs": seed_loc, "rho_grid": loc_rho, "monte_carlo": mc}}
+    text = paper_report._located_section(m)
+    # The example's row: 60 broadcasts on the grid, 42 located; the cap's steps flagged.
+    assert "| G2 | adaptive held | 60 | 42 | 0.001 | 2.5e-06 | 18 | 0 | 4 (zeno_suspected) | settled / settled |" in text
+    assert "| 0.5 | 40 / 25 | 40 / 25 |" in text
+    # Paired: located - grid = -10 and -20, median -15.
+    assert "| G1 | located - grid (paired) | 2 | -15 |" in text
+    assert "does not hold" in text and "G2 held" in text and "cap of 32" in text
+    assert paper_report._located_section({"setting": {}, "located": None}).startswith("Not run")

@@ -345,3 +345,28 @@ def test_kill_9_in_the_middle_then_resume(tmp_path):
     fresh = tmp_path / "fresh"
     subprocess.run(command[:5] + [str(fresh), "--quiet"], cwd=ROOT, env=env, check=True, capture_output=True)
     assert_same_tables(tables_of(out), tables_of(fresh))
+
+
+def test_both_event_modes_meet_the_same_draws(tmp_path):
+    import etc_jax as ej
+
+    try:
+        ej.simulate(ej.paper_scenario("G1", 0), ej.OpenLoop(), T=0.01, dt=0.01, events="located")
+    except NotImplementedError:
+        pytest.skip("this build has no located events")
+    config = parse_config({**TINY, "T": 0.05, "replicates": 4, "events": ["grid", "located"],
+                           "topology": {"family": "erdos_renyi", "agents": 5, "p": 0.5, "informed": 2},
+                           "mechanism": [{"kind": "open_loop"},
+                                         {"kind": "constant_threshold", "grid": {"rho": [0.3]}}]},
+                          source="tiny.toml")
+    runs = run_sweep(config, tmp_path, progress=False).runs
+    assert set(runs["events"]) == {"grid", "located"}
+    grid, located = (runs[runs["events"] == m].set_index(["mechanism", "replicate"]).sort_index()
+                     for m in ("grid", "located"))
+    # The same replicate: the same graph in both modes, and the open loop (which never
+    # broadcasts after t = 0) ends in the same state.
+    for column in ("edges", "lambda_min_H", "lambda_max_H", "informed"):
+        np.testing.assert_array_equal(grid[column].to_numpy(), located[column].to_numpy())
+    np.testing.assert_allclose(grid.loc["open_loop", "final_error"], located.loc["open_loop", "final_error"],
+                               rtol=1e-12)
+    assert (grid["triggers_total"] >= 5).all() and (located["triggers_total"] >= 5).all()

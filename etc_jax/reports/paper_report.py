@@ -161,6 +161,138 @@ def _rho_section(m):
     return "\n\n".join(tables)
 
 
+def _f(x):
+    """A measurement as a float ("inf" and "nan" are strings in measurements.json)."""
+    return float(x)
+
+
+def _located_zeno_verdict(m):
+    """The Zeno verdict from located inter-event times: what the cap did, and the
+    smallest true gap between two broadcasts of one agent."""
+    loc = m["located"]
+    cap = m["setting"].get("max_events_per_step")
+    lines, flagged = [], []
+    for graph in GRAPHS:
+        for r in READINGS:
+            run = loc["seed_runs"][f"{graph}/adaptive_{r}"]
+            lines.append(f"{graph} {r}: {sum(run['triggers'])} broadcasts, smallest gap "
+                         f"{fmt(_f(run['min_inter_event']))} s, cap reached in {run['event_overflow']} grid steps")
+            if run["zeno_suspected"]:
+                flagged.append(f"{graph} {r}")
+        mc = loc["monte_carlo"][f"{graph}/located"]
+        z = rate(mc["zeno_suspected"])
+        gaps = np.asarray([_f(g) for g in mc["min_inter_event"]])
+        lines.append(f"MC {graph} (held, {z.n} draws): cap reached in {percent(z)} of the draws; median smallest "
+                     f"gap {fmt(float(np.median(gaps)))} s, smallest {fmt(float(gaps.min()))} s")
+    if flagged:
+        verdict = ("does not hold: with events located in continuous time the adaptive ETM reaches the cap of "
+                   f"{cap} events in one grid step ({', '.join(flagged)}), i.e. events accumulate; the counts of "
+                   "those runs are a lower bound of a continuous-time count that has no finite value")
+    else:
+        verdict = ("no accumulation reached the cap of located events here; the smallest located gaps above "
+                   "bound the inter-event times of these runs from below")
+    return lines, verdict
+
+
+def _located_section(m):
+    """Grid beside located events: broadcasts, smallest gaps, the cap, on the paper's
+    example, the rho grid and the Monte Carlo draws; where the two modes differ."""
+    loc = m.get("located")
+    if not loc:
+        return "Not run (`--no-located`)."
+    s = m["setting"]
+    cap = s.get("max_events_per_step")
+    rows = []
+    for graph in GRAPHS:
+        keys = [f"adaptive_{r}" for r in READINGS] + [f"baseline_{f}_{r:g}" for f, r in s["mc_baselines"]]
+        for key in keys:
+            g, lo = m["seed_runs"][f"{graph}/{key}"], loc["seed_runs"][f"{graph}/{key}"]
+            state = lambda r: "diverged" if r["diverged"] else "settled" if r["settled"] else "not settled"  # noqa: E731
+            rows.append((graph, key.replace("_", " "), sum(g["triggers"]), sum(lo["triggers"]),
+                         fmt(_f(g["min_inter_event"])), fmt(_f(lo["min_inter_event"])),
+                         sum(g["resolution_limited"]), sum(lo["resolution_limited"]),
+                         f"{lo['event_overflow']}" + (" (zeno_suspected)" if lo["zeno_suspected"] else ""),
+                         f"{state(g)} / {state(lo)}"))
+    example = table(("graph", "mechanism", "broadcasts, grid", "broadcasts, located", "smallest gap, grid [s]",
+                     "smallest gap, located [s]", "one-step gaps, grid", "gaps < dt, located",
+                     "steps at the cap", "outcome grid / located"), rows)
+    rho_tables = []
+    for graph in GRAPHS:
+        rows = []
+        rhos = loc["rho_grid"][f"{graph}/relative"]["rho"]
+        for i, rho in enumerate(rhos):
+            cells = [fmt(rho)]
+            for form in FORMS:
+                g = m["rho_grid"][f"{graph}/{form}/{s['dt']:g}"]["runs"][i]
+                lo = loc["rho_grid"][f"{graph}/{form}"]["runs"][i]
+                flag = " Z" if lo["zeno_suspected"] else ""
+                cells.append(f"{g['triggers'][0]} / {lo['triggers'][0]}{flag}")
+            rows.append(cells)
+        rho_tables.append(f"**{graph}** (R of agent 1, grid / located; Z: the located run reached the cap)\n\n"
+                          + table(("rho", "relative form", "degree-normalised form"), rows))
+    mc_rows = []
+    for graph in GRAPHS:
+        for mode in ("grid", "located"):
+            mc = loc["monte_carlo"][f"{graph}/{mode}"]
+            trig = np.asarray(mc["triggers_total"], float)
+            gaps = np.asarray([_f(g) for g in mc["min_inter_event"]])
+            mc_rows.append((graph, mode, len(trig), fmt(float(np.median(trig))), percent(rate(mc["settled"])),
+                            percent(rate(mc["diverged"])), fmt(float(np.median(gaps))),
+                            percent(rate(np.asarray(mc["resolution_limited_total"]) > 0)),
+                            percent(rate(mc["zeno_suspected"]))))
+        g = np.asarray(loc["monte_carlo"][f"{graph}/grid"]["triggers_total"], float)
+        lo = np.asarray(loc["monte_carlo"][f"{graph}/located"]["triggers_total"], float)
+        mc_rows.append((graph, "located - grid (paired)", len(g), fmt(float(np.median(lo - g))), "", "", "", "", ""))
+    mc_table = table(("graph", "events", "draws", "median broadcasts", "settled", "diverged", "median smallest gap [s]",
+                      "has a gap < dt", "cap reached"), mc_rows)
+    lines, verdict = _located_zeno_verdict(m)
+    draws = len(loc["monte_carlo"][f"{GRAPHS[0]}/located"]["triggers_total"])
+    return f"""With `events="located"` each trigger is located in continuous time inside the grid step (at
+most {cap} located events per grid step and scenario; at the cap the rest of the step falls back
+to the grid rule and the run is flagged `zeno_suspected`). On the grid a broadcast can follow
+the previous one no sooner than dt later, so gaps below dt, and any accumulation, are invisible
+there; located, the smallest gap is a true time. Same initial states, T = {fmt(s['T'])} s,
+dt = {fmt(s['dt'])} s, float64.
+
+The paper's example:
+
+{example}
+
+The rho grid (the paper's Fig. VAR-R):
+
+{chr(10).join(rho_tables)}
+
+The adaptive ETM (held reading) over the first {draws} Monte Carlo draws, both modes on the
+same draws:
+
+{mc_table}
+
+**Zeno, from located inter-event times.** {verdict}.
+
+{chr(10).join('- ' + line for line in lines)}
+
+Where the modes differ: the grid's counts of rules whose continuous-time gaps fall below dt
+(one-step gaps on the grid) measure dt, not the rule; located counts do not depend on dt (up to
+the cap). The grid verdict on Zeno behaviour above rests on gap ratios down to dt; the located
+one on the gaps themselves and on the cap."""
+
+
+def _conditioning_section(m):
+    rows_in = m.get("conditioning") or []
+    if not rows_in:
+        return "Not run."
+    rows = [(r["ulps"], r["events"], fmt(r["T"]), r["count_seed"], f"{r['count_min']} - {r['count_max']}",
+             fmt(r["count_std"]), f"{100 * _f(r['spread_relative']):.2f} %", r["distinct_counts"],
+             fmt(_f(r["state_diff_max"]), 2)) for r in rows_in if _f(r["T"]) in (1.0, 3.0, 10.0)]
+    copies = rows_in[0]["copies"]
+    return f"""How much a count means: the relative baseline (rho = 0.1, a rule that chatters) on G1, seed
+{m['setting']['seed']}, float64, dt = {fmt(m['setting']['dt'])} s, in {copies} copies whose initial positions
+and velocities differ by -k, 0 or +k units in the last place (copy 0 unmoved); counts at T = 1, 3
+and 10 s from one run each (`python -m benchmarks.conditioning` writes every second).
+
+{table(("k [ulp]", "events", "T [s]", "count, unmoved", "count range", "std", "(max - min) / median", "distinct counts", "max state difference"), rows)}"""
+
+
 def _sensitivity_section(m):
     rows = []
     for graph in GRAPHS:
@@ -405,6 +537,14 @@ Zeno check over the first {s['halving_replicates']} replicates: median broadcast
 and the share of replicates with a one-step gap, per dt:
 
 {mc_halving}
+
+## Located events beside the grid
+
+{_located_section(m)}
+
+## Conditioning of the counts
+
+{_conditioning_section(m)}
 
 ## Theorem 1: is Pi < 0?
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import re
+import textwrap
 
 import matplotlib
 import numpy as np
@@ -424,7 +425,7 @@ def events_convergence(summary: pd.DataFrame, setting) -> Figure | None:
     labels = summary.assign(point=[point_label(r, grid) for _, r in summary.iterrows()])
     order = _order(labels["mechanism"].unique(), setting)
     points = [p for m in order for p in dict.fromkeys(labels.loc[labels["mechanism"] == m, "point"])]
-    fig = Figure(figsize=(4.6 * len(columns), 2.5 * len(points) + 1.4), layout="constrained")
+    fig = Figure(figsize=(6.0 * len(columns), 2.6 * len(points) + 1.4), layout="constrained")
     axes = fig.subplots(len(points), len(columns), squeeze=False, sharex=True)
     runs = int(summary["count"].max())
     for j, column in enumerate(columns):
@@ -460,6 +461,7 @@ def events_convergence(summary: pd.DataFrame, setting) -> Figure | None:
                         notes.append(f"{mode}: cap reached in " + ", ".join(
                             f"{percent(r)} of runs at dt = {d:g}"
                             for d, r in zip(curve["dt"].to_numpy()[zeno], curve["zeno_suspected_rate"].to_numpy()[zeno])))
+            notes = [piece for note in notes for piece in textwrap.wrap(note, 75, subsequent_indent="  ")]
             ax.set_xscale("log")
             ax.grid(alpha=0.3, which="both")
             ax.set_title(f"{point}, {', '.join(f'{v}' if k == 'topology' else f'N = {v}' for k, v in zip(keys, column))}",
