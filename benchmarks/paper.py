@@ -11,8 +11,8 @@ from a seed. The run has three parts, all in this file:
    check; a grid over rho for the baseline; the unstated initial values c0, d0;
 2. Monte Carlo: the same claims over random initial states on each graph;
    with located events (`--no-located` skips it): the example, the rho grid and
-   the first `--located-replicates` draws again, triggers located in continuous
-   time, beside the grid; and the conditioning of the counts (count spread under
+   the first `--located-replicates` draws again over `--located-T` seconds,
+   triggers located in continuous time, beside grid runs of the same horizon; and the conditioning of the counts (count spread under
    a 1-ulp perturbation of the initial state, `benchmarks.conditioning`);
 3. Theorem 1: lambda_max(Pi) at the paper's point and an optax search.
 
@@ -73,6 +73,9 @@ class Setting:
     # and the count conditioning (`benchmarks.conditioning`). False: grid only.
     located: bool = True
     located_replicates: int = 100
+    # The located reruns' horizon (grid runs beside them use the same): a located
+    # step costs what its events cost, so the paper's 30 s would take long on a CPU.
+    located_T: float = 5.0
     max_events_per_step: int = ej.simulator.MAX_EVENTS_PER_STEP
 
     @property
@@ -326,8 +329,9 @@ def mc_runs(s: Setting):
 # -- part 2b: located events beside the grid --------------------------------------------------
 
 
-def _located(s: Setting, sc, mech):
-    return ej.simulate(sc, mech, T=s.T, dt=s.dt, events="located", max_events_per_step=s.max_events_per_step)
+def _located(s: Setting, sc, mech, events="located"):
+    return ej.simulate(sc, mech, T=min(s.located_T, s.T), dt=s.dt, events=events,
+                       max_events_per_step=s.max_events_per_step)
 
 
 def located_summary(res, index=None):
@@ -337,26 +341,27 @@ def located_summary(res, index=None):
 
 
 def located_runs(s: Setting):
-    """The claims that depend on event timing, rerun with located events: the
-    paper's example (adaptive ETM, both readings, and the baselines), the rho grid
-    of both forms, and the adaptive ETM (held reading) over the first
-    `located_replicates` Monte Carlo draws, grid and located on the same draws."""
-    out = {"seed_runs": {}, "rho_grid": {}, "monte_carlo": {}}
+    """The claims that depend on event timing, rerun with located events beside the
+    grid, both over `located_T`: the paper's example (adaptive ETM, both readings,
+    and the baselines), the rho grid of both forms, and the adaptive ETM (held
+    reading) over the first `located_replicates` Monte Carlo draws."""
+    out = {"T": min(s.located_T, s.T), "seed_runs": {}, "seed_runs_grid": {}, "rho_grid": {},
+           "rho_grid_grid": {}, "monte_carlo": {}}
     for graph in GRAPHS:
         sc = ej.paper_scenario(graph, seed=s.seed)
-        for reading in READINGS:
-            out["seed_runs"][f"{graph}/adaptive_{reading}"] = located_summary(_located(s, sc, adaptive(reading)))
-        for form, rho in s.mc_baselines:
-            out["seed_runs"][f"{graph}/baseline_{form}_{rho:g}"] = located_summary(
-                _located(s, sc, baseline(form, rho)))
+        mechs = {f"adaptive_{r}": adaptive(r) for r in READINGS}
+        mechs.update({f"baseline_{form}_{rho:g}": baseline(form, rho) for form, rho in s.mc_baselines})
+        for key, mech in mechs.items():
+            for mode, where in (("located", "seed_runs"), ("grid", "seed_runs_grid")):
+                out[where][f"{graph}/{key}"] = located_summary(_located(s, sc, mech, mode))
         for form in FORMS:
-            res = _located(s, sc, baseline(form, list(s.rho_grid)))
-            out["rho_grid"][f"{graph}/{form}"] = {
-                "rho": list(s.rho_grid), "runs": [located_summary(res, i) for i in range(len(s.rho_grid))]}
+            for mode, where in (("located", "rho_grid"), ("grid", "rho_grid_grid")):
+                res = _located(s, sc, baseline(form, list(s.rho_grid)), mode)
+                out[where][f"{graph}/{form}"] = {
+                    "rho": list(s.rho_grid), "runs": [located_summary(res, i) for i in range(len(s.rho_grid))]}
         sub = mc_scenarios(graph, s.seed, min(s.located_replicates, s.replicates))
         for mode in ("grid", "located"):
-            res = ej.simulate(sub, adaptive("held"), T=s.T, dt=s.dt, events=mode,
-                              max_events_per_step=s.max_events_per_step)
+            res = _located(s, sub, adaptive("held"), mode)
             out["monte_carlo"][f"{graph}/{mode}"] = {
                 "triggers_total": np.asarray(res.triggers).sum(axis=1).tolist(),
                 "min_inter_event": np.asarray(res.min_inter_event).tolist(),
@@ -513,6 +518,8 @@ def parse(argv=None, prog="python -m benchmarks.paper"):
                    help="Adam steps of the search for a point where Theorem 1's matrix is negative definite")
     p.add_argument("--no-located", action="store_true",
                    help="grid events only: skip the located-events reruns")
+    p.add_argument("--located-T", type=float, default=defaults.located_T,
+                   help="horizon of the located reruns and of the grid runs beside them (at most --T)")
     p.add_argument("--located-replicates", type=int, default=defaults.located_replicates,
                    help="Monte Carlo replicates rerun with located events (and on the grid beside them)")
     p.add_argument("--lmi-starts", type=int, default=defaults.lmi_starts,
@@ -522,11 +529,14 @@ def parse(argv=None, prog="python -m benchmarks.paper"):
         p.error("--replicates and --halving-replicates must be positive")
     if a.halvings < 1:
         p.error("--halvings must be at least 1")
+    if not a.located_T > 0:
+        p.error(f"--located-T must be positive, got {a.located_T}")
     return a.out, Setting(
         seed=a.seed, T=a.T, replicates=a.replicates, halvings=a.halvings,
         halving_replicates=min(a.halving_replicates, a.replicates),
         rho_grid=tuple(a.rho_grid), lmi_steps=a.lmi_steps, lmi_starts=a.lmi_starts,
         located=not a.no_located, located_replicates=max(1, min(a.located_replicates, a.replicates)),
+        located_T=a.located_T,
     )
 
 

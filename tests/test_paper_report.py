@@ -140,10 +140,10 @@ def test_located_section_sets_grid_beside_located_and_rests_zeno_on_located_gaps
                               resolution_limited_total=[1, 0], settled=[True, True], diverged=[False, False],
                               zeno_suspected=[False, False], event_overflow=[0, 0])
           for g in claims.GRAPHS for mode in ("grid", "located")}
-    m = {"setting": {"T": 1.0, "dt": 0.001, "seed": 0, "max_events_per_step": 32,
+    m = {"setting": {"T": 30.0, "dt": 0.001, "seed": 0, "max_events_per_step": 32,
                      "mc_baselines": [["relative", 0.1]]},
-         "seed_runs": seed_grid, "rho_grid": rho,
-         "located": {"seed_runs": seed_loc, "rho_grid": loc_rho, "monte_carlo": mc}}
+         "located": {"T": 1.0, "seed_runs": seed_loc, "seed_runs_grid": seed_grid, "rho_grid": loc_rho,
+                     "rho_grid_grid": {k.rsplit("/", 1)[0]: v for k, v in rho.items()}, "monte_carlo": mc}}
     text = paper_report._located_section(m)
     # The example's row: 60 broadcasts on the grid, 42 located; the cap's steps flagged.
     assert "| G2 | adaptive held | 60 | 42 | 0.001 | 2.5e-06 | 18 | 0 | 4 (zeno_suspected) | settled / settled |" in text
@@ -151,4 +151,5 @@ def test_located_section_sets_grid_beside_located_and_rests_zeno_on_located_gaps
     # Paired: located - grid = -10 and -20, median -15.
     assert "| G1 | located - grid (paired) | 2 | -15 |" in text
     assert "does not hold" in text and "G2 held" in text and "cap of 32" in text
+    assert "both over T = 1 s" in text
     assert paper_report._located_section({"setting": {}, "located": None}).startswith("Not run")

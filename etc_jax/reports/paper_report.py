@@ -206,7 +206,7 @@ def _located_section(m):
     for graph in GRAPHS:
         keys = [f"adaptive_{r}" for r in READINGS] + [f"baseline_{f}_{r:g}" for f, r in s["mc_baselines"]]
         for key in keys:
-            g, lo = m["seed_runs"][f"{graph}/{key}"], loc["seed_runs"][f"{graph}/{key}"]
+            g, lo = loc["seed_runs_grid"][f"{graph}/{key}"], loc["seed_runs"][f"{graph}/{key}"]
             state = lambda r: "diverged" if r["diverged"] else "settled" if r["settled"] else "not settled"  # noqa: E731
             rows.append((graph, key.replace("_", " "), sum(g["triggers"]), sum(lo["triggers"]),
                          fmt(_f(g["min_inter_event"])), fmt(_f(lo["min_inter_event"])),
@@ -223,7 +223,7 @@ def _located_section(m):
         for i, rho in enumerate(rhos):
             cells = [fmt(rho)]
             for form in FORMS:
-                g = m["rho_grid"][f"{graph}/{form}/{s['dt']:g}"]["runs"][i]
+                g = loc["rho_grid_grid"][f"{graph}/{form}"]["runs"][i]
                 lo = loc["rho_grid"][f"{graph}/{form}"]["runs"][i]
                 flag = " Z" if lo["zeno_suspected"] else ""
                 cells.append(f"{g['triggers'][0]} / {lo['triggers'][0]}{flag}")
@@ -251,8 +251,9 @@ def _located_section(m):
 most {cap} located events per grid step and scenario; at the cap the rest of the step falls back
 to the grid rule and the run is flagged `zeno_suspected`). On the grid a broadcast can follow
 the previous one no sooner than dt later, so gaps below dt, and any accumulation, are invisible
-there; located, the smallest gap is a true time. Same initial states, T = {fmt(s['T'])} s,
-dt = {fmt(s['dt'])} s, float64.
+there; located, the smallest gap is a true time. Same initial states, grid and located
+runs both over T = {fmt(loc['T'])} s (shorter than the paper's horizon: a located step costs
+what its events cost), dt = {fmt(s['dt'])} s, float64.
 
 The paper's example:
 
