@@ -296,6 +296,10 @@ def test_figures_and_titles_name_the_event_mode_only_when_there_are_several():
     fig = plots.parameter_curves(summary, "rho", both)
     titles = [ax.get_title() for ax in fig.axes if ax.get_title()]
     assert titles == ["g, N = 4, grid events", "g, N = 4, located events"]
+    # A curve against dt spans every dt: its panel titles name none.
+    two = dict(SETTING, dt=[0.001, 0.002])
+    fig = plots.parameter_curves(pd.concat([synthetic_summary().assign(dt=d) for d in two["dt"]]), "dt", two)
+    assert [ax.get_title() for ax in fig.axes if ax.get_title()] == ["g, N = 4"]
 
 
 def test_events_convergence_draws_one_line_per_mode_per_mechanism_and_rings_the_cap():

@@ -85,7 +85,8 @@ def setting_line(setting) -> str:
 
 
 def block_title(topology, agents, dt, setting, events="grid"):
-    extra = f", dt = {dt:g} s" if len(setting["dt"]) > 1 else ""
+    # dt None: the block spans every dt (a curve against dt).
+    extra = f", dt = {dt:g} s" if len(setting["dt"]) > 1 and dt is not None else ""
     extra += f", {events} events" if len(_modes(setting)) > 1 else ""
     return f"{topology}, N = {agents}{extra}"
 
@@ -104,7 +105,7 @@ def blocks(table, drop=()):
 
 
 def title_of(values, setting):
-    return block_title(values.get("topology"), values.get("agents"), values.get("dt", setting["dt"][0]), setting,
+    return block_title(values.get("topology"), values.get("agents"), values.get("dt"), setting,
                        values.get("events", "grid"))
 
 
