@@ -376,11 +376,16 @@ def located_runs(s: Setting):
 
 def conditioning_runs(s: Setting):
     """Count spread under 1-ulp and 1000-ulp perturbations of the initial state
-    (`benchmarks.conditioning`): relative baseline rho = 0.1 on G1, T = 10 s."""
+    (`benchmarks.conditioning`): relative baseline rho = 0.1 on G1, T = 10 s on
+    the grid, `located_T` located."""
     from benchmarks import conditioning
 
-    modes = ("grid", "located") if s.located else ("grid",)
-    return conditioning.measure(modes, copies=64, T=min(10.0, s.T), dt=s.dt, ulps=(1, 1000), log=log)
+    rows = conditioning.measure(("grid",), copies=64, T=min(10.0, s.T), dt=s.dt, ulps=(1, 1000), log=log)
+    if s.located:
+        # Located over the located reruns' horizon (a located step costs its events).
+        rows += conditioning.measure(("located",), copies=64, T=min(10.0, s.T, s.located_T), dt=s.dt,
+                                     ulps=(1, 1000), log=log)
+    return rows
 
 
 # -- part 3: Theorem 1 ------------------------------------------------------------------------
