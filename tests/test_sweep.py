@@ -369,4 +369,7 @@ def test_both_event_modes_meet_the_same_draws(tmp_path):
         np.testing.assert_array_equal(grid[column].to_numpy(), located[column].to_numpy())
     np.testing.assert_allclose(grid.loc["open_loop", "final_error"], located.loc["open_loop", "final_error"],
                                rtol=1e-12)
-    assert (grid["triggers_total"] >= 5).all() and (located["triggers_total"] >= 5).all()
+    # Every agent broadcasts at t = 0 under the threshold rule; the open loop never does.
+    for table in (grid, located):
+        assert (table.loc["constant_threshold", "triggers_total"] >= 5).all()
+        assert (table.loc["open_loop", "triggers_total"] == 0).all()
