@@ -524,7 +524,7 @@ def parse(argv=None, prog="python -m benchmarks.paper"):
     p.add_argument("--no-located", action="store_true",
                    help="grid events only: skip the located-events reruns")
     p.add_argument("--located-T", type=float, default=defaults.located_T,
-                   help="horizon of the located reruns and of the grid runs beside them (at most --T)")
+                   help="horizon in seconds of the located reruns and of the grid runs beside them (capped at T)")
     p.add_argument("--located-replicates", type=int, default=defaults.located_replicates,
                    help="Monte Carlo replicates rerun with located events (and on the grid beside them)")
     p.add_argument("--lmi-starts", type=int, default=defaults.lmi_starts,
