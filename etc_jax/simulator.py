@@ -43,6 +43,7 @@ import numpy as np
 from jax import lax
 
 from . import channel as _channel
+from . import events as _events
 from . import metrics as _metrics
 from . import sharding
 from ._batch_last import vmap_last
@@ -173,7 +174,8 @@ def simulate(
     if not isinstance(mechanism, Mechanism):
         raise ValueError(f"mechanism must be a Mechanism, got {type(mechanism).__name__}")
     n_steps = grid_steps(T, dt)
-    mechanism.check_step(dt)
+    # A switching scenario's dwell is a multiple of dt in both modes (switches at grid times).
+    scenario.check_step(dt)
     if method not in METHODS:
         raise ValueError(f"method={method!r} is not an option; choose one of {METHODS}")
     if not isinstance(events, str) or events not in EVENTS:
@@ -182,6 +184,11 @@ def simulate(
             or max_events_per_step < 1):
         raise ValueError(f"max_events_per_step must be a positive int, got {max_events_per_step!r}")
     max_events_per_step = int(max_events_per_step)
+    if events == "grid":
+        # Located events need no grid alignment (e.g. a period that is not a multiple of dt).
+        mechanism.check_step(dt)
+    if events == "located" and channel is not None:
+        raise ValueError("channel= is not supported with events='located'; use events='grid'")
     if record_every is not None:
         if isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer)):
             raise ValueError(f"record_every must be None or a positive int, got {record_every!r}")
@@ -204,8 +211,6 @@ def simulate(
     if channel is not None:
         batch = _common_batch(batch, channel.batch_size(), "the channel parameters")
     size = 1 if batch is None else batch
-    if events == "located":
-        raise NotImplementedError("events='located' is not built yet; use events='grid'")
     plan, links = _channel.prepare(channel, key, dt, n_steps, size, scenario.dtype)
     mechanism = mechanism.prepared(scenario.n_agents, scenario.dtype, size)
     if batch is None:
@@ -221,7 +226,8 @@ def simulate(
     mechanism = _bind_batch(*sharding.split(scenario, shared_sc), mechanism)
     constants = tuple(jnp.asarray(c, scenario.dtype) for c in (dt, tol, divergence_bound))
     static = dict(n_steps=n_steps, method=method, record_every=record_every,
-                  options=options, plan=plan)
+                  options=options, plan=plan,
+                  located=None if events == "grid" else max_events_per_step)
     per_scenario = (mechanism, links)
     result = sharding.run_batched(
         functools.partial(_run_batch, **static),
@@ -307,16 +313,22 @@ def _sample(carry, count, dt):
 
 
 def _simulate_one(sc, mech, dt, tol, bound, *, n_steps, method, record_every, options=None, plan=None,
-                  links=None):
+                  links=None, located=None):
     """One scenario; `mech` is bound to it already (`Mechanism.bind`, `_bind_batch`);
-    `plan`, `links`: its channel (`etc_jax.channel.prepare`), or None."""
+    `plan`, `links`: its channel (`etc_jax.channel.prepare`), or None; `located`:
+    None on the grid, else the cap of located events per step (`etc_jax.events`)."""
     options = ExecutionOptions() if options is None else options
     gate = HardGate()
-    metrics = _metrics.exact_metrics(tol)
+    metrics = _metrics.exact_metrics(tol, located=located is not None)
     link = None if plan is None else (plan, links)
-    step = functools.partial(grid_step, sc, mech, gate, metrics, dt, bound, method, options, link=link)
     no_event = jnp.zeros(sc.x.shape, jnp.int32) - 1
-    carry = initial_carry(sc, mech, gate, metrics, dt, jnp.zeros((), jnp.int32), no_event, link)
+    if located is None:
+        step = functools.partial(grid_step, sc, mech, gate, metrics, dt, bound, method, options, link=link)
+        carry = initial_carry(sc, mech, gate, metrics, dt, jnp.zeros((), jnp.int32), no_event, link)
+    else:
+        step = functools.partial(_events.located_step, sc, mech, gate, metrics, dt, bound, method, options,
+                                 cap=located)
+        carry = _events.initial_carry(sc, mech, gate, metrics, dt, jnp.zeros((), jnp.int32), no_event, link)
     run = functools.partial(_run_steps, step, unroll=options.scan_unroll)
     trajectory = None
     if record_every is None:
@@ -355,17 +367,17 @@ def _result(sc, mech, metrics, carry, dt, n_steps, trajectory) -> SimulationResu
     )
 
 
-_STATIC = ("n_steps", "method", "record_every", "options", "devices", "plan")
+_STATIC = ("n_steps", "method", "record_every", "options", "devices", "plan", "located")
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
 def _run_batch(sc_batched, sc_shared, mech, constants, *, n_steps, method, record_every,
-               options, devices, plan=None):
+               options, devices, plan=None, located=None):
     """The batch on `devices`: leaves of `sc_batched` and `mech` (the mechanism and
     the channel's links) have the batch axis first; `sc_shared` holds the scenario
     leaves shared by the whole batch."""
     one = functools.partial(_simulate_one, n_steps=n_steps, method=method, record_every=record_every,
-                            options=options, plan=plan)
+                            options=options, plan=plan, located=located)
 
     def local(sc_b, mech, sc_s, constants):
         leaves = jax.tree_util.tree_leaves((sc_b, mech))
@@ -416,7 +428,7 @@ def _shared_leaves(sc: Scenario):
             return False
 
     def shared(path, a):
-        return path[0].name in ("laplacian", "pinning", "dynamics") and same(a)
+        return path[0].name in ("laplacian", "pinning", "dynamics", "switching") and same(a)
 
     return jax.tree_util.tree_map_with_path(shared, sc)
 
@@ -432,7 +444,8 @@ def _bytes_per_scenario(sc: Scenario, shared, mech, n_steps: int, record_every: 
     inputs += sum(per_leaf(a) for a in jax.tree_util.tree_leaves(mech))
     # The Laplacian and a transposed copy (large N; an edge list: its gathered
     # neighbour values), and the step's temporaries.
-    work = (2 * sc.laplacian_entries + _TEMPORARIES_PER_AGENT * n) * item
+    graphs = 1 if sc.switching is None else 1 + sc.switching.n_graphs  # the K graphs and the active one
+    work = (2 * graphs * sc.laplacian_entries + _TEMPORARIES_PER_AGENT * n) * item
     if plan is not None:
         # The channel's ring buffer (at most position and velocity per slot).
         work += 2 * plan.slots * n * item

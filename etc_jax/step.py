@@ -21,13 +21,13 @@ at each t_k:
 `grid_step` composes these; the exact simulator (`etc_jax.simulator`) and the
 smoothed one (`etc_jax.smooth`) differ only in the gate and in their metrics.
 
-Seams for what is planned on top of this core (not built yet):
-- Located events: an inner bounded loop inside one grid step (find the earliest
-  root of a trigger function in the step, `integrate` to it over a sub-interval,
-  `fire` the agents whose trigger crossed, re-evaluate for a cascade, go on to the
-  step's end) replaces the single fire-then-integrate of `grid_step`, reusing
-  `gate_value`, `fire` and `integrate(h=...)` unchanged: `integrate` takes the
-  sub-interval length `h` separately from the grid step `dt` that triggers see.
+Located events (`etc_jax.events`, built): a bounded inner loop inside one grid
+step (find the earliest root of a trigger function in the step, `integrate` to
+it over a sub-interval, `fire` the agents whose trigger holds, re-evaluate for a
+cascade, go on to the step's end, `freeze` at the step's end) replaces the single
+fire-then-integrate of `grid_step`, reusing `trigger_values`, `fire`,
+`integrate(h=..., dt=...)` and `freeze` unchanged: `integrate` takes the
+sub-interval length `h` separately from the grid step `dt` that triggers see.
 
 An imperfect channel (`etc_jax.channel`, built): with a `channel.Link` given,
 what a broadcast changes is two things, what the sender holds (`held`) and what
@@ -35,6 +35,12 @@ its neighbours received (`StepCarry.channel`: delayed, dropped, quantised), and
 the mechanism sees the agents' noisy measurements; `channel.fire` replaces `fire`
 and a `channel.Sample` (noise, received values) reaches `gate_value` and `rhs`.
 Without a link (`link=None`) every function here is what it was, bit for bit.
+
+Switching topologies: `grid_step` and `initial_carry` hand every mechanism call
+the scenario of the graph active at that grid time, `sc.at_step(k, dt)` (the
+trigger at t_k and the integration over [t_k, t_{k+1}] see the graph of step k; at
+a switch instant that is the new graph). For one fixed graph `at_step` is the
+scenario itself, so nothing changes.
 
 Trade-offs taken:
 - Branch-free: masks (`jnp.where`) for triggers and for freezing a diverged
@@ -70,9 +76,11 @@ __all__ = [
     "initial_ode",
     "rhs",
     "integrate",
+    "trigger_values",
     "gate_value",
     "fire",
     "advance",
+    "freeze",
     "Start",
     "End",
     "initial_carry",
@@ -102,6 +110,10 @@ class StepCarry(NamedTuple):
     ahead: Any  # (N,) the gate at this step's grid time, when evaluated one step ahead
     metrics: tuple  # one state per metric, in the order of the metrics given
     channel: Any = None  # `channel.ChannelState`, or None on the ideal channel
+    # Located events (`etc_jax.events`): (N,) time of each agent's last broadcast
+    # after the start of its step `last_event` (seconds, in [0, dt]); None on the
+    # grid, where broadcasts happen at grid times only.
+    event_offset: Any = None
 
 
 class StepInfo(NamedTuple):
@@ -114,9 +126,12 @@ class StepInfo(NamedTuple):
     error: Any  # e(t_{k+1}) of the advanced state, before the divergence freeze
     diverged: Any  # diverged at or before this step
     blew_up: Any  # diverged in this step
-    # Located events: the step reached `max_events_per_step` located events and
-    # finished on the grid rule (a bool); None on the grid, where there is no cap.
-    overflow: Any = None
+    # Located events (`etc_jax.events`); None on the grid, where `fire` and
+    # `last_event` say it all (one broadcast at most per agent and step):
+    overflow: Any = None  # () the step reached the cap of located events (bool)
+    events: Any = None  # (N,) int32 broadcasts of each agent in [t_k, t_{k+1})
+    min_gap: Any = None  # () smallest time between two broadcasts of one agent in the step (inf if none)
+    short_gaps: Any = None  # (N,) int32 broadcasts less than dt after the agent's previous one
 
 
 class HardGate(NamedTuple):
@@ -171,12 +186,16 @@ def initial_ode(sc, mech) -> Ode:
     return Ode(sc.x, sc.v, sc.leader_x, sc.leader_v, mech.init(sc), jnp.zeros((), sc.dtype))
 
 
-def rhs(sc, mech, dt, t, y: Ode, held, sample=None) -> Ode:
+def rhs(sc, mech, dt, t, y: Ode, held, sample=None, follow=False) -> Ode:
     """Time derivatives of every continuous state at time t, held values fixed.
 
     `sample` (`channel.Sample`, None on the ideal channel): the mechanism sees the
-    measured states and the received values; f sees the true state.
+    measured states and the received values; f sees the true state. `follow`:
+    the held values are the current ones at every instant (continuous
+    communication, located events), `held` is ignored.
     """
+    if follow:
+        held = mech.broadcast(y.x, y.v)
     if sample is None:
         s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
     else:
@@ -199,14 +218,14 @@ def _axpy(y, a, k):
 
 
 def integrate(sc, mech, method, t, y: Ode, h, held, options: ExecutionOptions, dt=None,
-              sample=None) -> Ode:
+              sample=None, follow=False) -> Ode:
     """y at t + h from y at t by one RK4 (or Euler) step, held values constant.
 
     `dt` is the grid step that the mechanism sees (`Snapshot.dt`); default h. A
     sub-interval of a grid step (located events) passes h < dt. `sample`: the
-    channel's view of the step (see `rhs`), constant over it.
+    channel's view of the step (see `rhs`), constant over it; `follow`: see `rhs`.
     """
-    rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt, sample=sample)
+    rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt, sample=sample, follow=follow)
     if options.stage_loop and method == "rk4" and sc.n_agents <= options.stage_loop_max_agents:
         return _rk4_loop(rhs_, t, y, h, held)
     k1 = rhs_(t, y, held)
@@ -246,17 +265,29 @@ def _rk4_loop(rhs_, t, y, h, held):
     return jax.tree_util.tree_map(lambda yi, a: yi + h / 6 * a, y, acc)
 
 
+def trigger_values(sc, mech, dt, t, since, y: Ode, held, sample=None, frozen=False, located=False):
+    """(N,) the trigger functions E_i at time t, from the state `y` at t, the held
+    values and the time `since` each agent's last broadcast; `sample` as in `rhs`;
+    `frozen`: the state is read through `lax.stop_gradient`; `located`: the rule
+    as checked in continuous time (`Mechanism.located_trigger_function`)."""
+    if sample is None:
+        s = Snapshot(t, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
+    else:
+        x, v = _channel.measured(sample, y.x, y.v)
+        s = Snapshot(t, x, v, y.leader_x, y.leader_v, held, y.mechanism, dt, sample.received)
+    if frozen:
+        s = lax.stop_gradient(s)
+    if located:
+        return mech.located_trigger_function(sc, s, since)
+    return mech.trigger_function(sc, s, since)
+
+
 def gate_value(sc, mech, gate, dt, k, y: Ode, held, last_event, sample=None):
     """The gate's weight at t_k = k dt, from the state at t_k and the values held
     since t_{k-1} (before the t = 0 and divergence masks); `sample` as in `rhs`."""
-    if sample is None:
-        s = Snapshot(k * dt, y.x, y.v, y.leader_x, y.leader_v, held, y.mechanism, dt)
-    else:
-        x, v = _channel.measured(sample, y.x, y.v)
-        s = Snapshot(k * dt, x, v, y.leader_x, y.leader_v, held, y.mechanism, dt, sample.received)
-    if getattr(gate, "frozen", False):
-        s = lax.stop_gradient(s)
-    return gate.weight(mech.trigger_function(sc, s, (k - last_event) * dt))
+    value = trigger_values(sc, mech, dt, k * dt, (k - last_event) * dt, y, held, sample,
+                           frozen=getattr(gate, "frozen", False))
+    return gate.weight(value)
 
 
 def fire(mech, gate, w, k, y: Ode, held, last_event):
@@ -273,6 +304,12 @@ def advance(sc, mech, method, t, y: Ode, dt, held, bound, diverged, options, sam
     keeps its last finite state (the step is computed, then discarded by a mask).
     """
     y_next = integrate(sc, mech, method, t, y, dt, held, options, sample=sample)
+    return freeze(y_next, y, bound, diverged)
+
+
+def freeze(y_next: Ode, y: Ode, bound, diverged):
+    """The divergence freeze of a grid step from `y` to `y_next`: (state at the
+    step's end, its error before the freeze, diverged, blew_up)."""
     e_next = ode_error(y_next)
     finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree_util.tree_leaves(y_next)]))
     # `~(e <= bound)` is also true for a NaN error.
@@ -308,6 +345,7 @@ def initial_carry(sc, mech, gate, metrics, dt, k0, last_event, link=None) -> Ste
     at t = 0 (measured, quantised), held by everybody."""
     y = initial_ode(sc, mech)
     start = Start(sc, mech, y, ode_error(y))
+    sc = sc.at_step(k0, dt)
     if link is not None:
         plan, params = link
         sample = _channel.Sample(*_channel.noise(plan, params, k0, sc.n_agents, sc.dtype), None)
@@ -340,6 +378,8 @@ def grid_step(sc, mech, gate, metrics, dt, bound, method, options: ExecutionOpti
     """
     k, y = carry.step, carry.ode
     t = k * dt
+    switching = sc
+    sc = switching.at_step(k, dt)  # the graph active on [t_k, t_{k+1})
     trigger_view = control_view = None
     if link is not None:
         plan, params = link
@@ -366,7 +406,8 @@ def grid_step(sc, mech, gate, metrics, dt, bound, method, options: ExecutionOpti
         ahead_view = None
         if link is not None:
             ahead_view = _channel.sample(plan, params, state, k + 1, 1, sc.n_agents, sc.dtype)
-        ahead = gate_value(sc, mech, gate, dt, k + 1, y_next, held, last_event, ahead_view)
+        ahead = gate_value(switching.at_step(k + 1, dt), mech, gate, dt, k + 1, y_next, held, last_event,
+                           ahead_view)
     else:
         ahead = carry.ahead
     info = StepInfo(k=k, fire=w, last_event=carry.last_event, ode=y_next, error=e_next,

@@ -146,11 +146,34 @@ def test_every_shipped_config_parses():
         (dict(mechanism=[{"kind": "adaptive", "c0": {"normal": [0, 1]}}]), r"mechanism\[0\].c0 must be a value or one of"),
         (dict(mechanism=[{"kind": "adaptive", "beta": {"loguniform": [0.0, 1.0]}}]), r"beta.loguniform needs a positive range"),
         (dict(mechanism=[{"kind": "adaptive"}, {"kind": "adaptive"}]), r"two blocks labelled 'adaptive'"),
+        (dict(events="continuous"), r"tiny.toml: events must be one of 'grid', 'located', got 'continuous'"),
+        (dict(events=["grid", 1]), r"tiny.toml: events must be a string, got 1"),
+        (dict(events=[]), r"tiny.toml: events must not be an empty list"),
+        (dict(max_events_per_step=0), r"tiny.toml: max_events_per_step must be at least 1, got 0"),
+        (dict(max_events_per_step=True), r"tiny.toml: max_events_per_step must be an integer, got True"),
+        (dict(max_events_per_step=8.0), r"tiny.toml: max_events_per_step must be an integer, got 8.0"),
+        (dict(events="located", channel={"delay": 0.01}), r"tiny.toml: events = 'located' cannot be combined with \[channel\]"),
     ],
 )
 def test_config_errors_name_the_file_and_key(changes, message):
     with pytest.raises(ConfigError, match=message):
         tiny(**changes)
+
+
+def test_events_is_a_grid_axis_like_dt():
+    from etc_jax.simulator import MAX_EVENTS_PER_STEP
+    from etc_jax.sweep.plan import plan
+
+    assert tiny().events == ("grid",) and tiny().max_events_per_step == MAX_EVENTS_PER_STEP
+    config = tiny(events=["grid", "located"], dt=[0.01, 0.005], max_events_per_step=4)
+    assert config.events == ("grid", "located") and config.max_events_per_step == 4
+    assert parse_config({**TINY, "events": "located"}).events == ("located",)
+    groups = plan(config)
+    # 2 topologies x 2 steps x 2 modes x 4 mechanism blocks, every combination once
+    assert len(groups) == 2 * 2 * 2 * 4
+    combos = {(g.topology.name(), g.dt, g.events, g.mechanism.label) for g in groups}
+    assert len(combos) == len(groups)
+    assert {g.events for g in groups} == {"grid", "located"}
 
 
 def test_missing_and_broken_files(tmp_path):
@@ -186,6 +209,11 @@ def test_tables_have_the_documented_columns_and_rows(reference_run):
                                     "triggers_ci_low", "triggers_ci_high", "settling_time_median",
                                     "paired_triggers_median"}
     assert (summary["count"] == 9).all()
+    # On the grid there is no cap of located events: never flagged.
+    assert (runs["events"] == "grid").all() and (agents["events"] == "grid").all()
+    assert not runs["zeno_suspected"].any() and (runs["event_overflow"] == 0).all()
+    assert (summary["events"] == "grid").all()
+    assert (summary["zeno_suspected_rate"] == 0).all() and (summary["event_overflow_total"] == 0).all()
     meta = json.loads((reference_run.out_dir / "meta.json").read_text())
     for key in ("config", "versions", "devices", "dtype", "git_commit", "wall_seconds", "scenarios_per_second"):
         assert key in meta
@@ -239,6 +267,58 @@ def test_chunk_size_does_not_change_the_tables(reference_run, tmp_path):
     small = run_sweep(tiny(chunk=7), tmp_path / "c7", progress=False)
     assert small.meta["chunks"] > reference_run.meta["chunks"]
     assert_same_tables(tables_of(reference_run.out_dir), tables_of(small.out_dir))
+
+
+def test_group_chunk_shrinks_with_the_agents_to_fit_the_budget():
+    from etc_jax.sweep.plan import chunk_bytes_per_scenario, group_chunk, plan
+
+    topology = [{"family": "erdos_renyi", "agents": [6, 50, 400, 3000], "p": 0.1}]
+    config = tiny(chunk=1024, replicates=4096, topology=topology)
+    groups = {g.agents: g for g in plan(config)}
+    budget = 2**30
+    chunks = {n: group_chunk(config, g, budget) for n, g in groups.items()}
+    # The bound by hand: N = 400 in float32 is 64 * 400^2 + (3 * 400^2 + 128 * 400) * 4 bytes.
+    assert chunk_bytes_per_scenario(400, 4) == 64 * 160000 + (480000 + 51200) * 4
+    assert chunks[6] == chunks[50] == 1024  # the configured chunk where it fits
+    assert chunks[400] == (budget // chunk_bytes_per_scenario(400, 4)) // 16 * 16 == 80
+    assert chunks[3000] == 1  # never below one scenario
+    assert all(chunks[n] * chunk_bytes_per_scenario(n, 4) <= budget for n in (6, 50, 400, 3000))
+    # float64 needs more: a smaller chunk.
+    wide = tiny(chunk=1024, replicates=4096, dtype="float64", topology=topology)
+    wide_group = next(g for g in plan(wide) if g.agents == 400)
+    assert group_chunk(wide, wide_group, budget) == 64 < chunks[400]
+
+
+def test_a_chunk_that_shrinks_to_fit_memory_gives_the_same_tables_and_never_mixes(
+        reference_run, tmp_path, monkeypatch):
+    from etc_jax import sharding
+    from etc_jax.sweep.plan import chunk_bytes_per_scenario
+
+    # A budget that fits 7 scenarios of 6 agents (paper:G1) and 8 of 5 (erdos_renyi).
+    monkeypatch.setattr(sharding, "MEMORY_BUDGET", 7 * chunk_bytes_per_scenario(6, 4) + 1)
+    calls = []
+
+    def crash(group, start, stop):
+        calls.append((group.index, start, stop))
+        if len(calls) == 2:
+            raise KeyboardInterrupt("simulated crash")
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(tiny(), tmp_path, progress=False, on_chunk=crash)
+    assert calls == [(0, 0, 7), (0, 7, 9)]  # 9 replicates in chunks of 7, not one of 64
+    names = sorted(p.name for p in (tmp_path / "chunks").glob("*/*.runs.csv"))
+    assert names == ["g000-u0000000-0000007.runs.csv", "g000-u0000007-0000009.runs.csv"]
+    # Resumed with the budget that fits the configured chunk: other ranges, none reused.
+    monkeypatch.undo()
+    resumed = run_sweep(tiny(), tmp_path, progress=False)
+    assert resumed.meta["chunks_reused"] == 0
+    assert resumed.meta["chunks"] == reference_run.meta["chunks"]
+    assert_same_tables(tables_of(reference_run.out_dir), tables_of(tmp_path))
+    # And the shrunk chunks, run to the end, give the same tables too.
+    monkeypatch.setattr(sharding, "MEMORY_BUDGET", 7 * chunk_bytes_per_scenario(6, 4) + 1)
+    small = run_sweep(tiny(), tmp_path / "small", progress=False)
+    assert small.meta["chunks"] > reference_run.meta["chunks"]
+    assert_same_tables(tables_of(reference_run.out_dir), tables_of(tmp_path / "small"))
 
 
 def test_resume_after_a_crash_gives_the_same_tables(reference_run, tmp_path):
@@ -317,3 +397,31 @@ def test_kill_9_in_the_middle_then_resume(tmp_path):
     fresh = tmp_path / "fresh"
     subprocess.run(command[:5] + [str(fresh), "--quiet"], cwd=ROOT, env=env, check=True, capture_output=True)
     assert_same_tables(tables_of(out), tables_of(fresh))
+
+
+def test_both_event_modes_meet_the_same_draws(tmp_path):
+    import etc_jax as ej
+
+    try:
+        ej.simulate(ej.paper_scenario("G1", 0), ej.OpenLoop(), T=0.01, dt=0.01, events="located")
+    except NotImplementedError:
+        pytest.skip("this build has no located events")
+    config = parse_config({**TINY, "T": 0.05, "replicates": 4, "events": ["grid", "located"],
+                           "topology": {"family": "erdos_renyi", "agents": 5, "p": 0.5, "informed": 2},
+                           "mechanism": [{"kind": "open_loop"},
+                                         {"kind": "constant_threshold", "grid": {"rho": [0.3]}}]},
+                          source="tiny.toml")
+    runs = run_sweep(config, tmp_path, progress=False).runs
+    assert set(runs["events"]) == {"grid", "located"}
+    grid, located = (runs[runs["events"] == m].set_index(["mechanism", "replicate"]).sort_index()
+                     for m in ("grid", "located"))
+    # The same replicate: the same graph in both modes, and the open loop (which never
+    # broadcasts after t = 0) ends in the same state.
+    for column in ("edges", "lambda_min_H", "lambda_max_H", "informed"):
+        np.testing.assert_array_equal(grid[column].to_numpy(), located[column].to_numpy())
+    np.testing.assert_allclose(grid.loc["open_loop", "final_error"], located.loc["open_loop", "final_error"],
+                               rtol=1e-12)
+    # Every agent broadcasts at t = 0 under the threshold rule; the open loop never does.
+    for table in (grid, located):
+        assert (table.loc["constant_threshold", "triggers_total"] >= 5).all()
+        assert (table.loc["open_loop", "triggers_total"] == 0).all()

@@ -19,7 +19,8 @@ from .. import mechanisms, plugins
 from .._pytree import field_names
 from ..checks import is_not_numeric
 from ..graphs import PAPER_INITIAL_RANGE
-from ..simulator import METHODS, SETTLING_TOLERANCE
+from ..scenario import SWITCHING_ORDERS
+from ..simulator import EVENTS, MAX_EVENTS_PER_STEP, METHODS, SETTLING_TOLERANCE
 from ..topologies import DIRECTED_FAMILIES, FAMILIES, USES_P, check_builder
 
 __all__ = ["ConfigError", "SweepConfig", "TopologySpec", "MechanismSpec", "ChannelSpec", "Draw", "load_config",
@@ -65,6 +66,7 @@ class TopologySpec:
     leader_weight: tuple[float, float] = (1.0, 5.0)
     label: str = ""
     directed: bool = False
+    switching: tuple | None = None  # (graphs K, dwell in seconds, order), None: one fixed graph
 
     @property
     def is_paper(self):
@@ -85,10 +87,13 @@ class TopologySpec:
         if self.label:
             return self.label
         directed = ",directed" if self.directed else ""
+        if self.switching is not None:
+            graphs, dwell, order = self.switching
+            directed += f",switching={graphs}x{dwell:g}s {order}"
         if self.family in USES_P:
             extra = f",k={self.neighbours}" if self.family == "small_world" else ""
             return f"{self.family}(p={self.p:g}{extra}{directed})"
-        return f"{self.family}(directed)" if self.directed else self.family
+        return f"{self.family}({directed[1:]})" if directed else self.family
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,6 +153,8 @@ class SweepConfig:
     description: str = ""
     source: str = "<config>"
     channels: tuple = ()  # ChannelSpec blocks; () is the ideal channel (no channel columns)
+    events: tuple[str, ...] = ("grid",)  # trigger modes, a grid axis like dt ("grid", "located")
+    max_events_per_step: int = MAX_EVENTS_PER_STEP  # located events: the cap per grid step and scenario
 
     def channel_blocks(self) -> list:
         """(block index, its grid points) of every [channel] block; [None] without a channel."""
@@ -275,7 +282,8 @@ class _Parser:
     # -- sections -------------------------------------------------------------------
     def config(self, data):
         top = {"name", "description", "seed", "replicates", "T", "dt", "dtype", "chunk", "method",
-               "tol", "reference", "topology", "initial", "dynamics", "mechanism", "channel"}
+               "tol", "reference", "topology", "initial", "dynamics", "mechanism", "channel", "events",
+               "max_events_per_step"}
         self.known("", data, top)
         for required in ("name", "mechanism"):
             if required not in data:
@@ -292,6 +300,13 @@ class _Parser:
         for v in dt:
             if v > T:
                 self.fail("dt", f"= {v} is larger than T = {T}")
+        events_raw = data.get("events", "grid")
+        events_list = events_raw if isinstance(events_raw, list) else [events_raw]
+        if not events_list:
+            self.fail("events", "must not be an empty list")
+        events = tuple(dict.fromkeys(self.string("events", v, EVENTS) for v in events_list))
+        max_events = self.integer("max_events_per_step", data.get("max_events_per_step", MAX_EVENTS_PER_STEP),
+                                  minimum=1)
         mechs = self.mechanisms(data["mechanism"], dt)
         labels = [m.label for m in mechs]
         reference = data.get("reference")
@@ -305,7 +320,7 @@ class _Parser:
         topo_raw = data["topology"]
         topo_list = topo_raw if isinstance(topo_raw, list) else [topo_raw]
         topologies = tuple(
-            self.topology(f"topology[{i}]" if isinstance(topo_raw, list) else "topology", t)
+            self.topology(f"topology[{i}]" if isinstance(topo_raw, list) else "topology", t, dt)
             for i, t in enumerate(topo_list)
         )
         names = [t.name() for t in topologies]
@@ -320,6 +335,9 @@ class _Parser:
             self.channel(f"channel[{i}]" if isinstance(channel_raw, list) else "channel", c, dt)
             for i, c in enumerate(channel_list)
         )
+        if "located" in events and channels:
+            # Located events assume the ideal channel (simulate rejects the pair too).
+            self.fail("events", "= 'located' cannot be combined with [channel] blocks; use events = 'grid' there")
         return SweepConfig(
             name=name,
             description=self.string("description", data.get("description", "")),
@@ -341,12 +359,14 @@ class _Parser:
             reference=reference,
             source=self.source,
             channels=channels,
+            events=events,
+            max_events_per_step=max_events,
         )
 
-    def topology(self, key, raw):
+    def topology(self, key, raw, dts=()):
         raw = self.table(key, raw)
         allowed = {"family", "agents", "p", "neighbours", "weights", "informed", "leader_weight", "label",
-                   "directed"}
+                   "directed", "switching"}
         self.known(key, raw, allowed)
         family = self.string(f"{key}.family", raw.get("family", "paper:G1"))
         if not plugins.is_import_path(family) and family not in FAMILIES + PAPER_FAMILIES:
@@ -368,6 +388,8 @@ class _Parser:
             leader_weight=self.interval(f"{key}.leader_weight", raw.get("leader_weight", [1.0, 5.0])),
             label=self.string(f"{key}.label", raw.get("label", "")),
             directed=self.boolean(f"{key}.directed", raw.get("directed", False)),
+            switching=self.switching(f"{key}.switching", raw["switching"], family, dts)
+            if "switching" in raw else None,
         )
         if spec.directed and family not in DIRECTED_FAMILIES:
             self.fail(f"{key}.directed", f"is for the random families {', '.join(DIRECTED_FAMILIES)}, "
@@ -391,6 +413,25 @@ class _Parser:
             if family in ("erdos_renyi", "small_world") and spec.p > 1:
                 self.fail(f"{key}.p", f"is a probability for family {family!r}, got {spec.p}")
         return spec
+
+    def switching(self, key, raw, family, dts):
+        """{graphs = K, dwell = seconds, order = "cyclic" | "random"}: K graphs of the
+        family per replicate; dwell a multiple of every dt."""
+        raw = self.table(key, raw)
+        self.known(key, raw, {"graphs", "dwell", "order"})
+        if family in PAPER_FAMILIES:
+            self.fail(key, f"draws K graphs of a random family; {family!r} is one fixed graph")
+        for name in ("graphs", "dwell"):
+            if name not in raw:
+                self.fail(f"{key}.{name}", "is required")
+        graphs = self.integer(f"{key}.graphs", raw["graphs"], minimum=2)
+        dwell = self.number(f"{key}.dwell", raw["dwell"], positive=True)
+        order = self.string(f"{key}.order", raw.get("order", "cyclic"), SWITCHING_ORDERS)
+        for dt in dts:
+            steps = round(dwell / dt)
+            if steps < 1 or abs(dwell / dt - steps) > 1e-9 * max(steps, 1):  # as Scenario
+                self.fail(f"{key}.dwell", f"= {dwell} is not a multiple of dt = {dt}")
+        return (graphs, dwell, order)
 
     def informed(self, key, value):
         if isinstance(value, float) and not isinstance(value, bool):

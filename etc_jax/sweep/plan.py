@@ -1,19 +1,22 @@
 """The plan of a sweep and the scenarios of its replicates.
 
-A sweep is a list of groups, one per (topology block, agent count, dt, channel
-block, mechanism block). A group's units are (mechanism grid point, channel grid
+A sweep is a list of groups, one per (topology block, agent count, dt, event
+mode, channel block, mechanism block). A group's units are (mechanism grid point, channel grid
 point, replicate) triples, replicate fastest; its units are cut into chunks of
 `chunk` scenarios, each one compiled call (a channel grid is a batch axis, so a
 channel block compiles once per mechanism).
 
 Common random numbers: replicate r's scenario (topology, initial state, drawn
 dynamics) comes from `fold_in(key(seed), r)` alone, so it is the same for every
-mechanism and grid point and whatever the chunk size; differences between
-mechanisms are paired. A drawn mechanism parameter comes from the same key and
+mechanism, grid point and event mode and whatever the chunk size; differences
+between mechanisms (and between grid and located events) are paired. A drawn mechanism parameter comes from the same key and
 the parameter's name, so two mechanisms that draw `gain` draw the same values.
 The channel (delays, dropouts, noise) of replicate r draws from
 `fold_in(fold_in(key(seed), r), 4)` and its drawn parameters from stream 5, so
 every mechanism meets the same channel on the same replicate.
+A switching topology's graph j of replicate r is drawn from the topology stream
+salted with j (graph 0 from the topology stream itself: the graph a fixed
+topology block would draw), its random order from stream 6.
 """
 
 from __future__ import annotations
@@ -27,16 +30,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import dynamics as dynamics_models
+from .. import sharding
 from ..graphs import draw_initial_state, paper_graph
 from ..scenario import Scenario
+from ..simulator import _TEMPORARIES_PER_AGENT
 from ..topologies import prefers_edge_list, random_topologies
 from .config import Draw, MechanismSpec, SweepConfig, TopologySpec
 
-__all__ = ["Group", "plan", "chunk_ranges", "sample_scenarios", "draw_parameters", "draw_dynamics",
+__all__ = ["Group", "plan", "chunk_ranges", "group_chunk", "chunk_bytes_per_scenario",
+           "sample_scenarios", "draw_parameters", "draw_dynamics",
            "build_mechanism", "build_channel"]
 
 # Independent random streams of one replicate.
-_TOPOLOGY, _INITIAL, _MECHANISM, _DYNAMICS, _CHANNEL, _CHANNEL_PARAMETERS = 0, 1, 2, 3, 4, 5
+_TOPOLOGY, _INITIAL, _MECHANISM, _DYNAMICS, _CHANNEL, _CHANNEL_PARAMETERS, _SWITCHING = 0, 1, 2, 3, 4, 5, 6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +54,7 @@ class Group:
     mechanism: MechanismSpec
     points: tuple  # grid points (dicts)
     channel: tuple | None = None  # (channel block index, its grid points), None: ideal
+    events: str = "grid"  # when triggers are checked (`simulate(events=...)`)
 
     @property
     def channel_count(self):
@@ -68,15 +75,55 @@ def plan(config: SweepConfig) -> list[Group]:
     for topology in config.topologies:
         for agents in topology.agents:
             for dt in config.dt:
-                for channel in config.channel_blocks():
-                    for mech in config.mechanisms:
-                        groups.append(Group(len(groups), topology, agents, dt, mech, tuple(mech.grid_points()),
-                                            channel))
+                for events in config.events:
+                    for channel in config.channel_blocks():
+                        for mech in config.mechanisms:
+                            groups.append(Group(len(groups), topology, agents, dt, mech,
+                                                tuple(mech.grid_points()), channel, events))
     return groups
 
 
 def chunk_ranges(n_units, chunk):
     return [(start, min(start + chunk, n_units)) for start in range(0, n_units, chunk)]
+
+
+# Bytes per scenario and entry of its N x N Laplacian that building a chunk keeps
+# alive at once on the host: the drawn graph (float32, in JAX), its float64 copy
+# with rows summed to zero, the checks of `Scenario.from_arrays` (float64 copies
+# and masks), H for the eigenvalues and their workspace. Measured with tracemalloc
+# at N = 64 and 200: ~35 bytes of numpy arrays per entry, plus JAX's buffers;
+# 64 is a round bound above both.
+_HOST_BYTES_PER_ENTRY = 64
+
+
+def chunk_bytes_per_scenario(agents: int, itemsize: int) -> int:
+    """A generous estimate of the memory one scenario of a sweep chunk needs: the
+    host arrays that draw and check its graph (every random family is drawn as an
+    N x N Laplacian, also those simulated as edge lists) and the simulator's state
+    (as `simulate` estimates it for a Laplacian per scenario)."""
+    entries = agents * agents
+    return _HOST_BYTES_PER_ENTRY * entries + (3 * entries + _TEMPORARIES_PER_AGENT * agents) * itemsize
+
+
+def group_chunk(config: SweepConfig, group: Group, budget: int | None = None) -> int:
+    """Scenarios per chunk of `group`: the configured `chunk`, or fewer where that
+    many scenarios of this size would not fit `budget` (bytes; default
+    `sharding.MEMORY_BUDGET`, the environment variable ETC_JAX_MEMORY_BUDGET).
+
+    The largest chunk <= config.chunk that fits, rounded down to a multiple of
+    `sharding.LANES` when it is at least that (the simulator pads a batch to whole
+    multiples), and never below 1. Results do not depend on it (a scenario's row is
+    the same whatever the chunk); the chunk files are named by their unit range,
+    so a rerun with another budget computes the ranges it has not got and never
+    reads a file as another range.
+    """
+    budget = sharding.MEMORY_BUDGET if budget is None else budget
+    itemsize = 8 if config.dtype == "float64" else 4
+    fits = max(1, budget // chunk_bytes_per_scenario(group.agents, itemsize))
+    chunk = min(config.chunk, group.units(config.replicates), fits)
+    if chunk < config.chunk and chunk >= sharding.LANES:
+        chunk = chunk // sharding.LANES * sharding.LANES
+    return max(1, chunk)
 
 
 @jax.jit
@@ -135,7 +182,10 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
 
     Returns (Scenario batch, info) where info holds numpy arrays: edges, informed,
     lambda_min_H, lambda_max_H, redraws, repaired per scenario; degree, weighted_degree,
-    leader_weight per agent; and the drawn dynamics parameters ("dynamics").
+    leader_weight per agent; the drawn dynamics parameters ("dynamics"); and for a
+    switching topology its columns ("switching": switching_graphs, switching_dwell).
+    With switching, the graph facts are graph 0's, except redraws (summed over the
+    K graphs) and repaired (any of them).
     """
     replicates = np.asarray(replicates)
     b = len(replicates)
@@ -146,29 +196,37 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
         redraws = np.zeros(b, int)
         repaired = np.zeros(b, bool)
     else:
-        topo = random_topologies(
-            replicate_keys(config.seed, replicates, _TOPOLOGY), topology.family, agents,
-            p=topology.p, neighbours=topology.neighbours, weights=topology.weights,
-            informed=topology.informed_count(agents), leader_weight=topology.leader_weight,
-            directed=topology.directed,
-        )
-        laplacian = np.asarray(topo.laplacian, np.float64)
-        # Rows were summed in float32; make them sum to zero in float64 too.
-        laplacian = laplacian - np.einsum("bi,ij->bij", laplacian.sum(axis=2), np.eye(agents))
-        pinning = np.asarray(topo.pinning, np.float64)
-        redraws = np.asarray(topo.redraws)
-        repaired = np.asarray(topo.repaired)
+        keys = replicate_keys(config.seed, replicates, _TOPOLOGY)
+        graphs = 1 if topology.switching is None else topology.switching[0]
+        drawn = [_random_graphs(keys if j == 0 else _salted(keys, jnp.uint32(j)), topology, agents)
+                 for j in range(graphs)]
+        laplacian, pinning = drawn[0][0], drawn[0][1]
+        redraws = sum(d[2] for d in drawn)
+        repaired = np.any([d[3] for d in drawn], axis=0)
 
     x, v, x0, v0 = _initial_states(replicate_keys(config.seed, replicates, _INITIAL), agents,
                                    config.initial_position, config.initial_velocity)
-    drawn = draw_dynamics(config, replicates, agents)
-    dynamics = dynamics_models.get(config.dynamics_model)(**config.dynamics_fixed, **drawn)
-    sc = Scenario.from_arrays(laplacian=laplacian, pinning=pinning, x=np.asarray(x), v=np.asarray(v),
-                              leader_x=np.asarray(x0), leader_v=np.asarray(v0), dynamics=dynamics,
-                              directed=topology.directed)
+    dynamics_drawn = draw_dynamics(config, replicates, agents)
+    dynamics = dynamics_models.get(config.dynamics_model)(**config.dynamics_fixed, **dynamics_drawn)
+    switching = {}
+    if topology.switching is None:
+        sc = Scenario.from_arrays(laplacian=laplacian, pinning=pinning, x=np.asarray(x), v=np.asarray(v),
+                                  leader_x=np.asarray(x0), leader_v=np.asarray(v0), dynamics=dynamics,
+                                  directed=topology.directed)
+        all_laplacians = laplacian
+    else:
+        k_graphs, dwell, order = topology.switching
+        all_laplacians = np.stack([d[0] for d in drawn], axis=1)  # (B, K, N, N)
+        sc = Scenario.from_arrays(laplacian=all_laplacians, pinning=np.stack([d[1] for d in drawn], axis=1),
+                                  x=np.asarray(x), v=np.asarray(v), leader_x=np.asarray(x0),
+                                  leader_v=np.asarray(v0), dynamics=dynamics, directed=topology.directed,
+                                  dwell=dwell, order=order,
+                                  key=replicate_keys(config.seed, replicates, _SWITCHING) if order == "random"
+                                  else None)
+        switching = {"switching_graphs": np.full(b, float(k_graphs)), "switching_dwell": np.full(b, dwell)}
 
     off_diagonal = laplacian * (1 - np.eye(agents))
-    max_degree = int((off_diagonal < 0).sum(axis=2).max())
+    max_degree = int((all_laplacians * (1 - np.eye(agents)) < 0).sum(axis=-1).max())
     if not topology.is_paper and prefers_edge_list(agents, max_degree):
         # Same stored values, cheaper to apply at this size. Slots rounded up to a
         # power of two, so that chunks of other graphs rarely need a new compilation.
@@ -192,9 +250,24 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
         "degree": (off_diagonal < 0).sum(axis=2),
         "weighted_degree": np.diagonal(laplacian, axis1=1, axis2=2).copy(),
         "leader_weight": pinning.copy(),
-        "dynamics": drawn,
+        "dynamics": dynamics_drawn,
+        "switching": switching,
     }
     return sc, info
+
+
+def _random_graphs(keys, topology: TopologySpec, agents):
+    """(laplacian (B, N, N), pinning (B, N), redraws, repaired) of one graph per key."""
+    topo = random_topologies(
+        keys, topology.family, agents,
+        p=topology.p, neighbours=topology.neighbours, weights=topology.weights,
+        informed=topology.informed_count(agents), leader_weight=topology.leader_weight,
+        directed=topology.directed,
+    )
+    laplacian = np.asarray(topo.laplacian, np.float64)
+    # Rows were summed in float32; make them sum to zero in float64 too.
+    laplacian = laplacian - np.einsum("bi,ij->bij", laplacian.sum(axis=2), np.eye(agents))
+    return laplacian, np.asarray(topo.pinning, np.float64), np.asarray(topo.redraws), np.asarray(topo.repaired)
 
 
 def draw_dynamics(config: SweepConfig, replicates, agents):

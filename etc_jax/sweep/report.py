@@ -12,7 +12,7 @@ import pandas as pd
 
 from ..reports.markdown import fmt, percent, table
 from ..reports.stats import Rate
-from .plots import BLOCK, block_stem, block_title, point_label, setting_line
+from .plots import _grid_text, blocks, point_label, setting_line, stem_of, title_of, varying_channel_columns
 from .tables import BOOTSTRAP_RESAMPLES
 
 __all__ = ["sweep_report", "STEP_LIMIT", "MOST"]
@@ -75,8 +75,7 @@ def _block_table(block, grid, reference):
 def _grid_values(rows, grid):
     parts = []
     for _, row in rows.iterrows():
-        text = " ".join(f"{c} = {row[c]:g}" for c in grid if c in row and pd.notna(row[c]))
-        parts.append(text)
+        parts.append(_grid_text(row, grid, sep=" = "))
     return parts
 
 
@@ -203,8 +202,12 @@ def _setting(meta, setting):
         if t["family"].startswith("paper:"):
             lines.append(f"- Topology `{name}`: the paper's graph and pinning, 6 followers.")
         else:
-            lines.append(f"- Topology `{t['family']}`: agents {t['agents']}, p = {t['p']}, weights {t['weights']}, "
-                         f"informed {t['informed']}, leader weights {t['leader_weight']}"
+            kind = ", directed" if t.get("directed") else ""
+            if t.get("switching"):
+                graphs, dwell, order = t["switching"]
+                kind += f", switching between {graphs} graphs every {dwell:g} s ({order} order)"
+            lines.append(f"- Topology `{name}` ({t['family']}{kind}): agents {t['agents']}, p = {t['p']}, "
+                         f"weights {t['weights']}, informed {t['informed']}, leader weights {t['leader_weight']}"
                          + (f", neighbours {t['neighbours']}" if t["family"] == "small_world" else "") + ".")
     lines.append(f"- Initial states uniform in position {config['initial_position']}, velocity "
                  f"{config['initial_velocity']}; dynamics {config['dynamics_model']}"
@@ -219,6 +222,21 @@ def _setting(meta, setting):
                  f"{', '.join(meta.get('devices', []))}; {meta.get('cpu_count', '?')} CPU cores, "
                  f"{meta.get('platform', '?')}; git {str(meta.get('git_commit'))[:10]}.")
     return "\n".join(lines)
+
+
+def _zeno_sentence(block, grid, setting):
+    """Located events: the points where some runs reached the cap of events per step."""
+    if "zeno_suspected_rate" not in block:
+        return ""
+    hit = block[block["zeno_suspected_rate"] > 0]
+    if hit.empty:
+        return ""
+    cap = setting.get("max_events_per_step")
+    parts = [f"{point_label(row, grid)}: {round(row['zeno_suspected_rate'] * row['count'])} of {int(row['count'])} runs, "
+             f"{int(row['event_overflow_total'])} steps in all" for _, row in hit.iterrows()]
+    return (f"Runs that reached the cap of {cap} located events in a grid step (`zeno_suspected`; the rest of "
+            f"such a step falls back to the grid rule, so their counts no longer measure the continuous-time "
+            f"rule): " + "; ".join(parts) + ".")
 
 
 def sweep_report(summary: pd.DataFrame, runs: pd.DataFrame, meta: dict, setting: dict, figures) -> str:
@@ -241,14 +259,24 @@ def sweep_report(summary: pd.DataFrame, runs: pd.DataFrame, meta: dict, setting:
             "- Paired differences are this mechanism minus the reference on the same replicates (the same "
             "graph, initial state and draws), with the number of pairs; for settling times only the pairs "
             "where both settled.",
-            "- Points are never pooled: each block is one topology, agent count and dt.", ""]
+            "- Points are never pooled: each block is one topology, agent count, dt and event mode.", ""]
     out += ["## Results by block", ""]
-    for (topology, n, dt), block in summary.groupby(BLOCK, sort=False):
-        block_runs = runs[(runs["topology"] == topology) & (runs["agents"] == n) & (runs["dt"] == dt)]
-        out += [f"### {block_title(topology, n, dt, setting)}", "",
-                _findings(block, block_runs, grid, reference, open_loops, dt), "",
-                _block_table(block, grid, reference), ""]
-        stem = block_stem(topology, n, dt, setting)
+    for values, block in blocks(summary):
+        pick = np.ones(len(runs), bool)
+        for name, value in values.items():
+            if name in runs:
+                pick &= (runs[name] == value).to_numpy()
+        block_runs = runs[pick]
+        topology, n, dt = values["topology"], values["agents"], values["dt"]
+        # Points that differ in the channel are told apart by it (as in the figures).
+        block_grid = list(grid) + varying_channel_columns(block)
+        out += [f"### {title_of(values, setting)}", "",
+                _findings(block, block_runs, block_grid, reference, open_loops, dt), "",
+                _block_table(block, block_grid, reference), ""]
+        zeno = _zeno_sentence(block, block_grid, setting)
+        if zeno:
+            out += [zeno, ""]
+        stem = stem_of(values, setting)
         if stem in figures:
             out += [f"![trade-off, {topology}, N = {n}]({stem}.png)", ""]
     curves = [s for s in figures if not s.startswith("tradeoff_")]
