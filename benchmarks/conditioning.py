@@ -4,8 +4,8 @@
 
 The relative baseline (`ConstantThresholdETM(rho=0.1)`, a chattering rule) on the
 paper's G1, seed 0, float64, dt = 1e-3, T = 10 s: `copies` scenarios whose
-initial positions and velocities differ from the seed's by at most one unit in
-the last place (copy 0 is the seed's own; in copy j > 0 every component moves by
+initial positions and velocities differ from seed 0's by at most one unit in
+the last place (copy 0 is seed 0's own; in copy j > 0 every component moves by
 -1, 0 or +1 ulp, drawn from a seeded generator); and the same with 1000 ulps
 (about 1e-13 relative, the size of the difference between two implementations
 that round differently). One run per event mode with the

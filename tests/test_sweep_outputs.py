@@ -115,7 +115,11 @@ def interrupted_and_resumed(tmp_path_factory):
     root = tmp_path_factory.mktemp("sigint")
     (root / "small.toml").write_text(SMALL)
     command = CLI + ["sweep", "small.toml", "--out", "out"]
-    proc = subprocess.Popen(command, cwd=root, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # The child gets the default SIGINT disposition: a test run started in the background
+    # (`... &` in a script) has SIGINT ignored, which children inherit, and Python keeps an
+    # ignored SIGINT ignored, so the Ctrl-C below would never arrive.
+    proc = subprocess.Popen(command, cwd=root, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None and not list(root.glob("out/chunks/*/*.runs.csv")):
         time.sleep(0.05)
