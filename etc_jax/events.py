@@ -209,7 +209,7 @@ def initial_carry(sc, mech, gate, metrics, dt, k0, last_event, link=None) -> Ste
         raise ValueError("channel= is not supported with events='located'")
     carry = _grid_initial_carry(sc, mech, gate, metrics, dt, k0, last_event)
     offset = jnp.zeros(sc.x.shape, sc.dtype)
-    values = trigger_values(sc, mech, dt, k0 * dt, _since(k0, 0.0, last_event, offset, dt), carry.ode,
+    values = trigger_values(sc.at_step(k0, dt), mech, dt, k0 * dt, _since(k0, 0.0, last_event, offset, dt), carry.ode,
                             carry.held, located=True)
     return carry._replace(ahead=values, event_offset=offset)
 
@@ -218,6 +218,15 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
     """One grid step t_k -> t_{k+1} with located events (module docstring); returns
     the new carry and each agent's broadcasts in the step ((N,) int32)."""
     k, y0 = carry.step, carry.ode
+    ahead = carry.ahead
+    if sc.switching is not None:
+        # The graph active on [t_k, t_{k+1}) (a switching scenario; for a fixed graph
+        # `at_step` is the scenario itself). A switch at t_k changes what the
+        # triggers at t_k see, so E there is evaluated again with this step's graph
+        # (`ahead` was evaluated at the end of the previous step, with its graph).
+        sc = sc.at_step(k, dt)
+        ahead = trigger_values(sc, mech, dt, k * dt, _since(k, 0.0, carry.last_event, carry.event_offset, dt),
+                               y0, carry.held, located=True)
     dtype = sc.dtype
     rel = time_tolerance(dtype)
     tol_h = rel * dt
@@ -228,7 +237,7 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
     zeros = jnp.zeros(sc.x.shape, jnp.int32)
     start = _Instant(
         h=jnp.zeros((), dtype), y=y0, held=carry.held, last_event=carry.last_event, offset=carry.event_offset,
-        values=carry.ahead, force=(k == 0) & mech.initial_broadcast, fired_here=jnp.zeros(sc.x.shape, bool),
+        values=ahead, force=(k == 0) & mech.initial_broadcast, fired_here=jnp.zeros(sc.x.shape, bool),
         located=jnp.zeros((), jnp.int32), events=zeros, min_gap=jnp.asarray(jnp.inf, dtype),
         short_gaps=zeros, done=carry.diverged, overflow=jnp.zeros((), bool), iteration=jnp.zeros((), jnp.int32))
 

@@ -321,3 +321,37 @@ def test_switching_stays_in_the_batch_last_evaluator(order):
     sc = switching([(LA, KA), (LB, KB), (LC, KC)], dwell=0.01, order=order, key=key)
     for mech in (mechanism("constant_threshold"), ej.AdaptiveETM()):
         ej.simulate(sc, mech, T=0.03, dt=DT, options=strict)
+
+
+# -- Located events on a switching scenario ------------------------------------------
+
+LD = 4 * np.eye(4) - np.ones((4, 4))  # the complete graph, connected alone like the ring C
+KD = np.array([1.0, 0, 0, 0])
+
+
+def fixed(L, k, x, v, leader_x, leader_v):
+    return ej.Scenario.from_arrays(laplacian=L, pinning=k, x=x, v=v, leader_x=leader_x, leader_v=leader_v)
+
+
+def test_located_events_use_the_active_graph():
+    """Continuous communication in located mode is the plain ODE, which has no memory
+    besides the state: the schedule C then D equals C for a dwell, then D from the
+    switch state. A threshold rule on the schedule equals graph C alone until the
+    switch and not after it."""
+    sc = switching([(LC, KC), (LD, KD)], dwell=0.25, order="cyclic")
+    located = dict(dt=DT, events="located")
+    both = ej.simulate(sc, ej.Continuous(gain=GAIN), T=0.5, **located).final_state
+    first = ej.simulate(fixed(LC, KC, X0, V0, 0.2, -0.1), ej.Continuous(gain=GAIN), T=0.25, **located).final_state
+    second = ej.simulate(fixed(LD, KD, first.x, first.v, first.leader_x, first.leader_v), ej.Continuous(gain=GAIN),
+                         T=0.25, **located).final_state
+    np.testing.assert_allclose(both.x, second.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(both.v, second.v, rtol=0, atol=1e-12)
+
+    rule = ej.ConstantThresholdETM(rho=RHO, gain=GAIN)
+    only_c = fixed(LC, KC, X0, V0, 0.2, -0.1)
+    before = ej.simulate(sc, rule, T=0.25, **located)
+    np.testing.assert_array_equal(before.triggers, ej.simulate(only_c, rule, T=0.25, **located).triggers)
+    np.testing.assert_allclose(before.final_state.x,
+                               ej.simulate(only_c, rule, T=0.25, **located).final_state.x, rtol=0, atol=1e-14)
+    after = ej.simulate(sc, rule, T=0.5, **located).final_state.x
+    assert np.max(np.abs(after - ej.simulate(only_c, rule, T=0.5, **located).final_state.x)) > 1e-3
