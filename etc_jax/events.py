@@ -10,13 +10,18 @@ integration step and the grid of the metrics; inside one grid step:
    agents now at or above zero fire too (the *cascade*), until no new agent
    does. An agent fires at most once per instant (firing again would change
    nothing), so an instant has at most N cascade rounds.
-2. From tau, the earliest time in (tau, t_{k+1}] where some agent's E_i >= 0 is
-   located (`locate`), the state at tau + h being one RK4 step of length h from
-   tau (`step.integrate`, held values constant: order 4 between events); the
-   scenario advances exactly there (to the bracket's upper end, where E_i >= 0
-   holds: an event is never early) and goes back to 1. Without a root it
-   advances to t_{k+1} and the step is done; E at t_{k+1} is carried as the next
-   step's trigger (`StepCarry.ahead`), so nothing is evaluated twice.
+2. From tau, one RK4 step to t_{k+1} with the held values constant
+   (`step.stages`) gives the state at t_{k+1} and, through RK4's continuous
+   extension (`dense_output`, no further right-hand side evaluation), the state
+   anywhere in between. The earliest time in (tau, t_{k+1}] where some agent's
+   E_i >= 0 along that extension is located (`locate`: samples, then Illinois),
+   the state there is one RK4 step of length h from tau (`step.integrate`: order
+   4 between events), and the root is polished by one Newton step on that state
+   (`polish` in `located_step`; the extension is of order 3, and an event time
+   from it alone would be off by up to ~1e-7 of the trigger's time scale). The
+   scenario advances there and goes back to 1. Without a root it advances to
+   t_{k+1} and the step is done; E at t_{k+1} is carried as the next step's
+   trigger (`StepCarry.ahead`), so nothing is evaluated twice.
 3. Zeno cap: at most `cap` located instants per grid step and scenario (the
    instant t_k and cascade rounds do not count). When one more root is found,
    the rest of the step falls back to the grid rule (one step to t_{k+1} with the
@@ -41,6 +46,13 @@ while some scenario of the batch has work, each scenario's updates masked, so a
 batch costs what its busiest scenario costs in each step. The decision of each
 iteration (the trigger values at the current instant) is computed at the end of
 the previous one and carried in the loop state.
+
+Cost per located instant: two RK4 steps (the search's and the one to the root)
+and one right-hand side more (the polish), and trigger evaluations along the
+extension (cheap beside them). Root iterations never integrate: the first
+version of this module took an RK4 step for each of the 4 samples and each
+root iteration. A batch runs under `jax.vmap` by default
+(`ExecutionOptions.located_batch_last`).
 """
 
 from __future__ import annotations
@@ -51,8 +63,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from .step import (StepCarry, StepInfo, fire, freeze, initial_carry as _grid_initial_carry, integrate,
-                   trigger_values)
+from .step import (StepCarry, StepInfo, fire, freeze, initial_carry as _grid_initial_carry, integrate, rhs,
+                   stages, trigger_values)
 
 __all__ = ["located_step", "initial_carry", "locate", "time_tolerance", "LOCATE_SAMPLES",
            "MAX_ROOT_ITERATIONS", "TIME_TOLERANCE"]
@@ -73,6 +85,10 @@ MAX_ROOT_ITERATIONS = 64
 # The time tolerance relative to dt in float64; float32 gets 4 machine epsilons
 # (~5e-7 dt), the resolution of an offset into a step of length dt.
 TIME_TOLERANCE = 1e-10
+# The Newton step that polishes a root against the integrated state is taken only
+# when it moves the root by at most this fraction of the remaining step (a root
+# at a tangential crossing, where the slope is near zero, keeps the root found).
+POLISH_LIMIT = 1e-3
 
 
 def time_tolerance(dtype) -> float:
@@ -108,47 +124,71 @@ def _where(mask, new, old):
     return jax.tree_util.tree_map(lambda a, b: jnp.where(mask, a, b), new, old)
 
 
-def locate(sc, mech, method, options, dt, k, h0, y0, held, last_event, offset, values, tol_h):
-    """The earliest h in (0, dt - h0] where some E_i(t_k + h0 + h) >= 0, from y0 at
-    t_k + h0 with `held` constant (`values`: E at h = 0).
+def dense_output(y0, h, ks, theta):
+    """The state at t0 + theta h along the step of `stages` (0 <= theta <= 1).
 
-    Returns (found, h_root, y at h0 + h_root, E there, y at the step's end).
-    h_root is the upper end of the final bracket (some E_i >= 0 there), within
-    `tol_h` of the crossing (or an exact root). E at h_root is returned as
-    evaluated here, so that the agents found are the ones that fire: evaluated
-    again at the new instant, from a time rounded differently, a trigger at
-    zero could come out just below it (seen in float32), and the instant would
-    pass with nobody firing.
+    RK4's continuous extension of order 3 (weights b_j(theta), which are the RK4
+    weights at theta = 1; e.g. Hairer, Norsett, Wanner, Solving ODEs I, II.6):
+    no further right-hand side evaluation, an error O(h^4) inside the step. Euler:
+    the Euler step of length theta h.
+    """
+    if len(ks) == 1:
+        weights = (theta,)
+    else:
+        t2 = theta * theta
+        t3 = t2 * theta
+        b1 = theta - 1.5 * t2 + (2.0 / 3.0) * t3
+        b2 = t2 - (2.0 / 3.0) * t3
+        b4 = -0.5 * t2 + (2.0 / 3.0) * t3
+        weights = (b1, b2, b2, b4)
+    return jax.tree_util.tree_map(lambda yi, *k: yi + h * sum(w * kj for w, kj in zip(weights, k)), y0, *ks)
+
+
+def locate(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values, tol_h):
+    """The earliest h in (0, dt - h0] where some E_i(t_k + h0 + h) >= 0 along the
+    step from y0 at t_k + h0 to t_{k+1} with `held` constant (`values`: E at h = 0).
+
+    One RK4 step over the rest of the grid step (4 right-hand side evaluations) and
+    its continuous extension (`dense_output`): the samples and the root finder
+    evaluate the triggers along that extension and never integrate again.
+
+    Returns (found, h_root, E at h_root, y at the step's end, E there). h_root is
+    the upper end of the final bracket (some E_i >= 0 there along the extension),
+    within `tol_h` of the crossing (or an exact root). E at h_root is returned as
+    evaluated here, so that the agents found are the ones that fire (evaluated
+    again from the integrated state, a trigger at zero could come out just below
+    it, and the instant would pass with nobody firing).
     """
     t0 = k * dt + h0
     since0 = _since(k, h0, last_event, offset, dt)
     h_rem = dt - h0
+    ks, y_end = stages(sc, mech, method, t0, y0, h_rem, held, dt=dt)
 
-    def state_at(h):
-        return integrate(sc, mech, method, t0, y0, h, held, options, dt=dt)
-
-    def trig(h, y):
+    def trig(h):
+        y = dense_output(y0, h_rem, ks, h / h_rem)
         return trigger_values(sc, mech, dt, t0 + h, since0 + h, y, held, located=True)
 
-    # The samples (see LOCATE_SAMPLES); the last is the step's end.
-    hs, ys, es = [jnp.zeros_like(h_rem)], [y0], [values]
-    for j in range(1, LOCATE_SAMPLES + 1):
-        h = h_rem if j == LOCATE_SAMPLES else h_rem * (j / LOCATE_SAMPLES)
-        y = state_at(h)
+    # The samples (see LOCATE_SAMPLES); the last is the step's end, evaluated from
+    # the end state as the next step's instant t_{k+1} sees it.
+    e_end = trigger_values(sc, mech, dt, (k + 1) * dt, _since(k + 1, 0.0, last_event, offset, dt), y_end, held,
+                           located=True)
+    hs, es = [jnp.zeros_like(h_rem)], [values]
+    for j in range(1, LOCATE_SAMPLES):
+        h = h_rem * (j / LOCATE_SAMPLES)
         hs.append(h)
-        ys.append(y)
-        es.append(trig(h, y))
+        es.append(trig(h))
+    hs.append(h_rem)
+    es.append(e_end)
     gs = [jnp.max(e) for e in es]
-    y_end = ys[-1]
     # The earliest sample with some E_i >= 0 (written as masks from the last back).
     found = jnp.zeros((), bool)
-    lo, glo, hi, ghi, y_hi, e_hi = hs[0], gs[0], hs[-1], gs[-1], y_end, es[-1]
+    lo, glo, hi, ghi, e_hi = hs[0], gs[0], hs[-1], gs[-1], es[-1]
     for j in range(LOCATE_SAMPLES, 0, -1):
         hit = gs[j] >= 0
         found = found | hit
         lo, glo = jnp.where(hit, hs[j - 1], lo), jnp.where(hit, gs[j - 1], glo)
         hi, ghi = jnp.where(hit, hs[j], hi), jnp.where(hit, gs[j], ghi)
-        y_hi, e_hi = _where(hit, ys[j], y_hi), jnp.where(hit, es[j], e_hi)
+        e_hi = jnp.where(hit, es[j], e_hi)
     found = found & (h_rem > 0)
 
     class Bracket(NamedTuple):
@@ -156,7 +196,6 @@ def locate(sc, mech, method, options, dt, k, h0, y0, held, last_event, offset, v
         glo: Any
         hi: Any
         ghi: Any
-        y_hi: Any
         e_hi: Any  # (N,) E at hi
         side: Any  # +1: hi moved last, -1: lo moved last, 0: neither yet
         iteration: Any
@@ -170,22 +209,21 @@ def locate(sc, mech, method, options, dt, k, h0, y0, held, last_event, offset, v
         secant = b.hi - b.ghi * width / (b.ghi - b.glo)
         ok = (b.glo < 0) & jnp.isfinite(secant) & (secant > b.lo) & (secant < b.hi)
         c = jnp.where(ok, secant, b.lo + width / 2)
-        yc = state_at(c)
-        ec = trig(c, yc)
+        ec = trig(c)
         gc = jnp.max(ec)
         up = gc >= 0  # the crossing is at or before c
         # Illinois: an end kept twice in a row has its value halved.
         glo = jnp.where(up, jnp.where(b.side == 1, b.glo / 2, b.glo), gc)
         ghi = jnp.where(up, gc, jnp.where(b.side == -1, b.ghi / 2, b.ghi))
         new = Bracket(lo=jnp.where(up, b.lo, c), glo=glo, hi=jnp.where(up, c, b.hi), ghi=ghi,
-                      y_hi=_where(up, yc, b.y_hi), e_hi=jnp.where(up, ec, b.e_hi), side=jnp.where(up, 1, -1).astype(jnp.int32),
+                      e_hi=jnp.where(up, ec, b.e_hi),
+                      side=jnp.where(up, 1, -1).astype(jnp.int32),
                       iteration=b.iteration + 1)
-        keep = work(b)
-        return _where(keep, new, b)
+        return _where(work(b), new, b)
 
-    b = Bracket(lo, glo, hi, ghi, y_hi, e_hi, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+    b = Bracket(lo, glo, hi, ghi, e_hi, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
     b = lax.while_loop(work, body, b)
-    return found, b.hi, b.y_hi, b.e_hi, y_end
+    return found, b.hi, b.e_hi, y_end, e_end
 
 
 def _fire(mech, gate, mask, k, h, y, dt, slack, state: _Instant):
@@ -251,46 +289,78 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
         values = trigger_values(sc, mech, dt, (k + 1) * dt, offset_end, y_end, state.held, located=True)
         state = state._replace(values=values)
     else:
-        # At most N + 1 iterations per instant (cascade rounds, then the search),
-        # and at most cap + 1 instants after t_k.
-        max_iterations = (cap + 2) * (n + 1) + 1
+        def trig(h, y, s):
+            return trigger_values(sc, mech, dt, k * dt + h, _since(k, h, s.last_event, s.offset, dt), y, s.held,
+                                  located=True)
+
+        def cascade(s):
+            """Fire at the current instant until no new agent's trigger holds
+            (at most N rounds; each one trigger evaluation)."""
+            def due(c):
+                s, rounds = c
+                return jnp.any(((s.values >= 0) | s.force) & ~s.fired_here) & (rounds <= n)
+
+            def round_(c):
+                s, rounds = c
+                new = ((s.values >= 0) | s.force) & ~s.fired_here
+                s = _fire(mech, gate, new, k, s.h, s.y, dt, slack, s)
+                s = s._replace(force=jnp.zeros((), bool), values=trig(s.h, s.y, s))
+                return _where(due(c), s, c[0]), rounds + 1
+
+            s, _ = lax.while_loop(due, round_, (s, jnp.zeros((), jnp.int32)))
+            return s._replace(fired_here=jnp.zeros_like(s.fired_here))
+
+        def polish(s, h_root, e_root):
+            """The root found along the continuous extension, moved by one Newton step
+            on the integrated state: (h, y there, E there with the crossing agents at
+            >= 0). The extension's error, O(h^4) where RK4's is O(h^5), would
+            otherwise shift every event by up to ~1e-7 of its time scale in float64
+            and, through the held values, the states after it."""
+            t0 = k * dt + s.h
+            y_root = integrate(sc, mech, method, t0, s.y, h_root, s.held, options, dt=dt)
+            f_root = rhs(sc, mech, dt, t0 + h_root, y_root, s.held)
+
+            def along(delta):  # E at h_root + delta along the flow's tangent
+                y = jax.tree_util.tree_map(lambda a, b: a + delta * b, y_root, f_root)
+                return trig(s.h + h_root + delta, y, s)
+
+            zero = jnp.zeros((), dtype)
+            e_int, slope = jax.jvp(along, (zero,), (jnp.ones((), dtype),))
+            crossing = e_root >= 0
+            rising = crossing & (slope > 0)
+            delta = jnp.min(jnp.where(rising, -e_int / jnp.where(rising, slope, 1.0), jnp.inf))
+            h_rem = dt - s.h
+            ok = jnp.isfinite(delta) & (jnp.abs(delta) <= POLISH_LIMIT * h_rem) & (h_root + delta > 0) \
+                & (h_root + delta <= h_rem)
+            delta = jnp.where(ok, delta, zero)
+            # y at the polished root: one Euler step of length delta from y_root, an
+            # error O(delta^2) (delta ~ 1e-7 of the time scale of E).
+            y = jax.tree_util.tree_map(lambda a, b: a + delta * b, y_root, f_root)
+            values = e_int + delta * slope
+            return h_root + delta, y, jnp.where(crossing, jnp.maximum(values, 0.0), values)
 
         def work(s):
-            return ~s.done & (s.iteration < max_iterations)
+            return ~s.done & (s.iteration < cap + 2)
 
         def body(s):
-            new = ((s.values >= 0) | s.force) & ~s.fired_here
-            cascade = jnp.any(new)
-            fired = _fire(mech, gate, new, k, s.h, s.y, dt, slack, s)
-            found, h_root, y_root, e_root, y_end = locate(sc, mech, method, options, dt, k, s.h, s.y, s.held,
-                                                  s.last_event, s.offset, s.values, tol_h)
-            over = ~cascade & found & (s.located >= cap)
-            to_root = ~cascade & found & ~over
-            to_end = ~cascade & ~to_root
-            h_step = jnp.where(to_root, s.h + h_root, jnp.asarray(dt, dtype))
-            moved = s._replace(h=jnp.where(to_end | to_root, h_step, s.h),
-                               y=_where(to_root, y_root, _where(to_end, y_end, s.y)),
-                               fired_here=jnp.zeros_like(s.fired_here),
-                               located=s.located + to_root.astype(jnp.int32), done=to_end,
-                               overflow=s.overflow | over)
-            nxt = _where(cascade, fired._replace(force=jnp.zeros((), bool)), moved)
-            since = _since(k, nxt.h, nxt.last_event, nxt.offset, dt)
-            values = trigger_values(sc, mech, dt, k * dt + nxt.h, since, nxt.y, nxt.held, located=True)
-            # At a located root, the values the root finder saw (see `locate`).
-            values = jnp.where(~cascade & to_root, e_root, values)
-            nxt = nxt._replace(values=values, iteration=s.iteration + 1)
+            # One instant: its cascade, then the search of the rest of the step
+            # (one RK4 step and its continuous extension), then one more RK4 step
+            # to the root found (the state between events stays of order 4).
+            s = cascade(s)
+            found, h_root, e_root, y_end, e_end = locate(sc, mech, method, dt, k, s.h, s.y, s.held,
+                                                         s.last_event, s.offset, s.values, tol_h)
+            over = found & (s.located >= cap)
+            to_root = found & ~over
+            h_root, y_root, values = polish(s, h_root, e_root)
+            nxt = s._replace(h=jnp.where(to_root, s.h + h_root, jnp.asarray(dt, dtype)),
+                             y=_where(to_root, y_root, y_end), values=jnp.where(to_root, values, e_end),
+                             located=s.located + to_root.astype(jnp.int32), done=~to_root,
+                             overflow=s.overflow | over, iteration=s.iteration + 1)
             return _where(work(s), nxt, s)
 
         state = lax.while_loop(work, body, start)
-        # A bound reached without finishing (not expected) ends on the grid rule.
-        y_end = integrate(sc, mech, method, k * dt + state.h, state.y, dt - state.h, state.held, options,
-                          dt=dt)
-        unfinished = ~state.done & ~carry.diverged
-        state = state._replace(y=_where(unfinished, y_end, state.y), overflow=state.overflow | unfinished)
-        values = trigger_values(sc, mech, dt, (k + 1) * dt,
-                                _since(k + 1, 0.0, state.last_event, state.offset, dt), state.y, state.held,
-                                located=True)
-        state = state._replace(values=jnp.where(unfinished, values, state.values))
+        # Not reached: every iteration either locates an instant (at most cap) or ends the step.
+        state = state._replace(overflow=state.overflow | (~state.done & ~carry.diverged))
 
     # The event offsets are kept relative to each agent's own last step.
     y_next, e_next, diverged, blew_up = freeze(state.y, y0, bound, carry.diverged)

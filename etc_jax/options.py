@@ -36,6 +36,11 @@ class ExecutionOptions:
     - `scan_unroll`: `unroll` of the scan over steps.
     - `unroll_contraction`: the largest Laplacian contraction or sum over agents
       that the batch-last evaluator writes out as elementwise sums.
+    - `located_batch_last`: with `events="located"`, the batch-last evaluator too
+      (needs `batch_last`); False: located runs use `jax.vmap`. The located step is
+      nested while loops (events, cascade, root finding), and batch-last made them
+      2.3 times slower than `jax.vmap` (N = 6, B = 1024, float32, measured side by
+      side; README, "Located events beside the grid").
     - `strict_batch_last`: raise `etc_jax._batch_last.BatchLastFallback` where a
       primitive has no batch-last rule instead of falling back to `jax.vmap`
       (a diagnostic: a fallback is correct, only slower).
@@ -48,6 +53,7 @@ class ExecutionOptions:
     trigger_ahead: bool = True
     scan_unroll: int = 1
     unroll_contraction: int = DEFAULT_UNROLL_CONTRACTION
+    located_batch_last: bool = False
     strict_batch_last: bool = False
 
     def __post_init__(self):

@@ -387,7 +387,7 @@ def _run_batch(sc_batched, sc_shared, mech, constants, *, n_steps, method, recor
             mech, links = mech_links
             return one(sharding.merge(sc_b, sc_s), mech, *constants, links=links)
 
-        if not options.batch_last:
+        if not options.batch_last or (located is not None and not options.located_batch_last):
             return jax.vmap(scenario)(sc_b, mech)
         last = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), (sc_b, mech))
         out = vmap_last(scenario, size, vector_math=options.vector_math,

@@ -76,6 +76,7 @@ __all__ = [
     "initial_ode",
     "rhs",
     "integrate",
+    "stages",
     "trigger_values",
     "gate_value",
     "fire",
@@ -225,17 +226,25 @@ def integrate(sc, mech, method, t, y: Ode, h, held, options: ExecutionOptions, d
     sub-interval of a grid step (located events) passes h < dt. `sample`: the
     channel's view of the step (see `rhs`), constant over it; `follow`: see `rhs`.
     """
-    rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt, sample=sample, follow=follow)
     if options.stage_loop and method == "rk4" and sc.n_agents <= options.stage_loop_max_agents:
+        rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt, sample=sample, follow=follow)
         return _rk4_loop(rhs_, t, y, h, held)
+    return stages(sc, mech, method, t, y, h, held, dt=dt, sample=sample, follow=follow)[1]
+
+
+def stages(sc, mech, method, t, y: Ode, h, held, dt=None, sample=None, follow=False):
+    """(the stages k_j, y at t + h) of one RK4 (or Euler: one stage) step, the
+    straight-line form of `integrate`; located events keep the stages for the
+    step's continuous extension (`etc_jax.events.dense_output`)."""
+    rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt, sample=sample, follow=follow)
     k1 = rhs_(t, y, held)
     if method == "euler":
-        return _axpy(y, h, k1)
+        return (k1,), _axpy(y, h, k1)
     half = h / 2
     k2 = rhs_(t + half, _axpy(y, half, k1), held)
     k3 = rhs_(t + half, _axpy(y, half, k2), held)
     k4 = rhs_(t + h, _axpy(y, h, k3), held)
-    return jax.tree_util.tree_map(
+    return (k1, k2, k3, k4), jax.tree_util.tree_map(
         lambda yi, a, b, c, d: yi + h / 6 * (a + 2 * b + 2 * c + d), y, k1, k2, k3, k4
     )
 

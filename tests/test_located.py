@@ -164,7 +164,7 @@ def _batch(graph="G2", size=4, seed=5):
 def test_batch_last_strict_equals_one_by_one():
     sc = _batch(size=2)
     mech = ej.ExponentialETM(c0=0.01, c1=0.1, rate=0.5)
-    strict = ej.ExecutionOptions(strict_batch_last=True)
+    strict = ej.ExecutionOptions(strict_batch_last=True, located_batch_last=True)
     batch = ej.simulate(sc, mech, T=0.05, dt=1e-3, events="located", options=strict, record_every=20)
     for i in range(sc.batch_size):
         # One by one through jax.vmap (batch axis first): a different program.
