@@ -66,7 +66,7 @@ from jax import lax
 from .step import (StepCarry, StepInfo, fire, freeze, initial_carry as _grid_initial_carry, integrate, rhs,
                    stages, trigger_values)
 
-__all__ = ["located_step", "initial_carry", "locate", "time_tolerance", "LOCATE_SAMPLES",
+__all__ = ["located_step", "located_run", "initial_carry", "locate", "time_tolerance", "LOCATE_SAMPLES",
            "MAX_ROOT_ITERATIONS", "TIME_TOLERANCE"]
 
 # Samples of the remaining step at which the triggers are evaluated before a root
@@ -252,9 +252,27 @@ def initial_carry(sc, mech, gate, metrics, dt, k0, last_event, link=None) -> Ste
     return carry._replace(ahead=values, event_offset=offset)
 
 
-def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: StepCarry, *, cap: int):
-    """One grid step t_k -> t_{k+1} with located events (module docstring); returns
-    the new carry and each agent's broadcasts in the step ((N,) int32)."""
+class _Setting(NamedTuple):
+    """What every instant of a run shares (static but for the scenario)."""
+
+    sc: Any  # the scenario of the current grid step (`Scenario.at_step`)
+    mech: Any
+    gate: Any
+    method: str
+    options: Any
+    dt: Any
+    cap: int
+
+
+def _tolerances(dtype, dt):
+    rel = time_tolerance(dtype)
+    # Gaps within `slack` of dt are not counted as shorter than dt (the locator's
+    # resolution, with room for rounding).
+    return rel * dt, 16 * rel
+
+
+def _step_start(sc, mech, dt, carry: StepCarry):
+    """(the scenario of grid step k, the instant t_k of that step)."""
     k, y0 = carry.step, carry.ode
     ahead = carry.ahead
     if sc.switching is not None:
@@ -266,109 +284,166 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
         ahead = trigger_values(sc, mech, dt, k * dt, _since(k, 0.0, carry.last_event, carry.event_offset, dt),
                                y0, carry.held, located=True)
     dtype = sc.dtype
-    rel = time_tolerance(dtype)
-    tol_h = rel * dt
-    # Gaps within this of dt are not counted as shorter than dt (the locator's
-    # resolution, with room for rounding).
-    slack = 16 * rel
-    n = sc.n_agents
     zeros = jnp.zeros(sc.x.shape, jnp.int32)
     start = _Instant(
         h=jnp.zeros((), dtype), y=y0, held=carry.held, last_event=carry.last_event, offset=carry.event_offset,
         values=ahead, force=(k == 0) & mech.initial_broadcast, fired_here=jnp.zeros(sc.x.shape, bool),
         located=jnp.zeros((), jnp.int32), events=zeros, min_gap=jnp.asarray(jnp.inf, dtype),
         short_gaps=zeros, done=carry.diverged, overflow=jnp.zeros((), bool), iteration=jnp.zeros((), jnp.int32))
+    return sc, start
 
-    if mech.continuous_hold:
-        # Continuous communication: the grid step with held values following the state.
-        mask = ((start.values >= 0) | start.force) & ~carry.diverged
-        state = _fire(mech, gate, mask, k, start.h, y0, dt, slack, start)
-        y_end = integrate(sc, mech, method, k * dt, y0, dt, state.held, options, dt=dt, follow=True)
-        state = state._replace(h=jnp.asarray(dt, dtype), y=y_end)
-        offset_end = _since(k + 1, 0.0, state.last_event, state.offset, dt)
-        values = trigger_values(sc, mech, dt, (k + 1) * dt, offset_end, y_end, state.held, located=True)
-        state = state._replace(values=values)
-    else:
-        def trig(h, y, s):
-            return trigger_values(sc, mech, dt, k * dt + h, _since(k, h, s.last_event, s.offset, dt), y, s.held,
-                                  located=True)
 
-        def cascade(s):
-            """Fire at the current instant until no new agent's trigger holds
-            (at most N rounds; each one trigger evaluation)."""
-            def due(c):
-                s, rounds = c
-                return jnp.any(((s.values >= 0) | s.force) & ~s.fired_here) & (rounds <= n)
+def _has_work(s: _Instant, cap):
+    # Every iteration either locates an instant (at most cap) or ends the step, so
+    # the bound cap + 2 is never what stops it.
+    return ~s.done & (s.iteration < cap + 2)
 
-            def round_(c):
-                s, rounds = c
-                new = ((s.values >= 0) | s.force) & ~s.fired_here
-                s = _fire(mech, gate, new, k, s.h, s.y, dt, slack, s)
-                s = s._replace(force=jnp.zeros((), bool), values=trig(s.h, s.y, s))
-                return _where(due(c), s, c[0]), rounds + 1
 
-            s, _ = lax.while_loop(due, round_, (s, jnp.zeros((), jnp.int32)))
-            return s._replace(fired_here=jnp.zeros_like(s.fired_here))
+def _instant(setting: _Setting, k, s: _Instant) -> _Instant:
+    """One located instant: its cascade, then the search of the rest of the step
+    (one RK4 step and its continuous extension), then one more RK4 step to the
+    root found (the state between events stays of order 4) and its polish; or,
+    without a root, the step's end."""
+    sc, mech, gate, method, options, dt, cap = setting
+    dtype = sc.dtype
+    tol_h, slack = _tolerances(dtype, dt)
+    n = sc.n_agents
 
-        def polish(s, h_root, e_root):
-            """The root found along the continuous extension, moved by one Newton step
-            on the integrated state: (h, y there, E there with the crossing agents at
-            >= 0). The extension's error, O(h^4) where RK4's is O(h^5), would
-            otherwise shift every event by up to ~1e-7 of its time scale in float64
-            and, through the held values, the states after it."""
-            t0 = k * dt + s.h
-            y_root = integrate(sc, mech, method, t0, s.y, h_root, s.held, options, dt=dt)
-            f_root = rhs(sc, mech, dt, t0 + h_root, y_root, s.held)
+    def trig(h, y, s):
+        return trigger_values(sc, mech, dt, k * dt + h, _since(k, h, s.last_event, s.offset, dt), y, s.held,
+                              located=True)
 
-            def along(delta):  # E at h_root + delta along the flow's tangent
-                y = jax.tree_util.tree_map(lambda a, b: a + delta * b, y_root, f_root)
-                return trig(s.h + h_root + delta, y, s)
+    def cascade(s):
+        """Fire at the current instant until no new agent's trigger holds
+        (at most N rounds; each one trigger evaluation)."""
+        def due(c):
+            s, rounds = c
+            return jnp.any(((s.values >= 0) | s.force) & ~s.fired_here) & (rounds <= n)
 
-            zero = jnp.zeros((), dtype)
-            e_int, slope = jax.jvp(along, (zero,), (jnp.ones((), dtype),))
-            crossing = e_root >= 0
-            rising = crossing & (slope > 0)
-            delta = jnp.min(jnp.where(rising, -e_int / jnp.where(rising, slope, 1.0), jnp.inf))
-            h_rem = dt - s.h
-            ok = jnp.isfinite(delta) & (jnp.abs(delta) <= POLISH_LIMIT * h_rem) & (h_root + delta > 0) \
-                & (h_root + delta <= h_rem)
-            delta = jnp.where(ok, delta, zero)
-            # y at the polished root: one Euler step of length delta from y_root, an
-            # error O(delta^2) (delta ~ 1e-7 of the time scale of E).
+        def round_(c):
+            s, rounds = c
+            new = ((s.values >= 0) | s.force) & ~s.fired_here
+            s = _fire(mech, gate, new, k, s.h, s.y, dt, slack, s)
+            s = s._replace(force=jnp.zeros((), bool), values=trig(s.h, s.y, s))
+            return _where(due(c), s, c[0]), rounds + 1
+
+        s, _ = lax.while_loop(due, round_, (s, jnp.zeros((), jnp.int32)))
+        return s._replace(fired_here=jnp.zeros_like(s.fired_here))
+
+    def polish(s, h_root, e_root):
+        """The root found along the continuous extension, moved by one Newton step
+        on the integrated state: (h, y there, E there with the crossing agents at
+        >= 0). The extension's error, O(h^4) where RK4's is O(h^5), would
+        otherwise shift every event by up to ~1e-7 of its time scale in float64
+        and, through the held values, the states after it."""
+        t0 = k * dt + s.h
+        y_root = integrate(sc, mech, method, t0, s.y, h_root, s.held, options, dt=dt)
+        f_root = rhs(sc, mech, dt, t0 + h_root, y_root, s.held)
+
+        def along(delta):  # E at h_root + delta along the flow's tangent
             y = jax.tree_util.tree_map(lambda a, b: a + delta * b, y_root, f_root)
-            values = e_int + delta * slope
-            return h_root + delta, y, jnp.where(crossing, jnp.maximum(values, 0.0), values)
+            return trig(s.h + h_root + delta, y, s)
 
-        def work(s):
-            return ~s.done & (s.iteration < cap + 2)
+        zero = jnp.zeros((), dtype)
+        e_int, slope = jax.jvp(along, (zero,), (jnp.ones((), dtype),))
+        crossing = e_root >= 0
+        rising = crossing & (slope > 0)
+        delta = jnp.min(jnp.where(rising, -e_int / jnp.where(rising, slope, 1.0), jnp.inf))
+        h_rem = dt - s.h
+        ok = jnp.isfinite(delta) & (jnp.abs(delta) <= POLISH_LIMIT * h_rem) & (h_root + delta > 0) \
+            & (h_root + delta <= h_rem)
+        delta = jnp.where(ok, delta, zero)
+        # y at the polished root: one Euler step of length delta from y_root, an
+        # error O(delta^2) (delta ~ 1e-7 of the time scale of E).
+        y = jax.tree_util.tree_map(lambda a, b: a + delta * b, y_root, f_root)
+        values = e_int + delta * slope
+        return h_root + delta, y, jnp.where(crossing, jnp.maximum(values, 0.0), values)
 
-        def body(s):
-            # One instant: its cascade, then the search of the rest of the step
-            # (one RK4 step and its continuous extension), then one more RK4 step
-            # to the root found (the state between events stays of order 4).
-            s = cascade(s)
-            found, h_root, e_root, y_end, e_end = locate(sc, mech, method, dt, k, s.h, s.y, s.held,
-                                                         s.last_event, s.offset, s.values, tol_h)
-            over = found & (s.located >= cap)
-            to_root = found & ~over
-            h_root, y_root, values = polish(s, h_root, e_root)
-            nxt = s._replace(h=jnp.where(to_root, s.h + h_root, jnp.asarray(dt, dtype)),
-                             y=_where(to_root, y_root, y_end), values=jnp.where(to_root, values, e_end),
-                             located=s.located + to_root.astype(jnp.int32), done=~to_root,
-                             overflow=s.overflow | over, iteration=s.iteration + 1)
-            return _where(work(s), nxt, s)
+    s = cascade(s)
+    found, h_root, e_root, y_end, e_end = locate(sc, mech, method, dt, k, s.h, s.y, s.held,
+                                                 s.last_event, s.offset, s.values, tol_h)
+    over = found & (s.located >= cap)
+    to_root = found & ~over
+    h_root, y_root, values = polish(s, h_root, e_root)
+    return s._replace(h=jnp.where(to_root, s.h + h_root, jnp.asarray(dt, dtype)),
+                      y=_where(to_root, y_root, y_end), values=jnp.where(to_root, values, e_end),
+                      located=s.located + to_root.astype(jnp.int32), done=~to_root,
+                      overflow=s.overflow | over, iteration=s.iteration + 1)
 
-        state = lax.while_loop(work, body, start)
-        # Not reached: every iteration either locates an instant (at most cap) or ends the step.
-        state = state._replace(overflow=state.overflow | (~state.done & ~carry.diverged))
 
-    # The event offsets are kept relative to each agent's own last step.
+def _step_end(metrics, bound, carry: StepCarry, state: _Instant):
+    """The new carry after grid step k and each agent's broadcasts in it."""
+    k, y0 = carry.step, carry.ode
+    # A step stopped by the iteration bound (not reached) ends flagged.
+    state = state._replace(overflow=state.overflow | (~state.done & ~carry.diverged))
     y_next, e_next, diverged, blew_up = freeze(state.y, y0, bound, carry.diverged)
     info = StepInfo(k=k, fire=state.events > 0, last_event=carry.last_event, ode=y_next, error=e_next,
                     diverged=diverged, blew_up=blew_up, overflow=state.overflow, events=state.events,
                     min_gap=state.min_gap, short_gaps=state.short_gaps)
     metric_states = tuple(m.update(s, info) for m, s in zip(metrics, carry.metrics))
+    # The event offsets are kept relative to each agent's own last step.
     new = carry._replace(step=k + 1, ode=y_next, held=state.held, last_event=state.last_event,
                          event_offset=state.offset, diverged=diverged, ahead=state.values,
                          metrics=metric_states)
     return new, state.events
+
+
+def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: StepCarry, *, cap: int):
+    """One grid step t_k -> t_{k+1} with located events (module docstring); returns
+    the new carry and each agent's broadcasts in the step ((N,) int32)."""
+    k, y0 = carry.step, carry.ode
+    sc, start = _step_start(sc, mech, dt, carry)
+    if mech.continuous_hold:
+        # Continuous communication: the grid step with held values following the state.
+        _, slack = _tolerances(sc.dtype, dt)
+        mask = ((start.values >= 0) | start.force) & ~carry.diverged
+        state = _fire(mech, gate, mask, k, start.h, y0, dt, slack, start)
+        y_end = integrate(sc, mech, method, k * dt, y0, dt, state.held, options, dt=dt, follow=True)
+        state = state._replace(h=jnp.asarray(dt, sc.dtype), y=y_end)
+        offset_end = _since(k + 1, 0.0, state.last_event, state.offset, dt)
+        values = trigger_values(sc, mech, dt, (k + 1) * dt, offset_end, y_end, state.held, located=True)
+        state = state._replace(values=values, done=jnp.ones((), bool))
+        return _step_end(metrics, bound, carry, state)
+    setting = _Setting(sc, mech, gate, method, options, dt, cap)
+    state = lax.while_loop(lambda s: _has_work(s, cap),
+                           lambda s: _where(_has_work(s, cap), _instant(setting, k, s), s), start)
+    return _step_end(metrics, bound, carry, state)
+
+
+def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: StepCarry, length: int, *,
+                cap: int):
+    """`length` grid steps with located events, as `length` calls of
+    `located_step`, and each agent's broadcasts over them.
+
+    One loop over located instants instead of a loop over grid steps with a loop
+    over instants inside: each iteration takes every scenario one instant further
+    (to its next root or to the end of its step, then on to its next step), so
+    that under a batch the scenarios do not wait for each other at every grid
+    step. A batch then costs what its busiest scenario costs over the whole run,
+    max over scenarios of (steps + located instants) iterations, not the sum over
+    steps of each step's busiest scenario. The price: every iteration also does a
+    step's end (the divergence freeze and the metrics) and start, masked. Not for
+    `Mechanism.continuous_hold` rules (one iteration per step: `located_step`).
+    """
+    k_end = carry.step + length
+    count = jnp.zeros(carry.ode.x.shape, jnp.int32)
+    _, start = _step_start(sc, mech, dt, carry)
+
+    def pending(state):
+        carry, _, _ = state
+        return carry.step < k_end
+
+    def body(state):
+        carry, s, count = state
+        k = carry.step
+        sc_k = sc.at_step(k, dt) if sc.switching is not None else sc
+        s = _where(_has_work(s, cap), _instant(_Setting(sc_k, mech, gate, method, options, dt, cap), k, s), s)
+        ended = ~_has_work(s, cap)
+        new_carry, events = _step_end(metrics, bound, carry, s)
+        _, s_next = _step_start(sc, mech, dt, new_carry)
+        carry = _where(ended, new_carry, carry)
+        s = _where(ended, s_next, s)
+        return carry, s, count + jnp.where(ended, events, 0)
+
+    carry, _, count = lax.while_loop(pending, body, (carry, start, count))
+    return carry, count

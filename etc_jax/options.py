@@ -41,6 +41,11 @@ class ExecutionOptions:
       nested while loops (events, cascade, root finding), and batch-last made them
       2.3 times slower than `jax.vmap` (N = 6, B = 1024, float32, measured side by
       side; README, "Located events beside the grid").
+    - `located_one_loop`: with `events="located"`, one loop over located instants
+      for the whole run (`etc_jax.events.located_run`: the scenarios of a batch do
+      not wait for each other at every grid step); False: a scan over grid steps
+      with a loop over the instants of each step inside (`located_step`). The same
+      numbers either way.
     - `strict_batch_last`: raise `etc_jax._batch_last.BatchLastFallback` where a
       primitive has no batch-last rule instead of falling back to `jax.vmap`
       (a diagnostic: a fallback is correct, only slower).
@@ -54,6 +59,7 @@ class ExecutionOptions:
     scan_unroll: int = 1
     unroll_contraction: int = DEFAULT_UNROLL_CONTRACTION
     located_batch_last: bool = False
+    located_one_loop: bool = True
     strict_batch_last: bool = False
 
     def __post_init__(self):

@@ -329,7 +329,11 @@ def _simulate_one(sc, mech, dt, tol, bound, *, n_steps, method, record_every, op
         step = functools.partial(_events.located_step, sc, mech, gate, metrics, dt, bound, method, options,
                                  cap=located)
         carry = _events.initial_carry(sc, mech, gate, metrics, dt, jnp.zeros((), jnp.int32), no_event, link)
-    run = functools.partial(_run_steps, step, unroll=options.scan_unroll)
+    if located is not None and options.located_one_loop and not mech.continuous_hold:
+        run = functools.partial(_events.located_run, sc, mech, gate, metrics, dt, bound, method, options,
+                                cap=located)
+    else:
+        run = functools.partial(_run_steps, step, unroll=options.scan_unroll)
     trajectory = None
     if record_every is None:
         carry, _ = run(carry, n_steps)

@@ -200,3 +200,30 @@ def test_chunks_do_not_change_results():
 def test_input_errors(kwargs, message):
     with pytest.raises(ValueError, match=message):
         ej.simulate(ej.paper_scenario("G1", 0), ej.AdaptiveETM(), T=0.1, dt=1e-3, **kwargs)
+
+
+def test_one_loop_over_instants_equals_a_loop_per_step():
+    # `located_run` (one loop over located instants for the whole run, the default)
+    # against `located_step` in a scan over grid steps: the same instants in the
+    # same order per scenario, so the same counts, flags and states, in a batch
+    # whose scenarios need different numbers of instants (one of them Zeno: the
+    # adaptive ETM on G2, seed 0, reaches a cap of 4).
+    sc = _batch(size=3)  # G2 and random initial states
+    zeno = ej.paper_scenario("G2", 0)
+    sc = ej.Scenario.from_arrays(
+        laplacian=np.asarray(zeno.laplacian), pinning=np.asarray(zeno.pinning),
+        x=np.concatenate([np.asarray(sc.x), np.asarray(zeno.x)[None]]),
+        v=np.concatenate([np.asarray(sc.v), np.asarray(zeno.v)[None]]),
+        leader_x=np.append(np.asarray(sc.leader_x), float(zeno.leader_x)),
+        leader_v=np.append(np.asarray(sc.leader_v), float(zeno.leader_v)))
+    runs = [ej.simulate(sc, ej.AdaptiveETM(), T=0.03, dt=1e-3, events="located", max_events_per_step=4,
+                        record_every=10, options=ej.ExecutionOptions(located_one_loop=one))
+            for one in (True, False)]
+    a, b = runs
+    assert bool(a.zeno_suspected[-1]) and not bool(np.asarray(a.zeno_suspected[:-1]).any())
+    for name in ("triggers", "zeno_suspected", "event_overflow", "resolution_limited"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), err_msg=name)
+    np.testing.assert_array_equal(np.asarray(a.trajectory.broadcasts), np.asarray(b.trajectory.broadcasts))
+    np.testing.assert_allclose(np.asarray(a.min_inter_event), np.asarray(b.min_inter_event), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(a.final_state.x), np.asarray(b.final_state.x), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(a.trajectory.v), np.asarray(b.trajectory.v), rtol=0, atol=1e-12)
