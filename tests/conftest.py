@@ -8,3 +8,19 @@ import etc_jax
 jax.config.update("jax_enable_x64", True)
 # As the command lines do: one host device per core (before any computation).
 etc_jax.use_host_devices()
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture
+def no_sweep_figures():
+    """run_sweep without its figures and REPORT.md (a few seconds of matplotlib per run),
+    for tests that compare only tables, where another run of the same config in the
+    same file draws and checks them. A context of its own: a test's monkeypatch.undo()
+    leaves it on."""
+    import etc_jax.sweep.runner as runner
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(runner, "write_figures_and_report", lambda *args, **kwargs: [])
+        yield

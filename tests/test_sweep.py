@@ -263,7 +263,7 @@ def test_replicates_are_paired_across_mechanisms(reference_run):
     assert (summary.loc[summary.mechanism == "adaptive", "paired_triggers_median"] == 0).all()
 
 
-def test_chunk_size_does_not_change_the_tables(reference_run, tmp_path):
+def test_chunk_size_does_not_change_the_tables(reference_run, tmp_path, no_sweep_figures):
     small = run_sweep(tiny(chunk=7), tmp_path / "c7", progress=False)
     assert small.meta["chunks"] > reference_run.meta["chunks"]
     assert_same_tables(tables_of(reference_run.out_dir), tables_of(small.out_dir))
@@ -290,7 +290,7 @@ def test_group_chunk_shrinks_with_the_agents_to_fit_the_budget():
 
 
 def test_a_chunk_that_shrinks_to_fit_memory_gives_the_same_tables_and_never_mixes(
-        reference_run, tmp_path, monkeypatch):
+        reference_run, tmp_path, monkeypatch, no_sweep_figures):
     from etc_jax import sharding
     from etc_jax.sweep.plan import chunk_bytes_per_scenario
 
@@ -321,7 +321,7 @@ def test_a_chunk_that_shrinks_to_fit_memory_gives_the_same_tables_and_never_mixe
     assert_same_tables(tables_of(reference_run.out_dir), tables_of(tmp_path / "small"))
 
 
-def test_resume_after_a_crash_gives_the_same_tables(reference_run, tmp_path):
+def test_resume_after_a_crash_gives_the_same_tables(reference_run, tmp_path, no_sweep_figures):
     config = tiny(chunk=7)
     calls = []
 
@@ -342,7 +342,7 @@ def test_resume_after_a_crash_gives_the_same_tables(reference_run, tmp_path):
     assert fresh.meta["chunks_reused"] == 0
 
 
-def test_a_changed_config_never_mixes_with_old_chunks(tmp_path):
+def test_a_changed_config_never_mixes_with_old_chunks(tmp_path, no_sweep_figures):
     first = run_sweep(tiny(seed=5, mechanism=[{"kind": "open_loop"}]), tmp_path, progress=False)
     second = run_sweep(tiny(seed=6, mechanism=[{"kind": "open_loop"}]), tmp_path, progress=False)
     assert second.meta["chunks_reused"] == 0
@@ -381,7 +381,11 @@ def test_kill_9_in_the_middle_then_resume(tmp_path):
     )
     out = tmp_path / "out"
     command = [sys.executable, "-m", "benchmarks.sweep", str(config), "--out", str(out), "--quiet"]
-    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    # The three runs share a compilation cache: the rerun and the fresh run load the
+    # executable the killed run compiled (the same machine code: tables still equal bit
+    # for bit) instead of compiling it twice more.
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "xla-cache"),
+           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
     proc = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.time() + 120
     while time.time() < deadline and proc.poll() is None:
@@ -400,12 +404,6 @@ def test_kill_9_in_the_middle_then_resume(tmp_path):
 
 
 def test_both_event_modes_meet_the_same_draws(tmp_path):
-    import etc_jax as ej
-
-    try:
-        ej.simulate(ej.paper_scenario("G1", 0), ej.OpenLoop(), T=0.01, dt=0.01, events="located")
-    except NotImplementedError:
-        pytest.skip("this build has no located events")
     config = parse_config({**TINY, "T": 0.05, "replicates": 4, "events": ["grid", "located"],
                            "topology": {"family": "erdos_renyi", "agents": 5, "p": 0.5, "informed": 2},
                            "mechanism": [{"kind": "open_loop"},
