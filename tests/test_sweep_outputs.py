@@ -57,11 +57,10 @@ def test_paper_help_gives_every_option_its_default(tmp_path):
     assert text.count("(default:") == len(set(options))
 
 
-def test_sweep_runs_from_another_directory_and_finds_shipped_configs_by_name(tmp_path):
-    (tmp_path / "small.toml").write_text(SMALL)
-    done = cli(["sweep", "small.toml", "--quiet"], tmp_path)
-    assert done.returncode == 0, done.stderr
-    out = tmp_path / "results" / "small"
+def test_sweep_runs_from_another_directory_and_finds_shipped_configs_by_name(interrupted_and_resumed, tmp_path):
+    # The fixture's uninterrupted run: `sweep small.toml --quiet` in a temporary folder
+    # (not the repository), default output folder results/small.
+    out = interrupted_and_resumed[0] / "results" / "small"
     for name in ("runs.csv", "agents.csv", "summary.csv", "meta.json", "REPORT.md",
                  "rho_triggers.png", "rho_triggers.svg", "tradeoff_paper_G1_N6.png"):
         assert (out / name).is_file(), name
@@ -111,14 +110,19 @@ def test_python_arguments_of_the_wrong_type_are_a_clear_error(value):
 
 @pytest.fixture(scope="module")
 def interrupted_and_resumed(tmp_path_factory):
-    """A sweep sent SIGINT once a chunk is on disk, then rerun; and an uninterrupted one."""
+    """A sweep sent SIGINT once a chunk is on disk, then rerun; and an uninterrupted one
+    into the default folder results/small. The three share a compilation cache: the
+    other two load what the first compiled (the same machine code, tables equal bit
+    for bit)."""
     root = tmp_path_factory.mktemp("sigint")
     (root / "small.toml").write_text(SMALL)
     command = CLI + ["sweep", "small.toml", "--out", "out"]
+    env = {**ENV, "JAX_COMPILATION_CACHE_DIR": str(root / "xla-cache"),
+           "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
     # The child gets the default SIGINT disposition: a test run started in the background
     # (`... &` in a script) has SIGINT ignored, which children inherit, and Python keeps an
     # ignored SIGINT ignored, so the Ctrl-C below would never arrive.
-    proc = subprocess.Popen(command, cwd=root, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    proc = subprocess.Popen(command, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None and not list(root.glob("out/chunks/*/*.runs.csv")):
@@ -127,8 +131,8 @@ def interrupted_and_resumed(tmp_path_factory):
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=300)
     interrupted = (proc.returncode, stderr, len(list(root.glob("out/chunks/*/*.runs.csv"))))
-    resumed = subprocess.run(command, cwd=root, env=ENV, capture_output=True, text=True, timeout=600)
-    fresh = subprocess.run(CLI + ["sweep", "small.toml", "--out", "fresh", "--quiet"], cwd=root, env=ENV,
+    resumed = subprocess.run(command, cwd=root, env=env, capture_output=True, text=True, timeout=600)
+    fresh = subprocess.run(CLI + ["sweep", "small.toml", "--quiet"], cwd=root, env=env,
                            capture_output=True, text=True, timeout=600)
     assert resumed.returncode == 0 and fresh.returncode == 0, resumed.stderr + fresh.stderr
     return root, interrupted, resumed
@@ -147,7 +151,7 @@ def test_ctrl_c_is_one_line_exit_130_and_rerunning_resumes(interrupted_and_resum
     assert lines[0] == f"small: 6 chunks of 48 scenarios, {kept} already finished (reused)"
     assert "nan" not in resumed.stderr and "compiling" in resumed.stderr
     assert f"6/6 chunks ({kept} reused)" in resumed.stderr and "scenarios/s" in resumed.stderr
-    a, b = tables(root / "out"), tables(root / "fresh")
+    a, b = tables(root / "out"), tables(root / "results" / "small")
     for name in a:
         pd.testing.assert_frame_equal(a[name], b[name], check_exact=True, obj=name)
 
