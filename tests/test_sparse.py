@@ -131,8 +131,10 @@ def test_directed_matches_dense_matrix():
         assert_same(ej.simulate(sparse, mech, T=T, dt=DT), ej.simulate(dense, mech, T=T, dt=DT))
     # The weighted default gain (H^T p = 1, lambda_min(P H + H^T P)); the states it
     # gives are not compared: on this graph gains 4e-12 apart move them by up to 1e-2.
+    # Over T as above: the gain is a parameter of the compiled program (computed before
+    # the run), so the programs of the loop above are reused rather than compiled again.
     mech = ej.ConstantThresholdETM(rho=0.1)
-    a, d = (ej.simulate(sc, mech, T=0.01, dt=DT).gain for sc in (sparse, dense))
+    a, d = (ej.simulate(sc, mech, T=T, dt=DT).gain for sc in (sparse, dense))
     assert np.all(np.asarray(a) >= np.asarray(d) * (1 - 1e-15))
     np.testing.assert_allclose(np.asarray(a), np.asarray(d), rtol=1e-6)
 
@@ -272,6 +274,8 @@ def test_sweep_tables_with_edge_lists_equal_dense_ones(tmp_path, monkeypatch):
     run_sweep(config, tmp_path / "sparse", progress=False)
     assert seen and all(seen)
     monkeypatch.setattr(topologies, "EDGE_LIST_MIN_AGENTS", 10**9)
+    # The dense run's tables only: the edge-list run above drew this config's figures.
+    monkeypatch.setattr(runner, "write_figures_and_report", lambda *args, **kwargs: [])
     seen.clear()
     run_sweep(config, tmp_path / "dense", progress=False)
     assert seen and not any(seen)
