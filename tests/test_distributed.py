@@ -70,7 +70,8 @@ def assert_same_tables(a, b):
 
 @pytest.fixture(scope="module")
 def one_process(tmp_path_factory):
-    """The reference: the same sweep in this process (LocalExecutor)."""
+    """The reference: the same sweep in this process (LocalExecutor). It draws the
+    figures; the Dask runs below compare tables only and skip them (no_sweep_figures)."""
     out = tmp_path_factory.mktemp("one")
     result = run_sweep(small(), out, progress=False)
     assert result.meta["executor"] == {"kind": "local"} and result.meta["chunks"] == CHUNKS
@@ -96,7 +97,7 @@ def test_bad_executor_arguments_are_one_line_errors():
         assert proc.returncode == 2 and message in proc.stderr, proc.stderr
 
 
-def test_two_workers_give_the_one_process_tables(one_process, compile_cache, tmp_path):
+def test_two_workers_give_the_one_process_tables(one_process, compile_cache, tmp_path, no_sweep_figures):
     with DaskExecutor.local(2, environ=compile_cache) as executor:
         devices = executor.client.run(lambda: __import__("jax").local_device_count())
         assert list(devices.values()) == [host_devices_per_worker(2)] * 2
@@ -107,7 +108,7 @@ def test_two_workers_give_the_one_process_tables(one_process, compile_cache, tmp
     assert_same_tables(one_process, tables_of(tmp_path))
 
 
-def test_a_worker_killed_mid_run_loses_nothing(one_process, compile_cache, tmp_path):
+def test_a_worker_killed_mid_run_loses_nothing(one_process, compile_cache, tmp_path, no_sweep_figures):
     killed = []
     with DaskExecutor.local(2, environ=compile_cache) as executor:
         client = executor.client
@@ -131,7 +132,7 @@ def test_a_worker_killed_mid_run_loses_nothing(one_process, compile_cache, tmp_p
     assert_same_tables(one_process, tables_of(tmp_path))
 
 
-def test_resume_after_an_interrupted_distributed_run(one_process, compile_cache, tmp_path):
+def test_resume_after_an_interrupted_distributed_run(one_process, compile_cache, tmp_path, no_sweep_figures):
     calls = []
 
     def interrupt(group, start, stop):
