@@ -43,7 +43,7 @@ def main(argv=None):
     from etc_jax.simulator import simulate
     from etc_jax.sweep import load_config
     from etc_jax.sweep.plan import build_mechanism, plan, sample_scenarios
-    from etc_jax.topologies import prefers_edge_list
+    from etc_jax.topologies import edge_list_width, prefers_edge_list
 
     config = load_config(args.config)
     sizes = {int(s) for s in args.sizes.split(",")}
@@ -65,7 +65,7 @@ def main(argv=None):
             if sc.is_edge_list else sc
         lap = np.asarray(dense.laplacian)
         degree = int(((lap < 0) & ~np.eye(group.agents, dtype=bool)).sum(axis=2).max())
-        width = 1 << (degree - 1).bit_length()
+        width = edge_list_width(degree)
         layouts = {"dense": dense, "edges": dense.with_edge_list(width=width)}
         chosen = "edges" if prefers_edge_list(group.agents, degree) else "dense"
         def call(scenario):

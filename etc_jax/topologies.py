@@ -73,7 +73,7 @@ from . import plugins
 
 __all__ = ["FAMILIES", "DIRECTED_FAMILIES", "REDRAWS", "Topology", "random_topology",
            "random_topologies", "is_connected", "reached_from_leader", "check_builder",
-           "prefers_edge_list", "EDGE_LIST_MIN_AGENTS", "EDGE_LIST_MAX_DENSITY"]
+           "prefers_edge_list", "edge_list_width", "EDGE_LIST_MIN_AGENTS", "EDGE_LIST_MAX_DENSITY"]
 
 FAMILIES = ("erdos_renyi", "geometric", "small_world", "ring", "path", "star", "random_tree")
 # Families whose parameter p matters; the others ignore it.
@@ -100,6 +100,20 @@ def prefers_edge_list(n_agents: int, max_degree: int) -> bool:
     """Whether random graphs of `n_agents` with largest degree `max_degree` run
     faster as edge lists than as dense Laplacians (the measured rule above)."""
     return n_agents >= EDGE_LIST_MIN_AGENTS and max_degree * EDGE_LIST_MAX_DENSITY <= n_agents
+
+
+def edge_list_width(max_degree: int) -> int:
+    """The neighbour slots a sweep gives an edge list of largest degree `max_degree`:
+    the smallest of 1, 2, 3, 4, 6, 8, 12, 16, 24, 32, ... (2^k and 3 2^(k-1)) that
+    holds it. Rounded so that chunks of other graphs of a size mostly keep one shape
+    (one compiled program), but by at most 1.5x: every slot is a gather in every
+    Laplacian product, and on the Monte Carlo's 50-agent random trees (D = 11)
+    16 slots ran 1.17x slower than 12 (README, "Large networks")."""
+    if max_degree <= 1:
+        return 1
+    power = 1 << (max_degree - 1).bit_length()  # the power of two >= max_degree
+    three = 3 * power // 4
+    return three if three >= max_degree else power
 
 
 class Topology(NamedTuple):

@@ -243,6 +243,14 @@ def test_sweep_uses_edge_lists_only_from_the_measured_size():
     assert not prefers_edge_list(50, 30)  # dense graphs stay dense
 
 
+def test_sweep_slot_widths_round_up_by_at_most_half():
+    from etc_jax.topologies import edge_list_width
+
+    assert [edge_list_width(d) for d in range(1, 14)] == [1, 2, 3, 4, 6, 6, 8, 8, 12, 12, 12, 12, 16]
+    assert [edge_list_width(d) for d in (17, 24, 25, 33, 49)] == [24, 24, 32, 48, 64]
+    assert all(d <= edge_list_width(d) <= max(1, 1.5 * d) for d in range(1, 5000))
+
+
 def test_sweep_tables_with_edge_lists_equal_dense_ones(tmp_path, monkeypatch):
     """A sweep whose graphs are large enough for edge lists gives the tables the dense
     path gives: counts equal, continuous columns to rounding (float64; the spectral

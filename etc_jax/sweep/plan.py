@@ -34,7 +34,7 @@ from .. import sharding
 from ..graphs import draw_initial_state, paper_graph
 from ..scenario import Scenario
 from ..simulator import _TEMPORARIES_PER_AGENT
-from ..topologies import prefers_edge_list, random_topologies
+from ..topologies import edge_list_width, prefers_edge_list, random_topologies
 from .config import Draw, MechanismSpec, SweepConfig, TopologySpec
 
 __all__ = ["Group", "plan", "chunk_ranges", "group_chunk", "chunk_bytes_per_scenario",
@@ -228,9 +228,9 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
     off_diagonal = laplacian * (1 - np.eye(agents))
     max_degree = int((all_laplacians * (1 - np.eye(agents)) < 0).sum(axis=-1).max())
     if not topology.is_paper and prefers_edge_list(agents, max_degree):
-        # Same stored values, cheaper to apply at this size. Slots rounded up to a
-        # power of two, so that chunks of other graphs rarely need a new compilation.
-        sc = sc.with_edge_list(width=1 << (max_degree - 1).bit_length())
+        # Same stored values, cheaper to apply at this size. Slots rounded up (by at
+        # most 1.5x), so that chunks of other graphs rarely need a new compilation.
+        sc = sc.with_edge_list(width=edge_list_width(max_degree))
     h = laplacian + np.einsum("bi,ij->bij", pinning, np.eye(agents))
     if topology.directed:
         # H is not symmetric: the smallest real part and the largest modulus.
