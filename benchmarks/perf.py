@@ -569,11 +569,10 @@ def located_cases(quick):
     G2 alternating, float32, RK4, two host devices), the same steps for both; the
     Zeno case (G2's example, seed 0, in every scenario: events accumulate near
     t = 0.018 s) over 0.1 s; and scipy's solve_ivp with events on a few scenarios."""
-    # Few steps: on two CPU cores a located step of the whole batch costs what its
-    # busiest scenario costs (up to the cap of events, each found by root finding),
-    # measured at about 10 s per step of 4096 scenarios; the rates are per
-    # scenario-step, so they compare whatever the step count.
-    steps = 5 if quick else 10
+    # 100 steps (0.1 s, the densest events of a run: the first ones): a located
+    # step of the whole batch costs what its busiest scenario costs (up to the cap
+    # of events), about 0.02-0.15 s per step of 4096 scenarios on two CPU cores.
+    steps = 20 if quick else 100
     base = dict(impl="etc_jax", batch=MAIN_BATCH, agents=MAIN_AGENTS, graph="per_scenario", dtype="float32",
                 devices=2, steps=steps, runs=1, table="located")
     cases = []
