@@ -414,11 +414,14 @@ def test_both_event_modes_meet_the_same_draws(tmp_path):
     grid, located = (runs[runs["events"] == m].set_index(["mechanism", "replicate"]).sort_index()
                      for m in ("grid", "located"))
     # The same replicate: the same graph in both modes, and the open loop (which never
-    # broadcasts after t = 0) ends in the same state.
+    # broadcasts after t = 0) ends in the same state: the same draws. Up to a few ulps
+    # of float32: located runs go through jax.vmap (libm's sin in the pendulum), the
+    # grid through the batch-last evaluator (its vectorised sin, within 2 ulp of libm);
+    # another draw would move the error by O(1).
     for column in ("edges", "lambda_min_H", "lambda_max_H", "informed"):
         np.testing.assert_array_equal(grid[column].to_numpy(), located[column].to_numpy())
     np.testing.assert_allclose(grid.loc["open_loop", "final_error"], located.loc["open_loop", "final_error"],
-                               rtol=1e-12)
+                               rtol=1e-6)
     # Every agent broadcasts at t = 0 under the threshold rule; the open loop never does.
     for table in (grid, located):
         assert (table.loc["constant_threshold", "triggers_total"] >= 5).all()

@@ -347,11 +347,13 @@ def test_located_events_use_the_active_graph():
     np.testing.assert_allclose(both.x, second.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(both.v, second.v, rtol=0, atol=1e-12)
 
+    # One run each, sampled at the switch (t = 0.25) and at the end: one compiled
+    # program per scenario layout.
     rule = ej.ConstantThresholdETM(rho=RHO, gain=GAIN)
     only_c = fixed(LC, KC, X0, V0, 0.2, -0.1)
-    before = ej.simulate(sc, rule, T=0.25, **located)
-    np.testing.assert_array_equal(before.triggers, ej.simulate(only_c, rule, T=0.25, **located).triggers)
-    np.testing.assert_allclose(before.final_state.x,
-                               ej.simulate(only_c, rule, T=0.25, **located).final_state.x, rtol=0, atol=1e-14)
-    after = ej.simulate(sc, rule, T=0.5, **located).final_state.x
-    assert np.max(np.abs(after - ej.simulate(only_c, rule, T=0.5, **located).final_state.x)) > 1e-3
+    steps = round(0.25 / DT)
+    run, ref = (ej.simulate(s, rule, T=0.5, record_every=steps, **located).trajectory for s in (sc, only_c))
+    np.testing.assert_array_equal(run.broadcasts[1], ref.broadcasts[1])  # broadcasts in (0, 0.25]
+    assert run.broadcasts[1].sum() > 0
+    np.testing.assert_allclose(run.x[1], ref.x[1], rtol=0, atol=1e-14)
+    assert np.max(np.abs(run.x[2] - ref.x[2])) > 1e-3
