@@ -42,8 +42,11 @@ step, as on the grid.
 
 Branch-free: the loops are `lax.while_loop`s whose condition is "this scenario
 still has work"; under a batch (`jax.vmap` or `etc_jax._batch_last`) they run
-while some scenario of the batch has work, each scenario's updates masked, so a
-batch costs what its busiest scenario costs in each step. The decision of each
+while some scenario of the batch has work, each scenario's updates masked. A run
+is one loop over located instants (`located_run`), so a batch costs what its
+busiest scenario costs over the whole run; `located_step` (one grid step, a loop
+over its instants) serves continuous communication and
+`ExecutionOptions(located_one_loop=False)`. The decision of each
 iteration (the trigger values at the current instant) is computed at the end of
 the previous one and carried in the loop state.
 
