@@ -159,7 +159,9 @@ class Mechanism:
         """(N,): the trigger checked in continuous time (`simulate(events="located")`),
         where `since` is a true time, not a multiple of dt. Default:
         `trigger_function`; a rule whose grid trigger guards against the grid's
-        rounding (e.g. `Periodic`) overrides it."""
+        rounding (e.g. `Periodic`) overrides it. It must be differentiable by
+        `jax.jvp` in the state and time (plain jax.numpy code is): the located
+        search polishes each root by one Newton step along time."""
         return self.trigger_function(sc, s, since)
 
     def coupling_gain(self, sc):
