@@ -243,11 +243,10 @@ def _fire(mech, gate, mask, k, h, y, dt, slack, state: _Instant):
                           fired_here=state.fired_here | mask)
 
 
-def initial_carry(sc, mech, gate, metrics, dt, k0, last_event, link=None) -> StepCarry:
-    """`step.initial_carry` for located events: `ahead` holds the trigger values
-    E at t_0 (not the gate's weights) and each agent's event offset is 0."""
-    if link is not None:
-        raise ValueError("channel= is not supported with events='located'")
+def initial_carry(sc, mech, gate, metrics, dt, k0, last_event) -> StepCarry:
+    """`step.initial_carry` for located events (ideal channel only: `simulate`
+    refuses a channel with them): `ahead` holds the trigger values E at t_0 (not
+    the gate's weights) and each agent's event offset is 0."""
     carry = _grid_initial_carry(sc, mech, gate, metrics, dt, k0, last_event)
     offset = jnp.zeros(sc.x.shape, sc.dtype)
     values = trigger_values(sc.at_step(k0, dt), mech, dt, k0 * dt, _since(k0, 0.0, last_event, offset, dt), carry.ode,

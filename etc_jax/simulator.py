@@ -322,18 +322,20 @@ def _simulate_one(sc, mech, dt, tol, bound, *, n_steps, method, record_every, op
     metrics = _metrics.exact_metrics(tol, located=located is not None)
     link = None if plan is None else (plan, links)
     no_event = jnp.zeros(sc.x.shape, jnp.int32) - 1
+    k0 = jnp.zeros((), jnp.int32)
     if located is None:
+        carry = initial_carry(sc, mech, gate, metrics, dt, k0, no_event, link)
         step = functools.partial(grid_step, sc, mech, gate, metrics, dt, bound, method, options, link=link)
-        carry = initial_carry(sc, mech, gate, metrics, dt, jnp.zeros((), jnp.int32), no_event, link)
-    else:
-        step = functools.partial(_events.located_step, sc, mech, gate, metrics, dt, bound, method, options,
-                                 cap=located)
-        carry = _events.initial_carry(sc, mech, gate, metrics, dt, jnp.zeros((), jnp.int32), no_event, link)
-    if located is not None and options.located_one_loop and not mech.continuous_hold:
-        run = functools.partial(_events.located_run, sc, mech, gate, metrics, dt, bound, method, options,
-                                cap=located)
-    else:
         run = functools.partial(_run_steps, step, unroll=options.scan_unroll)
+    else:
+        carry = _events.initial_carry(sc, mech, gate, metrics, dt, k0, no_event)
+        if options.located_one_loop and not mech.continuous_hold:
+            run = functools.partial(_events.located_run, sc, mech, gate, metrics, dt, bound, method, options,
+                                    cap=located)
+        else:
+            step = functools.partial(_events.located_step, sc, mech, gate, metrics, dt, bound, method, options,
+                                     cap=located)
+            run = functools.partial(_run_steps, step, unroll=options.scan_unroll)
     trajectory = None
     if record_every is None:
         carry, _ = run(carry, n_steps)

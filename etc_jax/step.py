@@ -21,13 +21,14 @@ at each t_k:
 `grid_step` composes these; the exact simulator (`etc_jax.simulator`) and the
 smoothed one (`etc_jax.smooth`) differ only in the gate and in their metrics.
 
-Located events (`etc_jax.events`, built): a bounded inner loop inside one grid
-step (find the earliest root of a trigger function in the step, `integrate` to
-it over a sub-interval, `fire` the agents whose trigger holds, re-evaluate for a
-cascade, go on to the step's end, `freeze` at the step's end) replaces the single
-fire-then-integrate of `grid_step`, reusing `trigger_values`, `fire`,
-`integrate(h=..., dt=...)` and `freeze` unchanged: `integrate` takes the
-sub-interval length `h` separately from the grid step `dt` that triggers see.
+Located events (`etc_jax.events`): inside a grid step, bounded loops (`fire` the
+agents whose trigger holds, re-evaluate for a cascade, find the earliest root of
+a trigger along the continuous extension of one RK4 step from `stages`,
+`integrate` to it over a sub-interval, go on to the step's end, `freeze` there)
+replace the single fire-then-integrate of `grid_step`, reusing `trigger_values`,
+`fire`, `stages`, `integrate(h=..., dt=...)` and `freeze` unchanged: `integrate`
+takes the sub-interval length `h` separately from the grid step `dt` that
+triggers see.
 
 An imperfect channel (`etc_jax.channel`, built): with a `channel.Link` given,
 what a broadcast changes is two things, what the sender holds (`held`) and what
