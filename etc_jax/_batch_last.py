@@ -88,7 +88,8 @@ _INLINE = {P.jit_p: "jaxpr", P.closed_call_p: "call_jaxpr", P.custom_jvp_call_p:
 
 
 def vmap_last(fun, size: int, in_batched=True, *, vector_math: bool = True,
-              unroll_contraction: int = DEFAULT_UNROLL_CONTRACTION, strict: bool = False):
+              unroll_contraction: int = DEFAULT_UNROLL_CONTRACTION, product_loop: bool = True,
+              strict: bool = False):
     """`fun` over a batch of `size` scenarios stored in the last axis of each leaf.
 
     `in_batched` says which arguments carry the batch axis: one bool for all, or a
@@ -96,6 +97,8 @@ def vmap_last(fun, size: int, in_batched=True, *, vector_math: bool = True,
     that argument. Unbatched leaves are shared by every scenario. Every output is
     batched (shape per scenario + (size,)). `vector_math`: sin/cos by `vector_sin`;
     `unroll_contraction`: the largest contraction or reduction written out;
+    `product_loop`: a larger contraction with both operands batched (a Laplacian
+    per scenario) as a loop over written-out blocks (False: one reduction);
     `strict`: raise `BatchLastFallback` where a primitive would fall back to
     `jax.vmap` (see the module docstring).
     """
@@ -110,7 +113,7 @@ def vmap_last(fun, size: int, in_batched=True, *, vector_math: bool = True,
                for a, b in zip(flat, flags)]
         closed, out_shape = jax.make_jaxpr(lambda *f: fun(*jax.tree_util.tree_unflatten(tree, f)),
                                            return_shape=True)(*per)
-        ev = _Evaluator(size, vector_math, unroll_contraction, strict)
+        ev = _Evaluator(size, vector_math, unroll_contraction, strict, product_loop)
         outs = ev.run(closed.jaxpr, closed.consts, list(zip(flat, flags)))
         outs = [ev.batched(v, b, o.aval.shape) for (v, b), o in zip(outs, closed.jaxpr.outvars)]
         return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(out_shape), outs)
@@ -135,10 +138,12 @@ def _flags(in_batched, args):
 
 
 class _Evaluator:
-    def __init__(self, size, vector_math, unroll_contraction=DEFAULT_UNROLL_CONTRACTION, strict=False):
+    def __init__(self, size, vector_math, unroll_contraction=DEFAULT_UNROLL_CONTRACTION, strict=False,
+                 product_loop=True):
         self.size = size
         self.vector_math = vector_math
         self.unroll_contraction = unroll_contraction
+        self.product_loop = product_loop
         self.strict = strict
 
     # -- helpers ------------------------------------------------------------------------
@@ -439,10 +444,18 @@ def _dot_general(ev, eqn, ins):
     lhs_shape = eqn.invars[0].aval.shape
     rhs_shape = eqn.invars[1].aval.shape
     dtype = eqn.outvars[0].aval.dtype
-    if math.prod(lhs_shape[d] for d in lc) <= ev.unroll_contraction:
-        # Small contraction (N <= 16 agents): a sum of products, in index order, the
-        # same whichever operand is shared, so shared and per-scenario Laplacians
-        # give the same numbers.
+    contraction = math.prod(lhs_shape[d] for d in lc)
+    small = contraction <= ev.unroll_contraction
+    if small or (lhs_batched and rhs_batched and ev.product_loop and ev.unroll_contraction > 0):
+        # A sum of products in index order. Small contraction (N <= 16 agents):
+        # written out, the same whichever operand is shared, so shared and
+        # per-scenario Laplacians give the same numbers. Larger, with one matrix per
+        # scenario: a loop over blocks of `unroll_contraction` indices, each block
+        # written out. Why a loop: written out whole, XLA:CPU copies the product
+        # into every fusion that reads it (eight copies in a 50-agent step: the RK4
+        # stages, the trigger), while a loop's result is computed once; one
+        # reduction over the contracted axis instead was 4-6x slower than the loop
+        # at N = 24 to 200 (B = 512, side by side; README, "Performance").
         lhs_t, lhs_free = _canonical(lhs, lhs_shape, lb, lc, lhs_batched)
         rhs_t, rhs_free = _canonical(rhs, rhs_shape, rb, rc, rhs_batched)
         batch_shape = tuple(lhs_shape[d] for d in lb)
@@ -451,20 +464,38 @@ def _dot_general(ev, eqn, ins):
         last = (len(full) - 1,)
         lhs_dims = tuple(range(nb + nl)) + (last if lhs_batched else ())
         rhs_dims = tuple(range(nb)) + tuple(range(nb + nl, nb + nl + nr)) + (last if rhs_batched else ())
-        acc = None
-        for k in range(lhs_t.shape[nb + nl]):
-            a = lax.broadcast_in_dim(_take(lhs_t, nb + nl, k).astype(dtype), full, lhs_dims)
-            b = lax.broadcast_in_dim(_take(rhs_t, nb + nr, k).astype(dtype), full, rhs_dims)
-            acc = a * b if acc is None else acc + a * b
-        if acc is None:  # empty contraction
-            acc = jnp.zeros(full, dtype)
-        return [(acc, True)]
+
+        def product(lhs_part, rhs_part, k):
+            a = lax.broadcast_in_dim(_take(lhs_part, nb + nl, k).astype(dtype), full, lhs_dims)
+            b = lax.broadcast_in_dim(_take(rhs_part, nb + nr, k).astype(dtype), full, rhs_dims)
+            return a * b
+
+        if small:
+            acc = jnp.zeros(full, dtype) if contraction == 0 else product(lhs_t, rhs_t, 0)
+            for k in range(1, contraction):
+                acc = acc + product(lhs_t, rhs_t, k)
+            return [(acc, True)]
+        block = ev.unroll_contraction
+
+        def add_block(i, acc):
+            # The last block is shifted back to end where the contraction ends
+            # (the start is clamped); the indices it shares with the block before
+            # add exact zeros, so every index is summed once, in order.
+            first = jnp.minimum(i * block, contraction - block)
+            lhs_part = lax.dynamic_slice_in_dim(lhs_t, first, block, nb + nl)
+            rhs_part = lax.dynamic_slice_in_dim(rhs_t, first, block, nb + nr)
+            for k in range(block):
+                acc = acc + jnp.where(first + k >= i * block, product(lhs_part, rhs_part, k), 0)
+            return acc
+
+        # From 0: 0 + p = p exactly, so the sum is the written-out one up to the
+        # sign of a zero.
+        return [(lax.fori_loop(0, -(-contraction // block), add_block, jnp.zeros(full, dtype)), True)]
     common = dict(precision=eqn.params.get("precision"),
                   preferred_element_type=eqn.params.get("preferred_element_type"))
     if lhs_batched and rhs_batched:
-        # One matrix per scenario and a large contraction: products and a sum over
-        # the contracted axis, batch axis still last (measured ~15-25% faster at
-        # N = 64 than a batched dot_general with the batch moved to the front).
+        # product_loop=False (or unroll_contraction = 0): products and one sum over
+        # the contracted axis.
         lhs_t, lhs_free = _canonical(lhs, lhs_shape, lb, lc, True)
         rhs_t, rhs_free = _canonical(rhs, rhs_shape, rb, rc, True)
         batch_shape = tuple(lhs_shape[d] for d in lb)

@@ -27,15 +27,18 @@ class ExecutionOptions:
       of libm calls (`etc_jax._batch_last.vector_sin`; only with `batch_last`):
       about 1 ulp apart from libm.
     - `stage_loop`: RK4's four stages as a loop of four iterations, for at most
-      `stage_loop_max_agents` agents. Measured crossover on a 2-core Xeon: the loop
-      wins at N = 6 and loses from N = 8 on, where the Laplacian product, evaluated
-      once per step in straight-line code (XLA merges the four identical
-      products), dominates.
+      `stage_loop_max_agents` agents. Measured with one Laplacian per scenario
+      (README, "Larger dense networks"): the loop is 1.1-4.5x faster for the
+      baseline-controlled rules from N = 6 to 64 and within 5% for the adaptive
+      ETM up to N = 50; at 64 it costs the adaptive ETM 16%, at 100 it halves it.
     - `trigger_ahead`: the trigger of step k evaluated at the end of step k-1
       (`etc_jax.step.exact_step`): the same values, computed once per step.
     - `scan_unroll`: `unroll` of the scan over steps.
     - `unroll_contraction`: the largest Laplacian contraction or sum over agents
       that the batch-last evaluator writes out as elementwise sums.
+    - `product_loop`: a larger Laplacian product with one Laplacian per scenario
+      as a loop over blocks of `unroll_contraction` agents, each written out;
+      False: one reduction over the agents, 3-4x slower at N = 25-50.
     - `located_batch_last`: with `events="located"`, the batch-last evaluator too
       (needs `batch_last`); False: located runs use `jax.vmap`. The located step is
       nested while loops (events, cascade, root finding), and batch-last made them
@@ -54,10 +57,11 @@ class ExecutionOptions:
     batch_last: bool = True
     vector_math: bool = True
     stage_loop: bool = True
-    stage_loop_max_agents: int = 6
+    stage_loop_max_agents: int = 64
     trigger_ahead: bool = True
     scan_unroll: int = 1
     unroll_contraction: int = DEFAULT_UNROLL_CONTRACTION
+    product_loop: bool = True
     located_batch_last: bool = False
     located_one_loop: bool = True
     strict_batch_last: bool = False

@@ -398,6 +398,7 @@ def _run_batch(sc_batched, sc_shared, mech, constants, *, n_steps, method, recor
         last = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), (sc_b, mech))
         out = vmap_last(scenario, size, vector_math=options.vector_math,
                         unroll_contraction=options.unroll_contraction,
+                        product_loop=options.product_loop,
                         strict=options.strict_batch_last)(*last)
         return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), out)
 

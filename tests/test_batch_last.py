@@ -39,12 +39,16 @@ def test_many_primitives(flags):
     against_vmap(many_ops, args, flags)
 
 
+@pytest.mark.parametrize("n", [17, 32, 40])
 @pytest.mark.parametrize("flags", [(True, True), (False, True), (True, False)])
-def test_large_contractions_and_reductions(flags):
+def test_large_contractions_and_reductions(flags, n):
+    # Per-scenario products over more than 16 agents run as a loop over blocks of
+    # 16, the last block overlapping the one before when 16 does not divide n.
     rng = np.random.default_rng(1)
-    L, h = rng.normal(size=(40, 40, B)), rng.normal(size=(40, B))
+    L, h = rng.normal(size=(n, n, B)), rng.normal(size=(n, B))
     args = [a if f else a[..., 0] for a, f in zip((L, h), flags)]
-    against_vmap(lambda L, h: (L @ h, h @ L, jnp.sum(L, axis=1), jnp.max(h)), args, flags)
+    against_vmap(lambda L, h: (L @ h, h @ L, L @ jnp.stack([h, 2 * h, h * h], axis=-1), jnp.sum(L, axis=1),
+                               jnp.max(h)), args, flags)
 
 
 def test_outputs_are_batched_even_when_constant():

@@ -30,6 +30,7 @@ SWITCHES = [
     dict(trigger_ahead=False),
     dict(scan_unroll=3),
     dict(unroll_contraction=0),
+    dict(product_loop=False),
 ]
 
 
@@ -50,6 +51,31 @@ def test_each_switch_changes_no_result_beyond_rounding(mechanism):
             np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12, err_msg=str(switches))
         np.testing.assert_allclose(other.control_energy, default.control_energy, rtol=1e-10)
         np.testing.assert_allclose(other.max_error, default.max_error, rtol=1e-10)
+
+
+@pytest.mark.parametrize("mechanism", [ej.AdaptiveETM(), ej.ConstantThresholdETM(rho=0.1)],
+                         ids=["adaptive", "constant_threshold"])
+def test_switches_of_larger_networks_change_no_result_beyond_rounding(mechanism):
+    # 40 agents, one Erdos-Renyi graph per scenario: the Laplacian product is the
+    # blocked loop (blocks of 16, the last overlapping) and RK4's stages a loop;
+    # against one reduction and straight-line stages.
+    from etc_jax import topologies
+
+    n, b = 40, 6
+    top = topologies.random_topologies(jax.random.split(jax.random.PRNGKey(3), b), "erdos_renyi", n, p=0.1,
+                                       informed=4)
+    rng = np.random.default_rng(2)
+    sc = ej.Scenario.from_arrays(laplacian=np.asarray(top.laplacian), pinning=np.asarray(top.pinning),
+                                 x=rng.uniform(-1, 1, (b, n)), v=rng.uniform(-1, 1, (b, n)),
+                                 leader_x=np.zeros(b), leader_v=np.zeros(b))
+    run = lambda **kw: ej.simulate(sc, mechanism, T=0.2, dt=5e-4, devices=1, **kw)  # noqa: E731
+    default = run()
+    assert int(default.triggers.sum()) > b * n and not default.diverged.any()
+    for switches in (dict(product_loop=False), dict(stage_loop=False), dict(product_loop=False, stage_loop=False)):
+        other = run(options=ej.ExecutionOptions(**switches))
+        np.testing.assert_array_equal(other.triggers, default.triggers, err_msg=str(switches))
+        for a, c in zip(jax.tree_util.tree_leaves(other.final_state), jax.tree_util.tree_leaves(default.final_state)):
+            np.testing.assert_allclose(a, c, rtol=1e-10, atol=1e-12, err_msg=str(switches))
 
 
 @pytest.mark.parametrize("method", ["rk4", "euler"])
