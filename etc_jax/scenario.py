@@ -292,7 +292,18 @@ class Scenario:
         `laplacian` themselves. `own` is what each agent holds of its own value,
         `received` what it holds of its neighbours' (their last broadcasts as they
         arrived); with `received=None` both are the same array and this is L @ own.
+        Each is (N,) or (N, k), k values per agent applied at once.
         """
+        if jnp.ndim(own) == 2:
+            # (N, k): k values per agent. A dense Laplacian is read once for all k
+            # (one product); an edge list gathers each column on its own (as fast as
+            # gathering rows of k, measured, and the same arithmetic as k calls).
+            if self.is_edge_list:
+                return jnp.stack([self.apply_laplacian(own[:, c], None if received is None else received[:, c])
+                                  for c in range(own.shape[1])], axis=-1)
+            if received is None:
+                return self.laplacian @ own
+            return self.laplacian_diagonal[:, None] * (own - received) + self.laplacian @ received
         if self.is_edge_list:
             return self.laplacian.apply(own, own if received is None else received)
         if received is None:
