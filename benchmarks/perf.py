@@ -4,6 +4,7 @@
     python -m benchmarks.perf --quick    # the main table and a few scaling points, ~2 minutes
     python -m benchmarks.perf --only sparse   # edge-list scenarios against N (sparse.csv)
     python -m benchmarks.perf --only located  # grid beside located events (located.csv)
+    python -m benchmarks.perf --only dense    # per-scenario dense graphs, N = 12-50 (dense.csv)
 
 Writes `perf.csv` (the side-by-side table, the ablation of the optimisations),
 `scaling.csv` (batch sizes, chunk sizes, agent counts, with peak memory) and three
@@ -636,6 +637,50 @@ def run_located(out, quick, info):
     print(f"wrote {out / 'located.csv'}")
 
 
+# Larger dense networks (`--only dense`): one Laplacian per scenario (rings with
+# chords), N > 6, where the Laplacian product and the RK4 stage chain decide the
+# step's cost. Cumulative, as the ablation: the last row is the default.
+DENSE_AGENTS = (12, 25, 50)
+DENSE = [
+    ("one reduction, straight-line RK4", dict(product_loop=False, stage_loop_max_agents=6)),
+    ("+ blocked product loop", dict(stage_loop_max_agents=6)),
+    ("+ RK4 stage loop up to 64 agents (default)", {}),
+]
+
+
+def dense_cases(quick):
+    base = dict(impl="etc_jax", batch=1024, graph="per_scenario", dtype="float32", devices=2,
+                steps=100 if quick else 300, runs=2 if quick else 3, table="dense")
+    return [dict(base, agents=n, mechanism=m, switches=sw, label=label)
+            for n in DENSE_AGENTS for m in MECHANISMS for label, sw in DENSE]
+
+
+def run_dense(out, quick, info):
+    """The dense section: spawn its cases, write dense.csv, print the rates and the
+    speed-up of each row against the first of its (N, mechanism)."""
+    rows = []
+    for case in dense_cases(quick):
+        rows.append(spawn(case, timeout=600))
+        print(".", end="", flush=True)
+    print()
+    first = {}
+    for r in rows:
+        r.update({k: info[k] for k in ("cpu", "cores", "versions", "commit", "date")})
+        key = (r["agents"], r["mechanism"])
+        if r.get("rate"):
+            first.setdefault(key, r["rate"])
+            r["ratio_vs_first"] = r["rate"] / first[key]
+    write_csv(out / "dense.csv", rows, DENSE_COLUMNS)
+    print(f"\n{'N':>3s} {'mechanism':18s} {'switches':44s} {'scenario-steps/s':>16s} {'speed-up':>8s} {'load':>9s}")
+    for r in rows:
+        if not r.get("rate"):
+            print(f"{r['agents']:3d} {r['mechanism']:18s} {r['label']:44s}  {r.get('error') or r.get('skipped')}")
+            continue
+        print(f"{r['agents']:3d} {r['mechanism']:18s} {r['label']:44s} {r['rate']:16.3g} {r['ratio_vs_first']:8.2f} "
+              f"{r['load_start']:4.1f}-{r['load_end']:<4.1f}")
+    print(f"wrote {out / 'dense.csv'}")
+
+
 # Cumulative: each row adds one optimisation to the one before (float32, two host
 # devices as by default; the last step, the RK4 stage loop, gives the default).
 ABLATION = [
@@ -812,6 +857,10 @@ COLUMNS = ["table", "label", "impl", "mechanism", "dtype", "batch", "agents", "g
            "ratio_vs_numpy", "ratio_vs_numba", "flops_per_step", "flop_rate", "peak_fraction",
            "peak_rss_mb", "triggers_total", "diverged", "load_start", "load_end", "device", "cpu",
            "cores", "versions", "commit", "date", "switches", "retried", "error", "skipped"]
+DENSE_COLUMNS = ["table", "label", "impl", "mechanism", "dtype", "batch", "agents", "graph", "devices",
+                 "devices_used", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate", "ratio_vs_first",
+                 "triggers_total", "diverged", "peak_rss_mb", "load_start", "load_end", "device", "cpu", "cores",
+                 "versions", "commit", "date", "switches", "retried", "error", "skipped"]
 SCALING_COLUMNS = ["sweep"] + [c for c in COLUMNS if c not in ("table", "ratio_vs_numpy", "ratio_vs_numba")]
 
 
@@ -943,7 +992,7 @@ def main(argv=None, prog="python -m benchmarks.perf"):
     parser.add_argument("--quick", action="store_true", help="fewer steps, runs and scaling points")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default results/perf)")
     parser.add_argument("--only", default=None,
-                        help="comma-separated parts: main, ablation, scaling, sparse, located "
+                        help="comma-separated parts: main, ablation, scaling, sparse, located, dense "
                              "(default: main, ablation, scaling; --quick: main, scaling)")
     parser.add_argument("--replot", action="store_true", help="redraw the plots from the CSV files")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
@@ -968,6 +1017,9 @@ def main(argv=None, prog="python -m benchmarks.perf"):
         return
     if parts == {"located"}:
         run_located(out, args.quick, info)
+        return
+    if parts == {"dense"}:
+        run_dense(out, args.quick, info)
         return
 
     t_start = time.time()
@@ -1002,6 +1054,8 @@ def main(argv=None, prog="python -m benchmarks.perf"):
         run_sparse(out, args.quick, info)
     if "located" in parts:
         run_located(out, args.quick, info)
+    if "dense" in parts:
+        run_dense(out, args.quick, info)
     add_ratios(main_rows, flops, QUOTED_PEAK)
     for m in meta:
         m.update(table="meta", mechanism="", dtype="float32" if m["impl"] != "idle" else "", graph="",
