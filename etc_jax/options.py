@@ -28,9 +28,10 @@ class ExecutionOptions:
       about 1 ulp apart from libm.
     - `stage_loop`: RK4's four stages as a loop of four iterations, for at most
       `stage_loop_max_agents` agents. Measured with one Laplacian per scenario
-      (README, "Larger dense networks"): the loop is 1.1-4.5x faster for the
-      baseline-controlled rules from N = 6 to 64 and within 5% for the adaptive
-      ETM up to N = 50; at 64 it costs the adaptive ETM 16%, at 100 it halves it.
+      (README, "Larger dense networks"): the loop is 1.1-4.3x faster for the
+      rules with the baseline controller from N = 6 to 64 and changes the
+      adaptive ETM by at most 8% up to N = 50 (1.2x faster at 12); at 64 it costs
+      the adaptive ETM 16%, at 100 it halves it.
     - `trigger_ahead`: the trigger of step k evaluated at the end of step k-1
       (`etc_jax.step.exact_step`): the same values, computed once per step.
     - `scan_unroll`: `unroll` of the scan over steps.
