@@ -102,7 +102,10 @@ def test_a_parameter_grid_axis_is_a_batch_of_single_runs(kind):
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_sweep_round_trip(kind, tmp_path):
+def test_sweep_round_trip(kind, tmp_path, request):
+    if kind != KINDS[0]:
+        # Tables only; the first kind's run draws the figures and REPORT.md.
+        request.getfixturevalue("no_sweep_figures")
     cls = ej.mechanisms.get(kind)
     axis = grid_axis(cls)
     block = {"kind": kind}

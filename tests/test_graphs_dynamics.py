@@ -497,7 +497,7 @@ def test_sweep_draws_dynamics_per_agent_with_the_leader_first():
     assert set(info["dynamics"]) == {"a", "leader_a", "c"}
 
 
-def test_sweep_with_directed_graphs_and_other_agents(tmp_path):
+def test_sweep_with_directed_graphs_and_other_agents(tmp_path, no_sweep_figures):
     from etc_jax.sweep.runner import run_sweep
 
     cfg = config(topology={"family": "erdos_renyi", "agents": 4, "p": 0.1, "directed": True},

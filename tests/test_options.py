@@ -30,7 +30,6 @@ SWITCHES = [
     dict(trigger_ahead=False),
     dict(scan_unroll=3),
     dict(unroll_contraction=0),
-    dict(product_loop=False),
 ]
 
 
@@ -71,11 +70,11 @@ def test_switches_of_larger_networks_change_no_result_beyond_rounding(mechanism)
     run = lambda **kw: ej.simulate(sc, mechanism, T=0.2, dt=5e-4, devices=1, **kw)  # noqa: E731
     default = run()
     assert int(default.triggers.sum()) > b * n and not default.diverged.any()
-    for switches in (dict(product_loop=False), dict(stage_loop=False), dict(product_loop=False, stage_loop=False)):
-        other = run(options=ej.ExecutionOptions(**switches))
-        np.testing.assert_array_equal(other.triggers, default.triggers, err_msg=str(switches))
-        for a, c in zip(jax.tree_util.tree_leaves(other.final_state), jax.tree_util.tree_leaves(default.final_state)):
-            np.testing.assert_allclose(a, c, rtol=1e-10, atol=1e-12, err_msg=str(switches))
+    # Both switches in one run (each run compiles a program of its own).
+    other = run(options=ej.ExecutionOptions(product_loop=False, stage_loop=False))
+    np.testing.assert_array_equal(other.triggers, default.triggers)
+    for a, c in zip(jax.tree_util.tree_leaves(other.final_state), jax.tree_util.tree_leaves(default.final_state)):
+        np.testing.assert_allclose(a, c, rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.parametrize("method", ["rk4", "euler"])
@@ -85,12 +84,28 @@ def test_the_simulators_programs_take_no_batch_last_fallback(kind, method):
     # batch-last rule: a JAX upgrade that renames a primitive fails here instead of
     # silently running slower. Both a shared and a per-scenario graph, with and
     # without a recorded trajectory (the pendulum dynamics has a sin).
+    # The fallback is found while tracing, so the programs are traced only
+    # (`jax.eval_shape`), not compiled and run.
     strict = ej.ExecutionOptions(strict_batch_last=True)
     mech = registry()[kind]()
     for sc, record in ((scenarios(4), None), (scenarios(4, shared_graph=True), 7)):
-        res = ej.simulate(sc, mech, T=0.05, dt=1e-2, method=method, record_every=record, options=strict,
-                          devices=1)
+        res = jax.eval_shape(lambda: ej.simulate(sc, mech, T=0.05, dt=1e-2, method=method, record_every=record,
+                                                 options=strict, devices=1))
         assert res.triggers.shape == (4, 6)
+
+
+def test_tracing_alone_finds_a_fallback(monkeypatch):
+    # The control of the test above: without its rule for dot_general (the Laplacian
+    # product), a traced-only simulation raises.
+    from jax.extend.core import primitives
+
+    from etc_jax import _batch_last
+
+    sc = scenarios(4)
+    monkeypatch.delitem(_batch_last._RULES, primitives.dot_general_p)
+    with pytest.raises(BatchLastFallback, match="dot_general"):
+        jax.eval_shape(lambda: ej.simulate(sc, ej.AdaptiveETM(), T=0.07, dt=1e-2, devices=1,
+                                           options=ej.ExecutionOptions(strict_batch_last=True)))
 
 
 def test_strict_mode_names_the_primitive_that_falls_back():

@@ -2,6 +2,7 @@
 built by hand from the same edges, every mechanism; the input checks; the iterative
 estimate of lambda_min(H + H^T) against eigvalsh."""
 
+import jax
 import numpy as np
 import pytest
 
@@ -113,7 +114,8 @@ def test_batch_last_gather_rule_not_fallback():
     for shared in (True, False):
         sparse, _ = pair(seed=4, shared=shared)
         for mech in (ej.ConstantThresholdETM(rho=0.1, gain=GAIN), ej.AdaptiveETM()):
-            ej.simulate(sparse, mech, T=0.01, dt=DT, options=strict)
+            # Found while tracing: traced only (tests/test_options.py has the control).
+            jax.eval_shape(lambda: ej.simulate(sparse, mech, T=0.01, dt=DT, options=strict))
 
 
 def test_directed_matches_dense_matrix():

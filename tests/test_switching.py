@@ -300,7 +300,7 @@ def test_sweep_graphs_are_drawn_per_replicate_with_common_random_numbers():
     np.testing.assert_array_equal(again.switching.laplacians[2][0], sc.switching.laplacians[2][2])
 
 
-def test_sweep_tables_carry_the_switching_columns(tmp_path):
+def test_sweep_tables_carry_the_switching_columns(tmp_path, no_sweep_figures):
     from etc_jax.sweep import run_sweep
 
     sweep = run_sweep(sweep_config(), out_dir=tmp_path, progress=False)
@@ -320,7 +320,8 @@ def test_switching_stays_in_the_batch_last_evaluator(order):
     key = jax.random.key(2) if order == "random" else None
     sc = switching([(LA, KA), (LB, KB), (LC, KC)], dwell=0.01, order=order, key=key)
     for mech in (mechanism("constant_threshold"), ej.AdaptiveETM()):
-        ej.simulate(sc, mech, T=0.03, dt=DT, options=strict)
+        # Found while tracing: traced only (tests/test_options.py has the control).
+        jax.eval_shape(lambda: ej.simulate(sc, mech, T=0.03, dt=DT, options=strict))
 
 
 # -- Located events on a switching scenario ------------------------------------------
