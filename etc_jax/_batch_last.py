@@ -18,8 +18,9 @@ over the batch. These rewrites are made on the way (all measured, see
   (<= `unroll_contraction`, default `DEFAULT_UNROLL_CONTRACTION`) becomes an unrolled sum of products in index order,
   whichever operand is batched, so a shared and a per-scenario Laplacian give the
   same numbers. A larger contraction stays a `dot_general` when one operand is
-  shared (an ordinary matrix product over the batch) and becomes products and a
-  sum over the contracted axis when both are batched.
+  shared (an ordinary matrix product over the batch); when both are batched (a
+  Laplacian per scenario) it becomes a loop over blocks of `unroll_contraction`
+  indices, each block written out (`product_loop`; see `_dot_general` for why).
 - Reductions over few entries (sums over agents) are written out the same way.
 - `sin` and `cos` become `vector_sin` / `vector_cos` below when `vector_math` is
   on: XLA:CPU lowers them to one scalar libm call per element, which makes them
