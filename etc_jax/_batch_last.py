@@ -455,8 +455,9 @@ def _dot_general(ev, eqn, ins):
         # written out. Why a loop: written out whole, XLA:CPU copies the product
         # into every fusion that reads it (eight copies in a 50-agent step: the RK4
         # stages, the trigger), while a loop's result is computed once; one
-        # reduction over the contracted axis instead was 4-6x slower than the loop
-        # at N = 24 to 200 (B = 512, side by side; README, "Performance").
+        # reduction over the contracted axis instead was 3-4x slower than the loop
+        # at N = 24 to 200 (the product alone, B = 512; README, "Larger dense
+        # networks").
         lhs_t, lhs_free = _canonical(lhs, lhs_shape, lb, lc, lhs_batched)
         rhs_t, rhs_free = _canonical(rhs, rhs_shape, rb, rc, rhs_batched)
         batch_shape = tuple(lhs_shape[d] for d in lb)

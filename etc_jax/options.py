@@ -39,7 +39,8 @@ class ExecutionOptions:
       that the batch-last evaluator writes out as elementwise sums.
     - `product_loop`: a larger Laplacian product with one Laplacian per scenario
       as a loop over blocks of `unroll_contraction` agents, each written out;
-      False: one reduction over the agents, 3-4x slower at N = 25-50.
+      False: one reduction over the agents (the whole step 1.5-2.2x slower at
+      N = 25-50, `python -m benchmarks.perf --only dense`).
     - `located_batch_last`: with `events="located"`, the batch-last evaluator too
       (needs `batch_last`); False: located runs use `jax.vmap`. The located step is
       nested while loops (events, cascade, root finding), and batch-last made them

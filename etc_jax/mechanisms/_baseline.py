@@ -89,11 +89,10 @@ def bind_gain(mechanism, sc):
 
 def neighbour_sums(sc, s):
     """(L hx, L hv, L (hx + hv)) of the held (and received) values, as one (N, 3)
-    product: a dense Laplacian is then read once a step for the controller and the
-    sampled errors alike (XLA merges the identical products of the RK4 stages and
-    the trigger; 1.7x faster on the Monte Carlo's 50-agent chunks, against three
-    products). L (hx + hv) is a column of its own, not L hx + L hv, so that the
-    controller's arithmetic is what it was."""
+    product, so that a dense Laplacian is read once for the controller and the
+    sampled errors alike: 1.7x faster than three products on the Monte Carlo's
+    50-agent chunks (README, "Larger dense networks"). L (hx + hv) is a column of
+    its own, not L hx + L hv, so that the controller's arithmetic is what it was."""
     held = s.held
     own = jnp.stack([held.x, held.v, held.x + held.v], axis=-1)
     heard = None if s.received is None else jnp.stack(
