@@ -614,15 +614,24 @@ def located_ratios(rows):
             r["ratio_vs_scipy"] = r["rate"] / scipy[r["mechanism"]]
 
 
-def run_located(out, quick, info):
+# What every row records of the machine and the code (`machine()`).
+MACHINE_KEYS = ("cpu", "cores", "versions", "commit", "date")
+
+
+def spawn_rows(cases, info, timeout=600):
+    """Each case in a fresh worker (`spawn`), one dot per case, and the machine's
+    keys added to every row."""
     rows = []
-    for case in located_cases(quick):
-        rows.append(spawn(case, timeout=600))
+    for case in cases:
+        rows.append(dict(spawn(case, timeout=timeout), **{k: info[k] for k in MACHINE_KEYS}))
         print(".", end="", flush=True)
     print()
+    return rows
+
+
+def run_located(out, quick, info):
+    rows = spawn_rows(located_cases(quick), info)
     located_ratios(rows)
-    for r in rows:
-        r.update({k: info[k] for k in ("cpu", "cores", "versions", "commit", "date")})
     write_csv(out / "located.csv", rows, LOCATED_COLUMNS)
     print(f"\n{'implementation':40s} {'mechanism':18s} {'rate (steps/s)':>15s} {'located/grid':>12s} "
           f"{'x scipy':>8s} {'events/s':>10s} {'zeno':>5s} {'load':>9s}")
@@ -658,14 +667,9 @@ def dense_cases(quick):
 def run_dense(out, quick, info):
     """The dense section: spawn its cases, write dense.csv, print the rates and the
     speed-up of each row against the first of its (N, mechanism)."""
-    rows = []
-    for case in dense_cases(quick):
-        rows.append(spawn(case, timeout=600))
-        print(".", end="", flush=True)
-    print()
+    rows = spawn_rows(dense_cases(quick), info)
     first = {}
     for r in rows:
-        r.update({k: info[k] for k in ("cpu", "cores", "versions", "commit", "date")})
         key = (r["agents"], r["mechanism"])
         if r.get("rate"):
             first.setdefault(key, r["rate"])
@@ -789,7 +793,7 @@ def run_sparse(out, quick, info):
     rows = []
     for case in sparse_cases(quick):
         row = spawn(case, timeout=600)
-        rows.append(dict(row, **{k: info[k] for k in ("cpu", "cores", "versions", "commit", "date")}))
+        rows.append(dict(row, **{k: info[k] for k in MACHINE_KEYS}))
         r = rows[-1]
         print(f"  {r['label']:44s} N = {r['agents']:6d}: " + (
             f"{r['agent_rate']:.3g} agent-steps/s, {r['rate']:.3g} scenario-steps/s, "
@@ -1064,7 +1068,7 @@ def main(argv=None, prog="python -m benchmarks.perf"):
         meta[0]["flops_per_step"] = " ".join(f"{m}={flops[m]['flops']:.0f}" for m in MECHANISMS)
     all_rows = meta + main_rows
     for r in all_rows + scaling_rows:
-        r.update({k: info[k] for k in ("cpu", "cores", "versions", "commit", "date")})
+        r.update({k: info[k] for k in MACHINE_KEYS})
     write_csv(out / "perf.csv", all_rows, COLUMNS)
     write_csv(out / "scaling.csv", scaling_rows, SCALING_COLUMNS)
     print_table([r for r in main_rows if r.get("table") == "main"])
