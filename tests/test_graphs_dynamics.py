@@ -514,3 +514,20 @@ def test_sweep_with_directed_graphs_and_other_agents(tmp_path, no_sweep_figures)
     np.testing.assert_allclose(runs.dynamics_mu, np.asarray(sc.dynamics.mu).mean(axis=1), rtol=1e-6)
     np.testing.assert_allclose(runs.dynamics_leader_mu, np.asarray(sc.dynamics.leader_mu), rtol=1e-6)
     assert np.all(np.isfinite(runs.final_error))
+
+
+def test_a_replicate_repeated_in_a_chunk_gets_the_graph_and_state_it_gets_alone():
+    """A grid block's chunk holds each replicate once per grid point (and a last chunk
+    is padded with copies): the sweep draws each replicate once and hands it to every
+    unit. Checked against drawing each replicate alone, in a batch of one."""
+    cfg = config(topology={"family": "geometric", "agents": [9], "p": 0.5})
+    spec = cfg.topologies[0]
+    repeated = np.array([3, 1, 3, 2, 1, 2, 2])
+    sc, info = sweep_plan.sample_scenarios(cfg, spec, 9, repeated)
+    for row, r in enumerate(repeated):
+        alone, alone_info = sweep_plan.sample_scenarios(cfg, spec, 9, np.array([r]))
+        for name in ("laplacian", "pinning", "x", "v", "leader_x", "leader_v"):
+            np.testing.assert_array_equal(np.asarray(getattr(sc, name))[row], np.asarray(getattr(alone, name))[0],
+                                          err_msg=f"{name} of replicate {r}")
+        for name in ("edges", "lambda_min_H", "redraws"):
+            np.testing.assert_array_equal(info[name][row], alone_info[name][0], err_msg=name)

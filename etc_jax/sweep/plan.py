@@ -189,6 +189,7 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
     """
     replicates = np.asarray(replicates)
     b = len(replicates)
+    drawn_replicates, inverse = _distinct(replicates, config.replicates)
     if topology.is_paper:
         lap, pin = paper_graph(topology.family.split(":")[1])
         laplacian = np.broadcast_to(lap, (b,) + lap.shape)
@@ -196,16 +197,18 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
         redraws = np.zeros(b, int)
         repaired = np.zeros(b, bool)
     else:
-        keys = replicate_keys(config.seed, replicates, _TOPOLOGY)
+        keys = replicate_keys(config.seed, drawn_replicates, _TOPOLOGY)
         graphs = 1 if topology.switching is None else topology.switching[0]
-        drawn = [_random_graphs(keys if j == 0 else _salted(keys, jnp.uint32(j)), topology, agents)
+        drawn = [tuple(a[inverse] for a in _random_graphs(keys if j == 0 else _salted(keys, jnp.uint32(j)),
+                                                          topology, agents))
                  for j in range(graphs)]
         laplacian, pinning = drawn[0][0], drawn[0][1]
         redraws = sum(d[2] for d in drawn)
         repaired = np.any([d[3] for d in drawn], axis=0)
 
-    x, v, x0, v0 = _initial_states(replicate_keys(config.seed, replicates, _INITIAL), agents,
-                                   config.initial_position, config.initial_velocity)
+    x, v, x0, v0 = (np.asarray(a)[inverse] for a in _initial_states(
+        replicate_keys(config.seed, drawn_replicates, _INITIAL), agents,
+        config.initial_position, config.initial_velocity))
     dynamics_drawn = draw_dynamics(config, replicates, agents)
     dynamics = dynamics_models.get(config.dynamics_model)(**config.dynamics_fixed, **dynamics_drawn)
     switching = {}
@@ -254,6 +257,22 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
         "switching": switching,
     }
     return sc, info
+
+
+def _distinct(replicates, total):
+    """(replicates to draw, index of each of `replicates` among them).
+
+    A grid block's chunk holds each replicate once per grid point (and a last
+    chunk is padded with copies of its last unit): each is drawn once. The draws
+    are made for a batch of min(len(replicates), total) replicates, the distinct
+    ones padded with copies of the last, so that the chunks of a sweep keep one
+    shape (one compiled draw) whatever their grid. A replicate's draw depends on
+    its own key only.
+    """
+    distinct, inverse = np.unique(replicates, return_inverse=True)
+    size = max(len(distinct), min(len(replicates), total))
+    padded = np.concatenate([distinct, np.full(size - len(distinct), distinct[-1], distinct.dtype)])
+    return padded, inverse
 
 
 def _random_graphs(keys, topology: TopologySpec, agents):
