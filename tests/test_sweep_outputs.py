@@ -333,3 +333,28 @@ def test_events_convergence_draws_one_line_per_mode_per_mechanism_and_rings_the_
     assert "T = 2 s, 8 runs per point" in fig._suptitle.get_text()
     # One mode or one dt: nothing to compare.
     assert plots.events_convergence(pd.DataFrame(rows)[lambda t: t.events == "grid"], setting) is None
+
+
+def test_figures_saved_in_worker_processes_are_the_files_saved_here(tmp_path):
+    """`plots.save_figures` with two processes (this one and a fresh interpreter, the
+    figures pickled to it) writes the same PNG and SVG bytes as saving them here."""
+    from matplotlib.figure import Figure
+
+    def figure(k):
+        fig = Figure(figsize=(5, 3), layout="constrained")
+        ax = fig.subplots()
+        x = np.linspace(0, 1, 50)
+        for j in range(3):
+            ax.plot(x, np.sin((k + j + 1) * 3 * x), marker=plots.MARKERS[j], label=f"curve {j}")
+        ax.set(title=f"figure {k}", xlabel="x", ylabel="y", yscale="symlog")
+        ax.legend()
+        return fig
+
+    stems = [f"f{k}" for k in range(4)]
+    here, there = tmp_path / "here", tmp_path / "there"
+    here.mkdir(), there.mkdir()
+    names = plots.save_figures({s: figure(k) for k, s in enumerate(stems)}, here, processes=1)
+    assert plots.save_figures({s: figure(k) for k, s in enumerate(stems)}, there, processes=2) == names
+    assert names == [f"{s}.{ext}" for s in stems for ext in ("png", "svg")]
+    for name in names:
+        assert (here / name).read_bytes() == (there / name).read_bytes(), name

@@ -69,9 +69,7 @@ def write_figures_and_report(out: Path, runs, agents, summary, meta) -> list[str
     figures = plots.all_figures(summary, agents, setting, seed=meta["config"]["seed"])
     # A sweep with [channel] blocks: one figure per channel effect (needs runs.csv).
     figures.update(plots.channel_figures(runs))
-    names = []
-    for stem, fig in figures.items():
-        names += plots.save_figure(fig, out, stem)
+    names = plots.save_figures(figures, out)
     _remove_old_figures(out, set(names))
     text = sweep_report(summary, runs, meta, setting, list(figures))
     tmp = out / f"REPORT.md.{os.getpid()}.tmp"

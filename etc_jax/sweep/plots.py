@@ -25,8 +25,11 @@ returns a `matplotlib.figure.Figure`, or None when there is nothing to draw.
 from __future__ import annotations
 
 import math
+import os
+import pickle
 import re
 import textwrap
+from pathlib import Path
 
 import matplotlib
 import numpy as np
@@ -38,7 +41,7 @@ from .tables import median_interval
 
 __all__ = ["BLOCK", "setting_of", "setting_line", "block_title", "block_keys", "blocks", "block_stem", "stem_of", "title_of",
            "point_label", "broken_curve",
-           "tradeoff", "parameter_curves", "agent_curve_table", "all_figures", "save_figure", "DPI",
+           "tradeoff", "parameter_curves", "agent_curve_table", "all_figures", "save_figure", "save_figures", "DPI",
            "channel_figures", "CHANNEL_AXES", "events_convergence"]
 
 DPI = 150
@@ -546,7 +549,61 @@ def save_figure(fig, out_dir, stem) -> list[str]:
     # Text stays text in the SVG (a third of the size of glyphs drawn as paths).
     with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "etc-jax"}):
         fig.savefig(out_dir / f"{stem}.svg", format="svg", metadata={"Date": None})
+    return _file_names(stem)
+
+
+def _file_names(stem):
     return [f"{stem}.png", f"{stem}.svg"]
+
+
+# Below this many figures per process, saving them here is quicker than starting
+# another interpreter (about 3 s: it imports etc_jax, hence JAX, to unpickle them).
+FIGURES_PER_PROCESS = 6
+
+
+def save_figures(figures: dict, out_dir, processes: int | None = None) -> list[str]:
+    """`save_figure` for every (stem -> Figure) of `figures`; the file names, in order.
+
+    Drawing is most of a large sweep's time after its chunks (the Monte Carlo's 18
+    figures: about 50 s, matplotlib's text layout mostly) and runs in one thread, so
+    with `processes` > 1 the figures are pickled and shared out by size: this
+    process draws one share, `processes - 1` fresh interpreters
+    (`python -m etc_jax.sweep._figure_worker`) the others. Fresh interpreters, not
+    `multiprocessing`: its start methods re-import the caller's main script, which
+    would rerun a user's script that has no `if __name__ == "__main__"` guard.
+    Default: the CPU count, at most one process per FIGURES_PER_PROCESS figures. The
+    files are the same either way (tests/test_sweep_outputs.py).
+    """
+    out_dir = Path(out_dir)
+    if processes is None:
+        processes = min(os.cpu_count() or 1, len(figures) // FIGURES_PER_PROCESS)
+    if processes <= 1:
+        return [name for stem, fig in figures.items() for name in save_figure(fig, out_dir, stem)]
+    pickled = {stem: pickle.dumps(fig) for stem, fig in figures.items()}
+    # Largest first onto the lightest share (a pickle's size stands for its drawing time).
+    shares = [[] for _ in range(processes)]
+    for stem in sorted(pickled, key=lambda s: -len(pickled[s])):
+        min(shares, key=lambda share: sum(len(pickled[s]) for s in share)).append(stem)
+    import subprocess
+    import sys
+    import tempfile
+
+    package_root = str(Path(__file__).resolve().parents[2])
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")])))
+    with tempfile.TemporaryDirectory(prefix="etc-jax-figures-") as tmp:
+        workers = []
+        for k, share in enumerate(shares[1:]):
+            job = Path(tmp) / f"share{k}.pickle"
+            job.write_bytes(pickle.dumps((str(out_dir), [(stem, pickled[stem]) for stem in share])))
+            workers.append(subprocess.Popen([sys.executable, "-m", "etc_jax.sweep._figure_worker", str(job)],
+                                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+        for stem in shares[0]:
+            save_figure(figures[stem], out_dir, stem)
+        for worker in workers:
+            _, err = worker.communicate()
+            if worker.returncode != 0:
+                raise RuntimeError(f"saving figures in a worker process failed: {err.decode().strip()}")
+    return [name for stem in figures for name in _file_names(stem)]
 
 
 CHANNEL_AXES = {
