@@ -88,11 +88,17 @@ DIRECTED_KEEP = 0.5
 # When a sweep simulates its random graphs as edge lists (`Scenario.with_edge_list`)
 # instead of dense Laplacians: from EDGE_LIST_MIN_AGENTS agents on, and only if the
 # largest degree D of the chunk is at most N / EDGE_LIST_MAX_DENSITY. Measured with
-# one graph per scenario (as in a sweep), B = 256, float32, AdaptiveETM (README,
-# "Large networks"): at N = 16 the two are even on rings with chords (D ~ 7) and the
-# edge list is 1.7x faster on Erdos-Renyi graphs of mean degree 6 (D ~ 11); from
-# N = 32 on the edge list wins on both (1.5-1.7x at 32, 3.6x at 64, 9x at 128).
-EDGE_LIST_MIN_AGENTS = 24
+# one graph per scenario (as in a sweep), B = 256, float32, on the Monte Carlo's
+# small worlds (D ~ 7, 8 slots) and random trees (12-16 slots), five rules, T = 1-2 s
+# (`python -m benchmarks.mc_profile`; README, "Large networks"): the dense path,
+# whose per-scenario products are loops over written-out blocks and whose RK4
+# stages are a loop up to 64 agents (`ExecutionOptions.stage_loop_max_agents`),
+# is faster in 6 of 10 cases at N = 50 (up to 2.7x), within 6 % in 2 and slower
+# in 2 (the exponential rule, 1.2-1.3x), faster in 7 of 8 at N = 64, and the edge
+# list also pays its spectral estimate on the host (0.7-1 s per chunk); at N = 100
+# the edge list wins on small worlds (1.3-1.7x) and is about even on trees.
+# (Before the dense product became a loop, the edge list won from N ~ 16-32.)
+EDGE_LIST_MIN_AGENTS = 65
 EDGE_LIST_MAX_DENSITY = 2
 
 

@@ -241,6 +241,7 @@ def test_sweep_uses_edge_lists_only_from_the_measured_size():
     from etc_jax.topologies import EDGE_LIST_MIN_AGENTS, prefers_edge_list
 
     assert not prefers_edge_list(12, 3)  # small graphs stay dense
+    assert not prefers_edge_list(50, 7)  # the Monte Carlo's largest small worlds too
     assert prefers_edge_list(EDGE_LIST_MIN_AGENTS, 6)
     assert not prefers_edge_list(50, 30)  # dense graphs stay dense
 
@@ -281,6 +282,8 @@ def test_sweep_tables_with_edge_lists_equal_dense_ones(tmp_path, monkeypatch):
     monkeypatch.setattr(plan_module, "sample_scenarios", spy)
     import etc_jax.sweep.runner as runner
     monkeypatch.setattr(runner, "sample_scenarios", spy)
+    # Edge lists from 32 agents on (the default rule keeps graphs this small dense).
+    monkeypatch.setattr(topologies, "EDGE_LIST_MIN_AGENTS", 32)
     run_sweep(config, tmp_path / "sparse", progress=False)
     assert seen and all(seen)
     monkeypatch.setattr(topologies, "EDGE_LIST_MIN_AGENTS", 10**9)
