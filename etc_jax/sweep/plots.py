@@ -28,6 +28,9 @@ import math
 import os
 import pickle
 import re
+import subprocess
+import sys
+import tempfile
 import textwrap
 from pathlib import Path
 
@@ -584,17 +587,13 @@ def save_figures(figures: dict, out_dir, processes: int | None = None) -> list[s
     shares = [[] for _ in range(processes)]
     for stem in sorted(pickled, key=lambda s: -len(pickled[s])):
         min(shares, key=lambda share: sum(len(pickled[s]) for s in share)).append(stem)
-    import subprocess
-    import sys
-    import tempfile
-
     package_root = str(Path(__file__).resolve().parents[2])
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [package_root, os.environ.get("PYTHONPATH")])))
     with tempfile.TemporaryDirectory(prefix="etc-jax-figures-") as tmp:
         workers = []
         for k, share in enumerate(shares[1:]):
             job = Path(tmp) / f"share{k}.pickle"
-            job.write_bytes(pickle.dumps((str(out_dir), [(stem, pickled[stem]) for stem in share])))
+            job.write_bytes(pickle.dumps((str(out_dir.resolve()), [(stem, pickled[stem]) for stem in share])))
             workers.append(subprocess.Popen([sys.executable, "-m", "etc_jax.sweep._figure_worker", str(job)],
                                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
         for stem in shares[0]:
