@@ -97,7 +97,10 @@ DIRECTED_KEEP = 0.5
 # in 2 (the exponential rule, 1.2-1.3x), faster in 7 of 8 at N = 64, and the edge
 # list also pays its spectral estimate on the host (0.7-1 s per chunk); at N = 100
 # the edge list wins on small worlds (1.3-1.7x) and is about even on trees.
-# (Before the dense product became a loop, the edge list won from N ~ 16-32.)
+# `python -m benchmarks.perf --only sparse` (its crossover rows, rings with chords
+# and Erdos-Renyi graphs) agrees: dense ahead by 1.3-2.2x at N = 16-64, the edge
+# list ahead at 128. (Before the dense product became a loop, the edge list won
+# from N ~ 16-32.)
 EDGE_LIST_MIN_AGENTS = 65
 EDGE_LIST_MAX_DENSITY = 2
 
