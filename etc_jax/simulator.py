@@ -149,7 +149,9 @@ def simulate(
 
     A batched scenario, or mechanism parameters with one value per scenario, run as
     one compiled call; every result field then gains a leading batch axis. Calling
-    again with other values of the same shapes does not recompile.
+    again with other values of the same shapes does not recompile, nor does
+    another T or dt (except with `record_every`, whose samples have a length, and
+    with a delaying channel, whose buffer has one slot per step of delay).
 
     Execution (the results do not depend on it): the batch is split over `devices`
     (default: every local JAX device, see `etc_jax.sharding`) and run in chunks of
@@ -224,8 +226,10 @@ def simulate(
         shared_sc = _shared_leaves(scenario)
         scenario = jax.tree_util.tree_map(lambda a, f: a[0] if f else a, scenario, shared_sc)
     mechanism = _bind_batch(*sharding.split(scenario, shared_sc), mechanism)
-    constants = tuple(jnp.asarray(c, scenario.dtype) for c in (dt, tol, divergence_bound))
-    static = dict(n_steps=n_steps, method=method, record_every=record_every,
+    constants = (*(jnp.asarray(c, scenario.dtype) for c in (dt, tol, divergence_bound)),
+                 jnp.asarray(n_steps, jnp.int32))
+    structural = record_every is not None or options.scan_unroll != 1
+    static = dict(static_steps=n_steps if structural else None, method=method, record_every=record_every,
                   options=options, plan=plan,
                   located=None if events == "grid" else max_events_per_step)
     per_scenario = (mechanism, links)
@@ -286,16 +290,17 @@ _error = tracking_error
 
 
 def _run_steps(step, carry, length, unroll=1):
-    """`length` steps; also the broadcasts per agent over them."""
+    """`length` steps (an int, or traced: then a while loop, and `unroll` must be 1);
+    also the broadcasts per agent over them."""
 
-    def body(state, _):
+    def body(_, state):
         carry, count = state
         carry, fire = step(carry)
-        return (carry, count + fire), None
+        return carry, count + fire
 
     count = jnp.zeros(carry.ode.x.shape, jnp.int32)
-    (carry, count), _ = lax.scan(body, (carry, count), None, length=length, unroll=unroll)
-    return carry, count
+    unrolled = {} if unroll == 1 else {"unroll": unroll}
+    return lax.fori_loop(0, length, body, (carry, count), **unrolled)
 
 
 def _sample(carry, count, dt):
@@ -312,9 +317,10 @@ def _sample(carry, count, dt):
     )
 
 
-def _simulate_one(sc, mech, dt, tol, bound, *, n_steps, method, record_every, options=None, plan=None,
+def _simulate_one(sc, mech, dt, tol, bound, n_steps, *, method, record_every, options=None, plan=None,
                   links=None, located=None):
-    """One scenario; `mech` is bound to it already (`Mechanism.bind`, `_bind_batch`);
+    """One scenario of `n_steps` steps (an int, or traced where the program does
+    not depend on it); `mech` is bound to it already (`Mechanism.bind`, `_bind_batch`);
     `plan`, `links`: its channel (`etc_jax.channel.prepare`), or None; `located`:
     None on the grid, else the cap of located events per step (`etc_jax.events`)."""
     options = ExecutionOptions() if options is None else options
@@ -373,25 +379,35 @@ def _result(sc, mech, metrics, carry, dt, n_steps, trajectory) -> SimulationResu
     )
 
 
-_STATIC = ("n_steps", "method", "record_every", "options", "devices", "plan", "located")
+_STATIC = ("static_steps", "method", "record_every", "options", "devices", "plan", "located")
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _run_batch(sc_batched, sc_shared, mech, constants, *, n_steps, method, record_every,
+def _run_batch(sc_batched, sc_shared, mech, constants, *, static_steps, method, record_every,
                options, devices, plan=None, located=None):
     """The batch on `devices`: leaves of `sc_batched` and `mech` (the mechanism and
     the channel's links) have the batch axis first; `sc_shared` holds the scenario
-    leaves shared by the whole batch."""
-    one = functools.partial(_simulate_one, n_steps=n_steps, method=method, record_every=record_every,
+    leaves shared by the whole batch; `constants`: dt, tol, the divergence bound
+    and the number of steps.
+
+    The number of steps is traced, so that one program serves every T and dt of
+    the same shapes (a sweep over dt or T, or tests of several horizons, compile
+    once). `static_steps` repeats it where the program's structure depends on it
+    (recorded samples, an unrolled scan), else it is None. The step is the same
+    either way: a while loop over a traced count runs the body a scan would.
+    """
+    one = functools.partial(_simulate_one, method=method, record_every=record_every,
                             options=options, plan=plan, located=located)
 
     def local(sc_b, mech, sc_s, constants):
         leaves = jax.tree_util.tree_leaves((sc_b, mech))
         size = leaves[0].shape[0]
+        *values, n_steps = constants
+        n_steps = n_steps if static_steps is None else static_steps
 
         def scenario(sc_b, mech_links):
             mech, links = mech_links
-            return one(sharding.merge(sc_b, sc_s), mech, *constants, links=links)
+            return one(sharding.merge(sc_b, sc_s), mech, *values, n_steps, links=links)
 
         if not options.batch_last or (located is not None and not options.located_batch_last):
             return jax.vmap(scenario)(sc_b, mech)

@@ -346,7 +346,7 @@ class End(NamedTuple):
     ode: Any  # the final state (the last finite one when diverged)
     diverged: Any
     dt: Any
-    n_steps: int
+    n_steps: Any  # an int, or traced (the simulator's programs serve every T and dt)
 
 
 def initial_carry(sc, mech, gate, metrics, dt, k0, last_event, link=None) -> StepCarry:

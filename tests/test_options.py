@@ -101,8 +101,13 @@ def test_tracing_alone_finds_a_fallback(monkeypatch):
 
     from etc_jax import _batch_last
 
+    from etc_jax import simulator
+
     sc = scenarios(4)
     monkeypatch.delitem(_batch_last._RULES, primitives.dot_general_p)
+    # The test above traced this program already (another T, the same program):
+    # without its rule it must be traced again.
+    simulator._run_batch.clear_cache()
     with pytest.raises(BatchLastFallback, match="dot_general"):
         jax.eval_shape(lambda: ej.simulate(sc, ej.AdaptiveETM(), T=0.07, dt=1e-2, devices=1,
                                            options=ej.ExecutionOptions(strict_batch_last=True)))

@@ -305,9 +305,13 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
 
     def starting(index):
         group = pending[index][0]
-        if group.index not in compiled:
-            # A group's chunks share one batch shape: its first computed chunk compiles.
-            compiled.add(group.index)
+        # A group's chunks share one batch shape: its first computed chunk compiles.
+        # Groups that differ only in dt share the program (the number of steps is
+        # an argument of it), except with a channel: its delay buffer has a slot per step.
+        program = (group.topology, group.agents, group.mechanism.label, group.events,
+                   None if group.channel is None else (group.channel[0], group.dt))
+        if program not in compiled:
+            compiled.add(program)
             bar.compiling(f"{group.mechanism.label} on {group.topology.name()} "
                           f"(N = {group.agents}, dt = {group.dt:g}, {group.events} events)")
 
