@@ -308,6 +308,12 @@ def test_figures_and_titles_name_the_event_mode_only_when_there_are_several():
     two = dict(SETTING, dt=[0.001, 0.002])
     fig = plots.parameter_curves(pd.concat([synthetic_summary().assign(dt=d) for d in two["dt"]]), "dt", two)
     assert [ax.get_title() for ax in fig.axes if ax.get_title()] == ["g, N = 4"]
+    # Ticked at the steps run, labelled as written, no minor ticks (they overlapped).
+    for ax in fig.axes:
+        np.testing.assert_array_equal(ax.get_xticks(), [0.001, 0.002])
+        assert ax.get_xticks(minor=True).size == 0
+    fig.canvas.draw()
+    assert [t.get_text() for t in fig.axes[1].get_xticklabels()] == ["0.001", "0.002"]
 
 
 def test_events_convergence_draws_one_line_per_mode_per_mechanism_and_rings_the_cap():
@@ -330,6 +336,7 @@ def test_events_convergence_draws_one_line_per_mode_per_mechanism_and_rings_the_
     assert lines["grid events"].get_linestyle() == "--" and lines["located events"].get_linestyle() == "-"
     assert "located: cap reached in 25 % of runs at dt = 0.0001" in ax.texts[0].get_text()
     assert ax.get_title() == "ct rho=0.1, g, N = 4"
+    np.testing.assert_array_equal(ax.get_xticks(), [1e-4, 1e-3, 1e-2])
     assert "T = 2 s, 8 runs per point" in fig._suptitle.get_text()
     # One mode or one dt: nothing to compare.
     assert plots.events_convergence(pd.DataFrame(rows)[lambda t: t.events == "grid"], setting) is None

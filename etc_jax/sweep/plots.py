@@ -168,6 +168,23 @@ def _scale(ax, values, axis="y"):
         setter("log")
 
 
+def _dt_axis(ax, dts):
+    """A log axis of time steps, ticked at the steps that were run: matplotlib's
+    own minor ticks of a log axis (2e-3, 3e-3, ... within a decade) overlap."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
+
+    ax.set_xscale("log")
+    dts = sorted({float(d) for d in dts})
+    ax.xaxis.set_major_locator(FixedLocator(dts))
+    ax.xaxis.set_major_formatter(FuncFormatter(_dt_label))
+    ax.xaxis.set_minor_locator(NullLocator())
+
+
+def _dt_label(d, _):
+    # Module level: figures are pickled to the process that saves them.
+    return f"{d:g}"
+
+
 def _errors(centre, low, high):
     centre, low, high = (np.asarray(a, float) for a in (centre, low, high))
     return np.vstack([np.clip(centre - low, 0, None), np.clip(high - centre, 0, None)])
@@ -382,17 +399,20 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
         bottom.legend(handles=[Line2D([], [], color="0.3", marker="o", ms=3.5, label="settled"),
                                Line2D([], [], color="0.3", marker="x", ls=":", label="diverged")]
                       + ([Line2D([], [], color="0.3", ls="--", label=f"{reference} settled")]
-                         if reference in set(flat["mechanism"]) else []), fontsize=6.5, loc="center right")
+                         if reference in set(flat["mechanism"]) else []), fontsize=6.5, loc="best")
         if x == "dt":
-            top.set_xscale("log")
-            bottom.set_xscale("log")
+            for ax in (top, bottom):
+                _dt_axis(ax, block["dt"].dropna())
     for b in range(len(panels), nrows * ncols):
         axes[2 * (b // ncols), b % ncols].set_visible(False)
         axes[2 * (b // ncols) + 1, b % ncols].set_visible(False)
-    fig.suptitle(
-        f"{setting['name']}: {ylabel} against {x}, median and 95 % bootstrap interval over the runs that did "
-        f"not diverge\nfilled: most runs settled; hollow: most did not; shaded, no count and not "
-        f"joined: more than {100 * MAJORITY:.0f} % diverged\n{setting_line(setting)}", fontsize=9)
+    title = (f"{setting['name']}: {ylabel} against {x}, median and 95 % bootstrap interval over the runs that did "
+             f"not diverge\nfilled: most runs settled; hollow: most did not; shaded, no count and not "
+             f"joined: more than {100 * MAJORITY:.0f} % diverged\n{setting_line(setting)}")
+    # Wrapped to the figure's width (about 14 characters an inch at this size): one
+    # column of panels is narrower than the title's lines.
+    width = int(14 * fig.get_figwidth())
+    fig.suptitle("\n".join(textwrap.fill(line, width) for line in title.split("\n")), fontsize=9)
     return fig
 
 
@@ -489,7 +509,7 @@ def events_convergence(summary: pd.DataFrame, setting) -> Figure | None:
                             f"{percent(r)} of runs at dt = {d:g}"
                             for d, r in zip(curve["dt"].to_numpy()[zeno], curve["zeno_suspected_rate"].to_numpy()[zeno])))
             notes = [piece for note in notes for piece in textwrap.wrap(note, 75, subsequent_indent="  ")]
-            ax.set_xscale("log")
+            _dt_axis(ax, summary["dt"].dropna())
             ax.grid(alpha=0.3, which="both")
             ax.set_title(f"{point}, {', '.join(f'{v}' if k == 'topology' else f'N = {v}' for k, v in zip(keys, column))}",
                          fontsize=8)
