@@ -95,22 +95,3 @@ def test_same_shapes_do_not_recompile():
     ej.simulate(sc, ej.ConstantThresholdETM(rho=np.full(4, 0.7)), T=T, dt=1.25 * DT * 0.8)
     assert simulate_module._run_batch._cache_size() == before
 
-
-def test_another_horizon_or_step_does_not_recompile():
-    # The number of steps is an argument of the compiled program, not part of it:
-    # T = 2 dt, 3 dt, 4 dt and another dt run one program, and each runs its own
-    # number of steps (the short run is the first two steps of a recorded run).
-    arrays = batch_of(4, seed=5)
-    sc = ej.Scenario.from_arrays(**arrays)
-    mech = ej.ConstantThresholdETM(rho=np.full(4, 0.05))
-    long = ej.simulate(sc, mech, T=4 * DT, dt=DT, record_every=1)
-    short = ej.simulate(sc, mech, T=2 * DT, dt=DT)
-    compiled = simulate_module._run_batch._cache_size()
-    for T, dt in ((3 * DT, DT), (4 * DT, DT), (4 * DT, 2 * DT)):
-        ej.simulate(sc, mech, T=T, dt=dt)
-    assert simulate_module._run_batch._cache_size() == compiled
-    np.testing.assert_allclose(np.asarray(short.final_state.x), np.asarray(long.trajectory.x[:, 2]),
-                               rtol=1e-12, atol=1e-15)
-    np.testing.assert_array_equal(np.asarray(short.triggers),
-                                  np.asarray(long.trajectory.broadcasts[:, 1:3].sum(axis=1)))
-    assert not np.allclose(np.asarray(short.final_state.x), np.asarray(long.final_state.x))

@@ -28,8 +28,8 @@ def state_of(res, names):
     return out
 
 
-def run_reference(rhs, fires, y, held_of, steps, integrator):
-    """Two grid steps by hand: trigger, hold, integrate."""
+def run_reference(rhs, fires, y, held_of, steps, integrator, dt=DT):
+    """Grid steps by hand: trigger, hold, integrate."""
     held = held_of(y)
     counts = np.zeros(3, int)
     for step in range(steps):
@@ -37,7 +37,7 @@ def run_reference(rhs, fires, y, held_of, steps, integrator):
         new = held_of(y)
         held = {n: np.where(fire, new[n], held[n]) for n in held}
         counts += fire
-        y = integrator(lambda z: rhs(z, held), y, DT)
+        y = integrator(lambda z: rhs(z, held), y, dt)
     return y, counts
 
 
@@ -92,6 +92,31 @@ def test_constant_threshold_first_steps(form, rho):
         np.testing.assert_allclose(got[name], expected[name], rtol=1e-12, atol=1e-14, err_msg=name)
     np.testing.assert_allclose(float(res.control_energy), expected["energy"], rtol=1e-12)
     np.testing.assert_array_equal(np.asarray(res.triggers), counts)
+
+
+def test_one_program_runs_every_horizon_and_step_by_hand():
+    # The number of steps is an argument of the compiled program, not part of it:
+    # these horizons and steps add no compilation, and each runs its own number of
+    # steps of the hand computation.
+    from etc_jax import simulator
+
+    a, rho = 3.0, 0.05
+    mech = ej.ConstantThresholdETM(rho=rho, gain=a)
+    compiled = None
+    for steps, dt in ((2, DT), (3, DT), (5, DT), (4, DT / 2)):
+        y = {"x": X, "v": V, "x0": X0, "v0": V0, "energy": 0.0}
+        expected, counts = run_reference(
+            lambda z, h: ref.baseline_rhs(L, K, a, z, h),
+            lambda z, h: ref.constant_threshold_fires(L, K, rho, z, h, "relative"),
+            y, lambda z: {"x": z["x"], "v": z["v"]}, steps, ref.rk4, dt,
+        )
+        res = ej.simulate(scenario(), mech, T=steps * dt, dt=dt)
+        compiled = simulator._run_batch._cache_size() if compiled is None else compiled
+        assert simulator._run_batch._cache_size() == compiled, (steps, dt)
+        got = state_of(res, [])
+        for name in ("x", "v", "x0", "v0"):
+            np.testing.assert_allclose(got[name], expected[name], rtol=1e-12, atol=1e-14, err_msg=(steps, name))
+        np.testing.assert_array_equal(np.asarray(res.triggers), counts, err_msg=str(steps))
 
 
 def test_constant_threshold_spectral_gain_by_hand():

@@ -99,9 +99,7 @@ def test_tracing_alone_finds_a_fallback(monkeypatch):
     # product), a traced-only simulation raises.
     from jax.extend.core import primitives
 
-    from etc_jax import _batch_last
-
-    from etc_jax import simulator
+    from etc_jax import _batch_last, simulator
 
     sc = scenarios(4)
     monkeypatch.delitem(_batch_last._RULES, primitives.dot_general_p)
