@@ -25,7 +25,8 @@ import numpy as np
 
 from .checks import is_not_numeric
 
-__all__ = ["pytree_dataclass", "static_field", "concrete", "field_names", "is_static", "check_numeric"]
+__all__ = ["pytree_dataclass", "static_field", "concrete", "on_host", "field_names", "is_static",
+           "check_numeric"]
 
 # Set in the class's own namespace once it is a registered pytree dataclass.
 _MARK = "__etc_jax_pytree__"
@@ -139,6 +140,19 @@ def check_numeric(obj):
             f"{name_of}.{field.name} must be a number or an array of numbers, "
             f"got {getattr(obj, field.name)!r}"
         )
+
+
+def on_host(tree):
+    """`tree` with each concrete array leaf as a numpy array; tracers (inside jit)
+    stay as they are.
+
+    Why: padding, slicing and comparing a batch's arrays is bookkeeping on small
+    host data. Done with jax.numpy outside jit, each such op compiles a program of
+    its own for every shape it meets (10-40 ms each on XLA:CPU, a dozen per new
+    shape of a `simulate` call); numpy compiles nothing. On CPU the conversion is a
+    view; on an accelerator it is one transfer of the inputs or results.
+    """
+    return jax.tree_util.tree_map(lambda a: a if isinstance(a, jax.core.Tracer) else np.asarray(a), tree)
 
 
 def concrete(value):

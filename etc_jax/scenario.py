@@ -405,7 +405,7 @@ class Scenario:
                         "leader_x": (), "leader_v": ()}
         lead = () if batch is None else (batch,)
         out = {
-            name: jnp.asarray(np.broadcast_to(value, lead + per_scenario[name]), dtype=dtype)
+            name: _device(np.broadcast_to(value, lead + per_scenario[name]), dtype)
             for name, value in arrays.items()
         }
         dyn = _dynamics_leaves(dynamics, n, batch, dtype)
@@ -479,12 +479,12 @@ class Scenario:
             raise ValueError('key is only used by order="random"; the cyclic order draws nothing')
 
         dtype = default_float()
-        states = {name: jnp.asarray(np.broadcast_to(arrays[name], lead + shape), dtype=dtype)
+        states = {name: _device(np.broadcast_to(arrays[name], lead + shape), dtype)
                   for name, shape in (("x", (n,)), ("v", (n,)), ("leader_x", ()), ("leader_v", ()))}
         laps = tuple(jnp.asarray(lap4[:, j].reshape(lead + (n, n)), dtype=dtype) for j in range(k_graphs))
         pins = tuple(jnp.asarray(pin3[:, j].reshape(lead + (n,)), dtype=dtype) for j in range(k_graphs))
         switching = Switching(laplacians=laps, pinnings=pins,
-                              dwell=jnp.asarray(np.broadcast_to(dw, lead), dtype=dtype),
+                              dwell=_device(np.broadcast_to(dw, lead), dtype),
                               key=jnp.asarray(keys, jnp.uint32), order=order)
         dyn = _dynamics_leaves(dynamics, n, batch, dtype)
         problem = _default_gain_problem(dyn, batch) or _switching_gain_problem(lap4, pin3, eps, directed,
@@ -541,7 +541,7 @@ class Scenario:
         dtype = default_float()
         per_scenario = {"pinning": (n,), "x": (n,), "v": (n,), "leader_x": (), "leader_v": ()}
         out = {
-            name: jnp.asarray(np.broadcast_to(arrays[name], lead + shape), dtype=dtype)
+            name: _device(np.broadcast_to(arrays[name], lead + shape), dtype)
             for name, shape in per_scenario.items()
         }
         d = neighbours.shape[-1]
@@ -737,6 +737,12 @@ def edge_list_of(laplacian, width=1, directed=None):
         diagonal=jnp.asarray(np.diagonal(lap3, axis1=1, axis2=2).reshape(lead + (n,)), dtype=dtype),
         directed=bool(np.any(lap3 != np.swapaxes(lap3, 1, 2))) if directed is None else bool(directed),
     )
+
+
+def _device(value, dtype):
+    """A numpy array as a JAX array of `dtype`, cast on the host: casting a JAX array
+    (jnp.asarray(value, dtype=...)) would compile a conversion for every shape."""
+    return jnp.asarray(np.asarray(value, dtype=dtype))
 
 
 def _as_float_array(name, value):

@@ -42,6 +42,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
+from ._pytree import on_host
+
 __all__ = [
     "LAST_PLAN",
     "MEMORY_BUDGET",
@@ -115,12 +117,15 @@ def chunk_size(batch: int, n_devices: int, bytes_per_scenario: int, max_batch: i
 
 
 def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: int, *,
-                devices=None, max_batch=None, bytes_per_scenario: int = 0):
+                devices=None, max_batch=None, bytes_per_scenario: int = 0, prepare: Callable | None = None):
     """Run `fn(sc_batched, sc_shared, mechanism, constants, devices=...)` over a batch.
 
     `scenario_and_shared` is (scenario, shared) with `shared` a matching pytree of
     bools (True: one value for every scenario, passed unbatched). Every leaf of
     `mechanism` and the batched leaves of the scenario have the batch axis first.
+    `prepare(sc_batched, sc_shared, mechanism)`, if given, makes each chunk's
+    `mechanism` argument from its (padded) chunk, on one device, before the chunk
+    is split over the devices; chunks have one size, so it compiles once too.
     """
     scenario, shared = scenario_and_shared
     devs = batch_devices(devices)
@@ -128,28 +133,26 @@ def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: 
     chunk = chunk_size(batch, len(devs), bytes_per_scenario, max_batch)
     sc_batched, sc_shared = split(scenario, shared)
     n_chunks = math.ceil(batch / chunk)
+    # Chunks are cut and padded on the host, and results are joined there (see
+    # `on_host`): jax.numpy would compile a slice, pad or concatenate per leaf shape.
+    inputs = (sc_batched, mechanism) if n_chunks == 1 and chunk == batch else on_host((sc_batched, mechanism))
     outs = []
     for i in range(n_chunks):
         if n_chunks == 1 and chunk == batch:
-            args = (sc_batched, mechanism)
+            args = inputs
         else:
             part = lambda a: _padded(a[i * chunk:(i + 1) * chunk], chunk)  # noqa: E731
-            args = jax.tree_util.tree_map(part, (sc_batched, mechanism))
-        out = fn(args[0], sc_shared, args[1], constants, devices=devs)
-        if len(devs) > 1:
-            # Results come back on the first device, as from a one-device run: a result
-            # spread over several devices cannot be combined with arrays committed to
-            # one of them, and results (metrics per scenario) are small. Each chunk is
-            # moved before the chunks are joined: concatenating chunks still spread
-            # over the devices compiles to an all-to-all collective, whose rendezvous
-            # XLA:CPU aborts the process on (after 40 s) when a loaded machine keeps
-            # one device's thread away (seen at N = 16384 on 2 busy cores).
-            out = jax.device_put(out, devs[0])
-        outs.append(out)
-    if n_chunks == 1:
-        out = outs[0]
-    else:
-        out = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *outs)
+            args = jax.tree_util.tree_map(part, inputs)
+        per_scenario = args[1] if prepare is None else prepare(args[0], sc_shared, args[1])
+        # Every chunk is dispatched before any result is waited for.
+        outs.append(fn(args[0], sc_shared, per_scenario, constants, devices=devs))
+    # Results come back to the host as numpy arrays. A result spread over several
+    # devices is gathered shard by shard, with no collective between the devices:
+    # joining chunks still spread over them would compile to an all-to-all, whose
+    # rendezvous XLA:CPU aborts the process on (after 40 s) when a loaded machine
+    # keeps one device's thread away (seen at N = 16384 on 2 busy cores).
+    outs = on_host(outs)
+    out = outs[0] if n_chunks == 1 else jax.tree_util.tree_map(lambda *a: _concatenate(a), *outs)
     if n_chunks * chunk != batch:
         out = jax.tree_util.tree_map(lambda a: a[:batch], out)
     LAST_PLAN.update(batch=batch, devices=len(devs), chunk=chunk, chunks=n_chunks)
@@ -185,11 +188,16 @@ def split(tree, shared):
 
 
 def _padded(a, size):
+    """`a` padded along axis 0 to `size` rows with copies of its first row."""
     n = a.shape[0]
     if n == size:
         return a
-    fill = jnp.broadcast_to(a[:1], (size - n,) + a.shape[1:])
-    return jnp.concatenate([a, fill])
+    xp = jnp if isinstance(a, jax.core.Tracer) else np
+    return xp.concatenate([a, xp.broadcast_to(a[:1], (size - n,) + a.shape[1:])])
+
+
+def _concatenate(arrays):
+    return (jnp if any(isinstance(a, jax.core.Tracer) for a in arrays) else np).concatenate(arrays)
 
 
 def default_host_devices(environ=os.environ) -> int | None:

@@ -47,6 +47,7 @@ from . import events as _events
 from . import metrics as _metrics
 from . import sharding
 from ._batch_last import vmap_last
+from ._pytree import concrete, on_host
 from .mechanisms.base import Mechanism
 from .options import ExecutionOptions
 from .scenario import Scenario
@@ -146,6 +147,7 @@ def simulate(
     key=None,
 ) -> SimulationResult:
     """Simulate `mechanism` on `scenario` (or on a batch) over [0, T] with step dt.
+    The result's fields are numpy arrays on the host.
 
     A batched scenario, or mechanism parameters with one value per scenario, run as
     one compiled call; every result field then gains a leading batch axis. Calling
@@ -215,19 +217,20 @@ def simulate(
     size = 1 if batch is None else batch
     plan, links = _channel.prepare(channel, key, dt, n_steps, size, scenario.dtype)
     mechanism = mechanism.prepared(scenario.n_agents, scenario.dtype, size)
+    # The scenario's leaves are indexed and compared below: on the host (`on_host`).
+    scenario = on_host(scenario)
     if batch is None:
         # One scenario runs as a batch of one.
         shared_sc = jax.tree_util.tree_map(lambda a: False, scenario)
-        scenario = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[None], scenario)
+        scenario = jax.tree_util.tree_map(lambda a: a[None], scenario)
     elif scenario.batch_size is None:
         # A mechanism grid over one scenario: the scenario stays shared.
         shared_sc = jax.tree_util.tree_map(lambda a: True, scenario)
     else:
         shared_sc = _shared_leaves(scenario)
         scenario = jax.tree_util.tree_map(lambda a, f: a[0] if f else a, scenario, shared_sc)
-    mechanism = _bind_batch(*sharding.split(scenario, shared_sc), mechanism)
-    constants = (*(jnp.asarray(c, scenario.dtype) for c in (dt, tol, divergence_bound)),
-                 jnp.asarray(n_steps, jnp.int32))
+    constants = (*(np.asarray(c, scenario.dtype) for c in (dt, tol, divergence_bound)),
+                 np.asarray(n_steps, np.int32))
     structural = record_every is not None or options.scan_unroll != 1
     static = dict(static_steps=n_steps if structural else None, method=method, record_every=record_every,
                   options=options, plan=plan,
@@ -239,6 +242,7 @@ def simulate(
         devices=devices, max_batch=max_batch,
         bytes_per_scenario=_bytes_per_scenario(scenario, shared_sc, per_scenario, n_steps, record_every,
                                                plan),
+        prepare=_bind_chunk,
     )
     if batch is None:
         result = jax.tree_util.tree_map(lambda a: a[0], result)
@@ -421,10 +425,16 @@ def _run_batch(sc_batched, sc_shared, mech, constants, *, static_steps, method, 
     return sharding.shard_batch(local, devices, 2, 2)(sc_batched, mech, sc_shared, constants)
 
 
+def _bind_chunk(sc_batched, sc_shared, per_scenario):
+    """A chunk's (mechanism, links) with its mechanism bound (`_bind_batch`)."""
+    mechanism, links = per_scenario
+    return _bind_batch(sc_batched, sc_shared, mechanism), links
+
+
 @jax.jit
 def _bind_batch(sc_batched, sc_shared, mech):
-    """`mech.bind(sc)` for every scenario (batch axis first), as its own computation
-    on one device, before the batch is split over devices.
+    """`mech.bind(sc)` for every scenario of a chunk (batch axis first), as its own
+    computation on one device, before the chunk is split over devices.
 
     Trade-off taken: binding inside the per-device program would save a dispatch,
     but bind may call LAPACK (the constant-threshold rule's spectral gain is an
@@ -445,10 +455,8 @@ def _shared_leaves(sc: Scenario):
     of one matrix per scenario. Values under an outer trace count as batched.
     """
     def same(a):
-        try:
-            return bool(jnp.all(a == a[:1]))
-        except jax.errors.ConcretizationTypeError:
-            return False
+        a = concrete(a)
+        return a is not None and bool(np.all(a == a[:1]))
 
     def shared(path, a):
         return path[0].name in ("laplacian", "pinning", "dynamics", "switching") and same(a)

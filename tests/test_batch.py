@@ -95,3 +95,38 @@ def test_same_shapes_do_not_recompile():
     ej.simulate(sc, ej.ConstantThresholdETM(rho=np.full(4, 0.7)), T=T, dt=1.25 * DT * 0.8)
     assert simulate_module._run_batch._cache_size() == before
 
+
+
+def test_new_batch_sizes_of_the_same_chunks_compile_nothing_and_results_are_numpy(caplog):
+    """Padding, slicing and joining a batch is done on the host, and mechanisms are
+    bound per chunk: batch sizes not seen before that run in chunks of a size seen
+    before (16) compile nothing, not one small program per array op."""
+    rng = np.random.default_rng(4)
+    n = 9  # a size no other test of this file uses
+    lap = 2.0 * np.eye(n) - np.roll(np.eye(n), 1, 0) - np.roll(np.eye(n), -1, 0)  # a ring
+    pin = np.zeros(n)
+    pin[0] = 1.0
+
+    def batch(b):
+        return ej.Scenario.from_arrays(laplacian=lap, pinning=pin, x=rng.uniform(-1, 1, (b, n)),
+                                       v=rng.uniform(-1, 1, (b, n)), leader_x=rng.uniform(-1, 1, b),
+                                       leader_v=rng.uniform(-1, 1, b))
+
+    first = ej.simulate(batch(3), ej.AdaptiveETM(), T=T, dt=DT)
+    seven, twenty_one = batch(7), batch(21)
+    caplog.set_level("WARNING")
+    with jax.log_compiles():
+        padded = ej.simulate(seven, ej.AdaptiveETM(), T=T, dt=DT)
+        # Two chunks of 16 on one device, the second one padded.
+        chunked = ej.simulate(twenty_one, ej.AdaptiveETM(), T=T, dt=DT, max_batch=16, devices=1)
+    compiled = [r.getMessage().split(" with ")[0] for r in caplog.records if r.getMessage().startswith("Compiling")]
+    assert compiled == [], compiled
+    for result in (first, padded, chunked):
+        assert all(isinstance(a, np.ndarray) for a in jax.tree_util.tree_leaves(result))
+    assert padded.triggers.shape == (7, n) and chunked.triggers.shape == (21, n)
+    # Scenario 20 of the chunked batch is row 4 of its padded second chunk: it equals
+    # the same scenario run in a batch of its own.
+    last = {name: np.asarray(getattr(twenty_one, name))[20:] for name in ("x", "v", "leader_x", "leader_v")}
+    alone = ej.simulate(ej.Scenario.from_arrays(laplacian=lap, pinning=pin, **last), ej.AdaptiveETM(), T=T, dt=DT)
+    for a, b in zip(jax.tree_util.tree_leaves(chunked), jax.tree_util.tree_leaves(alone)):
+        np.testing.assert_array_equal(a[20], b[0])

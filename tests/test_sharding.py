@@ -92,7 +92,7 @@ for make in (lambda r: ej.AdaptiveETM(d0=0.05 + r), lambda r: ej.ConstantThresho
     assert sharding.LAST_PLAN == dict(batch=35, devices=1, chunk=48, chunks=1), sharding.LAST_PLAN
     two = run(sc, rhos, devices=2)
     assert sharding.LAST_PLAN == dict(batch=35, devices=2, chunk=64, chunks=1), sharding.LAST_PLAN
-    assert two.triggers.sharding.device_set == {jax.devices()[0]}  # results on the first device
+    assert isinstance(two.triggers, np.ndarray)  # results gathered to the host
     alone = run(sc.take(20), rhos[20])
     for a, b, c in zip(*(jax.tree_util.tree_leaves(r) for r in (one, two, alone))):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

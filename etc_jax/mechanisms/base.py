@@ -41,6 +41,7 @@ import abc
 import dataclasses
 from typing import Any, ClassVar, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -223,7 +224,11 @@ class Mechanism:
         mech = self.for_agents(n_agents)
         changes = {}
         for name, base in mech._param_ndims():
-            value = jnp.asarray(getattr(mech, name), dtype)
+            value = getattr(mech, name)
+            # numpy where the value is concrete: jax.numpy would compile a cast and a
+            # broadcast per parameter shape (`etc_jax._pytree.on_host`).
+            xp = jnp if isinstance(value, jax.core.Tracer) else np
+            value = xp.asarray(value, dtype)
             shape = jnp.shape(value)[jnp.ndim(value) - base:]
             if base and shape[0] != n_agents:
                 raise ValueError(
@@ -236,7 +241,7 @@ class Mechanism:
                         f"{type(mech).__name__}.{name} has {jnp.shape(value)[0]} values "
                         f"but the batch has {batch} scenarios"
                     )
-                value = jnp.broadcast_to(value, (batch,) + shape)
+                value = xp.broadcast_to(value, (batch,) + shape)
             changes[name] = value
         return dataclasses.replace(mech, **changes)
 
