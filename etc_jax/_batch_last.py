@@ -17,11 +17,16 @@ over the batch. These rewrites are made on the way (all measured, see
 - `dot_general` (a Laplacian times held values) with a small contraction
   (<= `unroll_contraction`, default `DEFAULT_UNROLL_CONTRACTION`) becomes an unrolled sum of products in index order,
   whichever operand is batched, so a shared and a per-scenario Laplacian give the
-  same numbers. A larger contraction stays a `dot_general` when one operand is
-  shared (an ordinary matrix product over the batch); when both are batched (a
-  Laplacian per scenario) it becomes a loop over blocks of `unroll_contraction`
-  indices, each block written out (`product_loop`; see `_dot_general` for why).
-- Reductions over few entries (sums over agents) are written out the same way.
+  same numbers. A larger contraction becomes a loop over blocks of
+  `unroll_contraction` indices, each block written out (`product_loop`; see
+  `_dot_general` for why).
+- Reductions (sums over agents) are written out the same way, and loop over
+  blocks when longer.
+- So every sum runs in index order, and a scenario's numbers do not depend on the
+  batch it runs in. XLA's own reduction and matrix-product kernels block their
+  sums by the array sizes, which include the batch (`product_loop=False` uses
+  them: faster for a large shared Laplacian, but the numbers then move with the
+  chunk size).
 - `sin` and `cos` become `vector_sin` / `vector_cos` below when `vector_math` is
   on: XLA:CPU lowers them to one scalar libm call per element, which makes them
   ~20 times dearer than a multiply and stops the fused step from vectorising.
@@ -248,27 +253,49 @@ _REDUCE_OPS = {P.reduce_sum_p: lax.add, P.reduce_max_p: lax.max, P.reduce_min_p:
 
 
 def _reduce(ev, eqn, ins):
-    """A reduction over few entries (<= unroll_contraction, e.g. a sum over agents)
-    written out as elementwise operations in index order; larger ones stay reductions.
+    """A reduction (e.g. a sum over agents) in index order, as elementwise operations:
+    written out over few entries (<= unroll_contraction), else with `product_loop` a
+    loop over blocks of unroll_contraction entries, each written out.
 
-    XLA:CPU gives a reduction a kernel of its own (and the one it uses for a short
-    axis that is not the minor one is slow); written out, it fuses with its
-    neighbours like any elementwise operation.
+    Why: XLA:CPU gives a reduction a kernel of its own (and the one it uses for a
+    short axis that is not the minor one is slow); written out, it fuses with its
+    neighbours like any elementwise operation. And the order: XLA's reduction
+    kernel for a longer axis groups the sum differently for different batch sizes
+    (measured at N = 25 and 50: e(T) and the control energy of a scenario moved in
+    the last bits between chunks of 512 and 128 scenarios per device); in index
+    order, every scenario gets the same operations whatever the batch.
     """
     (x, _), = ins
     axes = tuple(eqn.params["axes"])
     shape = eqn.invars[0].aval.shape
     count = math.prod(shape[a] for a in axes)
-    if count > ev.unroll_contraction or count == 0 or eqn.primitive not in _REDUCE_OPS:
+    written_out = count <= ev.unroll_contraction
+    if count == 0 or eqn.primitive not in _REDUCE_OPS or not (
+            written_out or (ev.product_loop and ev.unroll_contraction > 0)):
         return _same_params(ev, eqn, ins)
     kept = [d for d in range(len(shape)) if d not in axes]
     xt = lax.transpose(x, tuple(axes) + tuple(kept) + (len(shape),))
     xt = xt.reshape((count,) + tuple(shape[d] for d in kept) + (ev.size,))
     op = _REDUCE_OPS[eqn.primitive]
-    acc = xt[0]
-    for i in range(1, count):
-        acc = op(acc, xt[i])
-    return [(acc, True)]
+    if written_out:
+        acc = xt[0]
+        for i in range(1, count):
+            acc = op(acc, xt[i])
+        return [(acc, True)]
+    block = ev.unroll_contraction
+
+    def reduce_block(i, acc):
+        # Entries 1 + i * block onwards; the last block is shifted back to end where
+        # the axis ends, and the entries it shares with the block before are
+        # skipped, so each entry is taken once, in order.
+        own = 1 + i * block
+        first = jnp.minimum(own, count - block)
+        part = lax.dynamic_slice_in_dim(xt, first, block, 0)
+        for k in range(block):
+            acc = jnp.where(first + k >= own, op(acc, part[k]), acc)
+        return acc
+
+    return [(lax.fori_loop(0, -(-(count - 1) // block), reduce_block, xt[0]), True)]
 
 
 def _transpose(ev, eqn, ins):
@@ -447,17 +474,19 @@ def _dot_general(ev, eqn, ins):
     dtype = eqn.outvars[0].aval.dtype
     contraction = math.prod(lhs_shape[d] for d in lc)
     small = contraction <= ev.unroll_contraction
-    if small or (lhs_batched and rhs_batched and ev.product_loop and ev.unroll_contraction > 0):
+    if small or (ev.product_loop and ev.unroll_contraction > 0):
         # A sum of products in index order. Small contraction (N <= 16 agents):
         # written out, the same whichever operand is shared, so shared and
-        # per-scenario Laplacians give the same numbers. Larger, with one matrix per
-        # scenario: a loop over blocks of `unroll_contraction` indices, each block
-        # written out. Why a loop: written out whole, XLA:CPU copies the product
-        # into every fusion that reads it (eight copies in a 50-agent step: the RK4
-        # stages, the trigger), while a loop's result is computed once; one
-        # reduction over the contracted axis instead was 3-4x slower than the loop
-        # at N = 24 to 200 (the product alone, B = 512; README, "Larger dense
-        # networks").
+        # per-scenario Laplacians give the same numbers. Larger: a loop over blocks
+        # of `unroll_contraction` indices, each block written out. Why a loop:
+        # written out whole, XLA:CPU copies the product into every fusion that
+        # reads it (eight copies in a 50-agent step: the RK4 stages, the trigger),
+        # while a loop's result is computed once; one reduction over the contracted
+        # axis instead was 3-4x slower than the loop at N = 24 to 200 (the product
+        # alone, B = 512; README, "Larger dense networks"). With a shared Laplacian
+        # too, not a dot_general: XLA:CPU's matrix product blocks the sum by the
+        # matrix sizes, so a scenario's numbers moved with the batch size (N = 25:
+        # most final states differed between chunks of 512 and 128 per device).
         lhs_t, lhs_free = _canonical(lhs, lhs_shape, lb, lc, lhs_batched)
         rhs_t, rhs_free = _canonical(rhs, rhs_shape, rb, rc, rhs_batched)
         batch_shape = tuple(lhs_shape[d] for d in lb)

@@ -37,10 +37,15 @@ class ExecutionOptions:
     - `scan_unroll`: `unroll` of the scan over steps.
     - `unroll_contraction`: the largest Laplacian contraction or sum over agents
       that the batch-last evaluator writes out as elementwise sums.
-    - `product_loop`: a larger Laplacian product with one Laplacian per scenario
-      as a loop over blocks of `unroll_contraction` agents, each written out;
-      False: one reduction over the agents (the whole step 1.5-2.2x slower at
-      N = 25-50, `python -m benchmarks.perf --only dense`).
+    - `product_loop`: a larger Laplacian product, and a sum over more agents, as a
+      loop over blocks of `unroll_contraction` agents, each written out: sums in
+      index order, so that no number depends on the batch or chunk size. False:
+      XLA's reduction and matrix-product kernels, whose blocking follows the array
+      sizes (numbers then move with the chunk size, from N = 17); with one
+      Laplacian per scenario the whole step is 1.5-2.2x slower at N = 25-50
+      (`python -m benchmarks.perf --only dense`), with one shared Laplacian 1.1-1.3x
+      faster at N = 32-64 and 1.5-2x at N = 128-512 (README, "Larger dense
+      networks").
     - `located_batch_last`: with `events="located"`, the batch-last evaluator too
       (needs `batch_last`); False: located runs use `jax.vmap`. The located step is
       nested while loops (events, cascade, root finding), and batch-last made them

@@ -11,6 +11,7 @@ import pytest
 
 import etc_jax as ej
 from etc_jax import sharding
+from etc_jax.topologies import random_topologies
 
 ROOT = Path(__file__).resolve().parents[1]
 T, DT = 0.3, 2e-3
@@ -40,6 +41,29 @@ def test_chunks_give_identical_results():
     assert_identical(whole, chunked)
     alone = ej.simulate(sc.take(37), mech, T=T, dt=DT, record_every=40)
     assert_identical(alone, jax.tree_util.tree_map(lambda a: a[37], whole))
+
+
+@pytest.mark.parametrize("shared_graph", [True, False], ids=["one_graph", "a_graph_each"])
+def test_chunks_give_identical_results_beyond_16_agents(shared_graph):
+    """Sums over more than 16 agents (e(t), the control energy, a Laplacian product)
+    run in index order, so the chunk size moves no bit. With XLA's reduction and
+    matrix-product kernels it did, at 25 agents: their blocking follows the batch."""
+    n, b = 25, 256
+    rng = np.random.default_rng(7)
+    keys = jax.random.split(jax.random.key(7), 1 if shared_graph else b)
+    tops = random_topologies(keys, "erdos_renyi", n, p=0.3, weights=(1.0, 5.0), informed=3,
+                                           leader_weight=(1.0, 5.0))
+    lap, pin = np.asarray(tops.laplacian), np.asarray(tops.pinning)
+    if shared_graph:
+        lap, pin = lap[0], pin[0]
+    sc = ej.Scenario.from_arrays(laplacian=lap, pinning=pin, x=rng.uniform(-1, 1, (b, n)),
+                                 v=rng.uniform(-1, 1, (b, n)), leader_x=rng.uniform(-1, 1, b),
+                                 leader_v=rng.uniform(-1, 1, b))
+    mech = ej.ConstantThresholdETM(rho=0.1)
+    whole = ej.simulate(sc, mech, T=0.1, dt=1e-3, devices=1)
+    chunked = ej.simulate(sc, mech, T=0.1, dt=1e-3, max_batch=32, devices=1)
+    assert sharding.LAST_PLAN == dict(batch=b, devices=1, chunk=32, chunks=8)
+    assert_identical(whole, chunked)
 
 
 def test_chunk_size_is_whole_shares_per_device_and_respects_the_budget():
@@ -78,6 +102,7 @@ import jax, numpy as np
 jax.config.update("jax_enable_x64", True)
 import etc_jax as ej
 from etc_jax import sharding
+from etc_jax.topologies import random_topologies
 assert len(jax.devices()) == 2, jax.devices()
 rng = np.random.default_rng(1)
 n = 35  # two shares of 16 per device would be 64: the batch is padded
