@@ -10,8 +10,9 @@ Scenarios never share arithmetic, so the batch axis is embarrassingly parallel:
   many as there are shares of LANES scenarios.
 - **Chunks.** A batch larger than `max_batch` runs as a Python loop of calls of
   `max_batch` scenarios (the last one padded, so one compilation serves all). The
-  default is the smaller of what fits `MEMORY_BUDGET` and `CHUNK_PER_DEVICE` per
-  device, a size whose state stays in the CPU caches across the steps.
+  default is the smallest of what fits `MEMORY_BUDGET`, `CHUNK_PER_DEVICE` and
+  `CACHE_PER_DEVICE` per device, a size whose state stays in the CPU caches across
+  the steps.
 
 On CPU, XLA runs one computation's loop on one core (only some large kernels are
 split over threads), so a 2-core machine needs two host devices to use both
@@ -48,6 +49,7 @@ __all__ = [
     "LAST_PLAN",
     "MEMORY_BUDGET",
     "CHUNK_PER_DEVICE",
+    "CACHE_PER_DEVICE",
     "MAX_HOST_DEVICES",
     "batch_devices",
     "chunk_size",
@@ -65,6 +67,15 @@ MEMORY_BUDGET = int(os.environ.get("ETC_JAX_MEMORY_BUDGET", 2 * 2**30))
 # about 512 to 2048 scenarios per device and falls by ~20-45% at 8192 per device;
 # 65536 scenarios in one call run at about half the rate of 2048-scenario chunks.
 CHUNK_PER_DEVICE = int(os.environ.get("ETC_JAX_CHUNK_PER_DEVICE", 2048))
+# Bytes of a chunk's working set (the step's arrays) per device, at most: larger
+# networks run in smaller chunks, so that a step's arrays stay in the cache shared
+# by the cores (here 32 MiB of L3 for 2 cores: half each). Measured on the Monte
+# Carlo's chunks (1024 scenarios, two devices; the same numbers bit for bit): at
+# N = 50, 256 scenarios per device instead of 512 ran 1.17-1.34x faster (adaptive,
+# constant threshold, dynamic); at N = 12 and 25 the full 512 stayed fastest; an
+# earlier measurement found 16 per device 1.2-1.4x faster than 128 at N = 4096
+# (edge lists) and no size better at 16384. ETC_JAX_CACHE_PER_DEVICE overrides it.
+CACHE_PER_DEVICE = int(os.environ.get("ETC_JAX_CACHE_PER_DEVICE", 16 * 2**20))
 # Each device's share of a call is a whole number of LANES scenarios (the batch is
 # padded). XLA:CPU computes a loop's last element in scalar code when the length
 # is one past a multiple of the vector width, and that code can round differently
@@ -95,18 +106,21 @@ def batch_devices(devices=None) -> tuple:
     return devices
 
 
-def chunk_size(batch: int, n_devices: int, bytes_per_scenario: int, max_batch: int | None = None) -> int:
+def chunk_size(batch: int, n_devices: int, bytes_per_scenario: int, max_batch: int | None = None,
+               working_bytes_per_scenario: int | None = None) -> int:
     """Scenarios per call: `n_devices` shares of a multiple of LANES scenarios each,
     covering the batch or limited by `max_batch` (rounded down to whole shares, but
-    at least one share) or by the memory budget and CHUNK_PER_DEVICE; within the
-    limit, the chunks of one batch are made about equal (the fewest chunks, the
-    least padding)."""
+    at least one share) or by the memory budget, CHUNK_PER_DEVICE and (given the
+    bytes of a scenario's working set) CACHE_PER_DEVICE; within the limit, the
+    chunks of one batch are made about equal (the fewest chunks, the least padding)."""
     if max_batch is not None:
         if isinstance(max_batch, bool) or not isinstance(max_batch, (int, np.integer)) or max_batch < 1:
             raise ValueError(f"max_batch must be a positive int, got {max_batch!r}")
         limit = int(max_batch) // n_devices
     else:
         limit = min(MEMORY_BUDGET // max(1, bytes_per_scenario) // n_devices, CHUNK_PER_DEVICE)
+        if working_bytes_per_scenario is not None:
+            limit = min(limit, CACHE_PER_DEVICE // max(1, working_bytes_per_scenario))
     limit = max(LANES, limit // LANES * LANES)
     needed = math.ceil(math.ceil(batch / n_devices) / LANES) * LANES
     # As few chunks as the limit allows, all of about the same size: the limit
@@ -117,7 +131,8 @@ def chunk_size(batch: int, n_devices: int, bytes_per_scenario: int, max_batch: i
 
 
 def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: int, *,
-                devices=None, max_batch=None, bytes_per_scenario: int = 0, prepare: Callable | None = None):
+                devices=None, max_batch=None, bytes_per_scenario: int = 0,
+                working_bytes_per_scenario: int | None = None, prepare: Callable | None = None):
     """Run `fn(sc_batched, sc_shared, mechanism, constants, devices=...)` over a batch.
 
     `scenario_and_shared` is (scenario, shared) with `shared` a matching pytree of
@@ -130,7 +145,7 @@ def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: 
     scenario, shared = scenario_and_shared
     devs = batch_devices(devices)
     devs = devs[: max(1, min(len(devs), math.ceil(batch / LANES)))]
-    chunk = chunk_size(batch, len(devs), bytes_per_scenario, max_batch)
+    chunk = chunk_size(batch, len(devs), bytes_per_scenario, max_batch, working_bytes_per_scenario)
     sc_batched, sc_shared = split(scenario, shared)
     n_chunks = math.ceil(batch / chunk)
     # Chunks are cut and padded on the host, and results are joined there (see

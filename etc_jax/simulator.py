@@ -158,7 +158,8 @@ def simulate(
     Execution (the results do not depend on it): the batch is split over `devices`
     (default: every local JAX device, see `etc_jax.sharding`) and run in chunks of
     at most `max_batch` scenarios (default: what fits the memory budget
-    `sharding.MEMORY_BUDGET` and the cache-friendly `sharding.CHUNK_PER_DEVICE`).
+    `sharding.MEMORY_BUDGET` and the cache-friendly `sharding.CHUNK_PER_DEVICE` and
+    `sharding.CACHE_PER_DEVICE`).
     `options` (`ExecutionOptions`, default: the fastest measured) sets how the
     program is built, never what it computes beyond rounding.
 
@@ -242,6 +243,7 @@ def simulate(
         devices=devices, max_batch=max_batch,
         bytes_per_scenario=_bytes_per_scenario(scenario, shared_sc, per_scenario, n_steps, record_every,
                                                plan),
+        working_bytes_per_scenario=_bytes_per_scenario(scenario, shared_sc, per_scenario, n_steps, None, plan),
         prepare=_bind_chunk,
     )
     if batch is None:

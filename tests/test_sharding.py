@@ -78,6 +78,12 @@ def test_chunk_size_is_whole_shares_per_device_and_respects_the_budget():
     # padded to 2 x 160.
     assert sharding.chunk_size(256, 2, sharding.MEMORY_BUDGET // 160) == 128
     assert sharding.chunk_size(100, 1, 100, max_batch=96) == 64  # 2 x 64, not 96 + 96
+    # A working set of 1/300 of the cache budget: at most 288 per device, so 1024
+    # scenarios on 2 devices run as 2 chunks of 2 x 256; max_batch overrides it.
+    working = sharding.CACHE_PER_DEVICE // 300
+    assert sharding.chunk_size(1024, 2, 1, None, working) == 512
+    assert sharding.chunk_size(1024, 2, 1, 1024, working) == 1024
+    assert sharding.chunk_size(1024, 2, 1, None, sharding.CACHE_PER_DEVICE) == 2 * lanes  # at least one share
     with pytest.raises(ValueError, match="max_batch"):
         sharding.chunk_size(10, 1, 100, max_batch=0)
 
