@@ -96,7 +96,6 @@ def test_same_shapes_do_not_recompile():
     assert simulate_module._run_batch._cache_size() == before
 
 
-
 def test_new_batch_sizes_of_the_same_chunks_compile_nothing_and_results_are_numpy(caplog):
     """Padding, slicing and joining a batch is done on the host, and mechanisms are
     bound per chunk: batch sizes not seen before that run in chunks of a size seen

@@ -52,7 +52,7 @@ def test_chunks_give_identical_results_beyond_16_agents(shared_graph):
     rng = np.random.default_rng(7)
     keys = jax.random.split(jax.random.key(7), 1 if shared_graph else b)
     tops = random_topologies(keys, "erdos_renyi", n, p=0.3, weights=(1.0, 5.0), informed=3,
-                                           leader_weight=(1.0, 5.0))
+                             leader_weight=(1.0, 5.0))
     lap, pin = np.asarray(tops.laplacian), np.asarray(tops.pinning)
     if shared_graph:
         lap, pin = lap[0], pin[0]
@@ -108,7 +108,6 @@ import jax, numpy as np
 jax.config.update("jax_enable_x64", True)
 import etc_jax as ej
 from etc_jax import sharding
-from etc_jax.topologies import random_topologies
 assert len(jax.devices()) == 2, jax.devices()
 rng = np.random.default_rng(1)
 n = 35  # two shares of 16 per device would be 64: the batch is padded
