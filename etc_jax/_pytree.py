@@ -21,12 +21,13 @@ import dataclasses
 import functools
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from .checks import is_not_numeric
 
-__all__ = ["pytree_dataclass", "static_field", "concrete", "on_host", "field_names", "is_static",
-           "check_numeric"]
+__all__ = ["pytree_dataclass", "static_field", "concrete", "on_host", "array_module", "field_names",
+           "is_static", "check_numeric"]
 
 # Set in the class's own namespace once it is a registered pytree dataclass.
 _MARK = "__etc_jax_pytree__"
@@ -153,6 +154,11 @@ def on_host(tree):
     view; on an accelerator it is one transfer of the inputs or results.
     """
     return jax.tree_util.tree_map(lambda a: a if isinstance(a, jax.core.Tracer) else np.asarray(a), tree)
+
+
+def array_module(*values):
+    """numpy for concrete values, jax.numpy when any is a tracer (see `on_host`)."""
+    return jnp if any(isinstance(v, jax.core.Tracer) for v in values) else np
 
 
 def concrete(value):

@@ -39,11 +39,10 @@ import os
 from typing import Callable, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
-from ._pytree import on_host
+from ._pytree import array_module, on_host
 
 __all__ = [
     "LAST_PLAN",
@@ -148,12 +147,13 @@ def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: 
     chunk = chunk_size(batch, len(devs), bytes_per_scenario, max_batch, working_bytes_per_scenario)
     sc_batched, sc_shared = split(scenario, shared)
     n_chunks = math.ceil(batch / chunk)
+    whole = n_chunks == 1 and chunk == batch  # one call, no padding
     # Chunks are cut and padded on the host, and results are joined there (see
     # `on_host`): jax.numpy would compile a slice, pad or concatenate per leaf shape.
-    inputs = (sc_batched, mechanism) if n_chunks == 1 and chunk == batch else on_host((sc_batched, mechanism))
+    inputs = (sc_batched, mechanism) if whole else on_host((sc_batched, mechanism))
     outs = []
     for i in range(n_chunks):
-        if n_chunks == 1 and chunk == batch:
+        if whole:
             args = inputs
         else:
             part = lambda a: _padded(a[i * chunk:(i + 1) * chunk], chunk)  # noqa: E731
@@ -207,12 +207,12 @@ def _padded(a, size):
     n = a.shape[0]
     if n == size:
         return a
-    xp = jnp if isinstance(a, jax.core.Tracer) else np
+    xp = array_module(a)
     return xp.concatenate([a, xp.broadcast_to(a[:1], (size - n,) + a.shape[1:])])
 
 
 def _concatenate(arrays):
-    return (jnp if any(isinstance(a, jax.core.Tracer) for a in arrays) else np).concatenate(arrays)
+    return array_module(*arrays).concatenate(arrays)
 
 
 def default_host_devices(environ=os.environ) -> int | None:

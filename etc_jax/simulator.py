@@ -237,13 +237,13 @@ def simulate(
                   options=options, plan=plan,
                   located=None if events == "grid" else max_events_per_step)
     per_scenario = (mechanism, links)
+    working = _working_bytes(scenario, shared_sc, per_scenario, plan)
     result = sharding.run_batched(
         functools.partial(_run_batch, **static),
         (scenario, shared_sc), per_scenario, constants, size,
         devices=devices, max_batch=max_batch,
-        bytes_per_scenario=_bytes_per_scenario(scenario, shared_sc, per_scenario, n_steps, record_every,
-                                               plan),
-        working_bytes_per_scenario=_bytes_per_scenario(scenario, shared_sc, per_scenario, n_steps, None, plan),
+        bytes_per_scenario=working + _recorded_bytes(scenario, n_steps, record_every),
+        working_bytes_per_scenario=working,
         prepare=_bind_chunk,
     )
     if batch is None:
@@ -466,9 +466,9 @@ def _shared_leaves(sc: Scenario):
     return jax.tree_util.tree_map_with_path(shared, sc)
 
 
-def _bytes_per_scenario(sc: Scenario, shared, mech, n_steps: int, record_every: int | None,
-                        plan=None) -> int:
-    """A generous estimate of the memory one scenario of a batch needs on its device."""
+def _working_bytes(sc: Scenario, shared, mech, plan=None) -> int:
+    """A generous estimate of the memory one scenario of a batch needs on its device
+    for its inputs and its step (`_recorded_bytes` adds recorded samples)."""
     n = sc.n_agents
     item = jnp.dtype(sc.dtype).itemsize
     per_leaf = lambda a: int(np.prod(jnp.shape(a)[1:])) * jnp.dtype(a.dtype).itemsize  # noqa: E731
@@ -482,11 +482,15 @@ def _bytes_per_scenario(sc: Scenario, shared, mech, n_steps: int, record_every: 
     if plan is not None:
         # The channel's ring buffer (at most position and velocity per slot).
         work += 2 * plan.slots * n * item
-    samples = 0
-    if record_every is not None:
-        n_samples = n_steps // record_every + 2
-        samples = n_samples * (_RECORDED_PER_AGENT * n + 4) * item
-    return int(inputs + work + samples)
+    return int(inputs + work)
+
+
+def _recorded_bytes(sc: Scenario, n_steps: int, record_every: int | None) -> int:
+    """The memory of one scenario's recorded samples (none without `record_every`)."""
+    if record_every is None:
+        return 0
+    n_samples = n_steps // record_every + 2
+    return n_samples * (_RECORDED_PER_AGENT * sc.n_agents + 4) * jnp.dtype(sc.dtype).itemsize
 
 
 # The estimate's constants: arrays of N values per scenario alive at once in a step,

@@ -41,11 +41,10 @@ import abc
 import dataclasses
 from typing import Any, ClassVar, NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._pytree import check_numeric, concrete, pytree_dataclass
+from .._pytree import array_module, check_numeric, concrete, pytree_dataclass
 
 __all__ = ["Mechanism", "Snapshot", "relative_error", "received", "registry", "missing_members"]
 
@@ -227,7 +226,7 @@ class Mechanism:
             value = getattr(mech, name)
             # numpy where the value is concrete: jax.numpy would compile a cast and a
             # broadcast per parameter shape (`etc_jax._pytree.on_host`).
-            xp = jnp if isinstance(value, jax.core.Tracer) else np
+            xp = array_module(value)
             value = xp.asarray(value, dtype)
             shape = jnp.shape(value)[jnp.ndim(value) - base:]
             if base and shape[0] != n_agents:
