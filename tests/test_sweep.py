@@ -321,6 +321,51 @@ def test_a_chunk_that_shrinks_to_fit_memory_gives_the_same_tables_and_never_mixe
     assert_same_tables(tables_of(reference_run.out_dir), tables_of(tmp_path / "small"))
 
 
+def test_pack_calls_by_hand():
+    from etc_jax.sweep.plan import pack_calls
+
+    keys = ["a", "a", None, "a", "b", "a"]
+    units = [3, 3, 5, 3, 2, 1]
+    # a: 3 + 3 fit 7, the third 3 opens a new call, which the last 1 joins; None alone.
+    assert pack_calls(keys, units, {"a": 7, "b": 4}) == [[0, 1], [2], [3, 5], [4]]
+    assert pack_calls(keys, units, {"a": 3, "b": 4}) == [[0], [1], [2], [3], [4], [5]]
+
+
+def test_topology_blocks_share_calls_and_that_changes_no_number(tmp_path, monkeypatch, no_sweep_figures):
+    # Two random families at the same sizes (5 and 20 agents: written-out sums and
+    # the blocked loops beyond 16): each (size, mechanism) is one call of both
+    # families' chunks. The tables must equal those of every chunk run alone (the
+    # behaviour before calls were shared), also after a crash between the chunks
+    # of one call.
+    import etc_jax.sweep.runner as runner
+
+    config = tiny(topology=[{"family": "erdos_renyi", "agents": [5, 20], "p": 0.5, "informed": 2},
+                            {"family": "random_tree", "agents": [5, 20], "informed": 2}],
+                  mechanism=[{"kind": "adaptive", "c0": {"uniform": [0.5, 2.0]}},
+                             {"kind": "constant_threshold", "grid": {"rho": [0.05, 0.3]}}])
+    written = []
+
+    def crash(group, start, stop):
+        written.append((group.topology.family, group.agents, group.mechanism.kind))
+        if len(written) == 1:
+            raise KeyboardInterrupt("simulated crash")
+
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(config, tmp_path / "shared", progress=False, on_chunk=crash)
+    assert written == [("erdos_renyi", 5, "adaptive")]  # random_tree's chunk of that call is lost
+    shared = run_sweep(config, tmp_path / "shared", progress=False, on_chunk=crash)
+    # 8 groups; the rho grid's 18 units are chunks of 16 and 2 (`group_chunk`).
+    assert (shared.meta["chunks"], shared.meta["chunks_reused"], shared.meta["calls"]) == (12, 1, 4)
+    fresh = run_sweep(config, tmp_path / "fresh", progress=False)
+    assert (fresh.meta["chunks"], fresh.meta["calls"]) == (12, 4)
+    monkeypatch.setattr(runner, "call_key", lambda config, group: None)
+    alone = run_sweep(config, tmp_path / "alone", progress=False)
+    assert alone.meta["calls"] == 12
+    for other in (shared, fresh):
+        assert_same_tables(tables_of(alone.out_dir), tables_of(other.out_dir))
+    assert alone.runs.triggers_total.nunique() > 10  # the rows are not all alike
+
+
 def test_resume_after_a_crash_gives_the_same_tables(reference_run, tmp_path, no_sweep_figures):
     config = tiny(chunk=7)
     calls = []

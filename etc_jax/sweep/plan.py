@@ -34,12 +34,12 @@ from .. import sharding
 from ..graphs import draw_initial_state, paper_graph
 from ..scenario import Scenario
 from ..simulator import _TEMPORARIES_PER_AGENT
-from ..topologies import edge_list_width, prefers_edge_list, random_topologies
+from ..topologies import EDGE_LIST_MIN_AGENTS, edge_list_width, prefers_edge_list, random_topologies
 from .config import Draw, MechanismSpec, SweepConfig, TopologySpec
 
-__all__ = ["Group", "plan", "chunk_ranges", "group_chunk", "chunk_bytes_per_scenario",
-           "sample_scenarios", "draw_parameters", "draw_dynamics",
-           "build_mechanism", "build_channel"]
+__all__ = ["Group", "plan", "chunk_ranges", "group_chunk", "call_key", "pack_calls", "chunk_bytes_per_scenario",
+           "sample_scenarios", "sample_parts", "draw_parameters", "draw_dynamics",
+           "build_mechanism", "mechanism_parameters", "build_channel"]
 
 # Independent random streams of one replicate.
 _TOPOLOGY, _INITIAL, _MECHANISM, _DYNAMICS, _CHANNEL, _CHANNEL_PARAMETERS, _SWITCHING = 0, 1, 2, 3, 4, 5, 6
@@ -87,6 +87,43 @@ def chunk_ranges(n_units, chunk):
     return [(start, min(start + chunk, n_units)) for start in range(0, n_units, chunk)]
 
 
+def call_key(config: SweepConfig, group: Group):
+    """What a chunk of `group` must share with another group's chunk to run in the
+    same call (`pack_calls`), or None where it runs alone.
+
+    Chunks of groups that differ only in their topology block (the same agent
+    count, dt, event mode and mechanism block, and so the same program) are run
+    together: fixed, dense graphs only (fewer than `EDGE_LIST_MIN_AGENTS` agents,
+    no switching) on the ideal channel, where the scenarios of every such block
+    have one form. A scenario's numbers do not depend on the call it is in (every
+    sum runs in index order; README, "How a batch is executed never changes a
+    number"), so this changes the number of calls and nothing else.
+    """
+    topology = group.topology
+    if group.channel is not None or topology.switching is not None or group.agents >= EDGE_LIST_MIN_AGENTS:
+        return None
+    return (group.agents, group.dt, group.events, config.mechanisms.index(group.mechanism), topology.directed)
+
+
+def pack_calls(keys, units, limits):
+    """The calls of a list of chunks: `keys[i]` the `call_key` of chunk i (None: it
+    runs alone), `units[i]` its units, `limits[key]` the most units of a call of that
+    key. Chunks of one key are taken in order into the open call of their key while
+    it has room, else into a new one; returns lists of chunk indices, in the order
+    of their first chunk."""
+    calls, open_call = [], {}
+    for i, key in enumerate(keys):
+        current = None if key is None else open_call.get(key)
+        if current is not None and sum(units[j] for j in current) + units[i] <= limits[key]:
+            current.append(i)
+            continue
+        current = [i]
+        calls.append(current)
+        if key is not None:
+            open_call[key] = current
+    return calls
+
+
 # Bytes per scenario and entry of its N x N Laplacian that building a chunk keeps
 # alive at once on the host: the drawn graph (float32, in JAX), its float64 copy
 # with rows summed to zero, the checks of `Scenario.from_arrays` (float64 copies
@@ -105,7 +142,7 @@ def chunk_bytes_per_scenario(agents: int, itemsize: int) -> int:
     return _HOST_BYTES_PER_ENTRY * entries + (3 * entries + _TEMPORARIES_PER_AGENT * agents) * itemsize
 
 
-def group_chunk(config: SweepConfig, group: Group, budget: int | None = None) -> int:
+def group_chunk(config: SweepConfig, group: Group, budget: int | None = None, units: int | None = None) -> int:
     """Scenarios per chunk of `group`: the configured `chunk`, or fewer where that
     many scenarios of this size would not fit `budget` (bytes; default
     `sharding.MEMORY_BUDGET`, the environment variable ETC_JAX_MEMORY_BUDGET).
@@ -116,11 +153,14 @@ def group_chunk(config: SweepConfig, group: Group, budget: int | None = None) ->
     the same whatever the chunk); the chunk files are named by their unit range,
     so a rerun with another budget computes the ranges it has not got and never
     reads a file as another range.
+
+    `units`: the units the chunk may hold at most, instead of the group's own (a
+    call of chunks of several groups, `call_key`).
     """
     budget = sharding.MEMORY_BUDGET if budget is None else budget
     itemsize = 8 if config.dtype == "float64" else 4
     fits = max(1, budget // chunk_bytes_per_scenario(group.agents, itemsize))
-    chunk = min(config.chunk, group.units(config.replicates), fits)
+    chunk = min(config.chunk, group.units(config.replicates) if units is None else units, fits)
     if chunk < config.chunk and chunk >= sharding.LANES:
         chunk = chunk // sharding.LANES * sharding.LANES
     return max(1, chunk)
@@ -187,42 +227,38 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
     With switching, the graph facts are graph 0's, except redraws (summed over the
     K graphs) and repaired (any of them).
     """
-    replicates = np.asarray(replicates)
-    b = len(replicates)
-    drawn_replicates, inverse = _distinct(replicates, config.replicates)
-    if topology.is_paper:
-        lap, pin = paper_graph(topology.family.split(":")[1])
-        laplacian = np.broadcast_to(lap, (b,) + lap.shape)
-        pinning = np.broadcast_to(pin, (b,) + pin.shape)
-        redraws = np.zeros(b, int)
-        repaired = np.zeros(b, bool)
-    else:
-        keys = replicate_keys(config.seed, drawn_replicates, _TOPOLOGY)
-        graphs = 1 if topology.switching is None else topology.switching[0]
-        drawn = [tuple(a[inverse] for a in _random_graphs(keys if j == 0 else _salted(keys, jnp.uint32(j)),
-                                                          topology, agents))
-                 for j in range(graphs)]
-        laplacian, pinning = drawn[0][0], drawn[0][1]
-        redraws = sum(d[2] for d in drawn)
-        repaired = np.any([d[3] for d in drawn], axis=0)
+    return sample_parts(config, [(topology, replicates)], agents)
 
-    x, v, x0, v0 = (np.asarray(a)[inverse] for a in _initial_states(
-        replicate_keys(config.seed, drawn_replicates, _INITIAL), agents,
-        config.initial_position, config.initial_velocity))
-    dynamics_drawn = draw_dynamics(config, replicates, agents)
+
+def sample_parts(config: SweepConfig, parts, agents: int):
+    """`sample_scenarios` for several (topology, replicates) parts of `agents`
+    agents at once: one Scenario batch, the parts one after another, and one info
+    whose arrays are the parts' concatenated. Each part is drawn exactly as it
+    would be alone (its own draw batch, `_distinct`), so a scenario is the same in
+    any call. A switching topology comes alone (its Scenario has another form).
+    """
+    if len(parts) > 1 and any(t.switching is not None for t, _ in parts):
+        raise ValueError("sample_parts: a switching topology is sampled alone")
+    drawn = [_draw_part(config, topology, agents, np.asarray(replicates)) for topology, replicates in parts]
+    topology = parts[0][0]
+
+    def joined(name):
+        return np.concatenate([d[name] for d in drawn])
+
+    laplacian, pinning, all_laplacians = joined("laplacian"), joined("pinning"), joined("all_laplacians")
+    x, v, x0, v0 = joined("x"), joined("v"), joined("x0"), joined("v0")
+    dynamics_drawn = {name: np.concatenate([d["dynamics"][name] for d in drawn]) for name in drawn[0]["dynamics"]}
     dynamics = dynamics_models.get(config.dynamics_model)(**config.dynamics_fixed, **dynamics_drawn)
+    b = len(x)
     switching = {}
     if topology.switching is None:
-        sc = Scenario.from_arrays(laplacian=laplacian, pinning=pinning, x=np.asarray(x), v=np.asarray(v),
-                                  leader_x=np.asarray(x0), leader_v=np.asarray(v0), dynamics=dynamics,
-                                  directed=topology.directed)
-        all_laplacians = laplacian
+        sc = Scenario.from_arrays(laplacian=laplacian, pinning=pinning, x=x, v=v, leader_x=x0, leader_v=v0,
+                                  dynamics=dynamics, directed=topology.directed)
     else:
         k_graphs, dwell, order = topology.switching
-        all_laplacians = np.stack([d[0] for d in drawn], axis=1)  # (B, K, N, N)
-        sc = Scenario.from_arrays(laplacian=all_laplacians, pinning=np.stack([d[1] for d in drawn], axis=1),
-                                  x=np.asarray(x), v=np.asarray(v), leader_x=np.asarray(x0),
-                                  leader_v=np.asarray(v0), dynamics=dynamics, directed=topology.directed,
+        replicates = np.asarray(parts[0][1])
+        sc = Scenario.from_arrays(laplacian=all_laplacians, pinning=drawn[0]["all_pinnings"], x=x, v=v,
+                                  leader_x=x0, leader_v=v0, dynamics=dynamics, directed=topology.directed,
                                   dwell=dwell, order=order,
                                   key=replicate_keys(config.seed, replicates, _SWITCHING) if order == "random"
                                   else None)
@@ -230,7 +266,7 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
 
     off_diagonal = laplacian * (1 - np.eye(agents))
     max_degree = int((all_laplacians * (1 - np.eye(agents)) < 0).sum(axis=-1).max())
-    if not topology.is_paper and prefers_edge_list(agents, max_degree):
+    if not all(t.is_paper for t, _ in parts) and prefers_edge_list(agents, max_degree):
         # Same stored values, cheaper to apply at this size. Slots rounded up (by at
         # most 1.5x), so that chunks of other graphs rarely need a new compilation.
         sc = sc.with_edge_list(width=edge_list_width(max_degree))
@@ -248,8 +284,8 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
         "informed": (pinning > 0).sum(axis=1),
         "lambda_min_H": lambda_min,
         "lambda_max_H": lambda_max,
-        "redraws": redraws,
-        "repaired": repaired,
+        "redraws": joined("redraws"),
+        "repaired": joined("repaired"),
         "degree": (off_diagonal < 0).sum(axis=2),
         "weighted_degree": np.diagonal(laplacian, axis1=1, axis2=2).copy(),
         "leader_weight": pinning.copy(),
@@ -257,6 +293,41 @@ def sample_scenarios(config: SweepConfig, topology: TopologySpec, agents: int, r
         "switching": switching,
     }
     return sc, info
+
+
+def _draw_part(config: SweepConfig, topology: TopologySpec, agents: int, replicates):
+    """One part's draws (numpy): graph 0 (laplacian, pinning), every graph of a
+    switching topology (all_laplacians, all_pinnings: (B, K, ...); graph 0's
+    otherwise), redraws, repaired, initial states and drawn dynamics parameters."""
+    b = len(replicates)
+    drawn_replicates, inverse = _distinct(replicates, config.replicates)
+    if topology.is_paper:
+        lap, pin = paper_graph(topology.family.split(":")[1])
+        laplacian = np.broadcast_to(lap, (b,) + lap.shape)
+        pinning = np.broadcast_to(pin, (b,) + pin.shape)
+        all_laplacians, all_pinnings = laplacian, pinning
+        redraws = np.zeros(b, int)
+        repaired = np.zeros(b, bool)
+    else:
+        keys = replicate_keys(config.seed, drawn_replicates, _TOPOLOGY)
+        graphs = 1 if topology.switching is None else topology.switching[0]
+        drawn = [tuple(a[inverse] for a in _random_graphs(keys if j == 0 else _salted(keys, jnp.uint32(j)),
+                                                          topology, agents))
+                 for j in range(graphs)]
+        laplacian, pinning = drawn[0][0], drawn[0][1]
+        if topology.switching is None:
+            all_laplacians, all_pinnings = laplacian, pinning
+        else:
+            all_laplacians = np.stack([d[0] for d in drawn], axis=1)  # (B, K, N, N)
+            all_pinnings = np.stack([d[1] for d in drawn], axis=1)
+        redraws = sum(d[2] for d in drawn)
+        repaired = np.any([d[3] for d in drawn], axis=0)
+    x, v, x0, v0 = (np.asarray(a)[inverse] for a in _initial_states(
+        replicate_keys(config.seed, drawn_replicates, _INITIAL), agents,
+        config.initial_position, config.initial_velocity))
+    return dict(laplacian=laplacian, pinning=pinning, all_laplacians=all_laplacians, all_pinnings=all_pinnings,
+                redraws=np.asarray(redraws), repaired=np.asarray(repaired), x=x, v=v, x0=x0, v0=v0,
+                dynamics=draw_dynamics(config, replicates, agents))
 
 
 def _distinct(replicates, total):
@@ -309,17 +380,25 @@ def draw_dynamics(config: SweepConfig, replicates, agents):
 
 
 def build_mechanism(config: SweepConfig, group: Group, point_index, replicates):
-    """The group's mechanism for a chunk: grid values and draws, one per unit."""
+    """The group's mechanism for a chunk: grid values and draws, one per unit.
+    Returns (mechanism, its per-unit parameters by name)."""
+    params = mechanism_parameters(config, group, point_index, replicates)
+    return group.mechanism.cls(**group.mechanism.fixed, **params), params
+
+
+def mechanism_parameters(config: SweepConfig, group: Group, point_index, replicates) -> dict:
+    """The per-unit parameters of the group's mechanism (grid values and draws),
+    numpy arrays with the unit axis first."""
     spec = group.mechanism
     point_index = np.asarray(point_index)
-    cls = spec.cls
-    per_agent = getattr(cls, "param_ndim", {})
+    per_agent = getattr(spec.cls, "param_ndim", {})
     grid = {
         name: np.asarray([group.points[i][name] for i in point_index], float) for name in spec.grid
     }
     shapes = {name: (group.agents,) * per_agent.get(name, 0) for name in spec.drawn}
-    drawn = draw_parameters(config.seed, replicates, spec.drawn, _MECHANISM, shapes)
-    return cls(**spec.fixed, **grid, **drawn), {**grid, **drawn}
+    drawn = {name: np.asarray(value) for name, value in
+             draw_parameters(config.seed, replicates, spec.drawn, _MECHANISM, shapes).items()}
+    return {**grid, **drawn}
 
 
 def build_channel(config: SweepConfig, group: Group, channel_index, replicates):

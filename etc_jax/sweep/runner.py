@@ -37,7 +37,8 @@ from .config import SweepConfig
 from .config import CHANNEL_FIELDS
 from .executor import LocalExecutor
 from .outputs import write_figures_and_report
-from .plan import Group, build_channel, build_mechanism, chunk_ranges, group_chunk, plan, sample_scenarios
+from .plan import (build_channel, call_key, chunk_ranges, group_chunk, mechanism_parameters, pack_calls, plan,
+                   sample_parts)
 
 __all__ = ["run_sweep", "SweepResult", "SweepInterrupted", "config_hash"]
 
@@ -199,35 +200,54 @@ class _Progress:
             self.open_line = False
 
 
-def _run_chunk(config: SweepConfig, group: Group, start, stop, param_columns, size):
-    """The (runs, agents) tables of one chunk, computed as a batch of `size` (the
-    group's chunk, chosen by the runner). Runs wherever the executor puts it
-    (this process or a Dask worker), so it sets the dtype itself."""
+def _run_call(config: SweepConfig, pieces, param_columns, size):
+    """The (runs, agents) tables of each chunk of a call: `pieces` the chunks'
+    (group, start unit, stop unit), computed as one batch of `size` scenarios (the
+    call's, chosen by the runner). Runs wherever the executor puts it (this process
+    or a Dask worker), so it sets the dtype itself."""
     with jax.enable_x64(config.dtype == "float64"):
-        return _chunk_tables(config, group, start, stop, param_columns, size)
+        return _call_tables(config, pieces, param_columns, size)
 
 
-def _chunk_tables(config: SweepConfig, group: Group, start, stop, param_columns, size):
-    # Every chunk of a group has the same batch shape (the last is padded with
-    # copies of its last unit, then trimmed), so the group compiles once. `size`
+def _call_tables(config: SweepConfig, pieces, param_columns, size):
+    # Every call of a kind has the same batch shape (the last chunk is padded with
+    # copies of its last unit, then trimmed), so the kind compiles once. `size`
     # comes from the runner, not from this process's memory budget, which may
     # differ on a Dask worker.
-    n = stop - start
-    units = np.minimum(np.arange(start, start + size), stop - 1)
-    point_index, channel_index, replicates = group.unit_indices(units, config.replicates)
-    sc, info = sample_scenarios(config, group.topology, group.agents, replicates)
-    mechanism, params = build_mechanism(config, group, point_index, replicates)
+    group = pieces[0][0]
+    counts = [stop - start for _, start, stop in pieces]
+    padding = size - sum(counts)
+    parts, params = [], []
+    for p, (g, start, stop) in enumerate(pieces):
+        last = p == len(pieces) - 1
+        units = np.minimum(np.arange(start, stop + (padding if last else 0)), stop - 1)
+        point_index, channel_index, replicates = g.unit_indices(units, config.replicates)
+        parts.append((g.topology, replicates))
+        params.append(mechanism_parameters(config, g, point_index, replicates))
+    sc, info = sample_parts(config, parts, group.agents)
+    params = {name: np.concatenate([pp[name] for pp in params]) for name in params[0]}
+    mechanism = group.mechanism.cls(**group.mechanism.fixed, **params)
     params = {**params, **{f"dynamics_{k}": v for k, v in info["dynamics"].items()}, **info["switching"]}
+    assert len(pieces) == 1 or group.channel is None, "a channel block's chunks run alone (call_key)"
     channel, keys, channel_columns = build_channel(config, group, channel_index, replicates)
     params = {**params, **channel_columns}
     res = simulate(sc, mechanism, T=config.T, dt=group.dt, method=config.method, tol=config.tol,
                    channel=channel, key=keys, events=group.events,
                    max_events_per_step=config.max_events_per_step)
-    res, info, params = jax.tree_util.tree_map(lambda a: np.asarray(a)[:n], (res, info, params))
-    replicates = replicates[:n]
+    tables_of = []
+    offset = 0
+    for (g, start, stop), n, (_, replicates) in zip(pieces, counts, parts):
+        rows = slice(offset, offset + n)
+        offset += len(replicates)
+        piece = jax.tree_util.tree_map(lambda a: np.asarray(a)[rows], (res, info, params))
+        tables_of.append(_piece_tables(config, g, replicates[:n], *piece, param_columns))
+    return tables_of
+
+
+def _piece_tables(config, group, replicates, res, info, params, param_columns):
     common = dict(label=group.mechanism.label, topology=group.topology.name(), dt=group.dt,
-                  events=group.events, replicates=replicates, params=params, param_columns=param_columns, res=res, info=info,
-                  with_lost=bool(config.channels))
+                  events=group.events, replicates=replicates, params=params, param_columns=param_columns, res=res,
+                  info=info, with_lost=bool(config.channels))
     runs = tables.run_rows(sweep=config.name, kind=group.mechanism.kind, family=group.topology.family,
                            T=config.T, dtype=config.dtype, **common)
     agents = tables.agent_rows(**common)
@@ -299,17 +319,39 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     for size in reused_sizes:
         bar.update(size, 0.0, computed=False)
     executor = LocalExecutor() if executor is None else executor
-    arguments = [(config, group, start, stop, param_columns, chunks[group.index])
-                 for group, start, stop, _, _ in pending]
+    # Chunks that share a program run together, in calls of up to a chunk's
+    # scenarios (`plan.call_key`), each padded to the size of its key's calls, so
+    # that a key compiles once. That size is the configured chunk (or what fits
+    # the memory budget), or all the units of the key where they are fewer; the
+    # same whatever has been finished before a resume.
+    keys = {g.index: call_key(config, g) for g in groups}
+    members = {}
+    for g in groups:
+        if keys[g.index] is not None:
+            members.setdefault(keys[g.index], []).append(g)
+    limits = {key: min(group_chunk(config, gs[0], units=config.chunk), sum(g.units(config.replicates) for g in gs))
+              for key, gs in members.items()}
+    calls = pack_calls([keys[group.index] for group, *_ in pending],
+                       [stop - start for _, start, stop, _, _ in pending], limits)
+
+    def call_size(call):
+        group = pending[call[0]][0]
+        key = keys[group.index]
+        return chunks[group.index] if key is None else limits[key]
+
+    arguments = [(config, [pending[i][:3] for i in call], param_columns, call_size(call)) for call in calls]
     compiled = set()
 
     def starting(index):
-        group = pending[index][0]
-        # A group's chunks share one batch shape: its first computed chunk compiles.
-        # Groups that differ only in dt share the program (the number of steps is
-        # an argument of it), except with a channel: its delay buffer has a slot per step.
-        program = (group.topology, group.agents, group.mechanism.label, group.events,
-                   None if group.channel is None else (group.channel[0], group.dt))
+        group = pending[calls[index][0]][0]
+        # The calls of one key (or a group's chunks) share one batch shape: the
+        # first compiles. Groups that differ only in dt share the program (the number
+        # of steps is an argument of it), except with a channel: its delay buffer has
+        # a slot per step.
+        key = keys[group.index]
+        program = (key[:1] + key[2:] if key is not None  # the call key without dt
+                   else (group.topology, group.agents, group.mechanism.label, group.events,
+                         None if group.channel is None else (group.channel[0], group.dt)))
         if program not in compiled:
             compiled.add(program)
             bar.compiling(f"{group.mechanism.label} on {group.topology.name()} "
@@ -317,15 +359,17 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
 
     try:
         # closing: an interruption here stops the executor's work at once.
-        with contextlib.closing(executor.map(_run_chunk, arguments, on_start=starting)) as results:
-            for index, (runs, agents), seconds in results:
-                group, start, stop, runs_path, agents_path = pending[index]
-                # agents first: a runs file marks a finished chunk.
-                _atomic_csv(agents, agents_path)
-                _atomic_csv(runs, runs_path)
-                bar.update(stop - start, seconds, computed=True)
-                if on_chunk is not None:
-                    on_chunk(group, start, stop)
+        with contextlib.closing(executor.map(_run_call, arguments, on_start=starting)) as results:
+            for index, call_tables, seconds in results:
+                units = sum(pending[i][2] - pending[i][1] for i in calls[index])
+                for i, (runs, agents) in zip(calls[index], call_tables):
+                    group, start, stop, runs_path, agents_path = pending[i]
+                    # agents first: a runs file marks a finished chunk.
+                    _atomic_csv(agents, agents_path)
+                    _atomic_csv(runs, runs_path)
+                    bar.update(stop - start, seconds * (stop - start) / units, computed=True)
+                    if on_chunk is not None:
+                        on_chunk(group, start, stop)
     except KeyboardInterrupt:
         bar.close()
         kept = sum(r.exists() and a.exists() for r, a in files)
@@ -344,6 +388,7 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
         "scenarios": int(len(runs)),
         "chunks": len(work),
         "chunks_reused": reused,
+        "calls": len(calls),
         "executor": executor.describe(),
         "compute_seconds": bar.compute_seconds,
         "scenarios_per_second": bar.rate(),
