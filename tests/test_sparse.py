@@ -272,16 +272,16 @@ def test_sweep_tables_with_edge_lists_equal_dense_ones(tmp_path, monkeypatch):
     from etc_jax.sweep import plan as plan_module
 
     seen = []
-    original = plan_module.sample_scenarios
+    original = plan_module.sample_parts
 
     def spy(*args, **kwargs):
         sc, info = original(*args, **kwargs)
         seen.append(sc.is_edge_list)
         return sc, info
 
-    monkeypatch.setattr(plan_module, "sample_scenarios", spy)
+    monkeypatch.setattr(plan_module, "sample_parts", spy)
     import etc_jax.sweep.runner as runner
-    monkeypatch.setattr(runner, "sample_scenarios", spy)
+    monkeypatch.setattr(runner, "sample_parts", spy)
     # Edge lists from 32 agents on (the default rule keeps graphs this small dense).
     monkeypatch.setattr(topologies, "EDGE_LIST_MIN_AGENTS", 32)
     run_sweep(config, tmp_path / "sparse", progress=False)

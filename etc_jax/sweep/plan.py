@@ -30,11 +30,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import dynamics as dynamics_models
-from .. import sharding
+from .. import sharding, topologies
 from ..graphs import draw_initial_state, paper_graph
 from ..scenario import Scenario
 from ..simulator import _TEMPORARIES_PER_AGENT
-from ..topologies import EDGE_LIST_MIN_AGENTS, edge_list_width, prefers_edge_list, random_topologies
+from ..topologies import edge_list_width, prefers_edge_list, random_topologies
 from .config import Draw, MechanismSpec, SweepConfig, TopologySpec
 
 __all__ = ["Group", "plan", "chunk_ranges", "group_chunk", "call_key", "pack_calls", "chunk_bytes_per_scenario",
@@ -93,14 +93,15 @@ def call_key(config: SweepConfig, group: Group):
 
     Chunks of groups that differ only in their topology block (the same agent
     count, dt, event mode and mechanism block, and so the same program) are run
-    together: fixed, dense graphs only (fewer than `EDGE_LIST_MIN_AGENTS` agents,
+    together: fixed, dense graphs only (fewer than `topologies.EDGE_LIST_MIN_AGENTS` agents,
     no switching) on the ideal channel, where the scenarios of every such block
     have one form. A scenario's numbers do not depend on the call it is in (every
     sum runs in index order; README, "How a batch is executed never changes a
     number"), so this changes the number of calls and nothing else.
     """
     topology = group.topology
-    if group.channel is not None or topology.switching is not None or group.agents >= EDGE_LIST_MIN_AGENTS:
+    if (group.channel is not None or topology.switching is not None
+            or group.agents >= topologies.EDGE_LIST_MIN_AGENTS):
         return None
     return (group.agents, group.dt, group.events, config.mechanisms.index(group.mechanism), topology.directed)
 
