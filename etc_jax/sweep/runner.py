@@ -210,10 +210,10 @@ def _run_call(config: SweepConfig, pieces, param_columns, size):
 
 
 def _call_tables(config: SweepConfig, pieces, param_columns, size):
-    # A chunk that runs alone is padded to its group's chunk (copies of its last
-    # unit, then trimmed), so that a group's chunks compile once; a call of several
-    # chunks is as large as they are. `size` comes from the runner, not from this
-    # process's memory budget, which may differ on a Dask worker.
+    # Every call of a kind has the same batch shape (the last chunk is padded with
+    # copies of its last unit, then trimmed), so the kind compiles once. `size`
+    # comes from the runner, not from this process's memory budget, which may
+    # differ on a Dask worker.
     group = pieces[0][0]
     counts = [stop - start for _, start, stop in pieces]
     padding = size - sum(counts)
@@ -320,20 +320,24 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
         bar.update(size, 0.0, computed=False)
     executor = LocalExecutor() if executor is None else executor
     # Chunks that share a program run together, in calls of up to a chunk's
-    # scenarios (`plan.call_key`; the configured chunk, or what fits the memory
-    # budget). A call is as large as its chunks: calls of one key that hold the
-    # same number of units share one program (the Monte Carlo's are all full), and
-    # none is padded beyond its chunks.
+    # scenarios (`plan.call_key`), each padded to the size of its key's calls, so
+    # that a key compiles once. That size is the configured chunk (or what fits
+    # the memory budget), or all the units of the key where they are fewer; the
+    # same whatever has been finished before a resume.
     keys = {g.index: call_key(config, g) for g in groups}
-    limits = {keys[g.index]: group_chunk(config, g, units=config.chunk) for g in groups if keys[g.index] is not None}
+    members = {}
+    for g in groups:
+        if keys[g.index] is not None:
+            members.setdefault(keys[g.index], []).append(g)
+    limits = {key: min(group_chunk(config, gs[0], units=config.chunk), sum(g.units(config.replicates) for g in gs))
+              for key, gs in members.items()}
     calls = pack_calls([keys[group.index] for group, *_ in pending],
                        [stop - start for _, start, stop, _, _ in pending], limits)
 
     def call_size(call):
         group = pending[call[0]][0]
-        if keys[group.index] is None:
-            return chunks[group.index]  # a group's last chunk padded to its others' size
-        return sum(pending[i][2] - pending[i][1] for i in call)
+        key = keys[group.index]
+        return chunks[group.index] if key is None else limits[key]
 
     arguments = [(config, [pending[i][:3] for i in call], param_columns, call_size(call)) for call in calls]
     compiled = set()
