@@ -49,10 +49,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.custom_batching import custom_vmap
 from jax.extend import core as jcore
 from jax.extend.core import primitives as P
 
-__all__ = ["vmap_last", "vector_sin", "vector_cos", "BatchLastFallback", "DEFAULT_UNROLL_CONTRACTION"]
+__all__ = ["vmap_last", "any_in_batch", "vector_sin", "vector_cos", "BatchLastFallback",
+           "DEFAULT_UNROLL_CONTRACTION"]
 
 # Default for the largest contraction (of a dot_general) or reduction written out
 # as elementwise sums (`vmap_last(unroll_contraction=...)`). Written out, a
@@ -221,6 +223,46 @@ class _Evaluator:
                       axis_size=self.size)
         outs = fn(*vals)
         return [(o, True) for o in (outs if prim.multiple_results else [outs])]
+
+
+@custom_vmap
+def any_in_batch(x):
+    """Whether the bool `x` holds for some scenario of the batch that this call runs
+    in (under `jax.vmap` or `vmap_last`: one value shared by the batch, not batched;
+    outside a batch: `x`).
+
+    For a loop condition that the batch shares: a `lax.while_loop` whose condition
+    is batched runs while some scenario's holds and masks every scenario's carry in
+    every iteration (a select of the whole carry per step: 1.6-4.5x the cost of the
+    6-agent grid step, measured); with a shared condition the body runs unmasked.
+    A scenario's numbers then depend on its batch only if the body is not a no-op
+    for the scenarios whose own condition is false: the caller's contract.
+    """
+    return x
+
+
+@any_in_batch.def_vmap
+def _any_in_batch_vmap(axis_size, in_batched, x):
+    (batched,) = in_batched
+    return (jnp.any(x) if batched else x), False
+
+
+def _custom_vmap(ev, eqn, ins):
+    """A `jax.custom_batching.custom_vmap` function (e.g. `any_in_batch`): its own
+    vmap rule, with the batch axis moved to the front and back; an output the rule
+    leaves unbatched stays unbatched."""
+    vals = [jnp.moveaxis(v, -1, 0) if b else v for v, b in ins]
+    axes = [0 if b else None for _, b in ins]
+
+    def bind(*a):
+        return eqn.primitive.bind(*a, **eqn.params)
+
+    try:
+        outs = jax.vmap(bind, in_axes=axes, out_axes=None, axis_size=ev.size)(*vals)
+        return [(o, False) for o in outs]
+    except ValueError:  # some output is batched
+        outs = jax.vmap(bind, in_axes=axes, out_axes=-1, axis_size=ev.size)(*vals)
+        return [(o, True) for o in outs]
 
 
 # -- structural rules: the batch axis is appended, per-scenario axes keep their numbers ----
@@ -640,7 +682,7 @@ def _barrier(ev, eqn, ins):
 
 # Primitives that `jax.extend` does not export (`jnp.stack` binds a `stack`
 # primitive in recent JAX), found by name rather than by tracing at import.
-_RULES_BY_NAME = {"stack": _stack, "optimization_barrier": _barrier}
+_RULES_BY_NAME = {"stack": _stack, "optimization_barrier": _barrier, "custom_vmap_call": _custom_vmap}
 
 
 # -- sin and cos that vectorise --------------------------------------------------------------

@@ -432,8 +432,10 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
     _, start = _step_start(sc, mech, dt, carry)
 
     def pending(state):
+        # A diverged scenario's steps change nothing but its step counter (see
+        # `simulator._run_steps`): it stops there, and its counter is set to the end.
         carry, _, _ = state
-        return carry.step < k_end
+        return (carry.step < k_end) & ~carry.diverged
 
     def body(state):
         carry, s, count = state
@@ -448,4 +450,4 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
         return carry, s, count + jnp.where(ended, events, 0)
 
     carry, _, count = lax.while_loop(pending, body, (carry, start, count))
-    return carry, count
+    return carry._replace(step=k_end), count

@@ -46,7 +46,7 @@ from . import channel as _channel
 from . import events as _events
 from . import metrics as _metrics
 from . import sharding
-from ._batch_last import vmap_last
+from ._batch_last import any_in_batch, vmap_last
 from ._pytree import concrete, on_host
 from .mechanisms.base import Mechanism
 from .options import ExecutionOptions
@@ -297,16 +297,34 @@ _error = tracking_error
 
 def _run_steps(step, carry, length, unroll=1):
     """`length` steps (an int, or traced: then a while loop, and `unroll` must be 1);
-    also the broadcasts per agent over them."""
+    also the broadcasts per agent over them.
 
-    def body(_, state):
+    The loop stops early once every scenario of the batch it runs in (a device's
+    share of a chunk) has diverged (`any_in_batch`; not with an unrolled scan): a
+    diverged scenario's step is a no-op (its state frozen, no broadcast, every
+    metric unchanged; only the carry's step counter moves, set to its end here),
+    so the rest of the run would change nothing. It matters: in the Monte Carlo,
+    62-68 % of the 25- and 50-agent scenario-steps came after their scenario's
+    divergence. tests/test_batch.py checks diverged scenarios' results against the
+    same scenarios beside one that never diverges (which keeps the loop running).
+    """
+
+    def body(state):
         carry, count = state
         carry, fire = step(carry)
         return carry, count + fire
 
     count = jnp.zeros(carry.ode.x.shape, jnp.int32)
-    unrolled = {} if unroll == 1 else {"unroll": unroll}
-    return lax.fori_loop(0, length, body, (carry, count), **unrolled)
+    if unroll != 1:
+        return lax.fori_loop(0, length, lambda _, state: body(state), (carry, count), unroll=unroll)
+    end = carry.step + length
+
+    def live(state):
+        carry, _ = state
+        return (carry.step < end) & any_in_batch(~carry.diverged)
+
+    carry, count = lax.while_loop(live, body, (carry, count))
+    return carry._replace(step=end), count
 
 
 def _sample(carry, count, dt):

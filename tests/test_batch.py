@@ -129,3 +129,67 @@ def test_new_batch_sizes_of_the_same_chunks_compile_nothing_and_results_are_nump
     alone = ej.simulate(ej.Scenario.from_arrays(laplacian=lap, pinning=pin, **last), ej.AdaptiveETM(), T=T, dt=DT)
     for a, b in zip(jax.tree_util.tree_leaves(chunked), jax.tree_util.tree_leaves(alone)):
         np.testing.assert_array_equal(a[20], b[0])
+
+
+def _fields(result):
+    return {k: np.asarray(v) for k, v in zip(
+        [str(p) for p, _ in jax.tree_util.tree_flatten_with_path(result)[0]],
+        jax.tree_util.tree_leaves(result))}
+
+
+@pytest.mark.parametrize("events", ["grid", "located"])
+def test_a_batch_stops_when_all_diverged_and_no_number_changes(events):
+    """Once every scenario of a batch has diverged the run stops (a diverged step
+    changes nothing). Reference: the same diverging scenarios beside one that never
+    diverges, which keeps the loop running to T; every result field, bit for bit."""
+    arrays = batch_of(3, seed=4)
+    mech = ej.Continuous if events == "grid" else ej.ConstantThresholdETM
+    # The first two diverge after 5-20 steps, having broadcast first.
+    gains = np.array([300.0, 200.0, 5.0 if events == "grid" else 1.0])
+    kwargs = dict(T=2.0, dt=DT, events=events)
+    full = ej.simulate(ej.Scenario.from_arrays(**arrays), mech(gain=gains), **kwargs)
+    assert list(np.asarray(full.diverged)) == [True, True, False]
+    early = ej.simulate(ej.Scenario.from_arrays(**{k: a[:2] for k, a in arrays.items()}), mech(gain=gains[:2]),
+                        **kwargs)
+    alone = ej.simulate(single(arrays, 1), mech(gain=gains[1]), **kwargs)
+    full, early, alone = _fields(full), _fields(early), _fields(alone)
+    assert full.keys() == early.keys() == alone.keys()
+    for name in full:
+        np.testing.assert_array_equal(early[name], full[name][:2], err_msg=name)
+        np.testing.assert_array_equal(alone[name], full[name][1], err_msg=name)
+
+
+def test_run_steps_stops_when_every_scenario_has_diverged():
+    """`_run_steps` with a counting step: lanes that diverge after 3 and 5 steps stop
+    the batch's loop after 5 (every lane steps 5 times); with a lane that never
+    diverges, all 100 steps; alone, its own 3. The step counter ends at 100."""
+    from typing import Any, NamedTuple
+
+    class Ode(NamedTuple):
+        x: Any
+
+    class Carry(NamedTuple):
+        step: Any
+        diverged: Any
+        ode: Any
+        executed: Any
+        limit: Any
+
+    def step(c):
+        c = c._replace(step=c.step + 1, executed=c.executed + 1)
+        return c._replace(diverged=c.diverged | (c.executed >= c.limit)), jnp.zeros(c.ode.x.shape, jnp.int32)
+
+    def run(limit):
+        carry = Carry(jnp.zeros((), jnp.int32), jnp.zeros((), bool), Ode(jnp.zeros(2)),
+                      jnp.zeros((), jnp.int32), limit)
+        out, _ = simulate_module._run_steps(step, carry, 100)
+        return out.executed, out.step
+
+    import jax.numpy as jnp
+    from etc_jax._batch_last import vmap_last
+    assert [int(a) for a in run(jnp.int32(3))] == [3, 100]
+    for batched in (jax.vmap(run), vmap_last(run, 2)):
+        executed, steps = batched(jnp.asarray([3, 5], jnp.int32))
+        assert list(np.asarray(executed)) == [5, 5] and list(np.asarray(steps)) == [100, 100]
+        executed, _ = batched(jnp.asarray([3, 10**6], jnp.int32))
+        assert list(np.asarray(executed)) == [100, 100]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from jax import lax
 
-from etc_jax._batch_last import vector_cos, vector_sin, vmap_last
+from etc_jax._batch_last import any_in_batch, vector_cos, vector_sin, vmap_last
 
 B = 5
 
@@ -73,3 +73,25 @@ def test_vector_sin_and_cos_are_accurate(dtype, ulps):
         assert got.dtype == dtype and ulp.max() <= ulps, (fn.__name__, float(ulp.max()))
         assert error.max() <= np.finfo(dtype).eps, (fn.__name__, float(error.max()))
     assert np.isnan(np.asarray(vector_sin(jnp.asarray([np.inf, np.nan], dtype)))).all()
+
+
+def test_any_in_batch_gives_a_loop_condition_the_batch_shares():
+    """A while loop on `any_in_batch(c < x)` runs, for every scenario, as many
+    iterations as the batch's largest x needs (one shared, unmasked loop); alone,
+    as many as its own x needs."""
+    def loop(x):
+        return lax.while_loop(lambda c: any_in_batch(c[0] < x), lambda c: (c[0] + 1.0, c[1] + 1), (0.0, 0))
+
+    xs = np.array([0.5, 2.0, 4.2], np.float32)
+    assert int(loop(2.0)[1]) == 2
+    for batched in (jax.vmap(loop), vmap_last(loop, 3, strict=True)):
+        _, iterations = batched(jnp.asarray(xs))
+        np.testing.assert_array_equal(np.asarray(iterations), [5, 5, 5])
+    # The condition stays unbatched under vmap_last: no reduction over a batched
+    # predicate inside the loop body (the masked form selects every carry).
+    text = str(jax.make_jaxpr(vmap_last(loop, 3))(jnp.asarray(xs)))
+    assert "select_n" not in text
+    # Every scenario sees the batch's value (outputs are broadcast over the batch).
+    np.testing.assert_array_equal(np.asarray(jax.vmap(any_in_batch)(jnp.asarray([False, True]))), [True, True])
+    np.testing.assert_array_equal(np.asarray(vmap_last(any_in_batch, 2)(jnp.asarray([False, False]))),
+                                  [False, False])
