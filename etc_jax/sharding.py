@@ -68,13 +68,16 @@ MEMORY_BUDGET = int(os.environ.get("ETC_JAX_MEMORY_BUDGET", 2 * 2**30))
 CHUNK_PER_DEVICE = int(os.environ.get("ETC_JAX_CHUNK_PER_DEVICE", 2048))
 # Bytes of a chunk's working set (the step's arrays) per device, at most: larger
 # networks run in smaller chunks, so that a step's arrays stay in the cache shared
-# by the cores (here 32 MiB of L3 for 2 cores: half each). Measured on the Monte
-# Carlo's chunks (1024 scenarios, two devices; the same numbers bit for bit): at
-# N = 50, 256 scenarios per device instead of 512 ran 1.17-1.34x faster (adaptive,
-# constant threshold, dynamic); at N = 12 and 25 the full 512 stayed fastest; an
-# earlier measurement found 16 per device 1.2-1.4x faster than 128 at N = 4096
-# (edge lists) and no size better at 16384. ETC_JAX_CACHE_PER_DEVICE overrides it.
-CACHE_PER_DEVICE = int(os.environ.get("ETC_JAX_CACHE_PER_DEVICE", 16 * 2**20))
+# by the cores (here 32 MiB of L3 for 2 cores), and so that a chunk whose scenarios
+# have all diverged stops early (`simulator._run_steps`) without waiting for a
+# larger share. Measured on the Monte Carlo (the same tables byte for byte): at
+# 16 MiB, 256 scenarios per device instead of 512 had run 1.17-1.34x faster at
+# N = 50; with the early stop, 8 MiB (128 per device at N = 50, 256 at N = 25)
+# took the whole config from 8 min 23 s to 7 min 47 s, where it had saved nothing
+# before the early stop. An earlier measurement found 16 per device 1.2-1.4x faster
+# than 128 at N = 4096 (edge lists) and no size better at 16384.
+# ETC_JAX_CACHE_PER_DEVICE overrides it.
+CACHE_PER_DEVICE = int(os.environ.get("ETC_JAX_CACHE_PER_DEVICE", 8 * 2**20))
 # Each device's share of a call is a whole number of LANES scenarios (the batch is
 # padded). XLA:CPU computes a loop's last element in scalar code when the length
 # is one past a multiple of the vector width, and that code can round differently
