@@ -73,8 +73,9 @@ CHUNK_PER_DEVICE = int(os.environ.get("ETC_JAX_CHUNK_PER_DEVICE", 2048))
 # larger share. Measured on the Monte Carlo (the same tables byte for byte): at
 # 16 MiB, 256 scenarios per device instead of 512 had run 1.17-1.34x faster at
 # N = 50; with the early stop, 8 MiB (128 per device at N = 50, 256 at N = 25)
-# took the whole config from 8 min 23 s to 7 min 47 s, where it had saved nothing
-# before the early stop. An earlier measurement found 16 per device 1.2-1.4x faster
+# was ahead of 16 MiB over the whole config in both pairs of runs taken close
+# together (7:47 against 8:23, 9:05-9:17 against 9:24; README, Sweeps), where it
+# had saved nothing before the early stop. An earlier measurement found 16 per device 1.2-1.4x faster
 # than 128 at N = 4096 (edge lists) and no size better at 16384.
 # ETC_JAX_CACHE_PER_DEVICE overrides it.
 CACHE_PER_DEVICE = int(os.environ.get("ETC_JAX_CACHE_PER_DEVICE", 8 * 2**20))
