@@ -75,9 +75,9 @@ CHUNK_PER_DEVICE = int(os.environ.get("ETC_JAX_CHUNK_PER_DEVICE", 2048))
 # N = 50; with the early stop, 8 MiB (128 per device at N = 50, 256 at N = 25)
 # was ahead of 16 MiB over the whole config in both pairs of runs taken close
 # together (7:47 against 8:23, 9:05-9:17 against 9:24; README, Sweeps), where it
-# had saved nothing before the early stop. An earlier measurement found 16 per device 1.2-1.4x faster
-# than 128 at N = 4096 (edge lists) and no size better at 16384.
-# ETC_JAX_CACHE_PER_DEVICE overrides it.
+# had saved nothing before the early stop. An earlier measurement found 16 per
+# device 1.2-1.4x faster than 128 at N = 4096 (edge lists) and no size better at
+# 16384. ETC_JAX_CACHE_PER_DEVICE overrides it.
 CACHE_PER_DEVICE = int(os.environ.get("ETC_JAX_CACHE_PER_DEVICE", 8 * 2**20))
 # Each device's share of a call is a whole number of LANES scenarios (the batch is
 # padded). XLA:CPU computes a loop's last element in scalar code when the length

@@ -1,12 +1,17 @@
 """Batches: a batch equals the loop over its scenarios; a diverging scenario stays
-alone; calling again with new values of the same shapes does not recompile."""
+alone, and a batch stops once all of it has diverged; calling again with new values
+of the same shapes does not recompile."""
+
+from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import etc_jax as ej
 from etc_jax import simulator as simulate_module
+from etc_jax._batch_last import vmap_last
 
 T, DT = 0.4, 2e-3
 
@@ -144,7 +149,7 @@ def test_a_batch_stops_when_all_diverged_and_no_number_changes(events):
     diverges, which keeps the loop running to T; every result field, bit for bit."""
     arrays = batch_of(3, seed=4)
     mech = ej.Continuous if events == "grid" else ej.ConstantThresholdETM
-    # The first two diverge after 5-20 steps, having broadcast first.
+    # The first two diverge after 8-22 steps, having broadcast first.
     gains = np.array([300.0, 200.0, 5.0 if events == "grid" else 1.0])
     kwargs = dict(T=2.0, dt=DT, events=events)
     full = ej.simulate(ej.Scenario.from_arrays(**arrays), mech(gain=gains), **kwargs)
@@ -163,8 +168,6 @@ def test_run_steps_stops_when_every_scenario_has_diverged():
     """`_run_steps` with a counting step: lanes that diverge after 3 and 5 steps stop
     the batch's loop after 5 (every lane steps 5 times); with a lane that never
     diverges, all 100 steps; alone, its own 3. The step counter ends at 100."""
-    from typing import Any, NamedTuple
-
     class Ode(NamedTuple):
         x: Any
 
@@ -185,8 +188,6 @@ def test_run_steps_stops_when_every_scenario_has_diverged():
         out, _ = simulate_module._run_steps(step, carry, 100)
         return out.executed, out.step
 
-    import jax.numpy as jnp
-    from etc_jax._batch_last import vmap_last
     assert [int(a) for a in run(jnp.int32(3))] == [3, 100]
     for batched in (jax.vmap(run), vmap_last(run, 2)):
         executed, steps = batched(jnp.asarray([3, 5], jnp.int32))

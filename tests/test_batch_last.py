@@ -87,8 +87,8 @@ def test_any_in_batch_gives_a_loop_condition_the_batch_shares():
     for batched in (jax.vmap(loop), vmap_last(loop, 3, strict=True)):
         _, iterations = batched(jnp.asarray(xs))
         np.testing.assert_array_equal(np.asarray(iterations), [5, 5, 5])
-    # The condition stays unbatched under vmap_last: no reduction over a batched
-    # predicate inside the loop body (the masked form selects every carry).
+    # The condition stays unbatched under vmap_last: no select in the loop (a
+    # batched condition would mask every carry with one).
     text = str(jax.make_jaxpr(vmap_last(loop, 3))(jnp.asarray(xs)))
     assert "select_n" not in text
     # Every scenario sees the batch's value (outputs are broadcast over the batch).
