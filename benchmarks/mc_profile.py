@@ -4,8 +4,10 @@
                                     [--mechanisms adaptive] [--batch 1024] [--T 2] [--widths 8,12,16]
 
 For each (topology family, agent count, mechanism) of CONFIG (default
-sweeps/monte_carlo.toml) it builds one chunk of `--batch` replicates exactly as
-the sweep does (`etc_jax.sweep.plan.sample_scenarios`, `build_mechanism`), and
+sweeps/monte_carlo.toml) it builds one chunk of `--batch` replicates of that one
+family, drawn as the sweep draws them (`etc_jax.sweep.plan.sample_scenarios`,
+`build_mechanism`; the sweep itself runs the chunks of the families of one size
+and mechanism together, in calls of `chunk` scenarios, `plan.call_key`), and
 times `simulate` over `--T` seconds, the first call compiling, then `--runs` more
 calls (the fastest kept); once with
 the Laplacian as the sweep would hold it (dense or edge list, `prefers_edge_list`)
