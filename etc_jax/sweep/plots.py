@@ -569,9 +569,17 @@ def save_figure(fig, out_dir, stem) -> list[str]:
     from ..reports.figures import save
 
     save(fig, out_dir / f"{stem}.png", dpi=DPI)
-    # Text stays text in the SVG (a third of the size of glyphs drawn as paths).
-    with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "etc-jax"}):
-        fig.savefig(out_dir / f"{stem}.svg", format="svg", metadata={"Date": None})
+    # The SVG keeps the layout that drawing the PNG computed: the constrained layout
+    # is about a third of a figure's drawing time (it measures every text), and the
+    # axes then sit where they sit in the PNG.
+    engine = fig.get_layout_engine()
+    fig.set_layout_engine("none")
+    try:
+        # Text stays text in the SVG (a third of the size of glyphs drawn as paths).
+        with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "etc-jax"}):
+            fig.savefig(out_dir / f"{stem}.svg", format="svg", metadata={"Date": None})
+    finally:
+        fig.set_layout_engine(engine)
     return _file_names(stem)
 
 

@@ -216,9 +216,15 @@ def _setting(meta, setting):
     reused, chunks = meta.get("chunks_reused", 0), meta.get("chunks", 0)
     run = ("a first run: every chunk computed, compilation included" if not reused else
            f"{reused} of {chunks} chunks reused from an earlier run, so this time is not a full run's")
-    wall = meta.get("wall_seconds")
+    wall, tables = meta.get("wall_seconds"), meta.get("tables_seconds")
+    if tables is None:  # a meta.json written before tables_seconds: the whole run
+        took = f", {wall:.0f} s wall time" if wall else ""
+    else:  # the first run's report is written before its figures are done
+        took = f", {tables:.0f} s wall time to the tables" + (
+            f" and {wall:.0f} s with the figures and this report" if wall else
+            " (with the figures and this report: meta.json's wall_seconds)")
     lines.append(f"- Ran {meta.get('scenarios', '?')} scenarios in {chunks} chunks"
-                 + (f", {wall:.0f} s wall time" if wall else "") + f" ({run}); devices "
+                 + took + f" ({run}); devices "
                  f"{', '.join(meta.get('devices', []))}; {meta.get('cpu_count', '?')} CPU cores, "
                  f"{meta.get('platform', '?')}; git {str(meta.get('git_commit'))[:10]}.")
     return "\n".join(lines)

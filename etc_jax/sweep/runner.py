@@ -397,7 +397,8 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     _atomic_csv(runs, out / "runs.csv")
     _atomic_csv(agents, out / "agents.csv")
     _atomic_csv(summary, out / "summary.csv")
-    meta["wall_seconds"] = time.perf_counter() - started  # the report gives it; set again below
+    # The report, written with the figures, gives this; meta.json has both.
+    meta["tables_seconds"] = time.perf_counter() - started
     meta["figures"] = write_figures_and_report(out, runs, agents, summary, meta)
     meta["wall_seconds"] = time.perf_counter() - started
     _atomic_write(out / "meta.json", lambda tmp: tmp.write_text(json.dumps(meta, indent=2, default=str)))
