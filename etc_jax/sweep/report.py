@@ -222,7 +222,7 @@ def _setting(meta, setting):
     else:  # the first run's report is written before its figures are done
         took = f", {tables:.0f} s wall time to the tables" + (
             f" and {wall:.0f} s with the figures and this report" if wall else
-            " (with the figures and this report: meta.json's wall_seconds)")
+            ", before the figures and this report")
     lines.append(f"- Ran {meta.get('scenarios', '?')} scenarios in {chunks} chunks"
                  + took + f" ({run}); devices "
                  f"{', '.join(meta.get('devices', []))}; {meta.get('cpu_count', '?')} CPU cores, "
