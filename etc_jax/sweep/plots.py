@@ -256,6 +256,11 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     left, right = fig.subplots(1, 2)
     not_left, not_right = [], []
     handles = []
+    # On the settling-time axis too, labels point inwards (to the left of a point in
+    # the right half of the times shown), so that none is cut at the panel's edge.
+    shown = block.loc[block["settled_count"] > 0, "settling_time_median"]
+    shown = shown[np.isfinite(shown)]
+    middle = (shown.min() + shown.max()) / 2 if len(shown) else 0.0
     for i, mech in enumerate(order):
         rows = block[block["mechanism"] == mech]
         marker = MARKERS[i % len(MARKERS)]
@@ -290,8 +295,11 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                                  [row["settling_time_ci_high"]]),
                     yerr=_errors([row["triggers_settled_median"]], [row["triggers_settled_ci_low"]],
                                  [row["triggers_settled_ci_high"]]), **style)
+                later = row["settling_time_median"] > middle
                 right.annotate(f"{text} ({percent(row['settled_rate'])} settled)".strip(),
-                               (row["settling_time_median"], row["triggers_settled_median"]), **align)
+                               (row["settling_time_median"], row["triggers_settled_median"]),
+                               **dict(align, ha="right" if later else "left",
+                                      xytext=(-abs(dx) if later else abs(dx), dy)))
             else:
                 not_right.append(name)
     _scale(left, block["triggers_ok_median"])
