@@ -217,6 +217,11 @@ def test_tables_have_the_documented_columns_and_rows(reference_run):
     meta = json.loads((reference_run.out_dir / "meta.json").read_text())
     for key in ("config", "versions", "devices", "dtype", "git_commit", "wall_seconds", "scenarios_per_second"):
         assert key in meta
+    # The first run's report gives the time to the tables (it is written before the
+    # figures are done); meta.json the whole run's too.
+    assert 0 < meta["tables_seconds"] <= meta["wall_seconds"]
+    report = (reference_run.out_dir / "REPORT.md").read_text()
+    assert f"{meta['tables_seconds']:.0f} s wall time to the tables, before the figures and this report" in report
     assert meta["scenarios"] == len(runs)
 
 

@@ -253,6 +253,27 @@ def test_tradeoff_draws_every_point_and_says_which_never_settled():
     assert (0.9, 500.0) in points and (0.0, 12.0) in points
 
 
+def test_tradeoff_labels_stay_inside_their_panel():
+    # Settling times spread over the axis: the latest point sits at its right edge,
+    # where a label to its right would be cut (the Monte Carlo's N = 50 figure was).
+    frame = synthetic_summary()
+    settled = frame["settled_count"] > 0
+    frame.loc[settled, "settling_time_median"] = [20.0, 2.0, 10.0]
+    frame.loc[settled, "settling_time_ci_low"] = frame.loc[settled, "settling_time_median"] - 0.5
+    frame.loc[settled, "settling_time_ci_high"] = frame.loc[settled, "settling_time_median"] + 0.5
+    fig = plots.tradeoff(frame, SETTING, "g, N = 4")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig).draw()
+    renderer = fig.canvas.get_renderer()
+    for ax in fig.axes[:2]:
+        panel = ax.get_window_extent(renderer)
+        assert ax.texts
+        for text in ax.texts:
+            box = text.get_window_extent(renderer)
+            assert panel.x0 <= box.x0 and box.x1 <= panel.x1, (text.get_text(), box, panel)
+
+
 def test_step_sentence_blames_the_step_only_where_dt_gain_lambda_max_exceeds_the_limit():
     dt = 1e-3
     runs = pd.DataFrame({"mechanism": "ct", "diverged": True, "gain": [1000.0, 1000.0, np.nan],
