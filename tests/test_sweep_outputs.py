@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 
 import etc_jax as ej
 from etc_jax.sweep import plots
@@ -262,8 +263,6 @@ def test_tradeoff_labels_stay_inside_their_panel():
     frame.loc[settled, "settling_time_ci_low"] = frame.loc[settled, "settling_time_median"] - 0.5
     frame.loc[settled, "settling_time_ci_high"] = frame.loc[settled, "settling_time_median"] + 0.5
     fig = plots.tradeoff(frame, SETTING, "g, N = 4")
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
     FigureCanvasAgg(fig).draw()
     renderer = fig.canvas.get_renderer()
     for ax in fig.axes[:2]:
