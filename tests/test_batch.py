@@ -137,9 +137,8 @@ def test_new_batch_sizes_of_the_same_chunks_compile_nothing_and_results_are_nump
 
 
 def _fields(result):
-    return {k: np.asarray(v) for k, v in zip(
-        [str(p) for p, _ in jax.tree_util.tree_flatten_with_path(result)[0]],
-        jax.tree_util.tree_leaves(result))}
+    return {jax.tree_util.keystr(path): np.asarray(leaf)
+            for path, leaf in jax.tree_util.tree_flatten_with_path(result)[0]}
 
 
 @pytest.mark.parametrize("events", ["grid", "located"])
