@@ -575,15 +575,22 @@ def located_cases(quick):
     # of events), about 0.02-0.15 s per step of 4096 scenarios on two CPU cores.
     steps = 20 if quick else 100
     base = dict(impl="etc_jax", batch=MAIN_BATCH, agents=MAIN_AGENTS, graph="per_scenario", dtype="float32",
-                devices=2, steps=steps, runs=1, table="located")
+                devices=2, steps=steps, runs=3, table="located")
     cases = []
+    # Each located row also with one loop over instants for the whole run
+    # (`located_one_loop=True`, the default before the work queue), side by side.
+    one_loop = dict(located_one_loop=True)
     for mech in ("adaptive", "exponential", "chattering"):
         for events in ("grid", "located"):
             cases.append(dict(base, mechanism=mech, events=events, label=f"etc_jax, {events} events"))
+        cases.append(dict(base, mechanism=mech, events="located", switches=one_loop,
+                          label="etc_jax, located events, one loop"))
     for events in ("grid", "located"):
         # 20 steps reach the accumulation point near t = 0.018 s.
         cases.append(dict(base, mechanism="adaptive", events=events, graph="zeno", steps=20,
                           label=f"etc_jax, {events} events [Zeno case]"))
+    cases.append(dict(base, mechanism="adaptive", events="located", graph="zeno", steps=20,
+                      switches=one_loop, label="etc_jax, located events, one loop [Zeno case]"))
     for mech in ("adaptive", "constant_threshold"):
         cases.append(dict(impl="scipy", mechanism=mech, dtype="float64", batch=2, agents=MAIN_AGENTS,
                           graph="per_scenario", steps=1000, runs=1, table="located", events="located",

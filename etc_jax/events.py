@@ -42,13 +42,16 @@ step, as on the grid.
 
 Branch-free: the loops are `lax.while_loop`s whose condition is "this scenario
 still has work"; under a batch (`jax.vmap` or `etc_jax._batch_last`) they run
-while some scenario of the batch has work, each scenario's updates masked. A run
-is one loop over located instants (`located_run`), so a batch costs what its
-busiest scenario costs over the whole run; `located_step` (one grid step, a loop
-over its instants) serves continuous communication and
-`ExecutionOptions(located_one_loop=False)`. The decision of each
-iteration (the trigger values at the current instant) is computed at the end of
-the previous one and carried in the loop state.
+while some scenario of the batch has work, each scenario's updates masked. By
+default a run is a scan over grid steps (`located_step`): every scenario's step
+starts with its search (`_quiet_step`), a step without events is done there, and
+the loop over the instants of the others is a work queue of a few scenarios at
+a time (`_instants`, `ExecutionOptions.located_queue`), so that a batch pays the
+instants only of the scenarios that have them. `ExecutionOptions(located_one_loop=True)`
+runs one loop over located instants for the whole run instead (`located_run`;
+a batch then costs what its busiest scenario costs over the whole run). The
+decision of each iteration (the trigger values at the current instant) is
+computed at the end of the previous one and carried in the loop state.
 
 Cost per located instant: two RK4 steps (the search's and the one to the root)
 and one right-hand side more (the polish), and trigger evaluations along the
@@ -60,11 +63,13 @@ root iteration. A batch runs under `jax.vmap` by default
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jax import lax
+from jax.custom_batching import custom_vmap
 
 from .step import (StepCarry, StepInfo, fire, freeze, initial_carry as _grid_initial_carry, integrate, rhs,
                    stages, trigger_values)
@@ -92,6 +97,9 @@ TIME_TOLERANCE = 1e-10
 # when it moves the root by at most this fraction of the remaining step (a root
 # at a tangential crossing, where the slope is near zero, keeps the root found).
 POLISH_LIMIT = 1e-3
+# The work queue of `_instants`: while more than this share of a batch still has
+# work in a step, an iteration takes the whole batch (masked) instead of a queue.
+WHOLE_BATCH_SHARE = 0.5
 
 
 def time_tolerance(dtype) -> float:
@@ -147,21 +155,10 @@ def dense_output(y0, h, ks, theta):
     return jax.tree_util.tree_map(lambda yi, *k: yi + h * sum(w * kj for w, kj in zip(weights, k)), y0, *ks)
 
 
-def locate(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values, tol_h):
-    """The earliest h in (0, dt - h0] where some E_i(t_k + h0 + h) >= 0 along the
-    step from y0 at t_k + h0 to t_{k+1} with `held` constant (`values`: E at h = 0).
-
-    One RK4 step over the rest of the grid step (4 right-hand side evaluations) and
-    its continuous extension (`dense_output`): the samples and the root finder
-    evaluate the triggers along that extension and never integrate again.
-
-    Returns (found, h_root, E at h_root, y at the step's end, E there). h_root is
-    the upper end of the final bracket (some E_i >= 0 there along the extension),
-    within `tol_h` of the crossing (or an exact root). E at h_root is returned as
-    evaluated here, so that the agents found are the ones that fire (evaluated
-    again from the integrated state, a trigger at zero could come out just below
-    it, and the instant would pass with nobody firing).
-    """
+def _search(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values):
+    """The search's RK4 step from t_k + h0 to t_{k+1} and the triggers at its
+    samples: (E along the step's continuous extension as a function of the offset
+    h from t_k + h0, the sample offsets, E at each, y at t_{k+1})."""
     t0 = k * dt + h0
     since0 = _since(k, h0, last_event, offset, dt)
     h_rem = dt - h0
@@ -182,6 +179,27 @@ def locate(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values, to
         es.append(trig(h))
     hs.append(h_rem)
     es.append(e_end)
+    return trig, hs, es, y_end
+
+
+def locate(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values, tol_h):
+    """The earliest h in (0, dt - h0] where some E_i(t_k + h0 + h) >= 0 along the
+    step from y0 at t_k + h0 to t_{k+1} with `held` constant (`values`: E at h = 0).
+
+    One RK4 step over the rest of the grid step (4 right-hand side evaluations) and
+    its continuous extension (`dense_output`): the samples and the root finder
+    evaluate the triggers along that extension and never integrate again.
+
+    Returns (found, h_root, E at h_root, y at the step's end, E there). h_root is
+    the upper end of the final bracket (some E_i >= 0 there along the extension),
+    within `tol_h` of the crossing (or an exact root). E at h_root is returned as
+    evaluated here, so that the agents found are the ones that fire (evaluated
+    again from the integrated state, a trigger at zero could come out just below
+    it, and the instant would pass with nobody firing).
+    """
+    trig, hs, es, y_end = _search(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values)
+    h_rem = dt - h0
+    e_end = es[-1]
     gs = [jnp.max(e) for e in es]
     # The earliest sample with some E_i >= 0 (written as masks from the last back).
     found = jnp.zeros((), bool)
@@ -392,7 +410,10 @@ def _step_end(metrics, bound, carry: StepCarry, state: _Instant):
 
 def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: StepCarry, *, cap: int):
     """One grid step t_k -> t_{k+1} with located events (module docstring); returns
-    the new carry and each agent's broadcasts in the step ((N,) int32)."""
+    the new carry and each agent's broadcasts in the step ((N,) int32). With
+    `options.located_queue` (the default) a step without events is done by its
+    search alone and the instants of the others run in a work queue (`_instants`);
+    with 0, a loop of `_instant` masked over the whole batch."""
     k, y0 = carry.step, carry.ode
     sc, start = _step_start(sc, mech, dt, carry)
     if mech.continuous_hold:
@@ -407,9 +428,104 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
         state = state._replace(values=values, done=jnp.ones((), bool))
         return _step_end(metrics, bound, carry, state)
     setting = _Setting(sc, mech, gate, method, options, dt, cap)
-    state = lax.while_loop(lambda s: _has_work(s, cap),
-                           lambda s: _where(_has_work(s, cap), _instant(setting, k, s), s), start)
+    if options.located_queue:
+        state = _instants(setting, k, _quiet_step(setting, k, start), options.located_queue)
+    else:
+        state = lax.while_loop(lambda s: _has_work(s, cap), lambda s: _next_instant(setting, k, s), start)
     return _step_end(metrics, bound, carry, state)
+
+
+def _next_instant(setting: _Setting, k, s: _Instant) -> _Instant:
+    """`_instant` where the scenario still has work in this step, else `s`."""
+    return _where(_has_work(s, setting.cap), _instant(setting, k, s), s)
+
+
+def _quiet_step(setting: _Setting, k, start: _Instant) -> _Instant:
+    """A step without events, done at once: a scenario whose triggers are all below
+    zero at t_k (and not due to broadcast at k = 0) and at every sample of the
+    step's search ends the step at t_{k+1}, as its first `_instant` would (the same
+    search, with no cascade round and no root); any other scenario is returned as
+    it came, to find its instants. Only the search runs for every scenario of a
+    batch: the loop over instants (`_instants`) then takes only the busy ones."""
+    sc, mech, _, method, _, dt, _ = setting
+    _, _, es, y_end = _search(sc, mech, method, dt, k, start.h, start.y, start.held, start.last_event,
+                              start.offset, start.values)
+    busy = start.force | jnp.any(jnp.stack([jnp.max(e) for e in es]) >= 0)
+    done = start._replace(h=jnp.asarray(dt, sc.dtype), y=y_end, values=es[-1], done=jnp.ones((), bool),
+                          iteration=start.iteration + 1)
+    return _where(~start.done & ~busy, done, start)
+
+
+def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
+    """The located instants of the rest of the step (a loop of `_instant` while the
+    scenario has work); under a batch, a work queue of `queue` scenarios.
+
+    A `lax.while_loop` whose condition is batched runs its body for the whole
+    batch while some scenario has work, each scenario's update masked: a step costs
+    the batch `B x` (the busiest scenario's instants) instants. Here (a
+    `jax.custom_batching.custom_vmap` rule) each iteration gathers the first
+    `queue` scenarios that still have work (`jnp.nonzero` with a fixed size),
+    takes each of them one instant further (`_instant` under `jax.vmap`) and
+    scatters them back, until no scenario has work: the step costs about
+    max(busiest scenario's instants, instants of all scenarios / queue)
+    iterations of `queue` scenarios. While more than `WHOLE_BATCH_SHARE` of the
+    batch has work (at k = 0, or a batch that chatters), iterations take the whole
+    batch as the plain loop does. Per scenario the sequence of instants is the one
+    of the plain loop (a scenario that waits for a place changes nothing), so no
+    number depends on the batch, its order or `queue`. The trade-offs: a gather
+    and a scatter of the loop state per iteration; the loops inside an instant
+    (cascade, root finding) run for the busiest of `queue` scenarios, so a smaller
+    queue wastes less on scenarios out of step and a larger one has fewer
+    iterations; and the instant is compiled twice (whole batch and queue), about
+    3 s more per located program, where the batch on a device is larger than
+    `queue` (a smaller one runs the plain loop). README, "Located events beside
+    the grid"."""
+    sc, mech, gate, method, options, dt, cap = setting
+
+    def lane(sc, mech, k, dt, s):
+        return _next_instant(_Setting(sc, mech, gate, method, options, dt, cap), k, s)
+
+    def has_work(s):
+        return _has_work(s, cap)
+
+    @custom_vmap
+    def finish(sc, mech, k, dt, s):
+        return lax.while_loop(has_work, lambda s: lane(sc, mech, k, dt, s), s)
+
+    @finish.def_vmap
+    def _queued(axis_size, in_batched, sc, mech, k, dt, s):
+        b_sc, b_mech, b_k, b_dt, b_s = in_batched
+        s = jax.tree_util.tree_map(lambda a, b: a if b else jnp.broadcast_to(a, (axis_size,) + jnp.shape(a)),
+                                   s, b_s)
+        axis = functools.partial(jax.tree_util.tree_map, lambda b: 0 if b else None)
+        lanes = jax.vmap(lane, in_axes=(axis(b_sc), axis(b_mech), axis(b_k), axis(b_dt), 0))
+
+        def body(s):
+            # The first `size` scenarios with work; unused places point past the
+            # batch (gathered as its last scenario, their results dropped).
+            idx = jnp.nonzero(has_work(s), size=queue, fill_value=axis_size)[0]
+
+            def take(a, batched=True):
+                return jnp.take(a, idx, axis=0, mode="clip") if batched else a
+
+            tree_take = functools.partial(jax.tree_util.tree_map, take)
+            out = lanes(tree_take(sc, b_sc), tree_take(mech, b_mech), take(k, b_k), take(dt, b_dt), tree_take(s))
+            return jax.tree_util.tree_map(lambda a, o: a.at[idx].set(o, mode="drop"), s, out)
+
+        def whole(s):
+            return lanes(sc, mech, k, dt, s)
+
+        if axis_size <= queue:  # the queue would hold the whole batch: the plain loop
+            s = lax.while_loop(lambda s: jnp.any(has_work(s)), whole, s)
+        else:
+            # While most of the batch has work (k = 0, a chattering or Zeno batch), an
+            # iteration takes the whole batch, masked, with no gather or scatter; then
+            # the queue. A scenario's work only ends within a step: the count only falls.
+            s = lax.while_loop(lambda s: jnp.sum(has_work(s)) > axis_size * WHOLE_BATCH_SHARE, whole, s)
+            s = lax.while_loop(lambda s: jnp.any(has_work(s)), body, s)
+        return s, jax.tree_util.tree_map(lambda _: True, s)
+
+    return finish(sc, mech, k, dt, s)
 
 
 def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: StepCarry, length: int, *,

@@ -53,9 +53,17 @@ class ExecutionOptions:
       side; README, "Located events beside the grid").
     - `located_one_loop`: with `events="located"`, one loop over located instants
       for the whole run (`etc_jax.events.located_run`: the scenarios of a batch do
-      not wait for each other at every grid step); False: a scan over grid steps
-      with a loop over the instants of each step inside (`located_step`). The same
-      numbers either way.
+      not wait for each other at every grid step, but every iteration is one for
+      the whole batch); False: a scan over grid steps with a loop over the
+      instants of each step inside (`located_step`). The same numbers either way.
+    - `located_queue`: in `located_step`, the number of scenarios that the loop over
+      a step's instants takes at a time (`etc_jax.events._instants`): a step without
+      events is done by its search alone and only the busy scenarios enter the
+      loop; 0: the whole batch in the loop, masked. The same numbers either way.
+      Measured at N = 6, B = 4096, float32 (README, "Located events beside the
+      grid"): 1.1-1.7x the one loop's rate with 32, the default; 16 was faster
+      for the adaptive ETM and slower for the exponential rule, 64 and more
+      slower for both. Not used with `located_one_loop=True`.
     - `strict_batch_last`: raise `etc_jax._batch_last.BatchLastFallback` where a
       primitive has no batch-last rule instead of falling back to `jax.vmap`
       (a diagnostic: a fallback is correct, only slower).
@@ -70,7 +78,8 @@ class ExecutionOptions:
     unroll_contraction: int = DEFAULT_UNROLL_CONTRACTION
     product_loop: bool = True
     located_batch_last: bool = False
-    located_one_loop: bool = True
+    located_one_loop: bool = False
+    located_queue: int = 32
     strict_batch_last: bool = False
 
     def __post_init__(self):
@@ -81,6 +90,7 @@ class ExecutionOptions:
                     raise ValueError(f"ExecutionOptions.{f.name} must be True or False, got {value!r}")
             elif isinstance(value, bool) or not isinstance(value, int):
                 raise ValueError(f"ExecutionOptions.{f.name} must be an int, got {value!r}")
-        for name, low in (("stage_loop_max_agents", 0), ("scan_unroll", 1), ("unroll_contraction", 0)):
+        for name, low in (("stage_loop_max_agents", 0), ("scan_unroll", 1), ("unroll_contraction", 0),
+                          ("located_queue", 0)):
             if getattr(self, name) < low:
                 raise ValueError(f"ExecutionOptions.{name} must be >= {low}, got {getattr(self, name)}")

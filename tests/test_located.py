@@ -202,12 +202,16 @@ def test_input_errors(kwargs, message):
         ej.simulate(ej.paper_scenario("G1", 0), ej.AdaptiveETM(), T=0.1, dt=1e-3, **kwargs)
 
 
-def test_one_loop_over_instants_equals_a_loop_per_step():
-    # `located_run` (one loop over located instants for the whole run, the default)
-    # against `located_step` in a scan over grid steps: the same instants in the
-    # same order per scenario, so the same counts, flags and states, in a batch
-    # whose scenarios need different numbers of instants (one of them Zeno: the
-    # adaptive ETM on G2, seed 0, reaches a cap of 4).
+def test_every_located_loop_gives_the_same_instants():
+    # `located_run` (one loop over located instants for the whole run) against
+    # `located_step` in a scan over grid steps, its loop over a step's instants
+    # masked over the whole batch (located_queue=0) or a work queue of 1 scenario
+    # (every busy scenario waits for its place: at k = 0 all are busy), 3, or the
+    # default (more places than scenarios): the same instants in the same order
+    # per scenario, so the same counts, flags and states, in a batch whose
+    # scenarios need different numbers of instants (the exponential rule on G2,
+    # three random initial states and the paper's example, seed 0; with a cap of 2
+    # per step one of them reaches it).
     sc = _batch(size=3)  # G2 and random initial states
     zeno = ej.paper_scenario("G2", 0)
     sc = ej.Scenario.from_arrays(
@@ -216,14 +220,18 @@ def test_one_loop_over_instants_equals_a_loop_per_step():
         v=np.concatenate([np.asarray(sc.v), np.asarray(zeno.v)[None]]),
         leader_x=np.append(np.asarray(sc.leader_x), float(zeno.leader_x)),
         leader_v=np.append(np.asarray(sc.leader_v), float(zeno.leader_v)))
-    runs = [ej.simulate(sc, ej.AdaptiveETM(), T=0.03, dt=1e-3, events="located", max_events_per_step=4,
-                        record_every=10, options=ej.ExecutionOptions(located_one_loop=one))
-            for one in (True, False)]
-    a, b = runs
-    assert bool(a.zeno_suspected[-1]) and not bool(np.asarray(a.zeno_suspected[:-1]).any())
-    for name in ("triggers", "zeno_suspected", "event_overflow", "resolution_limited"):
-        np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)), err_msg=name)
-    np.testing.assert_array_equal(np.asarray(a.trajectory.broadcasts), np.asarray(b.trajectory.broadcasts))
-    np.testing.assert_allclose(np.asarray(a.min_inter_event), np.asarray(b.min_inter_event), rtol=1e-12)
-    np.testing.assert_allclose(np.asarray(a.final_state.x), np.asarray(b.final_state.x), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(np.asarray(a.trajectory.v), np.asarray(b.trajectory.v), rtol=0, atol=1e-12)
+    loops = [dict(located_one_loop=True), dict(located_queue=0), dict(located_queue=1), dict(located_queue=3), {}]
+    mech = ej.ExponentialETM(c0=0.01, c1=0.1, rate=0.5)
+    a, *others = [ej.simulate(sc, mech, T=0.03, dt=1e-3, events="located", max_events_per_step=2,
+                              record_every=10, options=ej.ExecutionOptions(**loop)) for loop in loops]
+    flagged = np.asarray(a.zeno_suspected)
+    assert flagged.any() and not flagged.all()
+    assert np.asarray(a.triggers).sum(axis=1).min() > 6  # events after the initial broadcast in every scenario
+    for loop, b in zip(loops[1:], others):
+        for name in ("triggers", "zeno_suspected", "event_overflow", "resolution_limited"):
+            np.testing.assert_array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name)),
+                                          err_msg=f"{name} {loop}")
+        np.testing.assert_array_equal(np.asarray(a.trajectory.broadcasts), np.asarray(b.trajectory.broadcasts))
+        np.testing.assert_allclose(np.asarray(a.min_inter_event), np.asarray(b.min_inter_event), rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(a.final_state.x), np.asarray(b.final_state.x), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(a.trajectory.v), np.asarray(b.trajectory.v), rtol=0, atol=1e-12)

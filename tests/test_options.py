@@ -124,5 +124,9 @@ def test_bad_options_are_a_clear_error():
         ej.ExecutionOptions(batch_last=1)
     with pytest.raises(ValueError, match="ExecutionOptions.scan_unroll must be >= 1"):
         ej.ExecutionOptions(scan_unroll=0)
+    with pytest.raises(ValueError, match="ExecutionOptions.located_queue must be >= 0, got -1"):
+        ej.ExecutionOptions(located_queue=-1)
+    with pytest.raises(ValueError, match="ExecutionOptions.located_queue must be an int, got 2.0"):
+        ej.ExecutionOptions(located_queue=2.0)
     with pytest.raises(ValueError, match="options must be an etc_jax.ExecutionOptions"):
         ej.simulate(ej.paper_scenario("G1", 0), ej.OpenLoop(), T=0.01, dt=1e-3, options={"batch_last": False})
