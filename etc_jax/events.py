@@ -43,11 +43,12 @@ step, as on the grid.
 Branch-free: the loops are `lax.while_loop`s whose condition is "this scenario
 still has work"; under a batch (`jax.vmap` or `etc_jax._batch_last`) they run
 while some scenario of the batch has work, each scenario's updates masked. By
-default a run is a scan over grid steps (`located_step`): every scenario's step
-starts with its search (`_quiet_step`), a step without events is done there, and
-the loop over the instants of the others is a work queue of a few scenarios at
-a time (`_instants`, `ExecutionOptions.located_queue`), so that a batch pays the
-instants only of the scenarios that have them. `ExecutionOptions(located_one_loop=True)`
+default a run is a scan over grid steps (`located_step`): in a batch larger than
+`ExecutionOptions.located_queue`, every scenario's step starts with its search
+(`_quiet_step`), a step without events is done there, and the loop over the
+instants of the others is a work queue of a few scenarios at a time
+(`_instants`), so that a batch pays the instants only of the scenarios that have
+them. `ExecutionOptions(located_one_loop=True)`
 runs one loop over located instants for the whole run instead (`located_run`;
 a batch then costs what its busiest scenario costs over the whole run). The
 decision of each iteration (the trigger values at the current instant) is
@@ -411,9 +412,9 @@ def _step_end(metrics, bound, carry: StepCarry, state: _Instant):
 def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: StepCarry, *, cap: int):
     """One grid step t_k -> t_{k+1} with located events (module docstring); returns
     the new carry and each agent's broadcasts in the step ((N,) int32). With
-    `options.located_queue` (the default) a step without events is done by its
-    search alone and the instants of the others run in a work queue (`_instants`);
-    with 0, a loop of `_instant` masked over the whole batch."""
+    `options.located_queue` (the default) and a batch larger than it, a step
+    without events is done by its search alone and the instants of the others run
+    in a work queue (`_instants`); else a loop of `_instant` masked over the batch."""
     k, y0 = carry.step, carry.ode
     sc, start = _step_start(sc, mech, dt, carry)
     if mech.continuous_hold:
@@ -429,7 +430,7 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
         return _step_end(metrics, bound, carry, state)
     setting = _Setting(sc, mech, gate, method, options, dt, cap)
     if options.located_queue:
-        state = _instants(setting, k, _quiet_step(setting, k, start), options.located_queue)
+        state = _instants(setting, k, start, options.located_queue)
     else:
         state = lax.while_loop(lambda s: _has_work(s, cap), lambda s: _next_instant(setting, k, s), start)
     return _step_end(metrics, bound, carry, state)
@@ -446,7 +447,7 @@ def _quiet_step(setting: _Setting, k, start: _Instant) -> _Instant:
     step's search ends the step at t_{k+1}, as its first `_instant` would (the same
     search, with no cascade round and no root); any other scenario is returned as
     it came, to find its instants. Only the search runs for every scenario of a
-    batch: the loop over instants (`_instants`) then takes only the busy ones."""
+    batch: the work queue of `_instants` then takes only the busy ones."""
     sc, mech, _, method, _, dt, _ = setting
     _, _, es, y_end = _search(sc, mech, method, dt, k, start.h, start.y, start.held, start.last_event,
                               start.offset, start.values)
@@ -457,8 +458,10 @@ def _quiet_step(setting: _Setting, k, start: _Instant) -> _Instant:
 
 
 def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
-    """The located instants of the rest of the step (a loop of `_instant` while the
-    scenario has work); under a batch, a work queue of `queue` scenarios.
+    """The located instants of the step (a loop of `_instant` while the scenario
+    has work); under a batch larger than `queue`, the steps without events done at
+    once (`_quiet_step`) and the others' instants in a work queue of `queue`
+    scenarios.
 
     A `lax.while_loop` whose condition is batched runs its body for the whole
     batch while some scenario has work, each scenario's update masked: a step costs
@@ -477,9 +480,9 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
     (cascade, root finding) run for the busiest of `queue` scenarios, so a smaller
     queue wastes less on scenarios out of step and a larger one has fewer
     iterations; and the instant is compiled twice (whole batch and queue), about
-    3 s more per located program, where the batch on a device is larger than
-    `queue` (a smaller one runs the plain loop). README, "Located events beside
-    the grid"."""
+    4-5 s more per located program, where the batch on a device is larger than
+    `queue` (a smaller one runs the plain loop, as `located_queue=0`). README,
+    "Located events beside the grid"."""
     sc, mech, gate, method, options, dt, cap = setting
 
     def lane(sc, mech, k, dt, s):
@@ -487,6 +490,9 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
 
     def has_work(s):
         return _has_work(s, cap)
+
+    def quiet(sc, mech, k, dt, s):
+        return _quiet_step(_Setting(sc, mech, gate, method, options, dt, cap), k, s)
 
     @custom_vmap
     def finish(sc, mech, k, dt, s):
@@ -518,6 +524,7 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
         if axis_size <= queue:  # the queue would hold the whole batch: the plain loop
             s = lax.while_loop(lambda s: jnp.any(has_work(s)), whole, s)
         else:
+            s = jax.vmap(quiet, in_axes=(axis(b_sc), axis(b_mech), axis(b_k), axis(b_dt), 0))(sc, mech, k, dt, s)
             # While most of the batch has work (k = 0, a chattering or Zeno batch), an
             # iteration takes the whole batch, masked, with no gather or scatter; then
             # the queue. A scenario's work only ends within a step: the count only falls.

@@ -204,10 +204,11 @@ def test_input_errors(kwargs, message):
 
 def test_every_located_loop_gives_the_same_instants():
     # `located_run` (one loop over located instants for the whole run) against
-    # `located_step` in a scan over grid steps, its loop over a step's instants
-    # masked over the whole batch (located_queue=0) or a work queue of 1 scenario
-    # (every busy scenario waits for its place: at k = 0 all are busy), 3, or the
-    # default (more places than scenarios): the same instants in the same order
+    # `located_step` in a scan over grid steps, its loop over a step's instants a
+    # work queue of 2 scenarios (the whole batch while more than half of it has
+    # work, as at k = 0; then busy scenarios wait for their places) or, with the
+    # default queue of 32, more places than scenarios (the loop masked over the
+    # whole batch, as with located_queue=0): the same instants in the same order
     # per scenario, so the same counts, flags and states, in a batch whose
     # scenarios need different numbers of instants (the exponential rule on G2,
     # three random initial states and the paper's example, seed 0; with a cap of 2
@@ -220,7 +221,7 @@ def test_every_located_loop_gives_the_same_instants():
         v=np.concatenate([np.asarray(sc.v), np.asarray(zeno.v)[None]]),
         leader_x=np.append(np.asarray(sc.leader_x), float(zeno.leader_x)),
         leader_v=np.append(np.asarray(sc.leader_v), float(zeno.leader_v)))
-    loops = [dict(located_one_loop=True), dict(located_queue=0), dict(located_queue=1), dict(located_queue=3), {}]
+    loops = [dict(located_one_loop=True), dict(located_queue=2), {}]
     mech = ej.ExponentialETM(c0=0.01, c1=0.1, rate=0.5)
     a, *others = [ej.simulate(sc, mech, T=0.03, dt=1e-3, events="located", max_events_per_step=2,
                               record_every=10, options=ej.ExecutionOptions(**loop)) for loop in loops]
