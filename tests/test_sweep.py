@@ -3,6 +3,7 @@ resume after a crash (also after kill -9), tables and plots."""
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -13,7 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from etc_jax.sweep import ConfigError, load_config, parse_config, run_sweep
+from etc_jax.sweep import ConfigError, load_config, parse_config, report, run_sweep, runner
 from etc_jax.sweep.tables import AGENT_COLUMNS, RUN_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -476,3 +477,36 @@ def test_both_event_modes_meet_the_same_draws(tmp_path):
     for table in (grid, located):
         assert (table.loc["constant_threshold", "triggers_total"] >= 5).all()
         assert (table.loc["open_loop", "triggers_total"] == 0).all()
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
+def test_git_state_says_when_the_package_differs_from_its_commit(tmp_path):
+    # A throwaway repository: its commit as git prints it; clean, then a tracked file
+    # under the directory modified (a change elsewhere or an untracked file does
+    # not count); outside any checkout, nothing.
+    repo, package = tmp_path / "repo", tmp_path / "repo" / "pkg"
+    package.mkdir(parents=True)
+    (package / "core.py").write_text("x = 1\n")
+    (repo / "NOTES.md").write_text("notes\n")
+    git = lambda *a: subprocess.run(["git", *a], cwd=repo, check=True, capture_output=True, text=True)  # noqa: E731
+    git("init", "-q")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "first")
+    head = git("rev-parse", "HEAD").stdout.strip()
+    assert runner.git_state(package) == (head, False)
+    (repo / "NOTES.md").write_text("edited\n")
+    (package / "new.py").write_text("y = 2\n")
+    assert runner.git_state(package) == (head, False)
+    (package / "core.py").write_text("x = 2\n")
+    assert runner.git_state(package) == (head, True)
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    assert runner.git_state(outside) == (None, None)
+
+
+def test_report_says_when_a_run_came_from_a_modified_package(reference_run):
+    meta = json.loads((reference_run.out_dir / "meta.json").read_text())
+    assert "git_modified" in meta
+    for modified, said in ((False, False), (True, True), (None, False)):
+        line = report._run_line(dict(meta, git_commit="0123456789abcdef", git_modified=modified))
+        assert line.endswith("; git 0123456789" + (" with uncommitted changes to the package" if said else "") + ".")

@@ -213,6 +213,12 @@ def _setting(meta, setting):
                  f"{config['initial_velocity']}; dynamics {config['dynamics_model']}"
                  + (f" with {config['dynamics_fixed']}" if config["dynamics_fixed"] else " (defaults)")
                  + (f", drawn {config['dynamics_drawn']}" if config["dynamics_drawn"] else "") + ".")
+    lines.append(_run_line(meta))
+    return "\n".join(lines)
+
+
+def _run_line(meta):
+    """The setting's line of what ran: scenarios, chunks, time, devices, commit."""
     reused, chunks = meta.get("chunks_reused", 0), meta.get("chunks", 0)
     run = ("a first run: every chunk computed, compilation included" if not reused else
            f"{reused} of {chunks} chunks reused from an earlier run, so this time is not a full run's")
@@ -223,11 +229,10 @@ def _setting(meta, setting):
         took = f", {tables:.0f} s wall time to the tables" + (
             f" and {wall:.0f} s with the figures and this report" if wall else
             ", before the figures and this report")
-    lines.append(f"- Ran {meta.get('scenarios', '?')} scenarios in {chunks} chunks"
-                 + took + f" ({run}); devices "
-                 f"{', '.join(meta.get('devices', []))}; {meta.get('cpu_count', '?')} CPU cores, "
-                 f"{meta.get('platform', '?')}; git {str(meta.get('git_commit'))[:10]}.")
-    return "\n".join(lines)
+    modified = " with uncommitted changes to the package" if meta.get("git_modified") else ""
+    return (f"- Ran {meta.get('scenarios', '?')} scenarios in {chunks} chunks{took} ({run}); devices "
+            f"{', '.join(meta.get('devices', []))}; {meta.get('cpu_count', '?')} CPU cores, "
+            f"{meta.get('platform', '?')}; git {str(meta.get('git_commit'))[:10]}{modified}.")
 
 
 def _zeno_sentence(block, grid, setting):

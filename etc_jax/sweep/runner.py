@@ -261,11 +261,7 @@ def _environment():
             versions[package] = metadata.version(package)
         except metadata.PackageNotFoundError:
             versions[package] = None
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                                cwd=_PACKAGE_DIR, timeout=5).stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        commit = None
+    commit, modified = git_state(_PACKAGE_DIR)
     return {
         "versions": versions,
         "devices": [str(d) for d in jax.devices()],
@@ -273,7 +269,26 @@ def _environment():
         "processor": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(),
         "git_commit": commit,
+        "git_modified": modified,
     }
+
+
+def git_state(directory):
+    """(the checkout's HEAD commit, whether tracked files under `directory` differ
+    from it), or (None, None) outside a git checkout or without git. A sweep run
+    from a modified package records its commit with `git_modified` true, so that
+    its report does not pass the run off as that commit's."""
+    def git(*args):
+        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=directory, timeout=5)
+
+    try:
+        head = git("rev-parse", "HEAD")
+        if head.returncode != 0 or not head.stdout.strip():
+            return None, None
+        status = git("status", "--porcelain", "--untracked-files=no", "--", ".")
+    except (OSError, subprocess.SubprocessError):
+        return None, None
+    return head.stdout.strip(), (bool(status.stdout.strip()) if status.returncode == 0 else None)
 
 
 def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, on_chunk=None,
