@@ -507,7 +507,7 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
         lanes = jax.vmap(lane, in_axes=(axis(b_sc), axis(b_mech), axis(b_k), axis(b_dt), 0))
 
         def body(s):
-            # The first `size` scenarios with work; unused places point past the
+            # The first `queue` scenarios with work; unused places point past the
             # batch (gathered as its last scenario, their results dropped).
             idx = jnp.nonzero(has_work(s), size=queue, fill_value=axis_size)[0]
 
