@@ -432,13 +432,18 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
     if options.located_queue:
         state = _instants(setting, k, start, options.located_queue)
     else:
-        state = lax.while_loop(lambda s: _has_work(s, cap), lambda s: _next_instant(setting, k, s), start)
+        state = _step_instants(setting, k, start)
     return _step_end(metrics, bound, carry, state)
 
 
 def _next_instant(setting: _Setting, k, s: _Instant) -> _Instant:
     """`_instant` where the scenario still has work in this step, else `s`."""
     return _where(_has_work(s, setting.cap), _instant(setting, k, s), s)
+
+
+def _step_instants(setting: _Setting, k, s: _Instant) -> _Instant:
+    """The plain loop over the rest of the step's instants (under a batch, masked)."""
+    return lax.while_loop(lambda s: _has_work(s, setting.cap), lambda s: _next_instant(setting, k, s), s)
 
 
 def _quiet_step(setting: _Setting, k, start: _Instant) -> _Instant:
@@ -496,7 +501,7 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
 
     @custom_vmap
     def finish(sc, mech, k, dt, s):
-        return lax.while_loop(has_work, lambda s: lane(sc, mech, k, dt, s), s)
+        return _step_instants(_Setting(sc, mech, gate, method, options, dt, cap), k, s)
 
     @finish.def_vmap
     def _queued(axis_size, in_batched, sc, mech, k, dt, s):
@@ -504,7 +509,8 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
         s = jax.tree_util.tree_map(lambda a, b: a if b else jnp.broadcast_to(a, (axis_size,) + jnp.shape(a)),
                                    s, b_s)
         axis = functools.partial(jax.tree_util.tree_map, lambda b: 0 if b else None)
-        lanes = jax.vmap(lane, in_axes=(axis(b_sc), axis(b_mech), axis(b_k), axis(b_dt), 0))
+        in_axes = (axis(b_sc), axis(b_mech), axis(b_k), axis(b_dt), 0)
+        lanes = jax.vmap(lane, in_axes=in_axes)
 
         def body(s):
             # The first `queue` scenarios with work; unused places point past the
@@ -524,7 +530,7 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
         if axis_size <= queue:  # the queue would hold the whole batch: the plain loop
             s = lax.while_loop(lambda s: jnp.any(has_work(s)), whole, s)
         else:
-            s = jax.vmap(quiet, in_axes=(axis(b_sc), axis(b_mech), axis(b_k), axis(b_dt), 0))(sc, mech, k, dt, s)
+            s = jax.vmap(quiet, in_axes=in_axes)(sc, mech, k, dt, s)
             # While most of the batch has work (k = 0, a chattering or Zeno batch), an
             # iteration takes the whole batch, masked, with no gather or scatter; then
             # the queue. A scenario's work only ends within a step: the count only falls.
@@ -564,7 +570,7 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
         carry, s, count = state
         k = carry.step
         sc_k = sc.at_step(k, dt) if sc.switching is not None else sc
-        s = _where(_has_work(s, cap), _instant(_Setting(sc_k, mech, gate, method, options, dt, cap), k, s), s)
+        s = _next_instant(_Setting(sc_k, mech, gate, method, options, dt, cap), k, s)
         ended = ~_has_work(s, cap)
         new_carry, events = _step_end(metrics, bound, carry, s)
         _, s_next = _step_start(sc, mech, dt, new_carry)
