@@ -46,6 +46,13 @@ class ExecutionOptions:
       (`python -m benchmarks.perf --only dense`), with one shared Laplacian 1.1-1.3x
       faster at N = 32-64 and 1.5-2x at N = 128-512 (README, "Larger dense
       networks").
+    - `vmap_written_out`: under `jax.vmap` (located events, `batch_last=False`), a
+      dense Laplacian product over at most `unroll_contraction` agents written out
+      as sums in index order (`Scenario.dense_product="sums"`, the arithmetic of the
+      batch-last evaluator's written-out product); False: one matrix product, which
+      `jax.vmap` makes XLA:CPU's batched product of small matrices, about 0.7 us per
+      scenario at N = 6 (44 times the sums on 2048 scenarios; README, "Located
+      events beside the grid").
     - `located_batch_last`: with `events="located"`, the batch-last evaluator too
       (needs `batch_last`); False: located runs use `jax.vmap`. The located step is
       nested while loops (events, cascade, root finding), and batch-last made them
@@ -78,6 +85,7 @@ class ExecutionOptions:
     scan_unroll: int = 1
     unroll_contraction: int = DEFAULT_UNROLL_CONTRACTION
     product_loop: bool = True
+    vmap_written_out: bool = True
     located_batch_last: bool = False
     located_one_loop: bool = False
     located_queue: int = 32

@@ -227,6 +227,15 @@ class Scenario:
     scenario; `laplacian` and `pinning` then hold graph 0's, the one the cyclic
     order starts from. The step core runs `at_step(k, dt)`, the scenario of the
     graph active at step k.
+
+    `dense_product`: how `apply_laplacian` applies a dense Laplacian: "matmul" (one
+    matrix product) or "sums" (written out, `sum_j L[:, j] own_j` in index order).
+    An execution detail the simulator sets, not a property of the problem: under
+    `jax.vmap` (located events, `ExecutionOptions(batch_last=False)`) a matrix
+    product becomes XLA:CPU's batched product of small matrices, ~0.7 us per
+    scenario for a 6 x 6 Laplacian times (6, 3) held values, 44 times the written-out
+    sums at 2048 scenarios (measured; README, "Located events beside the grid").
+    The sums are the arithmetic of the batch-last evaluator's written-out product.
     """
 
     laplacian: Any
@@ -239,6 +248,7 @@ class Scenario:
     switching: Any = None
     directed: bool = static_field(False)
     default_gain_problem: str = static_field("")
+    dense_product: str = static_field("matmul")
 
     @property
     def is_edge_list(self) -> bool:
@@ -302,13 +312,28 @@ class Scenario:
                 return jnp.stack([self.apply_laplacian(own[:, c], None if received is None else received[:, c])
                                   for c in range(own.shape[1])], axis=-1)
             if received is None:
-                return self.laplacian @ own
-            return self.laplacian_diagonal[:, None] * (own - received) + self.laplacian @ received
+                return self._dense_product(own)
+            return self.laplacian_diagonal[:, None] * (own - received) + self._dense_product(received)
         if self.is_edge_list:
             return self.laplacian.apply(own, own if received is None else received)
         if received is None:
-            return self.laplacian @ own
-        return self.laplacian_diagonal * (own - received) + self.laplacian @ received
+            return self._dense_product(own)
+        return self.laplacian_diagonal * (own - received) + self._dense_product(received)
+
+    def _dense_product(self, values):
+        """L @ values for a dense Laplacian, as `dense_product` says."""
+        if self.dense_product == "matmul":
+            return self.laplacian @ values
+        if self.dense_product != "sums":
+            raise ValueError(f"Scenario.dense_product must be 'matmul' or 'sums', got {self.dense_product!r}")
+        def term(j):  # column j of one scenario's L times agent j's value(s)
+            column = self.laplacian[:, j]
+            return (column if jnp.ndim(values) == 1 else column[:, None]) * values[j]
+
+        total = term(0)
+        for j in range(1, self.n_agents):
+            total = total + term(j)
+        return total
 
     def at_step(self, k, dt) -> "Scenario":
         """The scenario of the graph active at grid step k (step dt): itself for one

@@ -31,6 +31,7 @@ Trade-offs taken:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import os
@@ -429,12 +430,17 @@ def _run_batch(sc_batched, sc_shared, mech, constants, *, static_steps, method, 
         *values, n_steps = constants
         n_steps = n_steps if static_steps is None else static_steps
 
-        def scenario(sc_b, mech_links):
+        def scenario(sc_b, mech_links, written_out=False):
             mech, links = mech_links
-            return one(sharding.merge(sc_b, sc_s), mech, *values, n_steps, links=links)
+            sc = sharding.merge(sc_b, sc_s)
+            if written_out and not sc.is_edge_list and sc.n_agents <= options.unroll_contraction:
+                sc = dataclasses.replace(sc, dense_product="sums")
+            return one(sc, mech, *values, n_steps, links=links)
 
         if not options.batch_last or (located is not None and not options.located_batch_last):
-            return jax.vmap(scenario)(sc_b, mech)
+            # The batch-last evaluator writes its small products out itself; under
+            # jax.vmap the scenario does (`ExecutionOptions.vmap_written_out`).
+            return jax.vmap(functools.partial(scenario, written_out=options.vmap_written_out))(sc_b, mech)
         last = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), (sc_b, mech))
         out = vmap_last(scenario, size, vector_math=options.vector_math,
                         unroll_contraction=options.unroll_contraction,

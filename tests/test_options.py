@@ -24,6 +24,7 @@ def scenarios(n=16, seed=5, shared_graph=False):
 
 SWITCHES = [
     dict(batch_last=False),
+    dict(batch_last=False, vmap_written_out=False),
     dict(vector_math=False),
     dict(stage_loop=False),
     dict(stage_loop_max_agents=0),

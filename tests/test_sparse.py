@@ -2,6 +2,8 @@
 built by hand from the same edges, every mechanism; the input checks; the iterative
 estimate of lambda_min(H + H^T) against eigvalsh."""
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -88,6 +90,36 @@ def test_apply_laplacian_matches_hand_built_matrix():
         np.testing.assert_allclose(sc.apply_laplacian(own, received), expected, rtol=1e-13, atol=1e-13)
         np.testing.assert_allclose(sc.laplacian_diagonal, np.diag(lap), rtol=1e-15)
         np.testing.assert_allclose(sc.laplacian.dense(), lap, rtol=1e-15)
+
+
+def test_dense_product_written_out_is_the_sum_in_index_order():
+    # `Scenario.dense_product="sums"` (what the simulator uses under jax.vmap) against
+    # a numpy loop over j in index order, bit for bit in float32, and within
+    # rounding of the matrix product; also under jax.vmap and with received values.
+    rng = np.random.default_rng(4)
+    n = 7
+    lap = rng.normal(size=(n, n)).astype(np.float32)
+    own, received = rng.normal(size=(n, 3)).astype(np.float32), rng.normal(size=(n, 3)).astype(np.float32)
+    sc = ej.Scenario(laplacian=jax.numpy.asarray(lap), pinning=np.zeros(n, np.float32), x=own[:, 0],
+                     v=own[:, 1], leader_x=np.float32(0), leader_v=np.float32(0), dense_product="sums")
+
+    def index_order(values):
+        total = lap[:, 0, None] * values[None, 0] if values.ndim == 2 else lap[:, 0] * values[0]
+        for j in range(1, n):
+            total = total + (lap[:, j, None] * values[None, j] if values.ndim == 2 else lap[:, j] * values[j])
+        return total
+
+    for values in (own, own[:, 0]):
+        got = np.asarray(sc.apply_laplacian(values))
+        np.testing.assert_array_equal(got, index_order(values))
+        np.testing.assert_allclose(got, lap.astype(np.float64) @ values, rtol=1e-5, atol=1e-5)
+    batched = jax.vmap(lambda v: sc.apply_laplacian(v))(np.stack([own, 2 * own]))
+    np.testing.assert_array_equal(np.asarray(batched[1]), index_order(2 * own))
+    diagonal = np.diag(lap)[:, None]
+    np.testing.assert_array_equal(np.asarray(sc.apply_laplacian(own, received)),
+                                  diagonal * (own - received) + index_order(received))
+    with pytest.raises(ValueError, match="dense_product must be 'matmul' or 'sums', got 'loop'"):
+        dataclasses.replace(sc, dense_product="loop").apply_laplacian(own)
 
 
 @pytest.mark.parametrize("kind", sorted(registry()))
