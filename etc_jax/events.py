@@ -65,6 +65,7 @@ root iteration. A batch runs under `jax.vmap` by default
 from __future__ import annotations
 
 import functools
+import math
 from typing import Any, NamedTuple
 
 import jax
@@ -481,7 +482,8 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
     batch as the plain loop does. Per scenario the sequence of instants is the one
     of the plain loop (a scenario that waits for a place changes nothing), so no
     number depends on the batch, its order or `queue`. The trade-offs: a gather
-    and a scatter of the loop state per iteration; the loops inside an instant
+    and a scatter per iteration of each scenario's setting and loop state, packed
+    into one array per dtype (`_Packing`); the loops inside an instant
     (cascade, root finding) run for the busiest of `queue` scenarios, so a smaller
     queue wastes less on scenarios out of step and a larger one has fewer
     iterations; and the instant is compiled twice (whole batch and queue), about
@@ -512,33 +514,85 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
         in_axes = (axis(b_sc), axis(b_mech), axis(b_k), axis(b_dt), 0)
         lanes = jax.vmap(lane, in_axes=in_axes)
 
-        def body(s):
-            # The first `queue` scenarios with work; unused places point past the
-            # batch (gathered as its last scenario, their results dropped).
-            idx = jnp.nonzero(has_work(s), size=queue, fill_value=axis_size)[0]
-
-            def take(a, batched=True):
-                return jnp.take(a, idx, axis=0, mode="clip") if batched else a
-
-            tree_take = functools.partial(jax.tree_util.tree_map, take)
-            out = lanes(tree_take(sc, b_sc), tree_take(mech, b_mech), take(k, b_k), take(dt, b_dt), tree_take(s))
-            return jax.tree_util.tree_map(lambda a, o: a.at[idx].set(o, mode="drop"), s, out)
-
         def whole(s):
             return lanes(sc, mech, k, dt, s)
 
         if axis_size <= queue:  # the queue would hold the whole batch: the plain loop
             s = lax.while_loop(lambda s: jnp.any(has_work(s)), whole, s)
-        else:
-            s = jax.vmap(quiet, in_axes=in_axes)(sc, mech, k, dt, s)
-            # While most of the batch has work (k = 0, a chattering or Zeno batch), an
-            # iteration takes the whole batch, masked, with no gather or scatter; then
-            # the queue. A scenario's work only ends within a step: the count only falls.
-            s = lax.while_loop(lambda s: jnp.sum(has_work(s)) > axis_size * WHOLE_BATCH_SHARE, whole, s)
-            s = lax.while_loop(lambda s: jnp.any(has_work(s)), body, s)
+            return s, jax.tree_util.tree_map(lambda _: True, s)
+        s = jax.vmap(quiet, in_axes=in_axes)(sc, mech, k, dt, s)
+        # While most of the batch has work (k = 0, a chattering or Zeno batch), an
+        # iteration takes the whole batch, masked, with no gather or scatter; then
+        # the queue. A scenario's work only ends within a step: the count only falls.
+        s = lax.while_loop(lambda s: jnp.sum(has_work(s)) > axis_size * WHOLE_BATCH_SHARE, whole, s)
+
+        # The queue moves each scenario's setting and loop state as one array per
+        # dtype (`_Packing`): a gather and a scatter per leaf were most of an
+        # iteration's XLA operations (~90 of ~150 at N = 6).
+        flat, tree = jax.tree_util.tree_flatten((sc, mech, k, dt))
+        flags = tree.flatten_up_to((b_sc, b_mech, b_k, b_dt))
+        shared = [None if b else a for a, b in zip(flat, flags)]
+        given = _Packing([a[0] for a, b in zip(flat, flags) if b])
+        state = _Packing(jax.tree_util.tree_map(lambda a: a[0], s))
+        given_packed = jax.vmap(given.pack)([a for a, b in zip(flat, flags) if b]) if given.dtypes else ()
+
+        def instant(given_lane, state_lane):
+            mine = iter(given.unpack(given_lane))
+            sc, mech, k, dt = tree.unflatten([next(mine) if b else a for a, b in zip(shared, flags)])
+            # Every place taken holds a scenario with work (or its result is dropped).
+            out = _instant(_Setting(sc, mech, gate, method, options, dt, cap), k, state.unpack(state_lane))
+            return state.pack(out)
+
+        instants = jax.vmap(instant)
+
+        def body(packed):
+            s_packed, work = packed
+            # The first `queue` scenarios with work; unused places point past the
+            # batch (gathered as its last scenario, their results dropped).
+            idx = jnp.nonzero(work, size=queue, fill_value=axis_size)[0]
+
+            def take(a):
+                return jnp.take(a, idx, axis=0, mode="clip")
+
+            out = instants(tuple(map(take, given_packed)), tuple(map(take, s_packed)))
+            more = jax.vmap(lambda p: _has_work(state.unpack(p), cap))(out)
+            return (tuple(a.at[idx].set(o, mode="drop") for a, o in zip(s_packed, out)),
+                    work.at[idx].set(more, mode="drop"))
+
+        packed, _ = lax.while_loop(lambda c: jnp.any(c[1]), body, (jax.vmap(state.pack)(s), has_work(s)))
+        s = jax.vmap(state.unpack)(packed)
         return s, jax.tree_util.tree_map(lambda _: True, s)
 
     return finish(sc, mech, k, dt, s)
+
+
+class _Packing:
+    """One scenario's pytree as one flat array per dtype, and back (`pack`,
+    `unpack`; the leaves in order, each raveled)."""
+
+    def __init__(self, example):
+        leaves, self.tree = jax.tree_util.tree_flatten(example)
+        self.shapes = [jnp.shape(a) for a in leaves]
+        self.dtypes = sorted({jnp.result_type(a).name for a in leaves})
+        # (which array, offset in it) of each leaf
+        self.places, filled = [], dict.fromkeys(self.dtypes, 0)
+        for a, shape in zip(leaves, self.shapes):
+            name = jnp.result_type(a).name
+            size = int(math.prod(shape))
+            self.places.append((self.dtypes.index(name), filled[name]))
+            filled[name] += size
+
+    def pack(self, tree):
+        leaves = self.tree.flatten_up_to(tree)
+        groups = [[] for _ in self.dtypes]
+        for a, (which, _) in zip(leaves, self.places):
+            groups[which].append(jnp.ravel(a))
+        return tuple(jnp.concatenate(g) for g in groups)
+
+    def unpack(self, arrays):
+        leaves = [lax.slice_in_dim(arrays[which], offset, offset + int(math.prod(shape))).reshape(shape)
+                  for (which, offset), shape in zip(self.places, self.shapes)]
+        return self.tree.unflatten(leaves)
 
 
 def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: StepCarry, length: int, *,
