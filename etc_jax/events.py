@@ -487,7 +487,7 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
     (cascade, root finding) run for the busiest of `queue` scenarios, so a smaller
     queue wastes less on scenarios out of step and a larger one has fewer
     iterations; and the instant is compiled twice (whole batch and queue), about
-    4-5 s more per located program, where the batch on a device is larger than
+    4-7 s more per located program, where the batch on a device is larger than
     `queue` (a smaller one runs the plain loop, as `located_queue=0`). README,
     "Located events beside the grid"."""
     sc, mech, gate, method, options, dt, cap = setting

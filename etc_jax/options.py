@@ -68,9 +68,9 @@ class ExecutionOptions:
       events is done by its search alone and only the busy scenarios enter the
       loop; 0: the whole batch in the loop, masked. The same numbers either way.
       Measured at N = 6, B = 4096, float32 (README, "Located events beside the
-      grid"): 0.97-2.2x the one loop's rate with 32, the default (the
-      exponential rule gains nothing); 16 was faster for the adaptive ETM and
-      slower for the exponential rule, 64 and more slower for the adaptive ETM.
+      grid"): 1.1-1.6x the one loop's rate with 32, the default; 16 was faster
+      for the adaptive ETM and slower for the exponential rule and the
+      chattering baseline, 64 the other way round.
       Not used with `located_one_loop=True`.
     - `strict_batch_last`: raise `etc_jax._batch_last.BatchLastFallback` where a
       primitive has no batch-last rule instead of falling back to `jax.vmap`

@@ -212,7 +212,7 @@ def test_every_located_loop_gives_the_same_instants():
     # per scenario, so the same counts, flags and states, in a batch whose
     # scenarios need different numbers of instants (the exponential rule on G2,
     # three random initial states and the paper's example, seed 0; with a cap of 2
-    # per step one of them reaches it). Also the queue with the Laplacian as one
+    # per step one of them reaches it). Also one loop with the Laplacian as one
     # matrix product (`vmap_written_out=False`): the same instants up to rounding.
     sc = _batch(size=3)  # G2 and random initial states
     zeno = ej.paper_scenario("G2", 0)
@@ -222,7 +222,7 @@ def test_every_located_loop_gives_the_same_instants():
         v=np.concatenate([np.asarray(sc.v), np.asarray(zeno.v)[None]]),
         leader_x=np.append(np.asarray(sc.leader_x), float(zeno.leader_x)),
         leader_v=np.append(np.asarray(sc.leader_v), float(zeno.leader_v)))
-    loops = [dict(located_one_loop=True), dict(located_queue=2), {}, dict(located_queue=2, vmap_written_out=False)]
+    loops = [dict(located_one_loop=True), dict(located_queue=2), {}, dict(located_one_loop=True, vmap_written_out=False)]
     mech = ej.ExponentialETM(c0=0.01, c1=0.1, rate=0.5)
     a, *others = [ej.simulate(sc, mech, T=0.03, dt=1e-3, events="located", max_events_per_step=2,
                               record_every=10, options=ej.ExecutionOptions(**loop)) for loop in loops]
