@@ -326,6 +326,7 @@ class Scenario:
             return self.laplacian @ values
         if self.dense_product != "sums":
             raise ValueError(f"Scenario.dense_product must be 'matmul' or 'sums', got {self.dense_product!r}")
+
         def term(j):  # column j of one scenario's L times agent j's value(s)
             column = self.laplacian[:, j]
             return (column if jnp.ndim(values) == 1 else column[:, None]) * values[j]
