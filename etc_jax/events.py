@@ -490,20 +490,23 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
     4-7 s more per located program, where the batch on a device is larger than
     `queue` (a smaller one runs the plain loop, as `located_queue=0`). README,
     "Located events beside the grid"."""
-    sc, mech, gate, method, options, dt, cap = setting
+    sc, mech, dt = setting.sc, setting.mech, setting.dt
+
+    def scenario_setting(sc, mech, dt):  # the setting with one scenario's (or place's) values
+        return setting._replace(sc=sc, mech=mech, dt=dt)
 
     def lane(sc, mech, k, dt, s):
-        return _next_instant(_Setting(sc, mech, gate, method, options, dt, cap), k, s)
+        return _next_instant(scenario_setting(sc, mech, dt), k, s)
 
     def has_work(s):
-        return _has_work(s, cap)
+        return _has_work(s, setting.cap)
 
     def quiet(sc, mech, k, dt, s):
-        return _quiet_step(_Setting(sc, mech, gate, method, options, dt, cap), k, s)
+        return _quiet_step(scenario_setting(sc, mech, dt), k, s)
 
     @custom_vmap
     def finish(sc, mech, k, dt, s):
-        return _step_instants(_Setting(sc, mech, gate, method, options, dt, cap), k, s)
+        return _step_instants(scenario_setting(sc, mech, dt), k, s)
 
     @finish.def_vmap
     def _queued(axis_size, in_batched, sc, mech, k, dt, s):
@@ -540,7 +543,7 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
             mine = iter(given.unpack(given_lane))
             sc, mech, k, dt = tree.unflatten([next(mine) if b else a for a, b in zip(shared, flags)])
             # Every place taken holds a scenario with work (or its result is dropped).
-            out = _instant(_Setting(sc, mech, gate, method, options, dt, cap), k, state.unpack(state_lane))
+            out = _instant(scenario_setting(sc, mech, dt), k, state.unpack(state_lane))
             return state.pack(out)
 
         instants = jax.vmap(instant)
@@ -555,7 +558,7 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
                 return jnp.take(a, idx, axis=0, mode="clip")
 
             out = instants(tuple(map(take, given_packed)), tuple(map(take, s_packed)))
-            more = jax.vmap(lambda p: _has_work(state.unpack(p), cap))(out)
+            more = has_work(jax.vmap(state.unpack)(out))
             return (tuple(a.at[idx].set(o, mode="drop") for a, o in zip(s_packed, out)),
                     work.at[idx].set(more, mode="drop"))
 
