@@ -21,7 +21,7 @@ __all__ = [
     "draw_initial_state",
 ]
 
-# Seed, Section 5. Printed as "eigenmatrices"; they are the followers' Laplacians.
+# The paper, Section 5. Printed as "eigenmatrices"; they are the followers' Laplacians.
 G1 = np.array(
     [
         [6, -1, -2, -1, -2, 0],

@@ -64,13 +64,13 @@ def _setting_section(m):
 
 
 FIGURE_CAPTIONS = {
-    "fig1_positions.png": "Seed Fig. 'Positions': leader (dashed) and followers under G1 and G2.",
-    "fig2_velocities.png": "Seed Fig. 'Velocities' under G1 and G2.",
-    "fig3_tracking_errors_G1.png": "Seed Fig. '3D' as two panels: x_i - x_0 and v_i - v_0 under G1.",
-    "fig4_coupling_gains_G1.png": "Seed Fig. 'C-Gains': c_i(t) under G1, both readings, first seconds and whole run.",
-    "fig5_events_G1.png": "Seed Fig. 'Comm': broadcast events per agent under G1, beside the baseline.",
-    "fig6_rho_vs_events.png": "Seed Fig. 'VAR-R': rho vs broadcasts R of agent 1 (baseline), the adaptive ETM's R as lines.",
-    "fig7_threshold_d1.png": "Seed Fig. 'thre-gains-in2': d_1(t) under G1 and G2.",
+    "fig1_positions.png": "The paper's Fig. 'Positions': leader (dashed) and followers under G1 and G2.",
+    "fig2_velocities.png": "The paper's Fig. 'Velocities' under G1 and G2.",
+    "fig3_tracking_errors_G1.png": "The paper's Fig. '3D' as two panels: x_i - x_0 and v_i - v_0 under G1.",
+    "fig4_coupling_gains_G1.png": "The paper's Fig. 'C-Gains': c_i(t) under G1, both readings, first seconds and whole run.",
+    "fig5_events_G1.png": "The paper's Fig. 'Comm': broadcast events per agent under G1, beside the baseline.",
+    "fig6_rho_vs_events.png": "The paper's Fig. 'VAR-R': rho vs broadcasts R of agent 1 (baseline), the adaptive ETM's R as lines.",
+    "fig7_threshold_d1.png": "The paper's Fig. 'thre-gains-in2': d_1(t) under G1 and G2.",
     "fig8_error_vs_open_loop.png": "Ours: e(t) of each mechanism against the uncontrolled pendulum.",
     "fig9_event_accumulation_G2.png": "Ours: gaps between broadcasts of one agent in a burst, at three grid steps.",
     "fig10_monte_carlo_final_error.png": "Ours: Monte Carlo e(T) / e_open(T) per mechanism.",
