@@ -14,10 +14,10 @@ integration step and the grid of the metrics; inside one grid step:
    (`step.stages`) gives the state at t_{k+1} and, through RK4's continuous
    extension (`dense_output`, no further right-hand side evaluation), the state
    anywhere in between. The earliest time in (tau, t_{k+1}] where some agent's
-   E_i >= 0 along that extension is located (`locate`: samples, then Illinois),
-   the state there is one RK4 step of length h from tau (`step.integrate`: order
-   4 between events), and the root is polished by one Newton step on that state
-   (`polish` in `located_step`; the extension is of order 3, and an event time
+   E_i >= 0 along that extension is located (`locate`: samples, `_search`, then
+   Illinois, `_refine`), the state there is one RK4 step of length h from tau
+   (`step.stages`: order 4 between events), and the root is polished by one
+   Newton step on that state (`_polish`; the extension is of order 3, and an event time
    from it alone would be off by up to ~1e-7 of the trigger's time scale). The
    scenario advances there and goes back to 1. Without a root it advances to
    t_{k+1} and the step is done; E at t_{k+1} is carried as the next step's
@@ -43,23 +43,29 @@ step, as on the grid.
 Branch-free: the loops are `lax.while_loop`s whose condition is "this scenario
 still has work"; under a batch (`jax.vmap` or `etc_jax._batch_last`) they run
 while some scenario of the batch has work, each scenario's updates masked. By
-default a run is a scan over grid steps (`located_step`): in a batch larger than
-`ExecutionOptions.located_queue`, every scenario's step starts with its search
-(`_quiet_step`), a step without events is done there, and the loop over the
-instants of the others is a work queue of a few scenarios at a time
-(`_instants`), so that a batch pays the instants only of the scenarios that have
-them. `ExecutionOptions(located_one_loop=True)`
+default a run is a scan over grid steps (`located_step`). Every scenario's step
+starts with its cascade at t_k and its search (`_begin`: 1 and the first half of
+2 above), which ends a step without events; a scenario with a crossing
+bracketed keeps the search (the stages of its RK4 step and the bracket) in its
+loop state, and each located instant (`_instant`) goes to the root (`_advance`:
+root iterations, the RK4 step to the root, the polish), fires its cascade and
+searches the rest of the step (`_begin` again). So a step with r located
+instants costs one search plus r instants. In a batch larger than
+`ExecutionOptions.located_queue` the loop over those instants is a work queue
+of a few scenarios at a time (`_instants`), so that a batch pays the instants
+only of the scenarios that have them. `ExecutionOptions(located_one_loop=True)`
 runs one loop over located instants for the whole run instead (`located_run`;
-a batch then costs what its busiest scenario costs over the whole run). The
-decision of each iteration (the trigger values at the current instant) is
-computed at the end of the previous one and carried in the loop state.
+a batch then costs what its busiest scenario costs over the whole run).
 
-Cost per located instant: two RK4 steps (the search's and the one to the root)
-and one right-hand side more (the polish), and trigger evaluations along the
-extension (cheap beside them). Root iterations never integrate: the first
-version of this module took an RK4 step for each of the 4 samples and each
-root iteration. A batch runs under `jax.vmap` by default
-(`ExecutionOptions.located_batch_last`).
+Cost per located instant: two RK4 steps (the one to the root and the search of
+the rest of the step) and one right-hand side more (the polish), and trigger
+evaluations along the extension (cheap beside them). Root iterations never
+integrate: the first version of this module took an RK4 step for each of the
+4 samples and each root iteration. The loops' states are small on purpose
+(packed arrays, only the fields a loop changes): at the queue's few scenarios
+XLA:CPU's cost is mostly per operation, and every leaf of a loop's state costs
+a select and often a copy per iteration. A batch runs under `jax.vmap` by
+default (`ExecutionOptions.located_batch_last`).
 """
 
 from __future__ import annotations
@@ -109,15 +115,42 @@ def time_tolerance(dtype) -> float:
     return max(TIME_TOLERANCE, 4 * float(jnp.finfo(dtype).eps))
 
 
+class _Bracket(NamedTuple):
+    """The root finder's bracket of offsets from the current instant: max_i E_i
+    is glo < 0 at lo and ghi >= 0 at hi, where E is e_hi."""
+
+    lo: Any
+    glo: Any
+    hi: Any
+    ghi: Any
+    e_hi: Any  # (N,) E at hi
+    side: Any  # +1: hi moved last, -1: lo moved last, 0: neither yet
+    iteration: Any
+
+
+class _Search(NamedTuple):
+    """The search of the rest of the step from the current instant (`_search`)."""
+
+    ks: Any  # the stages of its RK4 step, for the continuous extension
+    y_end: Any  # y at t_{k+1}
+    e_end: Any  # (N,) E at t_{k+1}
+    found: Any  # () some sample has some E_i >= 0: `bracket` holds the earliest crossing
+    bracket: _Bracket
+
+
 class _Instant(NamedTuple):
-    """The located loop's state: one scenario at the current instant t_k + h."""
+    """The located loop's state: one scenario at the current instant t_k + h.
+
+    Between iterations a scenario is either done with the step or at an instant
+    whose cascade and search are done (`_begin`) with a crossing bracketed in
+    `search`, which the next iteration (`_instant`) goes to."""
 
     h: Any  # offset of the current instant into the step (seconds)
     y: Any  # state at the current instant
     held: Any
     last_event: Any  # (N,) grid step of each agent's last broadcast
     offset: Any  # (N,) its offset into that step
-    values: Any  # (N,) E at the current instant (the decision of the next iteration)
+    values: Any  # (N,) E at the current instant
     force: Any  # () the initial broadcast is still due (k = 0)
     fired_here: Any  # (N,) fired at the current instant
     located: Any  # () located instants so far in this step
@@ -126,7 +159,8 @@ class _Instant(NamedTuple):
     short_gaps: Any  # (N,) broadcasts less than dt after the previous one
     done: Any  # () reached t_{k+1}
     overflow: Any  # () the cap was reached in this step
-    iteration: Any  # () loop iterations (a bound against any hang)
+    iteration: Any  # () searches in this step (a bound against any hang)
+    search: Any  # (`_Search`) the search from the current instant; None before the first
 
 
 def _since(k, h, last_event, offset, dt):
@@ -157,21 +191,29 @@ def dense_output(y0, h, ks, theta):
     return jax.tree_util.tree_map(lambda yi, *k: yi + h * sum(w * kj for w, kj in zip(weights, k)), y0, *ks)
 
 
-def _search(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values):
-    """The search's RK4 step from t_k + h0 to t_{k+1} and the triggers at its
-    samples: (E along the step's continuous extension as a function of the offset
-    h from t_k + h0, the sample offsets, E at each, y at t_{k+1})."""
+def _extension(sc, mech, dt, k, h0, y0, held, last_event, offset, ks):
+    """E along the continuous extension of the step from y0 at t_k + h0 to
+    t_{k+1} whose stages are `ks`, as a function of the offset h from t_k + h0."""
     t0 = k * dt + h0
     since0 = _since(k, h0, last_event, offset, dt)
     h_rem = dt - h0
-    ks, y_end = stages(sc, mech, method, t0, y0, h_rem, held, dt=dt)
 
     def trig(h):
         y = dense_output(y0, h_rem, ks, h / h_rem)
         return trigger_values(sc, mech, dt, t0 + h, since0 + h, y, held, located=True)
 
-    # The samples (see LOCATE_SAMPLES); the last is the step's end, evaluated from
-    # the end state as the next step's instant t_{k+1} sees it.
+    return trig
+
+
+def _search(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values) -> _Search:
+    """The search's RK4 step from t_k + h0 to t_{k+1} (`values`: E at t_k + h0)
+    and the triggers at its samples (LOCATE_SAMPLES): the earliest sample with
+    some E_i >= 0 bounds the bracket, the sample before it opens it."""
+    h_rem = dt - h0
+    ks, y_end = stages(sc, mech, method, k * dt + h0, y0, h_rem, held, dt=dt)
+    trig = _extension(sc, mech, dt, k, h0, y0, held, last_event, offset, ks)
+    # The last sample is the step's end, evaluated from the end state as the next
+    # step's instant t_{k+1} sees it.
     e_end = trigger_values(sc, mech, dt, (k + 1) * dt, _since(k + 1, 0.0, last_event, offset, dt), y_end, held,
                            located=True)
     hs, es = [jnp.zeros_like(h_rem)], [values]
@@ -181,27 +223,6 @@ def _search(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values):
         es.append(trig(h))
     hs.append(h_rem)
     es.append(e_end)
-    return trig, hs, es, y_end
-
-
-def locate(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values, tol_h):
-    """The earliest h in (0, dt - h0] where some E_i(t_k + h0 + h) >= 0 along the
-    step from y0 at t_k + h0 to t_{k+1} with `held` constant (`values`: E at h = 0).
-
-    One RK4 step over the rest of the grid step (4 right-hand side evaluations) and
-    its continuous extension (`dense_output`): the samples and the root finder
-    evaluate the triggers along that extension and never integrate again.
-
-    Returns (found, h_root, E at h_root, y at the step's end, E there). h_root is
-    the upper end of the final bracket (some E_i >= 0 there along the extension),
-    within `tol_h` of the crossing (or an exact root). E at h_root is returned as
-    evaluated here, so that the agents found are the ones that fire (evaluated
-    again from the integrated state, a trigger at zero could come out just below
-    it, and the instant would pass with nobody firing).
-    """
-    trig, hs, es, y_end = _search(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values)
-    h_rem = dt - h0
-    e_end = es[-1]
     gs = [jnp.max(e) for e in es]
     # The earliest sample with some E_i >= 0 (written as masks from the last back).
     found = jnp.zeros((), bool)
@@ -212,41 +233,74 @@ def locate(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values, to
         lo, glo = jnp.where(hit, hs[j - 1], lo), jnp.where(hit, gs[j - 1], glo)
         hi, ghi = jnp.where(hit, hs[j], hi), jnp.where(hit, gs[j], ghi)
         e_hi = jnp.where(hit, es[j], e_hi)
-    found = found & (h_rem > 0)
+    zero = jnp.zeros((), jnp.int32)
+    return _Search(ks=ks, y_end=y_end, e_end=e_end, found=found & (h_rem > 0),
+                   bracket=_Bracket(lo, glo, hi, ghi, e_hi, zero, zero))
 
-    class Bracket(NamedTuple):
-        lo: Any
-        glo: Any
-        hi: Any
-        ghi: Any
-        e_hi: Any  # (N,) E at hi
-        side: Any  # +1: hi moved last, -1: lo moved last, 0: neither yet
-        iteration: Any
+
+def _refine(trig, found, bracket: _Bracket, tol_h) -> _Bracket:
+    """Illinois on the bracket of `_search` along the extension `trig`, to a
+    width of `tol_h` (or an exact root at hi)."""
+
+    # The loop carries the bracket as one float and one int array: under a batch
+    # every leaf of a while loop's state costs a select and often a copy per
+    # iteration, and at the queue's few scenarios those operations, not the
+    # arithmetic, were most of the root finder's time (7 leaves: 12 of its 16
+    # operations per iteration at N = 6).
+    def pack(b):
+        return (jnp.concatenate([jnp.stack([b.lo, b.glo, b.hi, b.ghi]), b.e_hi]),
+                jnp.stack([b.side, b.iteration]))
+
+    def unpack(c):
+        f, i = c
+        return _Bracket(f[0], f[1], f[2], f[3], f[4:], i[0], i[1])
 
     def work(b):
         # An exact root at hi (a linear trigger such as `Periodic`'s) ends the search.
         return found & (b.hi - b.lo > tol_h) & (b.ghi != 0) & (b.iteration < MAX_ROOT_ITERATIONS)
 
-    def body(b):
+    def body(c):
+        b = unpack(c)
         width = b.hi - b.lo
         secant = b.hi - b.ghi * width / (b.ghi - b.glo)
         ok = (b.glo < 0) & jnp.isfinite(secant) & (secant > b.lo) & (secant < b.hi)
-        c = jnp.where(ok, secant, b.lo + width / 2)
-        ec = trig(c)
-        gc = jnp.max(ec)
-        up = gc >= 0  # the crossing is at or before c
+        x = jnp.where(ok, secant, b.lo + width / 2)
+        ex = trig(x)
+        gx = jnp.max(ex)
+        up = gx >= 0  # the crossing is at or before x
         # Illinois: an end kept twice in a row has its value halved.
-        glo = jnp.where(up, jnp.where(b.side == 1, b.glo / 2, b.glo), gc)
-        ghi = jnp.where(up, gc, jnp.where(b.side == -1, b.ghi / 2, b.ghi))
-        new = Bracket(lo=jnp.where(up, b.lo, c), glo=glo, hi=jnp.where(up, c, b.hi), ghi=ghi,
-                      e_hi=jnp.where(up, ec, b.e_hi),
-                      side=jnp.where(up, 1, -1).astype(jnp.int32),
-                      iteration=b.iteration + 1)
-        return _where(work(b), new, b)
+        glo = jnp.where(up, jnp.where(b.side == 1, b.glo / 2, b.glo), gx)
+        ghi = jnp.where(up, gx, jnp.where(b.side == -1, b.ghi / 2, b.ghi))
+        new = _Bracket(lo=jnp.where(up, b.lo, x), glo=glo, hi=jnp.where(up, x, b.hi), ghi=ghi,
+                       e_hi=jnp.where(up, ex, b.e_hi),
+                       side=jnp.where(up, 1, -1).astype(jnp.int32),
+                       iteration=b.iteration + 1)
+        return pack(new)
 
-    b = Bracket(lo, glo, hi, ghi, e_hi, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
-    b = lax.while_loop(work, body, b)
-    return found, b.hi, b.e_hi, y_end, e_end
+    return unpack(lax.while_loop(lambda c: work(unpack(c)), body, pack(bracket)))
+
+
+def locate(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values, tol_h):
+    """The earliest h in (0, dt - h0] where some E_i(t_k + h0 + h) >= 0 along the
+    step from y0 at t_k + h0 to t_{k+1} with `held` constant (`values`: E at h = 0).
+
+    One RK4 step over the rest of the grid step (4 right-hand side evaluations) and
+    its continuous extension (`dense_output`): the samples (`_search`) and the root
+    finder (`_refine`) evaluate the triggers along that extension and never
+    integrate again. The located loop runs the two halves in different iterations
+    (`_begin`, `_instant`); this is their composition.
+
+    Returns (found, h_root, E at h_root, y at the step's end, E there). h_root is
+    the upper end of the final bracket (some E_i >= 0 there along the extension),
+    within `tol_h` of the crossing (or an exact root). E at h_root is returned as
+    evaluated here, so that the agents found are the ones that fire (evaluated
+    again from the integrated state, a trigger at zero could come out just below
+    it, and the instant would pass with nobody firing).
+    """
+    search = _search(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values)
+    trig = _extension(sc, mech, dt, k, h0, y0, held, last_event, offset, search.ks)
+    b = _refine(trig, search.found, search.bracket, tol_h)
+    return search.found, b.hi, b.e_hi, search.y_end, search.e_end
 
 
 def _fire(mech, gate, mask, k, h, y, dt, slack, state: _Instant):
@@ -294,7 +348,8 @@ def _tolerances(dtype, dt):
 
 
 def _step_start(sc, mech, dt, carry: StepCarry):
-    """(the scenario of grid step k, the instant t_k of that step)."""
+    """(the scenario of grid step k, the instant t_k of that step, before its
+    cascade and search: `_begin`)."""
     k, y0 = carry.step, carry.ode
     ahead = carry.ahead
     if sc.switching is not None:
@@ -311,86 +366,127 @@ def _step_start(sc, mech, dt, carry: StepCarry):
         h=jnp.zeros((), dtype), y=y0, held=carry.held, last_event=carry.last_event, offset=carry.event_offset,
         values=ahead, force=(k == 0) & mech.initial_broadcast, fired_here=jnp.zeros(sc.x.shape, bool),
         located=jnp.zeros((), jnp.int32), events=zeros, min_gap=jnp.asarray(jnp.inf, dtype),
-        short_gaps=zeros, done=carry.diverged, overflow=jnp.zeros((), bool), iteration=jnp.zeros((), jnp.int32))
+        short_gaps=zeros, done=carry.diverged, overflow=jnp.zeros((), bool), iteration=jnp.zeros((), jnp.int32),
+        search=None)
     return sc, start
 
 
 def _has_work(s: _Instant, cap):
-    # Every iteration either locates an instant (at most cap) or ends the step, so
-    # the bound cap + 2 is never what stops it.
+    # A step has at most cap + 1 searches (the first, and one after each located
+    # instant), so the bound cap + 2 is never what stops it.
     return ~s.done & (s.iteration < cap + 2)
 
 
-def _instant(setting: _Setting, k, s: _Instant) -> _Instant:
-    """One located instant: its cascade, then the search of the rest of the step
-    (one RK4 step and its continuous extension), then one more RK4 step to the
-    root found (the state between events stays of order 4) and its polish; or,
-    without a root, the step's end."""
-    sc, mech, gate, method, options, dt, cap = setting
+def _trigger(setting: _Setting, k, h, y, s: _Instant):
+    """E at t_k + h from the state y there, with the held values of `s`."""
+    sc, mech, dt = setting.sc, setting.mech, setting.dt
+    return trigger_values(sc, mech, dt, k * dt + h, _since(k, h, s.last_event, s.offset, dt), y, s.held,
+                          located=True)
+
+
+# What a cascade round changes: the loop over rounds carries only these (every
+# leaf of a while loop's state costs a select and often a copy per iteration).
+_CASCADE_FIELDS = ("held", "last_event", "offset", "values", "force", "fired_here", "events", "min_gap",
+                   "short_gaps")
+
+
+def _cascade(setting: _Setting, k, s: _Instant) -> _Instant:
+    """Fire at the current instant until no new agent's trigger holds (at most N
+    rounds; each one trigger evaluation). A scenario done with the step has none."""
+    mech, gate, dt, n = setting.mech, setting.gate, setting.dt, setting.sc.n_agents
+    _, slack = _tolerances(setting.sc.dtype, dt)
+
+    def state(c):
+        return s._replace(**dict(zip(_CASCADE_FIELDS, c[0])))
+
+    def due(c):
+        s = state(c)
+        return ~s.done & jnp.any(((s.values >= 0) | s.force) & ~s.fired_here) & (c[1] <= n)
+
+    def round_(c):
+        s = state(c)
+        new = ((s.values >= 0) | s.force) & ~s.fired_here
+        s = _fire(mech, gate, new, k, s.h, s.y, dt, slack, s)
+        s = s._replace(force=jnp.zeros((), bool), values=_trigger(setting, k, s.h, s.y, s))
+        return tuple(getattr(s, f) for f in _CASCADE_FIELDS), c[1] + 1
+
+    c = lax.while_loop(due, round_, (tuple(getattr(s, f) for f in _CASCADE_FIELDS), jnp.zeros((), jnp.int32)))
+    return state(c)._replace(fired_here=jnp.zeros_like(s.fired_here))
+
+
+def _begin(setting: _Setting, k, s: _Instant) -> _Instant:
+    """The current instant's cascade, then the search of the rest of the step from
+    it (`_search`): a scenario with no crossing bracketed ends the step at
+    t_{k+1}; the others keep the bracket for `_instant`. A scenario done with
+    the step (diverged) is returned as it came."""
+    sc, mech, _, method, _, dt, _ = setting
+    c = _cascade(setting, k, s)
+    search = _search(sc, mech, method, dt, k, c.h, c.y, c.held, c.last_event, c.offset, c.values)
+    # Masks on the fields that differ only: a select per leaf of the whole state
+    # (the search's stages included) was a large share of an instant's operations.
+    # A scenario that came done is unchanged by the cascade (it has no rounds).
+    ends = ~search.found & ~s.done
+    return c._replace(h=jnp.where(ends, jnp.asarray(dt, sc.dtype), c.h), y=_where(ends, search.y_end, c.y),
+                      values=jnp.where(ends, search.e_end, c.values), done=c.done | ends,
+                      iteration=c.iteration + 1, search=search)
+
+
+def _polish(setting: _Setting, k, s: _Instant, h_root, e_root):
+    """The root found along the continuous extension, moved by one Newton step on
+    the integrated state: (h, y there, E there with the crossing agents at >= 0).
+    The extension's error, O(h^4) where RK4's is O(h^5), would otherwise shift
+    every event by up to ~1e-7 of its time scale in float64 and, through the held
+    values, the states after it."""
+    sc, mech, _, method, _, dt, _ = setting
     dtype = sc.dtype
-    tol_h, slack = _tolerances(dtype, dt)
-    n = sc.n_agents
+    t0 = k * dt + s.h
+    # Straight-line RK4 (`stages`), not `integrate`'s loop over stages: in the queue's
+    # few scenarios the loop's copies of its state cost more than it saves.
+    _, y_root = stages(sc, mech, method, t0, s.y, h_root, s.held, dt=dt)
+    f_root = rhs(sc, mech, dt, t0 + h_root, y_root, s.held)
 
-    def trig(h, y, s):
-        return trigger_values(sc, mech, dt, k * dt + h, _since(k, h, s.last_event, s.offset, dt), y, s.held,
-                              located=True)
-
-    def cascade(s):
-        """Fire at the current instant until no new agent's trigger holds
-        (at most N rounds; each one trigger evaluation)."""
-        def due(c):
-            s, rounds = c
-            return jnp.any(((s.values >= 0) | s.force) & ~s.fired_here) & (rounds <= n)
-
-        def round_(c):
-            s, rounds = c
-            new = ((s.values >= 0) | s.force) & ~s.fired_here
-            s = _fire(mech, gate, new, k, s.h, s.y, dt, slack, s)
-            s = s._replace(force=jnp.zeros((), bool), values=trig(s.h, s.y, s))
-            return _where(due(c), s, c[0]), rounds + 1
-
-        s, _ = lax.while_loop(due, round_, (s, jnp.zeros((), jnp.int32)))
-        return s._replace(fired_here=jnp.zeros_like(s.fired_here))
-
-    def polish(s, h_root, e_root):
-        """The root found along the continuous extension, moved by one Newton step
-        on the integrated state: (h, y there, E there with the crossing agents at
-        >= 0). The extension's error, O(h^4) where RK4's is O(h^5), would
-        otherwise shift every event by up to ~1e-7 of its time scale in float64
-        and, through the held values, the states after it."""
-        t0 = k * dt + s.h
-        y_root = integrate(sc, mech, method, t0, s.y, h_root, s.held, options, dt=dt)
-        f_root = rhs(sc, mech, dt, t0 + h_root, y_root, s.held)
-
-        def along(delta):  # E at h_root + delta along the flow's tangent
-            y = jax.tree_util.tree_map(lambda a, b: a + delta * b, y_root, f_root)
-            return trig(s.h + h_root + delta, y, s)
-
-        zero = jnp.zeros((), dtype)
-        e_int, slope = jax.jvp(along, (zero,), (jnp.ones((), dtype),))
-        crossing = e_root >= 0
-        rising = crossing & (slope > 0)
-        delta = jnp.min(jnp.where(rising, -e_int / jnp.where(rising, slope, 1.0), jnp.inf))
-        h_rem = dt - s.h
-        ok = jnp.isfinite(delta) & (jnp.abs(delta) <= POLISH_LIMIT * h_rem) & (h_root + delta > 0) \
-            & (h_root + delta <= h_rem)
-        delta = jnp.where(ok, delta, zero)
-        # y at the polished root: one Euler step of length delta from y_root, an
-        # error O(delta^2) (delta ~ 1e-7 of the time scale of E).
+    def along(delta):  # E at h_root + delta along the flow's tangent
         y = jax.tree_util.tree_map(lambda a, b: a + delta * b, y_root, f_root)
-        values = e_int + delta * slope
-        return h_root + delta, y, jnp.where(crossing, jnp.maximum(values, 0.0), values)
+        return _trigger(setting, k, s.h + h_root + delta, y, s)
 
-    s = cascade(s)
-    found, h_root, e_root, y_end, e_end = locate(sc, mech, method, dt, k, s.h, s.y, s.held,
-                                                 s.last_event, s.offset, s.values, tol_h)
-    over = found & (s.located >= cap)
-    to_root = found & ~over
-    h_root, y_root, values = polish(s, h_root, e_root)
-    return s._replace(h=jnp.where(to_root, s.h + h_root, jnp.asarray(dt, dtype)),
-                      y=_where(to_root, y_root, y_end), values=jnp.where(to_root, values, e_end),
-                      located=s.located + to_root.astype(jnp.int32), done=~to_root,
-                      overflow=s.overflow | over, iteration=s.iteration + 1)
+    zero = jnp.zeros((), dtype)
+    e_int, slope = jax.jvp(along, (zero,), (jnp.ones((), dtype),))
+    crossing = e_root >= 0
+    rising = crossing & (slope > 0)
+    delta = jnp.min(jnp.where(rising, -e_int / jnp.where(rising, slope, 1.0), jnp.inf))
+    h_rem = dt - s.h
+    ok = jnp.isfinite(delta) & (jnp.abs(delta) <= POLISH_LIMIT * h_rem) & (h_root + delta > 0) \
+        & (h_root + delta <= h_rem)
+    delta = jnp.where(ok, delta, zero)
+    # y at the polished root: one Euler step of length delta from y_root, an
+    # error O(delta^2) (delta ~ 1e-7 of the time scale of E).
+    y = jax.tree_util.tree_map(lambda a, b: a + delta * b, y_root, f_root)
+    values = e_int + delta * slope
+    return h_root + delta, y, jnp.where(crossing, jnp.maximum(values, 0.0), values)
+
+
+def _advance(setting: _Setting, k, s: _Instant) -> _Instant:
+    """From an instant with a crossing bracketed (`_begin`): the root (`_refine`),
+    then one more RK4 step to it (the state between events stays of order 4) and
+    its polish. At the cap the rest of the step is the grid's instead: the
+    search's step to t_{k+1}, the step flagged."""
+    sc, mech, _, _, _, dt, cap = setting
+    tol_h, _ = _tolerances(sc.dtype, dt)
+    search = s.search
+    trig = _extension(sc, mech, dt, k, s.h, s.y, s.held, s.last_event, s.offset, search.ks)
+    b = _refine(trig, search.found, search.bracket, tol_h)
+    h_root, y_root, values = _polish(setting, k, s, b.hi, b.e_hi)
+    over = s.located >= cap
+    return s._replace(h=jnp.where(over, jnp.asarray(dt, sc.dtype), s.h + h_root),
+                      y=_where(over, search.y_end, y_root), values=jnp.where(over, search.e_end, values),
+                      located=s.located + (~over).astype(jnp.int32), done=s.done | over,
+                      overflow=s.overflow | over)
+
+
+def _instant(setting: _Setting, k, s: _Instant) -> _Instant:
+    """One located instant from a scenario with a crossing bracketed: go there
+    (`_advance`), fire its cascade and search the rest of the step (`_begin`)."""
+    return _begin(setting, k, _advance(setting, k, s))
 
 
 def _step_end(metrics, bound, carry: StepCarry, state: _Instant):
@@ -412,10 +508,11 @@ def _step_end(metrics, bound, carry: StepCarry, state: _Instant):
 
 def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: StepCarry, *, cap: int):
     """One grid step t_k -> t_{k+1} with located events (module docstring); returns
-    the new carry and each agent's broadcasts in the step ((N,) int32). With
-    `options.located_queue` (the default) and a batch larger than it, a step
-    without events is done by its search alone and the instants of the others run
-    in a work queue (`_instants`); else a loop of `_instant` masked over the batch."""
+    the new carry and each agent's broadcasts in the step ((N,) int32). Every
+    scenario's step starts with its cascade at t_k and its search (`_begin`), which
+    ends a step without events; with `options.located_queue` (the default) and a
+    batch larger than it, the instants of the others run in a work queue
+    (`_instants`); else a loop of `_instant` masked over the batch."""
     k, y0 = carry.step, carry.ode
     sc, start = _step_start(sc, mech, dt, carry)
     if mech.continuous_hold:
@@ -430,10 +527,11 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
         state = state._replace(values=values, done=jnp.ones((), bool))
         return _step_end(metrics, bound, carry, state)
     setting = _Setting(sc, mech, gate, method, options, dt, cap)
+    state = _begin(setting, k, start)
     if options.located_queue:
-        state = _instants(setting, k, start, options.located_queue)
+        state = _instants(setting, k, state, options.located_queue)
     else:
-        state = _step_instants(setting, k, start)
+        state = _step_instants(setting, k, state)
     return _step_end(metrics, bound, carry, state)
 
 
@@ -447,27 +545,10 @@ def _step_instants(setting: _Setting, k, s: _Instant) -> _Instant:
     return lax.while_loop(lambda s: _has_work(s, setting.cap), lambda s: _next_instant(setting, k, s), s)
 
 
-def _quiet_step(setting: _Setting, k, start: _Instant) -> _Instant:
-    """A step without events, done at once: a scenario whose triggers are all below
-    zero at t_k (and not due to broadcast at k = 0) and at every sample of the
-    step's search ends the step at t_{k+1}, as its first `_instant` would (the same
-    search, with no cascade round and no root); any other scenario is returned as
-    it came, to find its instants. Only the search runs for every scenario of a
-    batch: the work queue of `_instants` then takes only the busy ones."""
-    sc, mech, _, method, _, dt, _ = setting
-    _, _, es, y_end = _search(sc, mech, method, dt, k, start.h, start.y, start.held, start.last_event,
-                              start.offset, start.values)
-    busy = start.force | jnp.any(jnp.stack([jnp.max(e) for e in es]) >= 0)
-    done = start._replace(h=jnp.asarray(dt, sc.dtype), y=y_end, values=es[-1], done=jnp.ones((), bool),
-                          iteration=start.iteration + 1)
-    return _where(~start.done & ~busy, done, start)
-
-
 def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
-    """The located instants of the step (a loop of `_instant` while the scenario
-    has work); under a batch larger than `queue`, the steps without events done at
-    once (`_quiet_step`) and the others' instants in a work queue of `queue`
-    scenarios.
+    """The located instants of the step after its first search (a loop of
+    `_instant` while the scenario has work); under a batch larger than `queue`,
+    the instants in a work queue of `queue` scenarios.
 
     A `lax.while_loop` whose condition is batched runs its body for the whole
     batch while some scenario has work, each scenario's update masked: a step costs
@@ -477,15 +558,18 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
     takes each of them one instant further (`_instant` under `jax.vmap`) and
     scatters them back, until no scenario has work: the step costs about
     max(busiest scenario's instants, instants of all scenarios / queue)
-    iterations of `queue` scenarios. While more than `WHOLE_BATCH_SHARE` of the
-    batch has work (at k = 0, or a batch that chatters), iterations take the whole
-    batch as the plain loop does. Per scenario the sequence of instants is the one
-    of the plain loop (a scenario that waits for a place changes nothing), so no
-    number depends on the batch, its order or `queue`. The trade-offs: a gather
-    and a scatter per iteration of each scenario's setting and loop state, packed
-    into one array per dtype (`_Packing`); the loops inside an instant
-    (cascade, root finding) run for the busiest of `queue` scenarios, so a smaller
-    queue wastes less on scenarios out of step and a larger one has fewer
+    iterations of `queue` scenarios. A step without events never enters (its
+    first search, `_begin`, ended it), and a scenario with r located instants in
+    the step enters for r iterations, since each instant ends with the search of
+    the rest of the step. While more than `WHOLE_BATCH_SHARE` of the batch has work
+    (at k = 0, or a batch that chatters), iterations take the whole batch as the
+    plain loop does. Per scenario the sequence of instants is the one of the plain
+    loop (a scenario that waits for a place changes nothing), so no number depends
+    on the batch, its order or `queue`. The trade-offs: a gather and a scatter per
+    iteration of each scenario's setting and loop state (with its search's
+    stages), packed into one array per dtype (`_Packing`); the loops inside an
+    instant (root finding, cascade) run for the busiest of `queue` scenarios, so a
+    smaller queue wastes less on scenarios out of step and a larger one has fewer
     iterations; and the instant is compiled twice (whole batch and queue), about
     4-7 s more per located program, where the batch on a device is larger than
     `queue` (a smaller one runs the plain loop, as `located_queue=0`). README,
@@ -500,9 +584,6 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
 
     def has_work(s):
         return _has_work(s, setting.cap)
-
-    def quiet(sc, mech, k, dt, s):
-        return _quiet_step(scenario_setting(sc, mech, dt), k, s)
 
     @custom_vmap
     def finish(sc, mech, k, dt, s):
@@ -523,7 +604,6 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
         if axis_size <= queue:  # the queue would hold the whole batch: the plain loop
             s = lax.while_loop(lambda s: jnp.any(has_work(s)), whole, s)
             return s, jax.tree_util.tree_map(lambda _: True, s)
-        s = jax.vmap(quiet, in_axes=in_axes)(sc, mech, k, dt, s)
         # While most of the batch has work (k = 0, a chattering or Zeno batch), an
         # iteration takes the whole batch, masked, with no gather or scatter; then
         # the queue. A scenario's work only ends within a step: the count only falls.
@@ -605,17 +685,24 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
 
     One loop over located instants instead of a loop over grid steps with a loop
     over instants inside: each iteration takes every scenario one instant further
-    (to its next root or to the end of its step, then on to its next step), so
-    that under a batch the scenarios do not wait for each other at every grid
-    step. A batch then costs what its busiest scenario costs over the whole run,
-    max over scenarios of (steps + located instants) iterations, not the sum over
-    steps of each step's busiest scenario. The price: every iteration also does a
-    step's end (the divergence freeze and the metrics) and start, masked. Not for
-    `Mechanism.continuous_hold` rules (one iteration per step: `located_step`).
+    (to its next root, or from the end of its step to the next step's start), then
+    searches on from there (`_begin`), so that under a batch the scenarios do not
+    wait for each other at every grid step. A batch then costs what its busiest
+    scenario costs over the whole run, max over scenarios of (steps + located
+    instants) iterations, not the sum over steps of each step's busiest scenario.
+    The price: every iteration also does a step's end (the divergence freeze and
+    the metrics) and start, masked. Not for `Mechanism.continuous_hold` rules (one
+    iteration per step: `located_step`).
     """
     k_end = carry.step + length
     count = jnp.zeros(carry.ode.x.shape, jnp.int32)
+
+    def setting_at(k):
+        sc_k = sc.at_step(k, dt) if sc.switching is not None else sc
+        return _Setting(sc_k, mech, gate, method, options, dt, cap)
+
     _, start = _step_start(sc, mech, dt, carry)
+    start = _begin(setting_at(carry.step), carry.step, start)
 
     def pending(state):
         # A diverged scenario's steps change nothing but its step counter (see
@@ -626,13 +713,15 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
     def body(state):
         carry, s, count = state
         k = carry.step
-        sc_k = sc.at_step(k, dt) if sc.switching is not None else sc
-        s = _next_instant(_Setting(sc_k, mech, gate, method, options, dt, cap), k, s)
+        s = _where(_has_work(s, cap), _advance(setting_at(k), k, s), s)
+        # A scenario done with its step ends it and starts the next; either way the
+        # search goes on from where it now is (one search per iteration).
         ended = ~_has_work(s, cap)
         new_carry, events = _step_end(metrics, bound, carry, s)
         _, s_next = _step_start(sc, mech, dt, new_carry)
         carry = _where(ended, new_carry, carry)
-        s = _where(ended, s_next, s)
+        s = _where(ended, s_next._replace(search=s.search), s)
+        s = _begin(setting_at(carry.step), carry.step, s)
         return carry, s, count + jnp.where(ended, events, 0)
 
     carry, _, count = lax.while_loop(pending, body, (carry, start, count))
