@@ -160,7 +160,7 @@ class _Instant(NamedTuple):
     done: Any  # () reached t_{k+1}
     overflow: Any  # () the cap was reached in this step
     iteration: Any  # () searches in this step (a bound against any hang)
-    search: Any  # (`_Search`) the search from the current instant; None before the first
+    search: Any  # (`_Search`) the search from the current instant (zeros before the first)
 
 
 def _since(k, h, last_event, offset, dt):
@@ -242,18 +242,21 @@ def _refine(trig, found, bracket: _Bracket, tol_h) -> _Bracket:
     """Illinois on the bracket of `_search` along the extension `trig`, to a
     width of `tol_h` (or an exact root at hi)."""
 
-    # The loop carries the bracket as one float and one int array: under a batch
-    # every leaf of a while loop's state costs a select and often a copy per
-    # iteration, and at the queue's few scenarios those operations, not the
-    # arithmetic, were most of the root finder's time (7 leaves: 12 of its 16
-    # operations per iteration at N = 6).
-    def pack(b):
-        return (jnp.concatenate([jnp.stack([b.lo, b.glo, b.hi, b.ghi]), b.e_hi]),
-                jnp.stack([b.side, b.iteration]))
+    # The loop carries the bracket as one array (side and iteration, small
+    # integers, exact as floats): under a batch every leaf of a while loop's state
+    # costs a select and often a copy per iteration, and at the queue's few
+    # scenarios those operations, not the arithmetic, were most of the root
+    # finder's time (7 leaves: 12 of its 16 operations per iteration at N = 6).
+    # One leaf batched from the start also spares `jax.vmap`'s while-loop rule
+    # a second pass over the body (tracing time).
+    dtype = jnp.result_type(bracket.lo)
 
-    def unpack(c):
-        f, i = c
-        return _Bracket(f[0], f[1], f[2], f[3], f[4:], i[0], i[1])
+    def pack(b):
+        scalars = [b.lo, b.glo, b.hi, b.ghi, b.side.astype(dtype), b.iteration.astype(dtype)]
+        return jnp.concatenate([jnp.stack(scalars), b.e_hi.astype(dtype)])
+
+    def unpack(f):
+        return _Bracket(f[0], f[1], f[2], f[3], f[6:], f[4].astype(jnp.int32), f[5].astype(jnp.int32))
 
     def work(b):
         # An exact root at hi (a linear trigger such as `Periodic`'s) ends the search.
@@ -277,7 +280,8 @@ def _refine(trig, found, bracket: _Bracket, tol_h) -> _Bracket:
                        iteration=b.iteration + 1)
         return pack(new)
 
-    return unpack(lax.while_loop(lambda c: work(unpack(c)), body, pack(bracket)))
+    b = unpack(lax.while_loop(lambda c: work(unpack(c)), body, pack(bracket)))
+    return b._replace(e_hi=b.e_hi.astype(bracket.e_hi.dtype))
 
 
 def locate(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values, tol_h):
@@ -347,9 +351,10 @@ def _tolerances(dtype, dt):
     return rel * dt, 16 * rel
 
 
-def _step_start(sc, mech, dt, carry: StepCarry):
+def _step_start(sc, mech, method, dt, carry: StepCarry):
     """(the scenario of grid step k, the instant t_k of that step, before its
-    cascade and search: `_begin`)."""
+    cascade and search: `_begin`; its `search` holds zeros of the search's shapes,
+    so that the loop state has one structure from the start)."""
     k, y0 = carry.step, carry.ode
     ahead = carry.ahead
     if sc.switching is not None:
@@ -368,7 +373,9 @@ def _step_start(sc, mech, dt, carry: StepCarry):
         located=jnp.zeros((), jnp.int32), events=zeros, min_gap=jnp.asarray(jnp.inf, dtype),
         short_gaps=zeros, done=carry.diverged, overflow=jnp.zeros((), bool), iteration=jnp.zeros((), jnp.int32),
         search=None)
-    return sc, start
+    shapes = jax.eval_shape(lambda s: _search(sc, mech, method, dt, k, s.h, s.y, s.held, s.last_event, s.offset,
+                                              s.values), start)
+    return sc, start._replace(search=jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes))
 
 
 def _has_work(s: _Instant, cap):
@@ -418,7 +425,7 @@ def _begin(setting: _Setting, k, s: _Instant) -> _Instant:
     """The current instant's cascade, then the search of the rest of the step from
     it (`_search`): a scenario with no crossing bracketed ends the step at
     t_{k+1}; the others keep the bracket for `_instant`. A scenario done with
-    the step (diverged) is returned as it came."""
+    the step (diverged) is returned as it came, with this search."""
     sc, mech, _, method, _, dt, _ = setting
     c = _cascade(setting, k, s)
     search = _search(sc, mech, method, dt, k, c.h, c.y, c.held, c.last_event, c.offset, c.values)
@@ -514,7 +521,7 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
     batch larger than it, the instants of the others run in a work queue
     (`_instants`); else a loop of `_instant` masked over the batch."""
     k, y0 = carry.step, carry.ode
-    sc, start = _step_start(sc, mech, dt, carry)
+    sc, start = _step_start(sc, mech, method, dt, carry)
     if mech.continuous_hold:
         # Continuous communication: the grid step with held values following the state.
         _, slack = _tolerances(sc.dtype, dt)
@@ -527,11 +534,10 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
         state = state._replace(values=values, done=jnp.ones((), bool))
         return _step_end(metrics, bound, carry, state)
     setting = _Setting(sc, mech, gate, method, options, dt, cap)
-    state = _begin(setting, k, start)
     if options.located_queue:
-        state = _instants(setting, k, state, options.located_queue)
+        state = _instants(setting, k, start, options.located_queue)
     else:
-        state = _step_instants(setting, k, state)
+        state = _step_instants(setting, k, start)
     return _step_end(metrics, bound, carry, state)
 
 
@@ -540,15 +546,23 @@ def _next_instant(setting: _Setting, k, s: _Instant) -> _Instant:
     return _where(_has_work(s, setting.cap), _instant(setting, k, s), s)
 
 
-def _step_instants(setting: _Setting, k, s: _Instant) -> _Instant:
-    """The plain loop over the rest of the step's instants (under a batch, masked)."""
-    return lax.while_loop(lambda s: _has_work(s, setting.cap), lambda s: _next_instant(setting, k, s), s)
+def _step_instants(setting: _Setting, k, start: _Instant) -> _Instant:
+    """The step's first search and the loop over its instants (under a batch,
+    masked) as one loop, whose first iteration (no search yet: `iteration` 0)
+    only searches: the program then holds one copy of `_begin` and `_advance`,
+    not two of `_begin` (1.5x the compile time of a small located program, with
+    the search outside the loop), at the price of `_advance` masked off for the
+    whole batch in that first iteration."""
+    def body(s):
+        return _begin(setting, k, _where(s.iteration > 0, _advance(setting, k, s), s))
+
+    return lax.while_loop(lambda s: _has_work(s, setting.cap), body, start)
 
 
 def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
-    """The located instants of the step after its first search (a loop of
-    `_instant` while the scenario has work); under a batch larger than `queue`,
-    the instants in a work queue of `queue` scenarios.
+    """The step's first search and its located instants from its start `s`
+    (`_step_instants`); under a batch larger than `queue`, the first search for
+    the whole batch and the instants in a work queue of `queue` scenarios.
 
     A `lax.while_loop` whose condition is batched runs its body for the whole
     batch while some scenario has work, each scenario's update masked: a step costs
@@ -582,12 +596,18 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
     def lane(sc, mech, k, dt, s):
         return _next_instant(scenario_setting(sc, mech, dt), k, s)
 
+    def begin(sc, mech, k, dt, s):
+        return _begin(scenario_setting(sc, mech, dt), k, s)
+
     def has_work(s):
         return _has_work(s, setting.cap)
 
+    def plain(sc, mech, k, dt, s):
+        return _step_instants(scenario_setting(sc, mech, dt), k, s)
+
     @custom_vmap
     def finish(sc, mech, k, dt, s):
-        return _step_instants(scenario_setting(sc, mech, dt), k, s)
+        return plain(sc, mech, k, dt, s)
 
     @finish.def_vmap
     def _queued(axis_size, in_batched, sc, mech, k, dt, s):
@@ -596,14 +616,17 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
                                    s, b_s)
         axis = functools.partial(jax.tree_util.tree_map, lambda b: 0 if b else None)
         in_axes = (axis(b_sc), axis(b_mech), axis(b_k), axis(b_dt), 0)
+        if axis_size <= queue:  # the queue would hold the whole batch: the plain loop
+            s = jax.vmap(plain, in_axes=in_axes)(sc, mech, k, dt, s)
+            return s, jax.tree_util.tree_map(lambda _: True, s)
         lanes = jax.vmap(lane, in_axes=in_axes)
 
         def whole(s):
             return lanes(sc, mech, k, dt, s)
 
-        if axis_size <= queue:  # the queue would hold the whole batch: the plain loop
-            s = lax.while_loop(lambda s: jnp.any(has_work(s)), whole, s)
-            return s, jax.tree_util.tree_map(lambda _: True, s)
+        # Every scenario's first search, for the whole batch: a step without events
+        # ends there and never enters the loops below.
+        s = jax.vmap(begin, in_axes=in_axes)(sc, mech, k, dt, s)
         # While most of the batch has work (k = 0, a chattering or Zeno batch), an
         # iteration takes the whole batch, masked, with no gather or scatter; then
         # the queue. A scenario's work only ends within a step: the count only falls.
@@ -701,7 +724,7 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
         sc_k = sc.at_step(k, dt) if sc.switching is not None else sc
         return _Setting(sc_k, mech, gate, method, options, dt, cap)
 
-    _, start = _step_start(sc, mech, dt, carry)
+    _, start = _step_start(sc, mech, method, dt, carry)
     start = _begin(setting_at(carry.step), carry.step, start)
 
     def pending(state):
@@ -718,9 +741,9 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
         # search goes on from where it now is (one search per iteration).
         ended = ~_has_work(s, cap)
         new_carry, events = _step_end(metrics, bound, carry, s)
-        _, s_next = _step_start(sc, mech, dt, new_carry)
+        _, s_next = _step_start(sc, mech, method, dt, new_carry)
         carry = _where(ended, new_carry, carry)
-        s = _where(ended, s_next._replace(search=s.search), s)
+        s = _where(ended, s_next, s)
         s = _begin(setting_at(carry.step), carry.step, s)
         return carry, s, count + jnp.where(ended, events, 0)
 
