@@ -171,6 +171,13 @@ def _where(mask, new, old):
     return jax.tree_util.tree_map(lambda a, b: jnp.where(mask, a, b), new, old)
 
 
+def _where_instant(mask, new: _Instant, old: _Instant) -> _Instant:
+    """`_where` on the loop state but its search, which is taken from `new`: the
+    search is read only while a scenario has work, and a mask on its stages (most
+    of the state) cost every masked iteration of a whole batch."""
+    return _where(mask, new._replace(search=None), old._replace(search=None))._replace(search=new.search)
+
+
 def dense_output(y0, h, ks, theta):
     """The state at t0 + theta h along the step of `stages` (0 <= theta <= 1).
 
@@ -543,7 +550,7 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
 
 def _next_instant(setting: _Setting, k, s: _Instant) -> _Instant:
     """`_instant` where the scenario still has work in this step, else `s`."""
-    return _where(_has_work(s, setting.cap), _instant(setting, k, s), s)
+    return _where_instant(_has_work(s, setting.cap), _instant(setting, k, s), s)
 
 
 def _step_instants(setting: _Setting, k, start: _Instant) -> _Instant:
@@ -554,7 +561,7 @@ def _step_instants(setting: _Setting, k, start: _Instant) -> _Instant:
     the search outside the loop), at the price of `_advance` masked off for the
     whole batch in that first iteration."""
     def body(s):
-        return _begin(setting, k, _where(s.iteration > 0, _advance(setting, k, s), s))
+        return _begin(setting, k, _where_instant(s.iteration > 0, _advance(setting, k, s), s))
 
     return lax.while_loop(lambda s: _has_work(s, setting.cap), body, start)
 
@@ -736,14 +743,14 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
     def body(state):
         carry, s, count = state
         k = carry.step
-        s = _where(_has_work(s, cap), _advance(setting_at(k), k, s), s)
+        s = _where_instant(_has_work(s, cap), _advance(setting_at(k), k, s), s)
         # A scenario done with its step ends it and starts the next; either way the
         # search goes on from where it now is (one search per iteration).
         ended = ~_has_work(s, cap)
         new_carry, events = _step_end(metrics, bound, carry, s)
         _, s_next = _step_start(sc, mech, method, dt, new_carry)
         carry = _where(ended, new_carry, carry)
-        s = _where(ended, s_next, s)
+        s = _where_instant(ended, s_next._replace(search=s.search), s)
         s = _begin(setting_at(carry.step), carry.step, s)
         return carry, s, count + jnp.where(ended, events, 0)
 

@@ -62,15 +62,19 @@ class ExecutionOptions:
       for the whole run (`etc_jax.events.located_run`: the scenarios of a batch do
       not wait for each other at every grid step, but every iteration is one for
       the whole batch); False: a scan over grid steps with a loop over the
-      instants of each step inside (`located_step`). The same numbers either way.
+      instants of each step inside (`located_step`). The same numbers either way;
+      since the search is kept in the loop state (2026-12-18) the one loop is
+      2-5x slower than the default queue on the target workload (README,
+      "Located events beside the grid").
     - `located_queue`: in `located_step`, the number of scenarios that the loop over
       a step's instants takes at a time (`etc_jax.events._instants`): a step without
       events is done by its search alone and only the busy scenarios enter the
       loop; 0: the whole batch in the loop, masked. The same numbers either way.
       Measured at N = 6, B = 4096, float32 (README, "Located events beside the
-      grid"): 1.1-1.6x the one loop's rate with 32, the default; 16 was faster
-      for the adaptive ETM and slower for the exponential rule and the
-      chattering baseline, 64 the other way round.
+      grid"): with 32, the default, 1.1-1.6x the one loop's rate before the
+      search was kept in the loop state and 2-5x after; 16 was faster for the
+      adaptive ETM and slower for the exponential rule and the chattering
+      baseline, 64 the other way round (measured before that change).
       Not used with `located_one_loop=True`.
     - `strict_batch_last`: raise `etc_jax._batch_last.BatchLastFallback` where a
       primitive has no batch-last rule instead of falling back to `jax.vmap`
