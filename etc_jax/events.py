@@ -432,7 +432,8 @@ def _begin(setting: _Setting, k, s: _Instant) -> _Instant:
     """The current instant's cascade, then the search of the rest of the step from
     it (`_search`): a scenario with no crossing bracketed ends the step at
     t_{k+1}; the others keep the bracket for `_instant`. A scenario done with
-    the step (diverged) is returned as it came, with this search."""
+    the step (diverged) comes back as it came but for `search` and `iteration`,
+    which nothing reads once a scenario is done."""
     sc, mech, _, method, _, dt, _ = setting
     c = _cascade(setting, k, s)
     search = _search(sc, mech, method, dt, k, c.h, c.y, c.held, c.last_event, c.offset, c.values)
