@@ -14,8 +14,8 @@ integration step and the grid of the metrics; inside one grid step:
    (`step.stages`) gives the state at t_{k+1} and, through RK4's continuous
    extension (`dense_output`, no further right-hand side evaluation), the state
    anywhere in between. The earliest time in (tau, t_{k+1}] where some agent's
-   E_i >= 0 along that extension is located (`locate`: samples, `_search`, then
-   Illinois, `_refine`), the state there is one RK4 step of length h from tau
+   E_i >= 0 along that extension is located (samples, `_search`, then Illinois,
+   `_refine`), the state there is one RK4 step of length h from tau
    (`step.stages`: order 4 between events), and the root is polished by one
    Newton step on that state (`_polish`; the extension is of order 3, and an event time
    from it alone would be off by up to ~1e-7 of the trigger's time scale). The
@@ -82,7 +82,7 @@ from jax.custom_batching import custom_vmap
 from .step import (StepCarry, StepInfo, fire, freeze, initial_carry as _grid_initial_carry, integrate, rhs,
                    stages, trigger_values)
 
-__all__ = ["located_step", "located_run", "initial_carry", "locate", "time_tolerance", "LOCATE_SAMPLES",
+__all__ = ["located_step", "located_run", "initial_carry", "time_tolerance", "LOCATE_SAMPLES",
            "MAX_ROOT_ITERATIONS", "TIME_TOLERANCE"]
 
 # Samples of the remaining step at which the triggers are evaluated before a root
@@ -247,7 +247,13 @@ def _search(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values) -
 
 def _refine(trig, found, bracket: _Bracket, tol_h) -> _Bracket:
     """Illinois on the bracket of `_search` along the extension `trig`, to a
-    width of `tol_h` (or an exact root at hi)."""
+    width of `tol_h` (or an exact root at hi).
+
+    The root is the final bracket's upper end `hi` (some E_i >= 0 there along the
+    extension), within `tol_h` of the crossing, and `e_hi` is E there as
+    evaluated here, so that the agents found are the ones that fire (evaluated
+    again from the integrated state, a trigger at zero could come out just below
+    it, and the instant would pass with nobody firing)."""
 
     # The loop carries the bracket as one array (side and iteration, small
     # integers, exact as floats): under a batch every leaf of a while loop's state
@@ -291,29 +297,6 @@ def _refine(trig, found, bracket: _Bracket, tol_h) -> _Bracket:
     return b._replace(e_hi=b.e_hi.astype(bracket.e_hi.dtype))
 
 
-def locate(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values, tol_h):
-    """The earliest h in (0, dt - h0] where some E_i(t_k + h0 + h) >= 0 along the
-    step from y0 at t_k + h0 to t_{k+1} with `held` constant (`values`: E at h = 0).
-
-    One RK4 step over the rest of the grid step (4 right-hand side evaluations) and
-    its continuous extension (`dense_output`): the samples (`_search`) and the root
-    finder (`_refine`) evaluate the triggers along that extension and never
-    integrate again. The located loop runs the two halves in different iterations
-    (`_begin`, `_instant`); this is their composition.
-
-    Returns (found, h_root, E at h_root, y at the step's end, E there). h_root is
-    the upper end of the final bracket (some E_i >= 0 there along the extension),
-    within `tol_h` of the crossing (or an exact root). E at h_root is returned as
-    evaluated here, so that the agents found are the ones that fire (evaluated
-    again from the integrated state, a trigger at zero could come out just below
-    it, and the instant would pass with nobody firing).
-    """
-    search = _search(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values)
-    trig = _extension(sc, mech, dt, k, h0, y0, held, last_event, offset, search.ks)
-    b = _refine(trig, search.found, search.bracket, tol_h)
-    return search.found, b.hi, b.e_hi, search.y_end, search.e_end
-
-
 def _fire(mech, gate, mask, k, h, y, dt, slack, state: _Instant):
     """Broadcast where `mask` at the current instant, with the gap bookkeeping."""
     since = _since(k, h, state.last_event, state.offset, dt)
@@ -346,7 +329,6 @@ class _Setting(NamedTuple):
     mech: Any
     gate: Any
     method: str
-    options: Any
     dt: Any
     cap: int
 
@@ -434,7 +416,7 @@ def _begin(setting: _Setting, k, s: _Instant) -> _Instant:
     t_{k+1}; the others keep the bracket for `_instant`. A scenario done with
     the step (diverged) comes back as it came but for `search` and `iteration`,
     which nothing reads once a scenario is done."""
-    sc, mech, _, method, _, dt, _ = setting
+    sc, mech, _, method, dt, _ = setting
     c = _cascade(setting, k, s)
     search = _search(sc, mech, method, dt, k, c.h, c.y, c.held, c.last_event, c.offset, c.values)
     # Masks on the fields that differ only: a select per leaf of the whole state
@@ -452,7 +434,7 @@ def _polish(setting: _Setting, k, s: _Instant, h_root, e_root):
     The extension's error, O(h^4) where RK4's is O(h^5), would otherwise shift
     every event by up to ~1e-7 of its time scale in float64 and, through the held
     values, the states after it."""
-    sc, mech, _, method, _, dt, _ = setting
+    sc, mech, _, method, dt, _ = setting
     dtype = sc.dtype
     t0 = k * dt + s.h
     # Straight-line RK4 (`stages`), not `integrate`'s loop over stages: in the queue's
@@ -485,7 +467,7 @@ def _advance(setting: _Setting, k, s: _Instant) -> _Instant:
     then one more RK4 step to it (the state between events stays of order 4) and
     its polish. At the cap the rest of the step is the grid's instead: the
     search's step to t_{k+1}, the step flagged."""
-    sc, mech, _, _, _, dt, cap = setting
+    sc, mech, _, _, dt, cap = setting
     tol_h, _ = _tolerances(sc.dtype, dt)
     search = s.search
     trig = _extension(sc, mech, dt, k, s.h, s.y, s.held, s.last_event, s.offset, search.ks)
@@ -541,7 +523,7 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
         values = trigger_values(sc, mech, dt, (k + 1) * dt, offset_end, y_end, state.held, located=True)
         state = state._replace(values=values, done=jnp.ones((), bool))
         return _step_end(metrics, bound, carry, state)
-    setting = _Setting(sc, mech, gate, method, options, dt, cap)
+    setting = _Setting(sc, mech, gate, method, dt, cap)
     if options.located_queue:
         state = _instants(setting, k, start, options.located_queue)
     else:
@@ -730,7 +712,7 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
 
     def setting_at(k):
         sc_k = sc.at_step(k, dt) if sc.switching is not None else sc
-        return _Setting(sc_k, mech, gate, method, options, dt, cap)
+        return _Setting(sc_k, mech, gate, method, dt, cap)
 
     _, start = _step_start(sc, mech, method, dt, carry)
     start = _begin(setting_at(carry.step), carry.step, start)
