@@ -44,6 +44,7 @@ def main(argv=None):
     import etc_jax as ej
 
     ej.use_host_devices()
+    ej.use_loop_kernels()
     import jax
 
     from etc_jax import simulator

@@ -548,6 +548,7 @@ def parse(argv=None, prog="python -m benchmarks.paper"):
 def main(argv=None, prog="python -m benchmarks.paper"):
     out, setting = parse(argv, prog)
     ej.use_host_devices()  # one host device per core, before JAX's first computation
+    ej.use_loop_kernels()  # each simulation loop one XLA:CPU kernel (etc_jax.sharding)
     t0 = time.perf_counter()
     measurements, traces = measure(setting)
     measurements["timings"]["total"] = time.perf_counter() - t0

@@ -31,6 +31,7 @@ def main(argv=None, prog="python -m benchmarks.tune"):
     from etc_jax.tune import load_tune_config, run_tuning
 
     etc_jax.use_host_devices()  # one host device per core, before JAX's first computation
+    etc_jax.use_loop_kernels()  # each simulation loop one XLA:CPU kernel (etc_jax.sharding)
 
     try:
         config, settings = load_tune_config(args.config)

@@ -6,7 +6,8 @@
 
 Importing etc_jax changes no JAX setting. On a multi-core CPU, call
 `ej.use_host_devices()` first (before JAX's first computation) to run on one host
-device per core (`etc_jax.sharding`).
+device per core, and `ej.use_loop_kernels()` to compile each simulation loop as
+one kernel (`etc_jax.sharding`; the command lines call both).
 """
 
 from . import sharding
@@ -27,7 +28,7 @@ from .mechanisms import (
 )
 from .scenario import EdgeLaplacian, Scenario, check_graph
 from .options import ExecutionOptions
-from .sharding import use_host_devices
+from .sharding import use_host_devices, use_loop_kernels
 from .simulator import FinalState, SimulationResult, Trajectory, simulate
 
 __version__ = "0.1.0"
@@ -80,4 +81,5 @@ __all__ = [
     "sharding",
     "simulate",
     "use_host_devices",
+    "use_loop_kernels",
 ]

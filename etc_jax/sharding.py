@@ -55,6 +55,8 @@ __all__ = [
     "run_batched",
     "default_host_devices",
     "use_host_devices",
+    "LOOP_KERNEL_BYTES",
+    "use_loop_kernels",
 ]
 
 # Bytes one call may use for the state of its batch (chunks beyond it). Override
@@ -89,6 +91,9 @@ LANES = 16
 # The most host (CPU) devices etc_jax asks XLA for by default.
 MAX_HOST_DEVICES = 8
 _AXIS = "batch"
+# What `use_loop_kernels` sets: XLA:CPU compiles a while loop as one kernel when
+# its body accesses fewer bytes than this (jaxlib's default is 1024).
+LOOP_KERNEL_BYTES = 1_000_000_000
 # How the last batch ran (batch, devices, chunk, chunks): a diagnostic.
 LAST_PLAN: dict = {}
 
@@ -293,6 +298,51 @@ def use_host_devices(n: int | None = None) -> int | None:
             f"{count}. Call it right after the imports, or set ETC_JAX_HOST_DEVICES=off to "
             f"keep one device.") from None
     return count
+
+
+_LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
+
+
+def use_loop_kernels(environ=os.environ) -> bool:
+    """Ask XLA:CPU to compile each while loop of a program as one kernel; call it
+    before JAX's first computation.
+
+        import etc_jax
+        etc_jax.use_loop_kernels()
+
+    XLA:CPU (since jaxlib 0.7) runs a program as a sequence of kernels, each
+    dispatched on its own, and a while loop (the scan over grid steps) as its body's
+    kernels once per iteration, unless the body accesses fewer than
+    `xla_cpu_small_while_loop_byte_threshold` bytes (1024 by default): then the loop
+    is compiled as one kernel. A step of a batch of thousands of scenarios
+    accesses more, so every step paid its dispatches. This sets the threshold to
+    `LOOP_KERNEL_BYTES` (`--xla_backend_extra_options=...` appended to XLA_FLAGS):
+    loops whose bodies scatter, sort or call a library keep their kernels. Measured
+    (README, "Performance"): grid runs 1.5-2.2 times as fast with the same numbers
+    bit for bit; located runs no faster, and their rounding can differ (the
+    exponential rule's exp, compiled by the other code generator).
+
+    Leaves XLA_FLAGS alone when it sets xla_backend_extra_options already (the
+    user's choice) or ETC_JAX_LOOP_KERNELS is off. Returns True when it changed
+    XLA_FLAGS. Raises RuntimeError when it would change them after JAX's backends
+    have started (XLA reads XLA_FLAGS once, then). Other backends ignore it.
+    """
+    flags = environ.get("XLA_FLAGS", "")
+    setting = environ.get("ETC_JAX_LOOP_KERNELS", "").strip().lower()
+    if "xla_backend_extra_options" in flags or setting in ("0", "off", "false", "no"):
+        return False
+    if _backends_started():
+        raise RuntimeError(
+            "etc_jax.use_loop_kernels() must run before JAX's first computation: XLA has read "
+            "XLA_FLAGS already. Call it right after the imports, or set ETC_JAX_LOOP_KERNELS=off.")
+    environ["XLA_FLAGS"] = f"{flags} --xla_backend_extra_options={_LOOP_OPTION}={LOOP_KERNEL_BYTES}".strip()
+    return True
+
+
+def _backends_started() -> bool:
+    from jax._src import xla_bridge  # no public way to ask (jax 0.10)
+
+    return xla_bridge.backends_are_initialized()
 
 
 def _has_cpu() -> bool:

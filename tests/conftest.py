@@ -6,8 +6,10 @@ import jax
 import etc_jax
 
 jax.config.update("jax_enable_x64", True)
-# As the command lines do: one host device per core (before any computation).
+# As the command lines do: one host device per core and each simulation loop one
+# XLA:CPU kernel (before any computation; subprocesses inherit XLA_FLAGS).
 etc_jax.use_host_devices()
+etc_jax.use_loop_kernels()
 
 
 import pytest  # noqa: E402

@@ -140,6 +140,64 @@ def test_two_host_devices_give_identical_results():
     assert "identical" in out.stdout
 
 
+_LOOP_KERNELS_RUN = r"""
+import os, sys, jax, numpy as np
+jax.config.update("jax_enable_x64", True)
+import etc_jax as ej
+print(ej.use_loop_kernels(), "xla_cpu_small_while_loop_byte_threshold" in os.environ.get("XLA_FLAGS", ""))
+sys.path.insert(0, "tests")
+from test_sharding import loop_kernel_runs
+np.savez(sys.argv[1], **loop_kernel_runs())
+"""
+
+
+def loop_kernel_runs():
+    """Every field of grid runs of three rules (float64, recorded trajectories)."""
+    rng = np.random.default_rng(3)
+    n = 32
+    graphs = [ej.paper_graph("G1" if i % 2 else "G2") for i in range(n)]
+    sc = ej.Scenario.from_arrays(laplacian=np.stack([g[0] for g in graphs]),
+                                 pinning=np.stack([g[1] for g in graphs]),
+                                 x=rng.uniform(-1, 1, (n, 6)), v=rng.uniform(-1, 1, (n, 6)),
+                                 leader_x=rng.uniform(-1, 1, n), leader_v=rng.uniform(-1, 1, n))
+    out = {}
+    for name, mech in (("adaptive", ej.AdaptiveETM()), ("constant", ej.ConstantThresholdETM(rho=0.1)),
+                       ("exponential", ej.ExponentialETM(c0=0.01, c1=0.1, rate=0.5))):
+        r = ej.simulate(sc, mech, T=0.3, dt=1e-3, record_every=100)
+        for i, leaf in enumerate(jax.tree_util.tree_leaves(r)):
+            out[f"{name}{i}"] = np.asarray(leaf)
+    return out
+
+
+def test_loop_kernels_change_no_grid_number(tmp_path):
+    """`use_loop_kernels` (set here by the conftest, as by the command lines)
+    against XLA:CPU's default in a process without it: every field of a grid run
+    the same bit for bit, three rules."""
+    assert "xla_cpu_small_while_loop_byte_threshold" in os.environ["XLA_FLAGS"]
+    path = tmp_path / "off.npz"
+    out = _devices_in_subprocess(_LOOP_KERNELS_RUN.replace("sys.argv[1]", repr(str(path))),
+                                 ETC_JAX_LOOP_KERNELS="off")
+    assert out.stdout.split("\n")[0].strip() == "False False", out.stdout
+    off, on = np.load(path), loop_kernel_runs()
+    assert sorted(off.files) == sorted(on)
+    for key in off.files:
+        np.testing.assert_array_equal(on[key], off[key], err_msg=key)
+
+
+def test_use_loop_kernels_respects_the_users_choice_and_says_when_too_late():
+    option = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=4096"
+    environ = {"XLA_FLAGS": option}
+    assert sharding.use_loop_kernels(environ) is False and environ["XLA_FLAGS"] == option
+    assert sharding.use_loop_kernels({"ETC_JAX_LOOP_KERNELS": "off"}) is False
+    out = _devices_in_subprocess("import os, etc_jax; print(etc_jax.use_loop_kernels(), os.environ['XLA_FLAGS'])")
+    assert out.stdout.strip() == "True --xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"
+    # The conftest's call set the option before this process's first computation.
+    assert "xla_cpu_small_while_loop_byte_threshold" in os.environ["XLA_FLAGS"]
+    jax.numpy.zeros(1).block_until_ready()
+    with pytest.raises(RuntimeError, match="must run before JAX's first computation"):
+        sharding.use_loop_kernels({"XLA_FLAGS": "--xla_cpu_enable_fast_math=false"})
+
+
 def _devices_in_subprocess(code, **env):
     base = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_NUM_CPU_DEVICES")}
     out = subprocess.run([sys.executable, "-W", "always", "-c", code], cwd=ROOT, capture_output=True,

@@ -71,10 +71,15 @@ def _run_on_worker(fn, args):
     files are named by the client's source, so a worker running other code
     must not contribute)."""
     # The worker's share of the cores (ETC_JAX_HOST_DEVICES in its environment, set
-    # by `DaskExecutor.local`), before its first JAX computation; harmless later on.
-    from ..sharding import use_host_devices
+    # by `DaskExecutor.local`) and its loop kernels, before its first JAX
+    # computation; harmless later on.
+    from ..sharding import use_host_devices, use_loop_kernels
 
     use_host_devices()
+    try:
+        use_loop_kernels()
+    except RuntimeError:  # the worker ran JAX before its first chunk: only its speed differs
+        pass
     t0 = time.perf_counter()
     result = fn(*args)
     return result, time.perf_counter() - t0, _source_digest()
