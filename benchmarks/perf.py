@@ -213,6 +213,7 @@ def run_worker(case):
     impl = case["impl"]
     out = dict(load_start=load_start)
     out.update(_IMPLS[impl](case))
+    out["loop_kernels"] = "xla_cpu_small_while_loop_byte_threshold" in os.environ.get("XLA_FLAGS", "")
     out["load_end"] = os.getloadavg()[0]
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return out
@@ -526,6 +527,8 @@ _IMPLS = dict(etc_jax=_etc_jax, numpy=_numpy, numba=_numba, scipy=_scipy, flops=
 def spawn(case, timeout=300, retry=True):
     env = dict(os.environ, ETC_JAX_HOST_DEVICES="off", JAX_PLATFORMS="cpu")
     env.pop("XLA_FLAGS", None)
+    # The worker asks for loop kernels itself (`main`) unless the case says not to.
+    env["ETC_JAX_LOOP_KERNELS"] = "on" if case.get("loop_kernels", True) else "off"
     if case.get("devices", 1) > 1:
         env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={case['devices']}"
     env["JAX_ENABLE_X64"] = "1" if case.get("dtype") == "float64" else "0"
@@ -585,6 +588,12 @@ def located_cases(quick):
             cases.append(dict(base, mechanism=mech, events=events, label=f"etc_jax, {events} events"))
         cases.append(dict(base, mechanism=mech, events="located", switches=one_loop,
                           label="etc_jax, located events, one loop"))
+    # The target rules also without `etc_jax.use_loop_kernels()` (grid and located),
+    # since it speeds up the grid and not the located runs.
+    for mech in ("adaptive", "exponential"):
+        for events in ("grid", "located"):
+            cases.append(dict(base, mechanism=mech, events=events, loop_kernels=False,
+                              label=f"etc_jax, {events} events, no loop kernels"))
     for events in ("grid", "located"):
         # 20 steps reach the accumulation point near t = 0.018 s.
         cases.append(dict(base, mechanism="adaptive", events=events, graph="zeno", steps=20,
@@ -598,7 +607,7 @@ def located_cases(quick):
     return cases
 
 
-LOCATED_COLUMNS = ["table", "label", "impl", "mechanism", "events", "dtype", "batch", "agents", "graph",
+LOCATED_COLUMNS = ["table", "label", "impl", "mechanism", "events", "loop_kernels", "dtype", "batch", "agents", "graph",
                    "devices", "devices_used", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate",
                    "ratio_located_vs_grid", "ratio_vs_scipy", "triggers_total", "events_per_s", "zeno_suspected",
                    "event_overflow", "diverged", "peak_rss_mb", "load_start", "load_end", "device", "cpu",
@@ -607,16 +616,17 @@ LOCATED_COLUMNS = ["table", "label", "impl", "mechanism", "events", "dtype", "ba
 
 def located_ratios(rows):
     """ratio_located_vs_grid: a located row's rate over the grid row of the same
-    mechanism and graph; ratio_vs_scipy: a located etc_jax row's rate over scipy's
+    mechanism, graph and loop kernels; ratio_vs_scipy: a located etc_jax row's rate over scipy's
     (same mechanism) where there is one."""
-    grid = {(r["mechanism"], r["graph"]): r["rate"] for r in rows
+    grid = {(r["mechanism"], r["graph"], r.get("loop_kernels", True)): r["rate"] for r in rows
             if r.get("rate") and r["impl"] == "etc_jax" and r.get("events") == "grid"}
     scipy = {r["mechanism"]: r["rate"] for r in rows if r.get("rate") and r["impl"] == "scipy"}
     for r in rows:
         if not r.get("rate") or r["impl"] != "etc_jax" or r.get("events") != "located":
             continue
-        if (r["mechanism"], r["graph"]) in grid:
-            r["ratio_located_vs_grid"] = r["rate"] / grid[r["mechanism"], r["graph"]]
+        key = (r["mechanism"], r["graph"], r.get("loop_kernels", True))
+        if key in grid:
+            r["ratio_located_vs_grid"] = r["rate"] / grid[key]
         if r["mechanism"] in scipy and r["graph"] == "per_scenario":
             r["ratio_vs_scipy"] = r["rate"] / scipy[r["mechanism"]]
 
@@ -693,12 +703,14 @@ def run_dense(out, quick, info):
 
 
 # Cumulative: each row adds one optimisation to the one before (float32, two host
-# devices as by default; the last step, the RK4 stage loop, gives the default).
+# devices as by default; all without `etc_jax.use_loop_kernels()`, which the main
+# table's row, the default, adds last).
 ABLATION = [
     ("jax.vmap (the core's program)", dict(batch_last=False, stage_loop=False, trigger_ahead=False)),
     ("+ batch axis last", dict(vector_math=False, stage_loop=False, trigger_ahead=False)),
     ("+ vectorised sin", dict(stage_loop=False, trigger_ahead=False)),
     ("+ trigger one step ahead", dict(stage_loop=False)),
+    ("+ RK4 stages as a loop", {}),
 ]
 
 
@@ -707,8 +719,8 @@ def ablation_cases(quick):
                 steps=200 if quick else 1000, runs=3 if quick else 5, dtype="float32", devices=2)
     label, switches = ABLATION[0]
     first = [dict(base, mechanism=m, switches=switches, devices=1, label=label + ", 1 host device",
-                  table="ablation") for m in MECHANISMS]
-    return first + [dict(base, mechanism=m, switches=sw, label=label, table="ablation")
+                  table="ablation", loop_kernels=False) for m in MECHANISMS]
+    return first + [dict(base, mechanism=m, switches=sw, label=label, table="ablation", loop_kernels=False)
                     for label, sw in ABLATION for m in MECHANISMS]
 
 
@@ -867,7 +879,7 @@ COLUMNS = ["table", "label", "impl", "mechanism", "dtype", "batch", "agents", "g
            "devices_used", "max_batch", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate",
            "ratio_vs_numpy", "ratio_vs_numba", "flops_per_step", "flop_rate", "peak_fraction",
            "peak_rss_mb", "triggers_total", "diverged", "load_start", "load_end", "device", "cpu",
-           "cores", "versions", "commit", "date", "switches", "retried", "error", "skipped"]
+           "cores", "versions", "commit", "date", "switches", "loop_kernels", "retried", "error", "skipped"]
 DENSE_COLUMNS = ["table", "label", "impl", "mechanism", "dtype", "batch", "agents", "graph", "devices",
                  "devices_used", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate", "ratio_vs_first",
                  "triggers_total", "diverged", "peak_rss_mb", "load_start", "load_end", "device", "cpu", "cores",
@@ -1010,8 +1022,10 @@ def main(argv=None, prog="python -m benchmarks.perf"):
     args = parser.parse_args(argv)
     from etc_jax import sharding
 
-    # Each worker's device count comes from its XLA_FLAGS (`_run_case`), which this keeps.
+    # Each worker's device count comes from its XLA_FLAGS (`_run_case`), which this keeps;
+    # its loop kernels from ETC_JAX_LOOP_KERNELS (`spawn`).
     sharding.use_host_devices()
+    sharding.use_loop_kernels()
     if args.worker:
         print(json.dumps(run_worker(json.loads(args.worker))))
         return
@@ -1084,7 +1098,7 @@ def main(argv=None, prog="python -m benchmarks.perf"):
         base = {r["mechanism"]: r for r in main_rows if r.get("table") == "main" and r["impl"] == "etc_jax"
                 and r["dtype"] == "float32" and r["devices"] == 2 and r["graph"] == "per_scenario"}
         print("\nablation (float32, 2 host devices; each row adds one optimisation; the last is the default):")
-        for r in abl + [dict(base[m], label="+ RK4 stages as a loop (default)") for m in MECHANISMS if m in base]:
+        for r in abl + [dict(base[m], label="+ loop kernels (default)") for m in MECHANISMS if m in base]:
             if r.get("rate"):
                 print(f"  {r['label']:48s} {r['mechanism']:18s} {r['rate']:10.3g}")
     for r in main_rows:
