@@ -213,7 +213,9 @@ def run_worker(case):
     impl = case["impl"]
     out = dict(load_start=load_start)
     out.update(_IMPLS[impl](case))
-    out["loop_kernels"] = "xla_cpu_small_while_loop_byte_threshold" in os.environ.get("XLA_FLAGS", "")
+    from etc_jax import sharding
+
+    out["loop_kernels"] = sharding.loop_kernels_enabled()
     out["load_end"] = os.getloadavg()[0]
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return out

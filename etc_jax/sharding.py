@@ -57,6 +57,7 @@ __all__ = [
     "use_host_devices",
     "LOOP_KERNEL_BYTES",
     "use_loop_kernels",
+    "loop_kernels_enabled",
 ]
 
 # Bytes one call may use for the state of its batch (chunks beyond it). Override
@@ -318,9 +319,11 @@ def use_loop_kernels(environ=os.environ) -> bool:
     accesses more, so every step paid its dispatches. This sets the threshold to
     `LOOP_KERNEL_BYTES` (`--xla_backend_extra_options=...` appended to XLA_FLAGS):
     loops whose bodies scatter, sort or call a library keep their kernels. Measured
-    (README, "Performance"): grid runs 1.5-2.2 times as fast with the same numbers
-    bit for bit; located runs no faster, and their rounding can differ (the
-    exponential rule's exp, compiled by the other code generator).
+    (README, "Devices"): grid runs 1.5-2.2 times as fast with the same numbers bit
+    for bit; located runs 1.2-1.3 times, and their rounding differs (under
+    `jax.vmap` they use XLA's own sin and exp, which the other code generator
+    computes differently), which event sequences amplify; a sweep's config hash
+    therefore includes the setting (`loop_kernels_enabled`).
 
     Leaves XLA_FLAGS alone when it sets xla_backend_extra_options already (the
     user's choice) or ETC_JAX_LOOP_KERNELS is off. Returns True when it changed
@@ -337,6 +340,13 @@ def use_loop_kernels(environ=os.environ) -> bool:
             "XLA_FLAGS already. Call it right after the imports, or set ETC_JAX_LOOP_KERNELS=off.")
     environ["XLA_FLAGS"] = f"{flags} --xla_backend_extra_options={_LOOP_OPTION}={LOOP_KERNEL_BYTES}".strip()
     return True
+
+
+def loop_kernels_enabled(environ=os.environ) -> bool:
+    """Whether XLA_FLAGS sets XLA:CPU's small-loop threshold (`use_loop_kernels`, or
+    the user's own value): located runs then round differently (README, "Devices"),
+    so a sweep's chunks are keyed by it."""
+    return _LOOP_OPTION in environ.get("XLA_FLAGS", "")
 
 
 def _backends_started() -> bool:

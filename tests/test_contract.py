@@ -225,6 +225,10 @@ def test_the_resume_hash_covers_each_plugin_source(tmp_path, monkeypatch):
     assert config_hash(config) == before
     source.write_text(rule.format(level=0.2))
     assert config_hash(config) != before
+    # Located runs round differently with and without `use_loop_kernels` (the conftest's).
+    after = config_hash(config)
+    monkeypatch.setenv("XLA_FLAGS", "")
+    assert config_hash(config) != after
 
 
 # -- errors -------------------------------------------------------------------------------

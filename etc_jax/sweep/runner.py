@@ -30,7 +30,7 @@ import jax
 import numpy as np
 import pandas as pd
 
-from .. import plugins
+from .. import plugins, sharding
 from ..simulator import simulate
 from . import tables
 from .config import SweepConfig
@@ -72,8 +72,11 @@ def _plugin_digests(config: SweepConfig) -> dict:
 
 
 def config_hash(config: SweepConfig) -> str:
-    """Covers the config as run, the package's source and every plugin's source file."""
-    content = {"config": config.as_dict(), "source": _source_digest()}
+    """Covers the config as run, the package's source, every plugin's source file and
+    whether XLA:CPU compiles loops as one kernel here (located runs round differently;
+    `etc_jax.use_loop_kernels`), so that a resumed sweep never mixes the two."""
+    content = {"config": config.as_dict(), "source": _source_digest(),
+               "loop_kernels": sharding.loop_kernels_enabled()}
     plugin_digests = _plugin_digests(config)
     if plugin_digests:  # absent otherwise, so that configs without plugins keep their hash
         content["plugins"] = plugin_digests
