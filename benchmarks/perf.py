@@ -591,7 +591,7 @@ def located_cases(quick):
         cases.append(dict(base, mechanism=mech, events="located", switches=one_loop,
                           label="etc_jax, located events, one loop"))
     # The target rules also without `etc_jax.use_loop_kernels()` (grid and located),
-    # since it speeds up the grid and not the located runs.
+    # since it speeds up the grid more than the located runs.
     for mech in ("adaptive", "exponential"):
         for events in ("grid", "located"):
             cases.append(dict(base, mechanism=mech, events=events, loop_kernels=False,

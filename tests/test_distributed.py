@@ -153,6 +153,15 @@ def test_resume_after_an_interrupted_distributed_run(one_process, compile_cache,
             assert resumed.meta["chunks_reused"] == 3 and len(executor.log) == CHUNKS
             assert_same_tables(one_process, tables_of(tmp_path))
 
+            # Nor a worker whose located runs round otherwise (no loop kernels; here
+            # only what it reports, its programs are compiled already).
+            def loops_off():
+                os.environ["XLA_FLAGS"] = ""
+
+            executor.client.run(loops_off)
+            with pytest.raises(RuntimeError, match="runs with loop kernels off and this client with them on"):
+                run_sweep(small(), tmp_path / "loops", progress=False, executor=executor)
+
             # A worker running other etc_jax code must not contribute chunks.
             def other_source():
                 import etc_jax.sweep.runner as runner

@@ -66,14 +66,15 @@ def _source_digest():
 
 
 def _run_on_worker(fn, args):
-    """A chunk as a Dask task: its result, the worker's compute seconds, and the
-    digest of the etc_jax source the worker runs (checked by the client: chunk
-    files are named by the client's source, so a worker running other code
-    must not contribute)."""
+    """A chunk as a Dask task: its result, the worker's compute seconds, the
+    digest of the etc_jax source the worker runs and whether it runs with loop
+    kernels (both checked by the client: chunk files are named by the client's
+    source and setting, so a worker running other code, or rounding located runs
+    otherwise, must not contribute)."""
     # The worker's share of the cores (ETC_JAX_HOST_DEVICES in its environment, set
     # by `DaskExecutor.local`) and its loop kernels, before its first JAX
     # computation; harmless later on.
-    from ..sharding import use_host_devices, use_loop_kernels
+    from ..sharding import loop_kernels_enabled, use_host_devices, use_loop_kernels
 
     use_host_devices()
     try:
@@ -82,7 +83,7 @@ def _run_on_worker(fn, args):
         pass
     t0 = time.perf_counter()
     result = fn(*args)
-    return result, time.perf_counter() - t0, _source_digest()
+    return result, time.perf_counter() - t0, _source_digest(), loop_kernels_enabled()
 
 
 class DaskExecutor:
@@ -108,7 +109,9 @@ class DaskExecutor:
         task (each worker compiles a group's shape when it first meets it)."""
         from distributed import as_completed
 
-        expected = _source_digest()
+        from ..sharding import loop_kernels_enabled
+
+        expected, loops = _source_digest(), loop_kernels_enabled()
         # Earlier chunks first (higher priority): the chunks of a group arrive
         # together, so a worker meets one shape after another.
         futures = {self.client.submit(_run_on_worker, fn, args, pure=False, retries=self.retries,
@@ -119,13 +122,19 @@ class DaskExecutor:
         try:
             for future in completed:
                 index = futures.pop(future)
-                result, seconds, digest = future.result()
+                result, seconds, digest, worker_loops = future.result()
                 worker = self._worker_of(future)
                 if digest != expected:
                     raise RuntimeError(
                         f"Dask worker {worker or '?'} runs a different etc_jax source than this "
                         f"client (digest {digest[:16]} vs {expected[:16]}): install the same "
                         "etc_jax version on every worker")
+                if worker_loops != loops:
+                    raise RuntimeError(
+                        f"Dask worker {worker or '?'} runs with loop kernels "
+                        f"{'on' if worker_loops else 'off'} and this client with them "
+                        f"{'on' if loops else 'off'} (etc_jax.use_loop_kernels; located runs round "
+                        "differently): set ETC_JAX_LOOP_KERNELS alike for the client and every worker")
                 self.log.append({"index": index, "worker": worker, "seconds": seconds})
                 future.release()
                 # Since the previous result: the seconds add up to the wall time.
