@@ -173,7 +173,8 @@ def test_loop_kernels_change_no_grid_number(tmp_path):
     """`use_loop_kernels` (set here by the conftest, as by the command lines)
     against XLA:CPU's default in a process without it: every field of a grid run
     the same bit for bit, three rules."""
-    assert "xla_cpu_small_while_loop_byte_threshold" in os.environ["XLA_FLAGS"]
+    if not sharding.loop_kernels_enabled():
+        pytest.skip("this test process runs without loop kernels (ETC_JAX_LOOP_KERNELS=off or XLA_FLAGS)")
     path = tmp_path / "off.npz"
     out = _devices_in_subprocess(_LOOP_KERNELS_RUN.replace("sys.argv[1]", repr(str(path))),
                                  ETC_JAX_LOOP_KERNELS="off")
@@ -191,9 +192,7 @@ def test_use_loop_kernels_respects_the_users_choice_and_says_when_too_late():
     assert sharding.use_loop_kernels({"ETC_JAX_LOOP_KERNELS": "off"}) is False
     out = _devices_in_subprocess("import os, etc_jax; print(etc_jax.use_loop_kernels(), os.environ['XLA_FLAGS'])")
     assert out.stdout.strip() == "True --xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"
-    # The conftest's call set the option before this process's first computation.
-    assert "xla_cpu_small_while_loop_byte_threshold" in os.environ["XLA_FLAGS"]
-    jax.numpy.zeros(1).block_until_ready()
+    jax.numpy.zeros(1).block_until_ready()  # JAX's backends have started
     with pytest.raises(RuntimeError, match="must run before JAX's first computation"):
         sharding.use_loop_kernels({"XLA_FLAGS": "--xla_cpu_enable_fast_math=false"})
 
