@@ -95,6 +95,8 @@ _AXIS = "batch"
 # What `use_loop_kernels` sets: XLA:CPU compiles a while loop as one kernel when
 # its body accesses fewer bytes than this (jaxlib's default is 1024).
 LOOP_KERNEL_BYTES = 1_000_000_000
+# What ETC_JAX_HOST_DEVICES and ETC_JAX_LOOP_KERNELS take for "off".
+_OFF = ("0", "off", "false", "no")
 # How the last batch ran (batch, devices, chunk, chunks): a diagnostic.
 LAST_PLAN: dict = {}
 
@@ -244,7 +246,7 @@ def default_host_devices(environ=os.environ) -> int | None:
     if platforms and "cpu" not in platforms.split(","):
         return None
     setting = environ.get("ETC_JAX_HOST_DEVICES", "").strip().lower()
-    if setting in ("0", "off", "false", "no"):
+    if setting in _OFF:
         return None
     if setting:
         try:
@@ -326,13 +328,16 @@ def use_loop_kernels(environ=os.environ) -> bool:
     includes the setting (`loop_kernels_enabled`).
 
     Leaves XLA_FLAGS alone when it sets xla_backend_extra_options already (the
-    user's choice) or ETC_JAX_LOOP_KERNELS is off. Returns True when it changed
-    XLA_FLAGS. Raises RuntimeError when it would change them after JAX's backends
-    have started (XLA reads XLA_FLAGS once, then). Other backends ignore it.
+    user's choice) or ETC_JAX_LOOP_KERNELS is off (it takes on or off; anything
+    else is a ValueError). Returns True when it changed XLA_FLAGS. Raises
+    RuntimeError when it would change them after JAX's backends have started (XLA
+    reads XLA_FLAGS once, then). Other backends ignore it.
     """
     flags = environ.get("XLA_FLAGS", "")
     setting = environ.get("ETC_JAX_LOOP_KERNELS", "").strip().lower()
-    if "xla_backend_extra_options" in flags or setting in ("0", "off", "false", "no"):
+    if setting not in _OFF + ("", "1", "on", "true", "yes"):
+        raise ValueError(f"ETC_JAX_LOOP_KERNELS must be on or off, got {environ['ETC_JAX_LOOP_KERNELS']!r}")
+    if "xla_backend_extra_options" in flags or setting in _OFF:
         return False
     if _backends_started():
         raise RuntimeError(

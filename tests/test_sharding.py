@@ -190,6 +190,8 @@ def test_use_loop_kernels_respects_the_users_choice_and_says_when_too_late():
     environ = {"XLA_FLAGS": option}
     assert sharding.use_loop_kernels(environ) is False and environ["XLA_FLAGS"] == option
     assert sharding.use_loop_kernels({"ETC_JAX_LOOP_KERNELS": "off"}) is False
+    with pytest.raises(ValueError, match="ETC_JAX_LOOP_KERNELS must be on or off, got 'maybe'"):
+        sharding.use_loop_kernels({"ETC_JAX_LOOP_KERNELS": "maybe"})
     out = _devices_in_subprocess("import os, etc_jax; print(etc_jax.use_loop_kernels(), os.environ['XLA_FLAGS'])")
     assert out.stdout.strip() == "True --xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"
     jax.numpy.zeros(1).block_until_ready()  # JAX's backends have started
