@@ -583,11 +583,14 @@ def located_cases(quick):
                 devices=2, steps=steps, runs=3, table="located")
     cases = []
     # Each located row also with one loop over instants for the whole run
-    # (`located_one_loop=True`, the default before the work queue), side by side.
+    # (`located_one_loop=True`, the default before the work queue) and without the
+    # queue's small stage (`located_small_queue=0`), side by side.
     one_loop = dict(located_one_loop=True)
     for mech in ("adaptive", "exponential", "chattering"):
         for events in ("grid", "located"):
             cases.append(dict(base, mechanism=mech, events=events, label=f"etc_jax, {events} events"))
+        cases.append(dict(base, mechanism=mech, events="located", switches=dict(located_small_queue=0),
+                          label="etc_jax, located events, no small queue"))
         cases.append(dict(base, mechanism=mech, events="located", switches=one_loop,
                           label="etc_jax, located events, one loop"))
     # The target rules also without `etc_jax.use_loop_kernels()` (grid and located),

@@ -525,7 +525,7 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
         return _step_end(metrics, bound, carry, state)
     setting = _Setting(sc, mech, gate, method, dt, cap)
     if options.located_queue:
-        state = _instants(setting, k, start, options.located_queue)
+        state = _instants(setting, k, start, options.located_queue, options.located_small_queue)
     else:
         state = _step_instants(setting, k, start)
     return _step_end(metrics, bound, carry, state)
@@ -549,7 +549,7 @@ def _step_instants(setting: _Setting, k, start: _Instant) -> _Instant:
     return lax.while_loop(lambda s: _has_work(s, setting.cap), body, start)
 
 
-def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
+def _instants(setting: _Setting, k, s: _Instant, queue: int, small: int = 0) -> _Instant:
     """The step's first search and its located instants from its start `s`
     (`_step_instants`); under a batch larger than `queue`, the first search for
     the whole batch and the instants in a work queue of `queue` scenarios.
@@ -641,21 +641,33 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int) -> _Instant:
 
         instants = jax.vmap(instant)
 
-        def body(packed):
-            s_packed, work = packed
-            # The first `queue` scenarios with work; unused places point past the
-            # batch (gathered as its last scenario, their results dropped).
-            idx = jnp.nonzero(work, size=queue, fill_value=axis_size)[0]
+        def queue_of(places):
+            def body(packed):
+                s_packed, work = packed
+                # The first `places` scenarios with work; unused places point past
+                # the batch (gathered as its last scenario, their results dropped).
+                idx = jnp.nonzero(work, size=places, fill_value=axis_size)[0]
 
-            def take(a):
-                return jnp.take(a, idx, axis=0, mode="clip")
+                def take(a):
+                    return jnp.take(a, idx, axis=0, mode="clip")
 
-            out = instants(tuple(map(take, given_packed)), tuple(map(take, s_packed)))
-            more = has_work(jax.vmap(state.unpack)(out))
-            return (tuple(a.at[idx].set(o, mode="drop") for a, o in zip(s_packed, out)),
-                    work.at[idx].set(more, mode="drop"))
+                out = instants(tuple(map(take, given_packed)), tuple(map(take, s_packed)))
+                more = has_work(jax.vmap(state.unpack)(out))
+                return (tuple(a.at[idx].set(o, mode="drop") for a, o in zip(s_packed, out)),
+                        work.at[idx].set(more, mode="drop"))
 
-        packed, _ = lax.while_loop(lambda c: jnp.any(c[1]), body, (jax.vmap(state.pack)(s), has_work(s)))
+            return body
+
+        packed = (jax.vmap(state.pack)(s), has_work(s))
+        if 0 < small < queue:
+            # A few scenarios left (a chattering or Zeno one, up to the cap's
+            # instants per step): a queue of `small` places, so that they do not
+            # pay for `queue` places each iteration.
+            packed = lax.while_loop(lambda c: jnp.sum(c[1]) > small, queue_of(queue), packed)
+            packed = lax.while_loop(lambda c: jnp.any(c[1]), queue_of(small), packed)
+        else:
+            packed = lax.while_loop(lambda c: jnp.any(c[1]), queue_of(queue), packed)
+        packed, _ = packed
         s = jax.vmap(state.unpack)(packed)
         return s, jax.tree_util.tree_map(lambda _: True, s)
 

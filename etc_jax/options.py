@@ -75,7 +75,20 @@ class ExecutionOptions:
       search was kept in the loop state and 2-5x after; 16 was faster for the
       adaptive ETM and slower for the exponential rule and the chattering
       baseline, 64 the other way round (measured before that change).
-      Not used with `located_one_loop=True`.
+      Not used with `located_one_loop=True`. At least 2 (or 0): a queue of
+      one place is a batch of one, compiled without the batch axis, and its
+      rounding differs from the batch's (measured: a Zeno scenario's capped steps
+      4 instead of 5 with a cap of 2, tests/test_located.py).
+    - `located_small_queue`: once at most this many scenarios of a device's batch
+      still have work in a step, the queue takes this many at a time (0: off;
+      at least 2, as `located_queue`). A chattering or Zeno scenario at the cap
+      (up to `max_events_per_step` instants per step) then costs iterations of a
+      few places, not of `located_queue`: the adaptive ETM's row of
+      `python -m benchmarks.perf --only located` ran 1.5-1.9x faster with 4 than
+      without (its time is mostly a few scenarios at the cap), the exponential
+      rule's the same; the price is a third compilation of the instant, about
+      5 s more per located program whose device batch is larger than
+      `located_queue`. The same numbers either way.
     - `strict_batch_last`: raise `etc_jax._batch_last.BatchLastFallback` where a
       primitive has no batch-last rule instead of falling back to `jax.vmap`
       (a diagnostic: a fallback is correct, only slower).
@@ -93,6 +106,7 @@ class ExecutionOptions:
     located_batch_last: bool = False
     located_one_loop: bool = False
     located_queue: int = 32
+    located_small_queue: int = 4
     strict_batch_last: bool = False
 
     def __post_init__(self):
@@ -104,6 +118,11 @@ class ExecutionOptions:
             elif isinstance(value, bool) or not isinstance(value, int):
                 raise ValueError(f"ExecutionOptions.{f.name} must be an int, got {value!r}")
         for name, low in (("stage_loop_max_agents", 0), ("scan_unroll", 1), ("unroll_contraction", 0),
-                          ("located_queue", 0)):
+                          ("located_queue", 0), ("located_small_queue", 0)):
             if getattr(self, name) < low:
                 raise ValueError(f"ExecutionOptions.{name} must be >= {low}, got {getattr(self, name)}")
+        for name in ("located_queue", "located_small_queue"):
+            # A queue of one place is a batch of one, which XLA compiles without
+            # the batch axis: its rounding differs, and so could a located count.
+            if getattr(self, name) == 1:
+                raise ValueError(f"ExecutionOptions.{name} must be 0 (off) or >= 2, got 1")

@@ -205,8 +205,9 @@ def test_input_errors(kwargs, message):
 def test_every_located_loop_gives_the_same_instants():
     # `located_run` (one loop over located instants for the whole run) against
     # `located_step` in a scan over grid steps, its loop over a step's instants a
-    # work queue of 2 scenarios (the whole batch while more than half of it has
-    # work, as at k = 0; then busy scenarios wait for their places) or, with the
+    # work queue of 3 scenarios, then of 2 once two are left (the whole
+    # batch while more than half of it has work, as at k = 0; then busy scenarios
+    # wait for their places) or, with the
     # default queue of 32, more places than scenarios (the loop masked over the
     # whole batch, as with located_queue=0): the same instants in the same order
     # per scenario, so the same counts, flags and states, in a batch whose
@@ -222,7 +223,7 @@ def test_every_located_loop_gives_the_same_instants():
         v=np.concatenate([np.asarray(sc.v), np.asarray(zeno.v)[None]]),
         leader_x=np.append(np.asarray(sc.leader_x), float(zeno.leader_x)),
         leader_v=np.append(np.asarray(sc.leader_v), float(zeno.leader_v)))
-    loops = [dict(located_one_loop=True), dict(located_queue=2), {}, dict(located_one_loop=True, vmap_written_out=False)]
+    loops = [dict(located_one_loop=True), dict(located_queue=3, located_small_queue=2), {}, dict(located_one_loop=True, vmap_written_out=False)]
     mech = ej.ExponentialETM(c0=0.01, c1=0.1, rate=0.5)
     a, *others = [ej.simulate(sc, mech, T=0.03, dt=1e-3, events="located", max_events_per_step=2,
                               record_every=10, options=ej.ExecutionOptions(**loop)) for loop in loops]

@@ -129,5 +129,8 @@ def test_bad_options_are_a_clear_error():
         ej.ExecutionOptions(located_queue=-1)
     with pytest.raises(ValueError, match="ExecutionOptions.located_queue must be an int, got 2.0"):
         ej.ExecutionOptions(located_queue=2.0)
+    for name in ("located_queue", "located_small_queue"):
+        with pytest.raises(ValueError, match=rf"ExecutionOptions.{name} must be 0 \(off\) or >= 2, got 1"):
+            ej.ExecutionOptions(**{name: 1})
     with pytest.raises(ValueError, match="options must be an etc_jax.ExecutionOptions"):
         ej.simulate(ej.paper_scenario("G1", 0), ej.OpenLoop(), T=0.01, dt=1e-3, options={"batch_last": False})
