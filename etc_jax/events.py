@@ -567,16 +567,20 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int, small: int = 0) -> 
     the step enters for r iterations, since each instant ends with the search of
     the rest of the step. While more than `WHOLE_BATCH_SHARE` of the batch has work
     (at k = 0, or a batch that chatters), iterations take the whole batch as the
-    plain loop does. Per scenario the sequence of instants is the one of the plain
-    loop (a scenario that waits for a place changes nothing), so no number depends
-    on the batch, its order or `queue`. The trade-offs: a gather and a scatter per
+    plain loop does; once at most `small` scenarios have work (a chattering or Zeno
+    scenario at the cap), a queue of `small` places. Per scenario the sequence of
+    instants is the one of the plain loop (a scenario that waits for a place
+    changes nothing), so no number depends on the batch, its order or the queue's
+    sizes (but a queue of one place: `ExecutionOptions` refuses it). The
+    trade-offs: a gather and a scatter per
     iteration of each scenario's setting and loop state (with its search's
     stages), packed into one array per dtype (`_Packing`); the loops inside an
     instant (root finding, cascade) run for the busiest of `queue` scenarios, so a
     smaller queue wastes less on scenarios out of step and a larger one has fewer
-    iterations; and the instant is compiled twice (whole batch and queue), about
-    4-7 s more per located program, where the batch on a device is larger than
-    `queue` (a smaller one runs the plain loop, as `located_queue=0`). README,
+    iterations; and the instant is compiled three times (whole batch, `queue` and
+    `small` places), 8-15 s more per located program than one loop, where the
+    batch on a device is larger than `queue` (a smaller one runs the plain loop, as
+    `located_queue=0`). README,
     "Located events beside the grid"."""
     sc, mech, dt = setting.sc, setting.mech, setting.dt
 

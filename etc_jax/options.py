@@ -84,11 +84,11 @@ class ExecutionOptions:
       at least 2, as `located_queue`). A chattering or Zeno scenario at the cap
       (up to `max_events_per_step` instants per step) then costs iterations of a
       few places, not of `located_queue`: the adaptive ETM's row of
-      `python -m benchmarks.perf --only located` ran 1.5-1.9x faster with 4 than
+      `python -m benchmarks.perf --only located` ran 1.5-1.8x faster with 4 than
       without (its time is mostly a few scenarios at the cap), the exponential
-      rule's the same; the price is a third compilation of the instant, about
-      5 s more per located program whose device batch is larger than
-      `located_queue`. The same numbers either way.
+      rule's and the chattering baseline's the same side by side; the price is a
+      third compilation of the instant, 4-9 s more per located program whose
+      device batch is larger than `located_queue`. The same numbers either way.
     - `strict_batch_last`: raise `etc_jax._batch_last.BatchLastFallback` where a
       primitive has no batch-last rule instead of falling back to `jax.vmap`
       (a diagnostic: a fallback is correct, only slower).
