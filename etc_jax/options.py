@@ -76,12 +76,13 @@ class ExecutionOptions:
       adaptive ETM and slower for the exponential rule and the chattering
       baseline, 64 the other way round (measured before that change).
       Not used with `located_one_loop=True`. At least 2 (or 0): a queue of
-      one place is a batch of one, compiled without the batch axis, and its
-      rounding differs from the batch's (measured: a Zeno scenario's capped steps
-      4 instead of 5 with a cap of 2, tests/test_located.py).
+      one place rounded differently from larger ones (measured: a Zeno
+      scenario's capped steps 4 instead of 5 with a cap of 2, in the batch of
+      tests/test_located.py's loop test; our reading: a batch of one is
+      compiled without its batch axis).
     - `located_small_queue`: once at most this many scenarios of a device's batch
       still have work in a step, the queue takes this many at a time (0: off;
-      at least 2, as `located_queue`). A chattering or Zeno scenario at the cap
+      at least 2, as `located_queue`; no effect unless below `located_queue`). A chattering or Zeno scenario at the cap
       (up to `max_events_per_step` instants per step) then costs iterations of a
       few places, not of `located_queue`: the adaptive ETM's row of
       `python -m benchmarks.perf --only located` ran 1.5-1.8x faster with 4 than
@@ -122,7 +123,8 @@ class ExecutionOptions:
             if getattr(self, name) < low:
                 raise ValueError(f"ExecutionOptions.{name} must be >= {low}, got {getattr(self, name)}")
         for name in ("located_queue", "located_small_queue"):
-            # A queue of one place is a batch of one, which XLA compiles without
-            # the batch axis: its rounding differs, and so could a located count.
+            # A queue of one place rounded differently from larger ones (our
+            # reading: XLA compiles a batch of one without its batch axis), and a
+            # located count moved with it.
             if getattr(self, name) == 1:
                 raise ValueError(f"ExecutionOptions.{name} must be 0 (off) or >= 2, got 1")
