@@ -37,8 +37,10 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 import pandas as pd
+from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
 from .tables import median_interval
 
@@ -148,6 +150,15 @@ def _colours(labels):
     cycle = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
              "tab:pink", "tab:gray", "tab:olive", "tab:cyan"]
     return {label: cycle[i % len(cycle)] for i, label in enumerate(labels)}
+
+
+def _shades(base, count):
+    """`count` shades of the colour `base`, dark to light (`base` itself for one):
+    the variants of one mechanism (its grid values) stay its colour and apart."""
+    if count == 1:
+        return [base]
+    rgb = np.asarray(to_rgb(base))
+    return [tuple(rgb * (1 + t) if t < 0 else rgb + (1 - rgb) * t) for t in np.linspace(-0.45, 0.45, count)]
 
 
 def _order(labels, setting):
@@ -360,12 +371,24 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
     reference = setting.get("reference")
     order = _order(summary["mechanism"].unique(), setting)
     colour = _colours(order)
+    # One colour per curve, the same in every panel: a mechanism's colour, in shades
+    # for its grid values (the relative baseline's five rho values were one orange).
+    variants = {}
+    for _, block in panels:
+        for (name, mech), _ in _series(block, x, setting["grid_columns"]):
+            variants.setdefault(mech, {})[name] = None
+    shade = {name: c for mech, names in variants.items() for name, c in zip(names, _shades(colour[mech], len(names)))}
+    # The curves' legend is the figure's, below the panels (in a panel it covered
+    # curves); a panel keeps the legend of its reference lines, whose labels are its own.
+    curve_handles = {}
+    shaded_label = f"more than {100 * MAJORITY:.0f} % of some curve's runs diverged: no count"
+    shaded_any = False
     for b, (values, block) in enumerate(panels):
-        shaded_label = f"more than {100 * MAJORITY:.0f} % of runs diverged: no count"
         top, bottom = axes[2 * (b // ncols), b % ncols], axes[2 * (b // ncols) + 1, b % ncols]
         title = title_of(values, setting)
+        bad_x = []
         for (name, mech), group in _series(block, x, setting["grid_columns"]):
-            c = colour[mech]
+            c = shade[name]
             gx, gy = broken_curve(group[x], group[f"{column}_median"], group["diverged_rate"])
             lo = np.where(np.isnan(gy), np.nan, group[f"{column}_ci_low"])
             hi = np.where(np.isnan(gy), np.nan, group[f"{column}_ci_high"])
@@ -375,13 +398,18 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             ok = ~np.isnan(gy)
             top.plot(gx[ok & settled], gy[ok & settled], ls="", marker="o", ms=5, color=c)
             top.plot(gx[ok & ~settled], gy[ok & ~settled], ls="", marker="o", ms=5, mfc="white", color=c)
+            curve_handles.setdefault(name, Line2D([], [], color=c, lw=1.2, marker="o", ms=4, label=name))
             # A majority-diverged point gets no count (the few runs left say little), and nothing
-            # that could be read as one: a shaded column marks it; the rates panel gives its outcome.
+            # that could be read as one: a shaded column marks it, once however many curves
+            # diverged there; the rates panel says whose.
             bad = group["diverged_rate"].to_numpy() > MAJORITY
-            if bad.any():
-                shaded_label = _shade(top, gx, bad, shaded_label, log=x == "dt")
+            bad_x.extend(np.asarray(gx, float)[bad])
             bottom.plot(gx, group["settled_rate"], color=c, marker="o", ms=3.5, lw=1.0)
             bottom.plot(gx, group["diverged_rate"], color=c, marker="x", ms=4, lw=1.0, ls=":")
+        if bad_x:
+            shaded_any = True
+            columns = np.asarray(block[x].dropna().unique(), float)
+            _shade(top, columns, np.isin(columns, bad_x), None, log=x == "dt")
         flat = block[block[x].isna()] if x in block else block
         for mech in _order(flat["mechanism"].unique(), setting):
             row = flat[flat["mechanism"] == mech].iloc[0]
@@ -400,7 +428,9 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
         _scale(top, plotted)
         top.set(title=title, ylabel=f"{ylabel}\n(median of runs that did not diverge)")
         top.grid(alpha=0.3, which="both")
-        top.legend(fontsize=6.5, loc="best")
+        references = [line for line in top.get_lines() if line.get_linestyle() == "--"]
+        if references:
+            top.legend(handles=references, fontsize=6.5, loc="best")
         bottom.set_ylim(-0.04, 1.04)
         bottom.set(xlabel=x if x != "dt" else "time step dt (s)", ylabel="fraction of runs")
         bottom.grid(alpha=0.3)
@@ -414,6 +444,11 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
     for b in range(len(panels), nrows * ncols):
         axes[2 * (b // ncols), b % ncols].set_visible(False)
         axes[2 * (b // ncols) + 1, b % ncols].set_visible(False)
+    handles = list(curve_handles.values())
+    if shaded_any:
+        handles.append(Patch(color="tab:red", alpha=0.12, lw=0, label=shaded_label))
+    if handles:
+        fig.legend(handles=handles, fontsize=7, loc="outside lower center", ncol=min(4, len(handles)))
     title = (f"{setting['name']}: {ylabel} against {x}, median and 95 % bootstrap interval over the runs that did "
              f"not diverge\nfilled: most runs settled; hollow: most did not; shaded, no count and not "
              f"joined: more than {100 * MAJORITY:.0f} % diverged\n{setting_line(setting)}")
