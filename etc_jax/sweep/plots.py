@@ -380,7 +380,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
     shade = {name: c for mech, names in variants.items() for name, c in zip(names, _shades(colour[mech], len(names)))}
     # The curves' legend is the figure's, below the panels (in a panel it covered
     # curves); a panel keeps the legend of its reference lines, whose labels are its own.
-    curve_handles = {}
+    curve_handles, drawn = {}, {}
     shaded_label = f"more than {100 * MAJORITY:.0f} % of some curve's runs diverged: no count"
     shaded_any = False
     for b, (values, block) in enumerate(panels):
@@ -399,6 +399,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             top.plot(gx[ok & settled], gy[ok & settled], ls="", marker="o", ms=5, color=c)
             top.plot(gx[ok & ~settled], gy[ok & ~settled], ls="", marker="o", ms=5, mfc="white", color=c)
             curve_handles.setdefault(name, Line2D([], [], color=c, lw=1.2, marker="o", ms=4, label=name))
+            drawn[name] = drawn.get(name, False) or bool(ok.any())
             # A majority-diverged point gets no count (the few runs left say little), and nothing
             # that could be read as one: a shaded column marks it, once however many curves
             # diverged there; the rates panel says whose.
@@ -444,11 +445,18 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
     for b in range(len(panels), nrows * ncols):
         axes[2 * (b // ncols), b % ncols].set_visible(False)
         axes[2 * (b // ncols) + 1, b % ncols].set_visible(False)
+    for name, handle in curve_handles.items():
+        if not drawn[name]:  # in the legend, but no count anywhere: say why
+            handle.set_label(f"{name} (not drawn: more than {100 * MAJORITY:.0f} % diverged at every point)")
     handles = list(curve_handles.values())
     if shaded_any:
         handles.append(Patch(color="tab:red", alpha=0.12, lw=0, label=shaded_label))
     if handles:
-        fig.legend(handles=handles, fontsize=7, loc="outside lower center", ncol=min(4, len(handles)))
+        # As many columns as the longest entry leaves room for (about 17 characters
+        # an inch at this font size), at most 4.
+        longest = max(len(h.get_label()) for h in handles) + 6
+        ncol = max(1, min(4, len(handles), int(17 * fig.get_figwidth() / longest)))
+        fig.legend(handles=handles, fontsize=7, loc="outside lower center", ncol=ncol)
     title = (f"{setting['name']}: {ylabel} against {x}, median and 95 % bootstrap interval over the runs that did "
              f"not diverge\nfilled: most runs settled; hollow: most did not; shaded, no count and not "
              f"joined: more than {100 * MAJORITY:.0f} % diverged\n{setting_line(setting)}")
