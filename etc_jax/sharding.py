@@ -322,7 +322,9 @@ def use_loop_kernels(environ=os.environ) -> bool:
     `LOOP_KERNEL_BYTES` (`--xla_backend_extra_options=...` appended to XLA_FLAGS):
     loops whose bodies scatter, sort or call a library keep their kernels. Measured
     (README, "Devices"): grid runs 1.5-2.2 times as fast with the same numbers bit
-    for bit; located runs 1.0-1.3 times, and their rounding differs (most likely
+    for bit in every comparison but the dynamic ETM of the Monte Carlo sweep, whose
+    rounding moved (so: equal up to rounding); located runs 1.0-1.3 times, and
+    their rounding differs (most likely
     XLA's own sin and exp under `jax.vmap`, which the other code generator computes
     differently), which event sequences amplify; a sweep's config hash therefore
     includes the setting (`loop_kernels_enabled`).

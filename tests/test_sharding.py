@@ -172,7 +172,8 @@ def loop_kernel_runs():
 def test_loop_kernels_change_no_grid_number(tmp_path):
     """`use_loop_kernels` (set here by the conftest, as by the command lines)
     against XLA:CPU's default in a process without it: every field of a grid run
-    the same bit for bit, three rules."""
+    the same bit for bit, three rules. Not a claim for every rule and setting: the
+    dynamic ETM of the Monte Carlo sweep rounds differently (README, "Devices")."""
     if not sharding.loop_kernels_enabled():
         pytest.skip("this test process runs without loop kernels (ETC_JAX_LOOP_KERNELS=off or XLA_FLAGS)")
     path = tmp_path / "off.npz"
