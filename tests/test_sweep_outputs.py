@@ -242,6 +242,25 @@ def test_parameter_curve_never_joins_across_a_majority_diverged_point_and_labels
     assert any(np.allclose(r, [0.0, 0.7, 0.2]) for r in rates if r.size == 3)
 
 
+def test_parameter_curves_colour_each_grid_value_apart_and_put_the_curves_legend_below():
+    # Against dt, with rho a second grid column: three curves of one mechanism, each its
+    # own shade, named once in the figure's legend (not in a panel's, which holds only
+    # reference lines); rho = 0.2 diverges at every dt, so it is named as not drawn.
+    two = dict(SETTING, dt=[0.001, 0.002])
+    fig = plots.parameter_curves(pd.concat([synthetic_summary().assign(dt=d) for d in two["dt"]]), "dt", two)
+    curves = {line.get_label(): line.get_color() for line in fig.axes[0].get_lines()
+              if line.get_label().startswith("ct rho=")}
+    assert sorted(curves) == ["ct rho=0.1", "ct rho=0.2", "ct rho=0.3"]
+    assert len(set(curves.values())) == 3
+    (legend,) = fig.legends
+    labels = [t.get_text() for t in legend.get_texts()]
+    assert labels[:3] == ["ct rho=0.1", "ct rho=0.2 (not drawn: more than 50 % diverged at every point)",
+                          "ct rho=0.3"]
+    assert any(label.startswith("more than 50 %") for label in labels)
+    # Every mechanism runs at every dt here, so no reference lines: no legend in the panel.
+    assert fig.axes[0].get_legend() is None
+
+
 def test_tradeoff_draws_every_point_and_says_which_never_settled():
     fig = plots.tradeoff(synthetic_summary(), SETTING, "g, N = 4")
     left, right = fig.axes[:2]

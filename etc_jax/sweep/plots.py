@@ -410,7 +410,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
         if bad_x:
             shaded_any = True
             columns = np.asarray(block[x].dropna().unique(), float)
-            _shade(top, columns, np.isin(columns, bad_x), None, log=x == "dt")
+            _shade(top, columns, np.isin(columns, bad_x), log=x == "dt")
         flat = block[block[x].isna()] if x in block else block
         for mech in _order(flat["mechanism"].unique(), setting):
             row = flat[flat["mechanism"] == mech].iloc[0]
@@ -450,7 +450,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             handle.set_label(f"{name} (not drawn: more than {100 * MAJORITY:.0f} % diverged at every point)")
     handles = list(curve_handles.values())
     if shaded_any:
-        handles.append(Patch(color="tab:red", alpha=0.12, lw=0, label=shaded_label))
+        handles.append(Patch(**SHADE, label=shaded_label))
     if handles:
         # As many columns as the longest entry leaves room for (about 17 characters
         # an inch at this font size), at most 4.
@@ -467,8 +467,11 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
     return fig
 
 
-def _shade(ax, x, bad, label, log=False):
-    """Shade a column around each x[bad] (in log space for a log x axis); the legend label once."""
+SHADE = dict(color="tab:red", alpha=0.12, lw=0)  # a majority-diverged column (and its legend patch)
+
+
+def _shade(ax, x, bad, log=False):
+    """Shade a column around each x[bad] (in log space for a log x axis)."""
     x = np.asarray(x, float)
     log = log and (x > 0).all()
     pos = np.log(x) if log else x
@@ -476,9 +479,7 @@ def _shade(ax, x, bad, label, log=False):
     half = 0.3 * (gaps.min() if gaps.size else 1.0)
     for p in pos[bad]:
         low, high = (np.exp(p - half), np.exp(p + half)) if log else (p - half, p + half)
-        ax.axvspan(low, high, color="tab:red", alpha=0.12, lw=0, label=label)
-        label = None
-    return label
+        ax.axvspan(low, high, **SHADE)
 
 
 def _count(value):
