@@ -578,7 +578,7 @@ def _instants(setting: _Setting, k, s: _Instant, queue: int, small: int = 0) -> 
     instant (root finding, cascade) run for the busiest of `queue` scenarios, so a
     smaller queue wastes less on scenarios out of step and a larger one has fewer
     iterations; and the instant is compiled three times (whole batch, `queue` and
-    `small` places), 8-15 s more per located program than one loop, where the
+    `small` places), 5-15 s more per located program than one loop, where the
     batch on a device is larger than `queue` (a smaller one runs the plain loop, as
     `located_queue=0`). README,
     "Located events beside the grid"."""
