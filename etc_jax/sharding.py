@@ -321,13 +321,12 @@ def use_loop_kernels(environ=os.environ) -> bool:
     accesses more, so every step paid its dispatches. This sets the threshold to
     `LOOP_KERNEL_BYTES` (`--xla_backend_extra_options=...` appended to XLA_FLAGS):
     loops whose bodies scatter, sort or call a library keep their kernels. Measured
-    (README, "Devices"): grid runs 1.5-2.2 times as fast with the same numbers bit
-    for bit in every comparison but the dynamic ETM of the Monte Carlo sweep, whose
-    rounding moved (so: equal up to rounding); located runs 1.0-1.3 times, and
-    their rounding differs (most likely
-    XLA's own sin and exp under `jax.vmap`, which the other code generator computes
-    differently), which event sequences amplify; a sweep's config hash therefore
-    includes the setting (`loop_kernels_enabled`).
+    (README, "Devices"): grid runs 1.5-2.2 times as fast, the same numbers bit for
+    bit in every comparison but the dynamic ETM of the Monte Carlo sweep, whose
+    rounding moved (so: equal up to rounding); located runs 1.0-1.3 times, and their
+    rounding differs (most likely XLA's own sin and exp under `jax.vmap`, which the
+    other code generator computes differently), which event sequences amplify; a
+    sweep's config hash therefore includes the setting (`loop_kernels_enabled`).
 
     Leaves XLA_FLAGS alone when it sets xla_backend_extra_options already (the
     user's choice) or ETC_JAX_LOOP_KERNELS is off (it takes on or off; anything
@@ -351,8 +350,8 @@ def use_loop_kernels(environ=os.environ) -> bool:
 
 def loop_kernels_enabled(environ=os.environ) -> bool:
     """Whether XLA_FLAGS sets XLA:CPU's small-loop threshold (`use_loop_kernels`, or
-    the user's own value): located runs then round differently (README, "Devices"),
-    so a sweep's chunks are keyed by it."""
+    the user's own value): located runs, and some grid runs, then round differently
+    (README, "Devices"), so a sweep's chunks are keyed by it."""
     return _LOOP_OPTION in environ.get("XLA_FLAGS", "")
 
 

@@ -169,7 +169,7 @@ def loop_kernel_runs():
     return out
 
 
-def test_loop_kernels_change_no_grid_number(tmp_path):
+def test_loop_kernels_change_no_grid_number_of_three_rules(tmp_path):
     """`use_loop_kernels` (set here by the conftest, as by the command lines)
     against XLA:CPU's default in a process without it: every field of a grid run
     the same bit for bit, three rules. Not a claim for every rule and setting: the

@@ -69,8 +69,8 @@ def _run_on_worker(fn, args):
     """A chunk as a Dask task: its result, the worker's compute seconds, the
     digest of the etc_jax source the worker runs and whether it runs with loop
     kernels (both checked by the client: chunk files are named by the client's
-    source and setting, so a worker running other code, or rounding located runs
-    otherwise, must not contribute)."""
+    source and setting, so a worker running other code, or rounding otherwise,
+    must not contribute)."""
     # The worker's share of the cores (ETC_JAX_HOST_DEVICES in its environment, set
     # by `DaskExecutor.local`) and its loop kernels, before its first JAX
     # computation; harmless later on.
@@ -133,7 +133,7 @@ class DaskExecutor:
                     raise RuntimeError(
                         f"Dask worker {worker or '?'} runs with loop kernels "
                         f"{'on' if worker_loops else 'off'} and this client with them "
-                        f"{'on' if loops else 'off'} (etc_jax.use_loop_kernels; located runs round "
+                        f"{'on' if loops else 'off'} (etc_jax.use_loop_kernels; results round "
                         "differently): set ETC_JAX_LOOP_KERNELS alike for the client and every worker")
                 self.log.append({"index": index, "worker": worker, "seconds": seconds})
                 future.release()

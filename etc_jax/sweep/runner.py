@@ -73,8 +73,9 @@ def _plugin_digests(config: SweepConfig) -> dict:
 
 def config_hash(config: SweepConfig) -> str:
     """Covers the config as run, the package's source, every plugin's source file and
-    whether XLA:CPU compiles loops as one kernel here (located runs round differently;
-    `etc_jax.use_loop_kernels`), so that a resumed sweep never mixes the two."""
+    whether XLA:CPU compiles loops as one kernel here (located runs and some grid
+    runs round differently; `etc_jax.use_loop_kernels`), so that a resumed sweep
+    never mixes the two."""
     content = {"config": config.as_dict(), "source": _source_digest(),
                "loop_kernels": sharding.loop_kernels_enabled()}
     plugin_digests = _plugin_digests(config)
