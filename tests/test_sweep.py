@@ -437,7 +437,9 @@ def test_kill_9_in_the_middle_then_resume(tmp_path):
     # for bit) instead of compiling it twice more.
     env = {**os.environ, "JAX_PLATFORMS": "cpu", "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "xla-cache"),
            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
-    proc = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # The killed run waits after its first chunk until the kill comes (held_sweep.py).
+    held = [sys.executable, str(ROOT / "tests" / "held_sweep.py"), *command[3:]]
+    proc = subprocess.Popen(held, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.time() + 120
     while time.time() < deadline and proc.poll() is None:
         if list(out.glob("chunks/*/*.runs.csv")):
@@ -447,7 +449,7 @@ def test_kill_9_in_the_middle_then_resume(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     done = len(list(out.glob("chunks/*/*.runs.csv")))
-    assert 1 <= done < 10 and not (out / "runs.csv").exists()
+    assert done == 1 and not (out / "runs.csv").exists()
     subprocess.run(command, cwd=ROOT, env=env, check=True, capture_output=True)
     fresh = tmp_path / "fresh"
     subprocess.run(command[:5] + [str(fresh), "--quiet"], cwd=ROOT, env=env, check=True, capture_output=True)

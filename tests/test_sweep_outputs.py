@@ -118,12 +118,14 @@ def interrupted_and_resumed(tmp_path_factory):
     root = tmp_path_factory.mktemp("sigint")
     (root / "small.toml").write_text(SMALL)
     command = CLI + ["sweep", "small.toml", "--out", "out"]
+    # The interrupted run waits after its first chunk until the Ctrl-C comes (held_sweep.py).
+    held = [sys.executable, str(ROOT / "tests" / "held_sweep.py"), "small.toml", "--out", "out"]
     env = {**ENV, "JAX_COMPILATION_CACHE_DIR": str(root / "xla-cache"),
            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
     # The child gets the default SIGINT disposition: a test run started in the background
     # (`... &` in a script) has SIGINT ignored, which children inherit, and Python keeps an
     # ignored SIGINT ignored, so the Ctrl-C below would never arrive.
-    proc = subprocess.Popen(command, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    proc = subprocess.Popen(held, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None and not list(root.glob("out/chunks/*/*.runs.csv")):
@@ -146,7 +148,7 @@ def test_ctrl_c_is_one_line_exit_130_and_rerunning_resumes(interrupted_and_resum
     last = stderr.strip().splitlines()[-1]
     assert last.startswith(f"interrupted: {kept} of 6 chunks of small are kept in ")
     assert last.endswith("rerun the same command to resume")
-    assert 1 <= kept < 6
+    assert kept == 1
     # Progress of the resumed run: reused chunks, a rate, never nan; said before the first chunk.
     lines = resumed.stderr.splitlines()
     assert lines[0] == f"small: 6 chunks of 48 scenarios, {kept} already finished (reused)"
