@@ -263,6 +263,25 @@ def test_parameter_curves_colour_each_grid_value_apart_and_put_the_curves_legend
     assert fig.axes[0].get_legend() is None
 
 
+def test_many_reference_lines_are_named_in_a_row_under_their_panel_not_inside_it():
+    # Three reference lines are named inside the panel; a fourth moves their legend into
+    # a row of its own under the panel (inside, monte_carlo's ten covered the curves).
+    base = synthetic_summary()
+    extra = base[base["mechanism"] == "open"].assign(mechanism="periodic", triggers_ok_median=300.0,
+                                                     diverged_rate=0.2)
+    inside = plots.parameter_curves(pd.concat([base, extra]), "rho", SETTING)
+    assert len(inside.axes) == 2 and len(inside.axes[0].get_legend().get_texts()) == 3
+    more = pd.concat([base, extra, extra.assign(mechanism="continuous", triggers_ok_median=2000.0)])
+    fig = plots.parameter_curves(more, "rho", SETTING)
+    top, _, below = fig.axes
+    assert top.get_legend() is None and not below.axison
+    labels = [t.get_text() for t in below.get_legend().get_texts()]
+    assert len(labels) == 4 and "adaptive (reference): median 12, settled 0 %, diverged 0 %" in labels
+    assert "periodic: median 300, settled 0 %, diverged 20 %" in labels
+    # The lines are still drawn in the panel.
+    assert sum(line.get_linestyle() == "--" for line in top.get_lines()) == 4
+
+
 def test_tradeoff_draws_every_point_and_says_which_never_settled():
     fig = plots.tradeoff(synthetic_summary(), SETTING, "g, N = 4")
     left, right = fig.axes[:2]

@@ -365,9 +365,16 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
     panels = list(blocks(summary, drop=(x,)))
     ncols = min(3, len(panels))
     nrows = math.ceil(len(panels) / ncols)
-    fig = Figure(figsize=(5.2 * ncols, 6.4 * nrows), layout="constrained")
-    axes = fig.subplots(2 * nrows, ncols, squeeze=False, sharex="col",
-                        gridspec_kw={"height_ratios": [2.2, 1] * nrows})
+    # A panel's reference lines are named in its own legend (each with its numbers);
+    # more than REFERENCES_INSIDE of them go in a row of their own under the panel,
+    # since inside it they covered the curves (monte_carlo: ten per panel).
+    references_most = max(_flat(block, x)["mechanism"].nunique() for _, block in panels)
+    legend_row = references_most > REFERENCES_INSIDE
+    legend_inches = 0.15 * references_most + 0.25 if legend_row else 0.0
+    rows = (2.2, 1.0) + ((legend_inches / 2.0,) if legend_row else ())  # 2 inches a unit
+    fig = Figure(figsize=(5.2 * ncols, (6.4 + legend_inches) * nrows), layout="constrained")
+    axes = fig.subplots(len(rows) * nrows, ncols, squeeze=False, sharex="col",
+                        gridspec_kw={"height_ratios": list(rows) * nrows})
     reference = setting.get("reference")
     order = _order(summary["mechanism"].unique(), setting)
     colour = _colours(order)
@@ -384,7 +391,8 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
     shaded_label = f"more than {100 * MAJORITY:.0f} % of some curve's runs diverged: no count"
     shaded_any = False
     for b, (values, block) in enumerate(panels):
-        top, bottom = axes[2 * (b // ncols), b % ncols], axes[2 * (b // ncols) + 1, b % ncols]
+        first, col = len(rows) * (b // ncols), b % ncols  # the panel's first row of axes
+        top, bottom = axes[first, col], axes[first + 1, col]
         title = title_of(values, setting)
         bad_x = []
         for (name, mech), group in _series(block, x, setting["grid_columns"]):
@@ -411,7 +419,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             shaded_any = True
             columns = np.asarray(block[x].dropna().unique(), float)
             _shade(top, columns, np.isin(columns, bad_x), log=x == "dt")
-        flat = block[block[x].isna()] if x in block else block
+        flat = _flat(block, x)
         for mech in _order(flat["mechanism"].unique(), setting):
             row = flat[flat["mechanism"] == mech].iloc[0]
             c = colour[mech]
@@ -430,9 +438,17 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
         top.set(title=title, ylabel=f"{ylabel}\n(median of runs that did not diverge)")
         top.grid(alpha=0.3, which="both")
         references = [line for line in top.get_lines() if line.get_linestyle() == "--"]
-        if references:
+        if legend_row:
+            below = axes[first + 2, col]
+            below.axis("off")
+            if references:
+                below.legend(handles=references, fontsize=6.5, loc="upper left", mode="expand",
+                             borderaxespad=0, title="other mechanisms (lines across)", title_fontsize=6.5)
+        elif references:
             top.legend(handles=references, fontsize=6.5, loc="best")
         bottom.set_ylim(-0.04, 1.04)
+        # Tick labels under every panel, not only the lowest row's (shared x).
+        bottom.tick_params(labelbottom=True)
         bottom.set(xlabel=x if x != "dt" else "time step dt (s)", ylabel="fraction of runs")
         bottom.grid(alpha=0.3)
         bottom.legend(handles=[Line2D([], [], color="0.3", marker="o", ms=3.5, label="settled"),
@@ -443,8 +459,8 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             for ax in (top, bottom):
                 _dt_axis(ax, block["dt"].dropna())
     for b in range(len(panels), nrows * ncols):
-        axes[2 * (b // ncols), b % ncols].set_visible(False)
-        axes[2 * (b // ncols) + 1, b % ncols].set_visible(False)
+        for r in range(len(rows)):
+            axes[len(rows) * (b // ncols) + r, b % ncols].set_visible(False)
     for name, handle in curve_handles.items():
         if not drawn[name]:  # in the legend, but no count anywhere: say why
             handle.set_label(f"{name} (not drawn: more than {100 * MAJORITY:.0f} % diverged at every point)")
@@ -468,6 +484,12 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
 
 
 SHADE = dict(color="tab:red", alpha=0.12, lw=0)  # a majority-diverged column (and its legend patch)
+REFERENCES_INSIDE = 3  # at most this many reference lines are named inside their panel
+
+
+def _flat(block, x):
+    """The rows of a panel without `x`: the mechanisms drawn as lines across."""
+    return block[block[x].isna()] if x in block else block
 
 
 def _shade(ax, x, bad, log=False):
