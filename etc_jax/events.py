@@ -80,7 +80,7 @@ from jax import lax
 from jax.custom_batching import custom_vmap
 
 from .step import (StepCarry, StepInfo, fire, freeze, initial_carry as _grid_initial_carry, integrate, rhs,
-                   stages, trigger_values)
+                   stage_loop as _stage_loop, stages, trigger_values)
 
 __all__ = ["located_step", "located_run", "initial_carry", "time_tolerance", "LOCATE_SAMPLES",
            "MAX_ROOT_ITERATIONS", "TIME_TOLERANCE"]
@@ -212,12 +212,19 @@ def _extension(sc, mech, dt, k, h0, y0, held, last_event, offset, ks):
     return trig
 
 
-def _search(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values) -> _Search:
+def _search(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values, stage_loop=False) -> _Search:
     """The search's RK4 step from t_k + h0 to t_{k+1} (`values`: E at t_k + h0)
     and the triggers at its samples (LOCATE_SAMPLES): the earliest sample with
-    some E_i >= 0 bounds the bracket, the sample before it opens it."""
+    some E_i >= 0 bounds the bracket, the sample before it opens it.
+
+    `stage_loop`: the step's stages as a loop (`step.stages(loop=True)`), as the
+    grid's step runs them (`ExecutionOptions.stage_loop`). Measured side by side
+    (N = 6, B = 4096, float32; README, "Located events beside the grid"): located
+    runs 1.08-1.2 times as fast as with straight-line stages, whose every consumer
+    (the samples, the state at t_{k+1}) XLA:CPU fused with the stages' whole chain;
+    the same counts, the states equal up to rounding."""
     h_rem = dt - h0
-    ks, y_end = stages(sc, mech, method, k * dt + h0, y0, h_rem, held, dt=dt)
+    ks, y_end = stages(sc, mech, method, k * dt + h0, y0, h_rem, held, dt=dt, loop=stage_loop)
     trig = _extension(sc, mech, dt, k, h0, y0, held, last_event, offset, ks)
     # The last sample is the step's end, evaluated from the end state as the next
     # step's instant t_{k+1} sees it.
@@ -331,6 +338,7 @@ class _Setting(NamedTuple):
     method: str
     dt: Any
     cap: int
+    stage_loop: bool  # the search's RK4 stages as a loop (`_search`)
 
 
 def _tolerances(dtype, dt):
@@ -416,9 +424,10 @@ def _begin(setting: _Setting, k, s: _Instant) -> _Instant:
     t_{k+1}; the others keep the bracket for `_instant`. A scenario done with
     the step (diverged) comes back as it came but for `search` and `iteration`,
     which nothing reads once a scenario is done."""
-    sc, mech, _, method, dt, _ = setting
+    sc, mech, method, dt = setting.sc, setting.mech, setting.method, setting.dt
     c = _cascade(setting, k, s)
-    search = _search(sc, mech, method, dt, k, c.h, c.y, c.held, c.last_event, c.offset, c.values)
+    search = _search(sc, mech, method, dt, k, c.h, c.y, c.held, c.last_event, c.offset, c.values,
+                     stage_loop=setting.stage_loop)
     # Masks on the fields that differ only: a select per leaf of the whole state
     # (the search's stages included) was a large share of an instant's operations.
     # A scenario that came done is unchanged by the cascade (it has no rounds).
@@ -434,7 +443,7 @@ def _polish(setting: _Setting, k, s: _Instant, h_root, e_root):
     The extension's error, O(h^4) where RK4's is O(h^5), would otherwise shift
     every event by up to ~1e-7 of its time scale in float64 and, through the held
     values, the states after it."""
-    sc, mech, _, method, dt, _ = setting
+    sc, mech, method, dt = setting.sc, setting.mech, setting.method, setting.dt
     dtype = sc.dtype
     t0 = k * dt + s.h
     # Straight-line RK4 (`stages`), not `integrate`'s loop over stages: in the queue's
@@ -467,7 +476,7 @@ def _advance(setting: _Setting, k, s: _Instant) -> _Instant:
     then one more RK4 step to it (the state between events stays of order 4) and
     its polish. At the cap the rest of the step is the grid's instead: the
     search's step to t_{k+1}, the step flagged."""
-    sc, mech, _, _, dt, cap = setting
+    sc, mech, dt, cap = setting.sc, setting.mech, setting.dt, setting.cap
     tol_h, _ = _tolerances(sc.dtype, dt)
     search = s.search
     trig = _extension(sc, mech, dt, k, s.h, s.y, s.held, s.last_event, s.offset, search.ks)
@@ -523,7 +532,7 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
         values = trigger_values(sc, mech, dt, (k + 1) * dt, offset_end, y_end, state.held, located=True)
         state = state._replace(values=values, done=jnp.ones((), bool))
         return _step_end(metrics, bound, carry, state)
-    setting = _Setting(sc, mech, gate, method, dt, cap)
+    setting = _Setting(sc, mech, gate, method, dt, cap, _stage_loop(options, method, sc))
     if options.located_queue:
         state = _instants(setting, k, start, options.located_queue, options.located_small_queue)
     else:
@@ -728,7 +737,7 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
 
     def setting_at(k):
         sc_k = sc.at_step(k, dt) if sc.switching is not None else sc
-        return _Setting(sc_k, mech, gate, method, dt, cap)
+        return _Setting(sc_k, mech, gate, method, dt, cap, _stage_loop(options, method, sc_k))
 
     _, start = _step_start(sc, mech, method, dt, carry)
     start = _begin(setting_at(carry.step), carry.step, start)

@@ -31,7 +31,10 @@ class ExecutionOptions:
       (README, "Larger dense networks"): the loop is 1.1-4.3x faster for the
       rules with the baseline controller from N = 6 to 64 and changes the
       adaptive ETM by at most 8% up to N = 50 (1.2x faster at 12); at 64 it costs
-      the adaptive ETM 16%, at 100 it halves it.
+      the adaptive ETM 16%, at 100 it halves it. With `events="located"` the
+      search's RK4 step too (`etc_jax.events._search`): 1.1-1.2x at N = 6
+      (measured side by side), its rounding that of straight-line stages up to
+      the last bits (the constant-threshold rule's float32 states by 4.8e-7).
     - `trigger_ahead`: the trigger of step k evaluated at the end of step k-1
       (`etc_jax.step.exact_step`): the same values, computed once per step.
     - `scan_unroll`: `unroll` of the scan over steps.

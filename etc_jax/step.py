@@ -227,17 +227,27 @@ def integrate(sc, mech, method, t, y: Ode, h, held, options: ExecutionOptions, d
     sub-interval of a grid step (located events) passes h < dt. `sample`: the
     channel's view of the step (see `rhs`), constant over it; `follow`: see `rhs`.
     """
-    if options.stage_loop and method == "rk4" and sc.n_agents <= options.stage_loop_max_agents:
+    if stage_loop(options, method, sc):
         rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt, sample=sample, follow=follow)
         return _rk4_loop(rhs_, t, y, h, held)
     return stages(sc, mech, method, t, y, h, held, dt=dt, sample=sample, follow=follow)[1]
 
 
-def stages(sc, mech, method, t, y: Ode, h, held, dt=None, sample=None, follow=False):
+def stage_loop(options: ExecutionOptions, method, sc) -> bool:
+    """Whether an RK4 step runs its stages as a loop (`_rk4_loop`): the grid step's
+    `integrate` and the located search's `stages(loop=...)` (`ExecutionOptions.stage_loop`)."""
+    return options.stage_loop and method == "rk4" and sc.n_agents <= options.stage_loop_max_agents
+
+
+def stages(sc, mech, method, t, y: Ode, h, held, dt=None, sample=None, follow=False, loop=False):
     """(the stages k_j, y at t + h) of one RK4 (or Euler: one stage) step, the
     straight-line form of `integrate`; located events keep the stages for the
-    step's continuous extension (`etc_jax.events.dense_output`)."""
+    step's continuous extension (`etc_jax.events.dense_output`). `loop`: RK4's
+    stages as `_rk4_loop`'s loop of four iterations, which also returns them (the
+    same arithmetic; see `_rk4_loop` for why a loop can be faster)."""
     rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt, sample=sample, follow=follow)
+    if loop and method == "rk4":
+        return _rk4_loop(rhs_, t, y, h, held, keep_stages=True)
     k1 = rhs_(t, y, held)
     if method == "euler":
         return (k1,), _axpy(y, h, k1)
@@ -250,12 +260,16 @@ def stages(sc, mech, method, t, y: Ode, h, held, dt=None, sample=None, follow=Fa
     )
 
 
-def _rk4_loop(rhs_, t, y, h, held):
-    """Classic RK4 with its four stages as a loop of four iterations.
+def _rk4_loop(rhs_, t, y, h, held, keep_stages=False):
+    """Classic RK4 with its four stages as a loop of four iterations: y at t + h,
+    or with `keep_stages` (the stages k_1..k_4, y at t + h) as `stages` returns.
 
     Same arithmetic as the straight-line form: stage inputs y + (c h) k with
     c h in {h/2, h/2, h} exactly, and the weighted sum accumulated left to
-    right, ((k1 + 2 k2) + 2 k3) + k4.
+    right, ((k1 + 2 k2) + 2 k3) + k4. Why a loop: in straight-line code XLA:CPU
+    fuses every consumer of a stage with the whole chain of stages before it and
+    recomputes that chain in each (README, "What limits it"); the loop's boundary
+    stores each stage once.
     """
     dtype = jnp.result_type(h)
     c = jnp.asarray([0.0, 0.5, 0.5, 1.0], dtype)
@@ -268,11 +282,14 @@ def _rk4_loop(rhs_, t, y, h, held):
         # Stage 1: y + 0 * 0 = y and 0 + 1 * k1 = k1 exactly.
         k = rhs_(t + hi, _axpy(y, hi, k_prev), held)
         acc = jax.tree_util.tree_map(lambda s_, kk: s_ + wi * kk, acc, k)
-        return (k, acc), None
+        return (k, acc), (k if keep_stages else None)
 
     zeros = jax.tree_util.tree_map(jnp.zeros_like, y)
-    (_, acc), _ = lax.scan(stage, (zeros, zeros), (c, w))
-    return jax.tree_util.tree_map(lambda yi, a: yi + h / 6 * a, y, acc)
+    (_, acc), ks = lax.scan(stage, (zeros, zeros), (c, w))
+    y_next = jax.tree_util.tree_map(lambda yi, a: yi + h / 6 * a, y, acc)
+    if keep_stages:
+        return tuple(jax.tree_util.tree_map(lambda a, j=j: a[j], ks) for j in range(4)), y_next
+    return y_next
 
 
 def trigger_values(sc, mech, dt, t, since, y: Ode, held, sample=None, frozen=False, located=False):
