@@ -220,9 +220,10 @@ def _search(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values, s
     `stage_loop`: the step's stages as a loop (`step.stages(loop=True)`), as the
     grid's step runs them (`ExecutionOptions.stage_loop`). Measured side by side
     (N = 6, B = 4096, float32; README, "Located events beside the grid"): located
-    runs 1.08-1.2 times as fast as with straight-line stages, whose every consumer
-    (the samples, the state at t_{k+1}) XLA:CPU fused with the stages' whole chain;
-    the same counts, the states equal up to rounding."""
+    runs 1.1-1.2 times as fast as with straight-line stages and compiled faster;
+    the same counts, the states equal up to rounding. Our reading, not traced: in
+    straight-line form XLA:CPU fuses each consumer of the stages (the samples, the
+    state at t_{k+1}) with the whole chain of stages, as it does in the grid step."""
     h_rem = dt - h0
     ks, y_end = stages(sc, mech, method, k * dt + h0, y0, h_rem, held, dt=dt, loop=stage_loop)
     trig = _extension(sc, mech, dt, k, h0, y0, held, last_event, offset, ks)

@@ -243,8 +243,8 @@ def stages(sc, mech, method, t, y: Ode, h, held, dt=None, sample=None, follow=Fa
     """(the stages k_j, y at t + h) of one RK4 (or Euler: one stage) step, the
     straight-line form of `integrate`; located events keep the stages for the
     step's continuous extension (`etc_jax.events.dense_output`). `loop`: RK4's
-    stages as `_rk4_loop`'s loop of four iterations, which also returns them (the
-    same arithmetic; see `_rk4_loop` for why a loop can be faster)."""
+    stages as `_rk4_loop`'s loop of four iterations, which also returns them (see
+    `_rk4_loop`: the same operations, rounded alike up to the last bits)."""
     rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt, sample=sample, follow=follow)
     if loop and method == "rk4":
         return _rk4_loop(rhs_, t, y, h, held, keep_stages=True)
@@ -264,12 +264,15 @@ def _rk4_loop(rhs_, t, y, h, held, keep_stages=False):
     """Classic RK4 with its four stages as a loop of four iterations: y at t + h,
     or with `keep_stages` (the stages k_1..k_4, y at t + h) as `stages` returns.
 
-    Same arithmetic as the straight-line form: stage inputs y + (c h) k with
+    The same operations as the straight-line form: stage inputs y + (c h) k with
     c h in {h/2, h/2, h} exactly, and the weighted sum accumulated left to
-    right, ((k1 + 2 k2) + 2 k3) + k4. Why a loop: in straight-line code XLA:CPU
-    fuses every consumer of a stage with the whole chain of stages before it and
-    recomputes that chain in each (README, "What limits it"); the loop's boundary
-    stores each stage once.
+    right, ((k1 + 2 k2) + 2 k3) + k4. XLA:CPU compiles the two forms differently
+    and the last bits can differ (measured: the constant-threshold rule's located
+    float32 states by up to 4.8e-7; the adaptive ETM's and the exponential rule's
+    the same bit for bit). Why a loop: in straight-line code XLA:CPU fuses each
+    consumer of a stage with the whole chain of stages before it and recomputes
+    that chain in each (README, "What limits it"); the loop's boundary stores
+    each stage once.
     """
     dtype = jnp.result_type(h)
     c = jnp.asarray([0.0, 0.5, 0.5, 1.0], dtype)
