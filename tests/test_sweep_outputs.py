@@ -282,6 +282,34 @@ def test_many_reference_lines_are_named_in_a_row_under_their_panel_not_inside_it
     assert sum(line.get_linestyle() == "--" for line in top.get_lines()) == 4
 
 
+def test_saved_png_keeps_every_colour_of_the_figure_within_a_few_levels(tmp_path):
+    # Ten mechanisms' colours beside many anti-aliased shades: each pixel of the palette
+    # image within 16 of 255 of the true-colour rendering in every channel (median cut
+    # drew a rare olive as orange, 53 away).
+    from PIL import Image
+
+    from etc_jax.reports.figures import palette_image, save
+
+    base = synthetic_summary()
+    extra = base[base["mechanism"] == "open"]
+    names = ["periodic", "continuous", "dynamic", "exponential", "adaptive_local", "floor", "tuned"]
+    more = pd.concat([base] + [extra.assign(mechanism=n, triggers_ok_median=10.0 * (i + 2))
+                               for i, n in enumerate(names)])
+    fig = plots.parameter_curves(more, "rho", dict(SETTING, mechanisms=SETTING["mechanisms"] + names))
+    fig.savefig(tmp_path / "true.png", dpi=60)
+    with Image.open(tmp_path / "true.png") as image:
+        true = np.asarray(image.convert("RGB")).astype(int)
+        reduced = palette_image(image)
+    assert reduced.mode == "P" and len(reduced.getpalette()) <= 3 * 256
+    assert np.abs(np.asarray(reduced.convert("RGB")).astype(int) - true).max() <= 16
+    # `save` writes such an image.
+    save(fig, tmp_path / "f.png", dpi=60)
+    with Image.open(tmp_path / "f.png") as image:
+        assert image.mode == "P"
+    # More than ten mechanisms: still a colour each.
+    assert len(set(plots._colours([str(i) for i in range(20)]).values())) == 20
+
+
 def test_tradeoff_draws_every_point_and_says_which_never_settled():
     fig = plots.tradeoff(synthetic_summary(), SETTING, "g, N = 4")
     left, right = fig.axes[:2]

@@ -53,15 +53,25 @@ def save(fig, path, dpi=DPI):
     """Write `fig` as a PNG at `dpi`, reduced to a 256-colour palette.
 
     Anti-aliased lines that cross often make true-colour PNGs of 200 kB and more;
-    a palette image looks the same at a third of the size.
+    a palette image looks the same at a third of the size. The palette is an
+    octree's: Pillow's default for RGB (median cut) splits its boxes by pixel
+    counts, so a colour that covers few pixels (a legend's line) could take a
+    neighbour's entry, e.g. monte_carlo's olive drawn orange, the colour of
+    another mechanism (channel errors up to 53 of 255; the octree's stay within
+    16 and its files are smaller; tests/test_sweep_outputs.py).
     """
     path = Path(path)
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=dpi)
     buffer.seek(0)
     with Image.open(buffer) as image:
-        image.convert("RGB").quantize(colors=256).save(path, format="PNG", optimize=True)
+        palette_image(image).save(path, format="PNG", optimize=True)
     return path
+
+
+def palette_image(image):
+    """`image` with a palette of at most 256 colours (`save`)."""
+    return image.convert("RGB").quantize(colors=256, method=Image.Quantize.FASTOCTREE)
 
 
 def agent_states(panels, ylabel, suptitle):

@@ -146,10 +146,15 @@ def point_label(row, grid_columns) -> str:
     return f"{row['mechanism']} {text}" if text else str(row["mechanism"])
 
 
+# Matplotlib's ten, then ten more for sweeps of more mechanisms (monte_carlo has eleven
+# labels: with ten colours its 11th took the 1st's orange again).
+COLOURS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
+           "tab:gray", "tab:olive", "tab:cyan", "black", "darkgoldenrod", "navy", "magenta", "teal",
+           "maroon", "yellowgreen", "indigo", "coral", "slateblue"]
+
+
 def _colours(labels):
-    cycle = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown",
-             "tab:pink", "tab:gray", "tab:olive", "tab:cyan"]
-    return {label: cycle[i % len(cycle)] for i, label in enumerate(labels)}
+    return {label: COLOURS[i % len(COLOURS)] for i, label in enumerate(labels)}
 
 
 def _shades(base, count):
