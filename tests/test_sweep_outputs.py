@@ -265,7 +265,7 @@ def test_parameter_curves_colour_each_grid_value_apart_and_put_the_curves_legend
 
 def test_many_reference_lines_are_named_in_a_row_under_their_panel_not_inside_it():
     # Three reference lines are named inside the panel; a fourth moves their legend into
-    # a row of its own under the panel (inside, monte_carlo's ten covered the curves).
+    # a row of its own under the panel (inside, monte_carlo's nine covered the curves).
     base = synthetic_summary()
     extra = base[base["mechanism"] == "open"].assign(mechanism="periodic", triggers_ok_median=300.0,
                                                      diverged_rate=0.2)

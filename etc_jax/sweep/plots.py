@@ -146,8 +146,8 @@ def point_label(row, grid_columns) -> str:
     return f"{row['mechanism']} {text}" if text else str(row["mechanism"])
 
 
-# Matplotlib's ten, then ten more for sweeps of more mechanisms (monte_carlo has eleven
-# labels: with ten colours its 11th took the 1st's orange again).
+# Matplotlib's ten, then ten more: with ten, a sweep of more than ten mechanism labels
+# would give its eleventh the first's colour (monte_carlo has exactly ten).
 COLOURS = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
            "tab:gray", "tab:olive", "tab:cyan", "black", "darkgoldenrod", "navy", "magenta", "teal",
            "maroon", "yellowgreen", "indigo", "coral", "slateblue"]
@@ -372,7 +372,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
     nrows = math.ceil(len(panels) / ncols)
     # A panel's reference lines are named in its own legend (each with its numbers);
     # more than REFERENCES_INSIDE of them go in a row of their own under the panel,
-    # since inside it they covered the curves (monte_carlo: ten per panel).
+    # since inside it they covered the curves (monte_carlo: nine per panel).
     references_most = max(_flat(block, x)["mechanism"].nunique() for _, block in panels)
     legend_row = references_most > REFERENCES_INSIDE
     legend_inches = 0.15 * references_most + 0.25 if legend_row else 0.0
