@@ -53,7 +53,7 @@ from jax.custom_batching import custom_vmap
 from jax.extend import core as jcore
 from jax.extend.core import primitives as P
 
-__all__ = ["vmap_last", "any_in_batch", "vector_sin", "vector_cos", "BatchLastFallback",
+__all__ = ["vmap_last", "any_in_batch", "per_scenario", "vector_sin", "vector_cos", "BatchLastFallback",
            "DEFAULT_UNROLL_CONTRACTION"]
 
 # Default for the largest contraction (of a dot_general) or reduction written out
@@ -245,6 +245,36 @@ def any_in_batch(x):
 def _any_in_batch_vmap(axis_size, in_batched, x):
     (batched,) = in_batched
     return (jnp.any(x) if batched else x), False
+
+
+@custom_vmap
+def per_scenario(tree, like):
+    """`tree` with every leaf batched wherever `like` is (a value of the scenario,
+    e.g. its state): under `jax.vmap` or `vmap_last` a leaf that the batch shares
+    is broadcast to one copy per scenario; outside a batch, or with `like` shared
+    too, `tree` as it is. (`like` is what puts the call under the batch: a
+    `custom_vmap` rule runs only where some argument is batched.)
+
+    For the initial carry of a loop whose body makes those leaves batched anyway
+    (zeros that become per-scenario counts or sums): `jax.vmap`'s rule for a
+    while loop or scan batches its body once more for each round of its fixed
+    point over which carries are batched, and once again for the final program,
+    so with the carry batched from the start its body is batched twice, not three
+    times. Nothing in the compiled loop changes but where the broadcast happens.
+    It matters where the body holds a `custom_vmap` rule, which traces Python each
+    time, as the located step's queue does (`etc_jax.events._instants`)."""
+    del like
+    return tree
+
+
+@per_scenario.def_vmap
+def _per_scenario_vmap(axis_size, in_batched, tree, like):
+    flags, like_batched = in_batched
+    if not like_batched:
+        return tree, flags
+    out = jax.tree_util.tree_map(lambda a, b: a if b else jnp.broadcast_to(a, (axis_size,) + jnp.shape(a)),
+                                 tree, flags)
+    return out, jax.tree_util.tree_map(lambda _: True, out)
 
 
 def _custom_vmap(ev, eqn, ins):

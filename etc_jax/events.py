@@ -79,6 +79,8 @@ import jax.numpy as jnp
 from jax import lax
 from jax.custom_batching import custom_vmap
 
+from ._batch_last import per_scenario
+
 from .step import (StepCarry, StepInfo, fire, freeze, initial_carry as _grid_initial_carry, integrate, rhs,
                    stage_loop as _stage_loop, stages, trigger_values)
 
@@ -734,7 +736,7 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
     iteration per step: `located_step`).
     """
     k_end = carry.step + length
-    count = jnp.zeros(carry.ode.x.shape, jnp.int32)
+    count = per_scenario(jnp.zeros(carry.ode.x.shape, jnp.int32), carry.ode.x)  # see `simulator._simulate_one`
 
     def setting_at(k):
         sc_k = sc.at_step(k, dt) if sc.switching is not None else sc

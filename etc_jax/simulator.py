@@ -47,7 +47,7 @@ from . import channel as _channel
 from . import events as _events
 from . import metrics as _metrics
 from . import sharding
-from ._batch_last import any_in_batch, vmap_last
+from ._batch_last import any_in_batch, per_scenario, vmap_last
 from ._pytree import concrete, on_host
 from .mechanisms.base import Mechanism
 from .options import ExecutionOptions
@@ -296,9 +296,10 @@ class HostDevicesHint(UserWarning):
 _error = tracking_error
 
 
-def _run_steps(step, carry, length, unroll=1):
+def _run_steps(step, carry, length, unroll=1, batched_count=False):
     """`length` steps (an int, or traced: then a while loop, and `unroll` must be 1);
-    also the broadcasts per agent over them.
+    also the broadcasts per agent over them (`batched_count`: their zeros at the
+    start batched, `etc_jax._batch_last.per_scenario`).
 
     The loop stops early once every scenario of the batch it runs in (a device's
     share of a chunk) has diverged (`any_in_batch`; not with an unrolled scan): a
@@ -316,6 +317,8 @@ def _run_steps(step, carry, length, unroll=1):
         return carry, count + fire
 
     count = jnp.zeros(carry.ode.x.shape, jnp.int32)
+    if batched_count:
+        count = per_scenario(count, carry.ode.x)
     if unroll != 1:
         return lax.fori_loop(0, length, lambda _, state: body(state), (carry, count), unroll=unroll)
     end = carry.step + length
@@ -360,13 +363,18 @@ def _simulate_one(sc, mech, dt, tol, bound, n_steps, *, method, record_every, op
         run = functools.partial(_run_steps, step, unroll=options.scan_unroll)
     else:
         carry = _events.initial_carry(sc, mech, gate, metrics, dt, k0, no_event)
+        # Every leaf per scenario but the step counter, which the batch shares: the
+        # loops over steps would make them so, but only after batching their body
+        # once more, and the located step's body traces the queue's Python each time
+        # (about a third of a located program's tracing).
+        carry = per_scenario(carry._replace(step=None), sc.x)._replace(step=carry.step)
         if options.located_one_loop and not mech.continuous_hold:
             run = functools.partial(_events.located_run, sc, mech, gate, metrics, dt, bound, method, options,
                                     cap=located)
         else:
             step = functools.partial(_events.located_step, sc, mech, gate, metrics, dt, bound, method, options,
                                      cap=located)
-            run = functools.partial(_run_steps, step, unroll=options.scan_unroll)
+            run = functools.partial(_run_steps, step, unroll=options.scan_unroll, batched_count=True)
     trajectory = None
     if record_every is None:
         carry, _ = run(carry, n_steps)
