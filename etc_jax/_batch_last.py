@@ -260,9 +260,13 @@ def per_scenario(tree, like):
     while loop or scan batches its body once more for each round of its fixed
     point over which carries are batched, and once again for the final program,
     so with the carry batched from the start its body is batched twice, not three
-    times. Nothing in the compiled loop changes but where the broadcast happens.
-    It matters where the body holds a `custom_vmap` rule, which traces Python each
-    time, as the located step's queue does (`etc_jax.events._instants`)."""
+    times; `vmap_last`'s rules (`_while`, `_scan`) evaluate it once per round as
+    well. The loop itself is the same; under `jax.vmap` the optimized program was
+    the same instruction for instruction (a located run), under `vmap_last` the
+    broadcasts before the loop fuse differently with what computes the initial
+    carry (the numbers bit for bit the same). Tracing is where it matters, most
+    where the body holds a `custom_vmap` rule, which traces Python each time, as
+    the located step's queue does (`etc_jax.events._instants`)."""
     del like
     return tree
 

@@ -359,14 +359,20 @@ def _simulate_one(sc, mech, dt, tol, bound, n_steps, *, method, record_every, op
     k0 = jnp.zeros((), jnp.int32)
     if located is None:
         carry = initial_carry(sc, mech, gate, metrics, dt, k0, no_event, link)
+        # Every leaf per scenario but the step counter (see the located branch):
+        # `vmap_last`'s loop rules evaluate the body once per round of their fixed
+        # point too, and a grid program traced in 0.3 s instead of 0.55 s (0.3 s
+        # instead of 0.9 s with `record_every`; N = 6, B = 64). The numbers are the
+        # same bit for bit (every mechanism, a channel, float32 and float64).
+        carry = per_scenario(carry._replace(step=None), sc.x)._replace(step=carry.step)
         step = functools.partial(grid_step, sc, mech, gate, metrics, dt, bound, method, options, link=link)
-        run = functools.partial(_run_steps, step, unroll=options.scan_unroll)
+        run = functools.partial(_run_steps, step, unroll=options.scan_unroll, batched_count=True)
     else:
         carry = _events.initial_carry(sc, mech, gate, metrics, dt, k0, no_event)
         # Every leaf per scenario but the step counter, which the batch shares: the
         # loops over steps would make them so, but only after batching their body
-        # once more, and the located step's body traces the queue's Python each time
-        # (about a third of a located program's tracing).
+        # once more (`_batch_last.per_scenario`), and the located step's body traces
+        # the queue's Python each time (about a third of a located program's tracing).
         carry = per_scenario(carry._replace(step=None), sc.x)._replace(step=carry.step)
         if options.located_one_loop and not mech.continuous_hold:
             run = functools.partial(_events.located_run, sc, mech, gate, metrics, dt, bound, method, options,
