@@ -335,10 +335,47 @@ def test_tradeoff_labels_stay_inside_their_panel():
     renderer = fig.canvas.get_renderer()
     for ax in fig.axes[:2]:
         panel = ax.get_window_extent(renderer)
-        assert ax.texts
+        assert ax.texts and all(text.get_visible() for text in ax.texts)  # room for every label here
         for text in ax.texts:
             box = text.get_window_extent(renderer)
             assert panel.x0 <= box.x0 and box.x1 <= panel.x1, (text.get_text(), box, panel)
+    assert "left out" not in fig._suptitle.get_text()
+
+
+def test_tradeoff_labels_that_would_overlap_are_left_out_and_the_figure_says_so():
+    # Twelve grid points of one rule at nearly one place (a channel grid where no run
+    # settles and every count is alike): their labels were printed over each other.
+    # Drawn as saved: no two labels shown overlap, none covers a labelled point's
+    # marker, each stays inside its panel, and the title says labels are left out.
+    rows = [dict(topology="g", agents=4, dt=0.001, count=10, mechanism="ct", rho=0.01 * (i + 1),
+                 triggers_ok_median=1000.0 + i, settled_rate=0.0, diverged_rate=0.0) for i in range(12)]
+    # Two unlabelled points of another rule span the axis (as the other rules do).
+    rows += [dict(rows[0], mechanism="open", rho=np.nan, triggers_ok_median=m, settled_rate=0.5) for m in (10.0, 1e5)]
+    frame = pd.DataFrame(rows)
+    for name in ("triggers_ok_ci_low", "triggers_ok_ci_high"):
+        frame[name] = frame["triggers_ok_median"]
+    frame["settled_count"], frame["diverged_count"] = 0, 0
+    for name in ("settled", "diverged"):
+        frame[f"{name}_rate_low"], frame[f"{name}_rate_high"] = 0.0, 0.1
+    for prefix in ("triggers_settled", "settling_time"):
+        for end in ("median", "ci_low", "ci_high"):
+            frame[f"{prefix}_{end}"] = np.nan
+    fig = plots.tradeoff(frame, dict(SETTING, mechanisms=["ct", "open"]), "g, N = 4")
+    FigureCanvasAgg(fig).draw()
+    renderer = fig.canvas.get_renderer()
+    left = fig.axes[0]
+    panel = left.get_window_extent(renderer)
+    shown = [t for t in left.texts if t.get_visible()]
+    assert len(left.texts) == 12 and 2 <= len(shown) < 12
+    boxes = [t.get_window_extent(renderer) for t in shown]
+    half = plots.MARKER_HALF_POINTS * fig.dpi / 72
+    for i, box in enumerate(boxes):
+        assert panel.x0 <= box.x0 and box.x1 <= panel.x1 and panel.y0 <= box.y0 and box.y1 <= panel.y1
+        assert not any(box.overlaps(other) for other in boxes[:i]), shown[i].get_text()
+        for t in left.texts:
+            x, y = left.transData.transform(t.xy)
+            assert not (box.x0 < x + half and x - half < box.x1 and box.y0 < y + half and y - half < box.y1)
+    assert "point labels that would overlap another are left out" in fig._suptitle.get_text()
 
 
 def test_step_sentence_blames_the_step_only_where_dt_gain_lambda_max_exceeds_the_limit():

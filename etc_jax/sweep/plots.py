@@ -37,6 +37,7 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 import pandas as pd
+from matplotlib import patheffects
 from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -271,7 +272,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     fig = Figure(figsize=(12, 5.2) if len(block) <= 20 else (16, 9), layout="constrained")
     left, right = fig.subplots(1, 2)
     not_left, not_right = [], []
-    handles = []
+    handles, labels = [], []
     # On the settling-time axis too, labels point inwards (to the left of a point in
     # the right half of the times shown), so that none is cut at the panel's edge.
     shown = block.loc[block["settled_count"] > 0, "settling_time_median"]
@@ -284,7 +285,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
         for j, (_, row) in enumerate(rows.iterrows()):
             dx, dy = OFFSETS[j % len(OFFSETS)]
             align = dict(ha="left" if dx > 0 else "right", fontsize=6, textcoords="offset points",
-                         color=colour[mech], xytext=(dx, dy), clip_on=True)
+                         color=colour[mech], xytext=(dx, dy), clip_on=True, path_effects=LABEL_HALO)
             # On the rate axis labels point inwards, so that they stay inside the panel.
             inward = dict(align, ha="left" if row["settled_rate"] < 0.5 else "right",
                           xytext=(4 if row["settled_rate"] < 0.5 else -4, dy))
@@ -301,7 +302,8 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                                  [row["triggers_ok_ci_high"]]), **style)
                 tag = text + (f" ({percent(row['diverged_rate'])} diverged)" if row["diverged_rate"] > 0 else "")
                 if tag.strip():
-                    left.annotate(tag.strip(), (row["settled_rate"], row["triggers_ok_median"]), **inward)
+                    labels.append(left.annotate(tag.strip(), (row["settled_rate"], row["triggers_ok_median"]),
+                                                **inward))
             else:
                 not_left.append(name)
             if row["settled_count"] > 0 and np.isfinite(row["settling_time_median"]):
@@ -312,10 +314,10 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                     yerr=_errors([row["triggers_settled_median"]], [row["triggers_settled_ci_low"]],
                                  [row["triggers_settled_ci_high"]]), **style)
                 later = row["settling_time_median"] > middle
-                right.annotate(f"{text} ({percent(row['settled_rate'])} settled)".strip(),
-                               (row["settling_time_median"], row["triggers_settled_median"]),
-                               **dict(align, ha="right" if later else "left",
-                                      xytext=(-abs(dx) if later else abs(dx), dy)))
+                labels.append(right.annotate(f"{text} ({percent(row['settled_rate'])} settled)".strip(),
+                                             (row["settling_time_median"], row["triggers_settled_median"]),
+                                             **dict(align, ha="right" if later else "left",
+                                                    xytext=(-abs(dx) if later else abs(dx), dy))))
             else:
                 not_right.append(name)
     _scale(left, block["triggers_ok_median"])
@@ -333,9 +335,67 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
         ax.grid(alpha=0.3, which="both")
     handles.append(Line2D([], [], color="k", marker="x", ls="", label=f"more than {MAJORITY:.0%} of runs diverged".replace("%", " %")))
     fig.legend(handles=handles, fontsize=7, loc="outside lower center", ncol=min(6, len(handles)))
-    fig.suptitle(f"{setting['name']}: {title}: broadcasts and outcome, with 95 % bootstrap intervals of the "
-                 f"medians\n{setting_line(setting)}", fontsize=9)
+    heading = (f"{setting['name']}: {title}: broadcasts and outcome, with 95 % bootstrap intervals of the "
+               f"medians\n{setting_line(setting)}")
+    fig.suptitle(heading, fontsize=9)
+    offsets = [tuple(label.xyann) for label in labels]
+    if not declutter(fig, labels, offsets):
+        # The note changes the layout a little: the labels are placed again after it.
+        fig.suptitle(heading + "\npoint labels that would overlap another are left out (every point is a row "
+                     "of summary.csv)", fontsize=9)
+        declutter(fig, labels, offsets)
     return fig
+
+
+# Where a label may go instead of its first place (offsets in points, the side
+# kept: a label that points inwards stays on its side of the point).
+_OTHER_ROWS = (3, -9, 10, -16)
+# Half a marker's size (points; `ms=6`, 7 for a cross) and the white edge that lets
+# a label be read across the error bars behind it.
+MARKER_HALF_POINTS = 3.5
+LABEL_HALO = (patheffects.withStroke(linewidth=2, foreground="white"),)
+
+
+def declutter(fig, labels, offsets) -> bool:
+    """Show each label (an `Annotation` in offset points) only where it overlaps no
+    label shown before it and stays inside its panel: at its offset (`offsets`, one
+    per label), else one row higher or lower (`_OTHER_ROWS`) on the same side of its
+    point, else hidden.
+    A channel grid puts tens of points of one mechanism within a few pixels (a
+    settled rate of 0, the same count), and their labels were printed over each
+    other, unreadable. Nor does a label cover a labelled point's marker. The labels
+    take no part in the layout. Returns whether every label is shown."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    if not labels:
+        return True
+    for label in labels:
+        label.set_in_layout(False)
+        label.set_visible(True)
+    from matplotlib.transforms import Bbox
+
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+    fig.draw_without_rendering()  # the layout, so that extents are final
+    renderer = canvas.get_renderer()
+    # The labelled points' markers too: a label never covers one.
+    half = MARKER_HALF_POINTS * fig.dpi / 72
+    kept = [Bbox.from_extents(x - half, y - half, x + half, y + half)
+            for x, y in (label.axes.transData.transform(label.xy) for label in labels)]
+    every = True
+    for label, (dx, dy) in zip(labels, offsets):
+        panel = label.axes.get_window_extent(renderer)
+        for row in (dy,) + tuple(r for r in _OTHER_ROWS if r != dy):
+            label.xyann = (dx, row)
+            box = label.get_window_extent(renderer)
+            inside = panel.x0 <= box.x0 and box.x1 <= panel.x1 and panel.y0 <= box.y0 and box.y1 <= panel.y1
+            if inside and not any(box.overlaps(other) for other in kept):
+                kept.append(box)
+                break
+        else:
+            label.xyann = (dx, dy)
+            label.set_visible(False)
+            every = False
+    return every
 
 
 # -- curves over a grid parameter -----------------------------------------------------------
