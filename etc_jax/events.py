@@ -80,7 +80,6 @@ from jax import lax
 from jax.custom_batching import custom_vmap
 
 from ._batch_last import per_scenario
-
 from .step import (StepCarry, StepInfo, fire, freeze, initial_carry as _grid_initial_carry, integrate, rhs,
                    stage_loop as _stage_loop, stages, trigger_values)
 

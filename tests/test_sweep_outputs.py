@@ -375,7 +375,7 @@ def test_tradeoff_labels_that_would_overlap_are_left_out_and_the_figure_says_so(
         for t in left.texts:
             x, y = left.transData.transform(t.xy)
             assert not (box.x0 < x + half and x - half < box.x1 and box.y0 < y + half and y - half < box.y1)
-    assert "point labels that would overlap another are left out" in fig._suptitle.get_text()
+    assert "point labels without room beside their point are left out" in fig._suptitle.get_text()
 
 
 def test_step_sentence_blames_the_step_only_where_dt_gain_lambda_max_exceeds_the_limit():

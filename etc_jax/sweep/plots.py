@@ -38,10 +38,12 @@ import matplotlib
 import numpy as np
 import pandas as pd
 from matplotlib import patheffects
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
+from matplotlib.transforms import Bbox
 
 from .tables import median_interval
 
@@ -341,8 +343,8 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     offsets = [tuple(label.xyann) for label in labels]
     if not declutter(fig, labels, offsets):
         # The note changes the layout a little: the labels are placed again after it.
-        fig.suptitle(heading + "\npoint labels that would overlap another are left out (every point is a row "
-                     "of summary.csv)", fontsize=9)
+        fig.suptitle(heading + "\npoint labels without room beside their point are left out (every point is "
+                     "a row of summary.csv)", fontsize=9)
         declutter(fig, labels, offsets)
     return fig
 
@@ -357,23 +359,21 @@ LABEL_HALO = (patheffects.withStroke(linewidth=2, foreground="white"),)
 
 
 def declutter(fig, labels, offsets) -> bool:
-    """Show each label (an `Annotation` in offset points) only where it overlaps no
-    label shown before it and stays inside its panel: at its offset (`offsets`, one
-    per label), else one row higher or lower (`_OTHER_ROWS`) on the same side of its
-    point, else hidden.
-    A channel grid puts tens of points of one mechanism within a few pixels (a
-    settled rate of 0, the same count), and their labels were printed over each
-    other, unreadable. Nor does a label cover a labelled point's marker. The labels
-    take no part in the layout. Returns whether every label is shown."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    """Show each label (an `Annotation` in offset points) only where it has room: at
+    its offset (`offsets`, one per label), else one row higher or lower
+    (`_OTHER_ROWS`) on the same side of its point, wherever it overlaps no label
+    shown before it and no labelled point's marker and stays inside its panel;
+    else it is hidden. Returns whether every label is shown. The labels take no
+    part in the layout.
 
+    A channel grid puts tens of points of one mechanism within a few pixels (a
+    settled rate of 0, counts alike), and their labels were printed over each
+    other, unreadable."""
     if not labels:
         return True
     for label in labels:
         label.set_in_layout(False)
         label.set_visible(True)
-    from matplotlib.transforms import Bbox
-
     canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
     fig.draw_without_rendering()  # the layout, so that extents are final
     renderer = canvas.get_renderer()
