@@ -296,10 +296,10 @@ class HostDevicesHint(UserWarning):
 _error = tracking_error
 
 
-def _run_steps(step, carry, length, unroll=1, batched_count=False):
+def _run_steps(step, carry, length, unroll=1):
     """`length` steps (an int, or traced: then a while loop, and `unroll` must be 1);
-    also the broadcasts per agent over them (`batched_count`: their zeros at the
-    start batched, `etc_jax._batch_last.per_scenario`).
+    also the broadcasts per agent over them (their zeros batched from the start,
+    as the carry: see `_simulate_one`).
 
     The loop stops early once every scenario of the batch it runs in (a device's
     share of a chunk) has diverged (`any_in_batch`; not with an unrolled scan): a
@@ -316,9 +316,7 @@ def _run_steps(step, carry, length, unroll=1, batched_count=False):
         carry, fire = step(carry)
         return carry, count + fire
 
-    count = jnp.zeros(carry.ode.x.shape, jnp.int32)
-    if batched_count:
-        count = per_scenario(count, carry.ode.x)
+    count = per_scenario(jnp.zeros(carry.ode.x.shape, jnp.int32), carry.ode.x)
     if unroll != 1:
         return lax.fori_loop(0, length, lambda _, state: body(state), (carry, count), unroll=unroll)
     end = carry.step + length
@@ -359,28 +357,26 @@ def _simulate_one(sc, mech, dt, tol, bound, n_steps, *, method, record_every, op
     k0 = jnp.zeros((), jnp.int32)
     if located is None:
         carry = initial_carry(sc, mech, gate, metrics, dt, k0, no_event, link)
-        # Every leaf per scenario but the step counter (see the located branch):
-        # `vmap_last`'s loop rules evaluate the body once per round of their fixed
-        # point too, and a grid program traced in 0.3 s instead of 0.55 s (0.3 s
-        # instead of 0.9 s with `record_every`; N = 6, B = 64). The numbers are the
-        # same bit for bit (every mechanism, a channel, float32 and float64).
-        carry = per_scenario(carry._replace(step=None), sc.x)._replace(step=carry.step)
         step = functools.partial(grid_step, sc, mech, gate, metrics, dt, bound, method, options, link=link)
-        run = functools.partial(_run_steps, step, unroll=options.scan_unroll, batched_count=True)
+        run = functools.partial(_run_steps, step, unroll=options.scan_unroll)
     else:
         carry = _events.initial_carry(sc, mech, gate, metrics, dt, k0, no_event)
-        # Every leaf per scenario but the step counter, which the batch shares: the
-        # loops over steps would make them so, but only after batching their body
-        # once more (`_batch_last.per_scenario`), and the located step's body traces
-        # the queue's Python each time (about a third of a located program's tracing).
-        carry = per_scenario(carry._replace(step=None), sc.x)._replace(step=carry.step)
         if options.located_one_loop and not mech.continuous_hold:
             run = functools.partial(_events.located_run, sc, mech, gate, metrics, dt, bound, method, options,
                                     cap=located)
         else:
             step = functools.partial(_events.located_step, sc, mech, gate, metrics, dt, bound, method, options,
                                      cap=located)
-            run = functools.partial(_run_steps, step, unroll=options.scan_unroll, batched_count=True)
+            run = functools.partial(_run_steps, step, unroll=options.scan_unroll)
+    # Every leaf of the carry per scenario but the step counter, which the batch
+    # shares: the loops over steps would make them so, but only after batching
+    # their body once more (`_batch_last.per_scenario`). A located step's body
+    # traces the queue's Python each time (about a third of a located program's
+    # tracing); `vmap_last`'s loop rules evaluate a grid step's body once per round
+    # too (0.3 s of tracing instead of 0.55 s, 0.3 s instead of 0.9 s with
+    # `record_every`; N = 6, B = 64). The numbers are the same bit for bit (every
+    # mechanism, a channel, located runs, float32 and float64).
+    carry = per_scenario(carry._replace(step=None), sc.x)._replace(step=carry.step)
     trajectory = None
     if record_every is None:
         carry, _ = run(carry, n_steps)
