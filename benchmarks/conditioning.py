@@ -126,6 +126,9 @@ def main(argv=None, prog="python -m benchmarks.conditioning"):
                    help="perturbation sizes in units in the last place (default: 1 and 1000)")
     p.add_argument("--events", nargs="+", default=["grid", "located"], choices=list(ej.simulator.EVENTS))
     args = p.parse_args(argv)
+    # As `benchmarks.paper`, which runs `measure` for its report: the same programs.
+    ej.use_host_devices()  # one host device per core, before JAX's first computation
+    ej.use_loop_kernels()  # each simulation loop one XLA:CPU kernel (etc_jax.sharding)
     if args.copies < 2:
         p.error(f"--copies must be at least 2, got {args.copies}")
     if min(args.ulps) < 1:
