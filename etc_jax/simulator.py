@@ -237,11 +237,11 @@ def simulate(
     static = dict(static_steps=n_steps if structural else None, method=method, record_every=record_every,
                   options=options, plan=plan,
                   located=None if events == "grid" else max_events_per_step)
-    per_scenario = (mechanism, links)
-    working = _working_bytes(scenario, shared_sc, per_scenario, plan)
+    mechanism_and_links = (mechanism, links)  # batched along axis 0, like the scenario
+    working = _working_bytes(scenario, shared_sc, mechanism_and_links, plan)
     result = sharding.run_batched(
         functools.partial(_run_batch, **static),
-        (scenario, shared_sc), per_scenario, constants, size,
+        (scenario, shared_sc), mechanism_and_links, constants, size,
         devices=devices, max_batch=max_batch,
         bytes_per_scenario=working + _recorded_bytes(scenario, n_steps, record_every),
         working_bytes_per_scenario=working,
@@ -461,9 +461,9 @@ def _run_batch(sc_batched, sc_shared, mech, constants, *, static_steps, method, 
     return sharding.shard_batch(local, devices, 2, 2)(sc_batched, mech, sc_shared, constants)
 
 
-def _bind_chunk(sc_batched, sc_shared, per_scenario):
+def _bind_chunk(sc_batched, sc_shared, mechanism_and_links):
     """A chunk's (mechanism, links) with its mechanism bound (`_bind_batch`)."""
-    mechanism, links = per_scenario
+    mechanism, links = mechanism_and_links
     return _bind_batch(sc_batched, sc_shared, mechanism), links
 
 
