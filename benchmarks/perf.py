@@ -54,6 +54,8 @@ RHO = 0.1
 # and the relative baseline's rho where it chatters.
 EXPONENTIAL = dict(c0=0.01, c1=0.1, rate=0.5)
 CHATTERING_RHO = 0.05
+# How many of the workload's scenarios scipy's solve_ivp runs in that table.
+SCIPY_SCENARIOS = 16
 # The float32 matrix-product peak quoted for this machine (flop/s); the
 # benchmark measures its own as well (`matmul` row).
 QUOTED_PEAK = 1.1e11
@@ -332,22 +334,24 @@ def _numba(case):
 
 
 def _scipy(case):
+    """scipy's rate over the case's scenarios, one after the other; `max_events`
+    broadcasts end a scenario early (`zeno_suspected` counts those that reach it)."""
     arrays = workload(case["batch"], case["agents"], case["graph"])
-    steps = case["steps"]
+    steps, cap = case["steps"], case.get("max_events", 20000)
     _solve_ivp_scenario(arrays, 0, case["mechanism"], 10 * DT)  # imports, first calls
     t0 = time.perf_counter()
-    total = 0
-    for b in range(case["batch"]):
-        total += _solve_ivp_scenario(arrays, b, case["mechanism"], steps * DT)
+    counts = [_solve_ivp_scenario(arrays, b, case["mechanism"], steps * DT, cap) for b in range(case["batch"])]
     elapsed = time.perf_counter() - t0
     return dict(compile_s=0.0, run_s=elapsed, run_min_s=elapsed, rate=case["batch"] * steps / elapsed,
-                triggers_total=int(total), diverged=0, devices_used=1, device="cpu (scipy)")
+                triggers_total=int(sum(counts)), events_per_s=sum(counts) / elapsed,
+                zeno_suspected=sum(c >= cap for c in counts), diverged=0, devices_used=1, device="cpu (scipy)")
 
 
 def _solve_ivp_scenario(arrays, b, kind, horizon, max_events=20000):
     """One scenario with scipy's solve_ivp (RK45, rtol 1e-6, atol 1e-9): the trigger
     functions are terminal events; at each event the agents whose function reached
-    0 broadcast and the integration restarts. Returns the number of broadcasts."""
+    0 broadcast and the integration restarts. Returns the number of broadcasts; the
+    scenario stops once it reaches `max_events`."""
     from scipy.integrate import solve_ivp
 
     from benchmarks import numpy_sim as ns
@@ -578,6 +582,8 @@ def located_cases(quick):
     # 100 steps (0.1 s, the densest events of a run: the first ones): a located
     # step of the whole batch costs what its busiest scenario costs (up to the cap
     # of events), about 0.02-0.15 s per step of 4096 scenarios on two CPU cores.
+    from etc_jax.simulator import MAX_EVENTS_PER_STEP
+
     steps = 20 if quick else 100
     base = dict(impl="etc_jax", batch=MAIN_BATCH, agents=MAIN_AGENTS, graph="per_scenario", dtype="float32",
                 devices=2, steps=steps, runs=3, table="located")
@@ -605,9 +611,19 @@ def located_cases(quick):
                           label=f"etc_jax, {events} events [Zeno case]"))
     cases.append(dict(base, mechanism="adaptive", events="located", graph="zeno", steps=20,
                       switches=one_loop, label="etc_jax, located events, one loop [Zeno case]"))
+    # The adaptive ETM in float64 too, grid and located: scipy's precision.
+    for events in ("grid", "located"):
+        cases.append(dict(base, mechanism="adaptive", events=events, dtype="float64",
+                          label=f"etc_jax, {events} events, float64"))
+    # scipy on the first SCIPY_SCENARIOS scenarios of the same workload over the same
+    # steps (where events are densest), each stopped at the most broadcasts a located
+    # run can make there (6 at t = 0 and the cap in every step): a scenario that
+    # accumulates events in continuous time then costs scipy a bounded time, as it
+    # costs the located run a bounded number of instants.
     for mech in ("adaptive", "constant_threshold"):
-        cases.append(dict(impl="scipy", mechanism=mech, dtype="float64", batch=2, agents=MAIN_AGENTS,
-                          graph="per_scenario", steps=1000, runs=1, table="located", events="located",
+        cases.append(dict(impl="scipy", mechanism=mech, dtype="float64", batch=SCIPY_SCENARIOS, agents=MAIN_AGENTS,
+                          graph="per_scenario", steps=steps, runs=1, table="located", events="located",
+                          max_events=MAIN_AGENTS + MAX_EVENTS_PER_STEP * steps,
                           label="scipy solve_ivp (RK45, events)"))
     return cases
 
@@ -623,13 +639,13 @@ def located_ratios(rows):
     """ratio_located_vs_grid: a located row's rate over the grid row of the same
     mechanism, graph and loop kernels; ratio_vs_scipy: a located etc_jax row's rate over scipy's
     (same mechanism) where there is one."""
-    grid = {(r["mechanism"], r["graph"], r.get("loop_kernels", True)): r["rate"] for r in rows
+    grid = {(r["mechanism"], r["graph"], r.get("loop_kernels", True), r["dtype"]): r["rate"] for r in rows
             if r.get("rate") and r["impl"] == "etc_jax" and r.get("events") == "grid"}
     scipy = {r["mechanism"]: r["rate"] for r in rows if r.get("rate") and r["impl"] == "scipy"}
     for r in rows:
         if not r.get("rate") or r["impl"] != "etc_jax" or r.get("events") != "located":
             continue
-        key = (r["mechanism"], r["graph"], r.get("loop_kernels", True))
+        key = (r["mechanism"], r["graph"], r.get("loop_kernels", True), r["dtype"])
         if key in grid:
             r["ratio_located_vs_grid"] = r["rate"] / grid[key]
         if r["mechanism"] in scipy and r["graph"] == "per_scenario":
