@@ -637,7 +637,7 @@ LOCATED_COLUMNS = ["table", "label", "impl", "mechanism", "events", "loop_kernel
 
 def located_ratios(rows):
     """ratio_located_vs_grid: a located row's rate over the grid row of the same
-    mechanism, graph and loop kernels; ratio_vs_scipy: a located etc_jax row's rate over scipy's
+    mechanism, graph, loop kernels and dtype; ratio_vs_scipy: a located etc_jax row's rate over scipy's
     (same mechanism) where there is one."""
     grid = {(r["mechanism"], r["graph"], r.get("loop_kernels", True), r["dtype"]): r["rate"] for r in rows
             if r.get("rate") and r["impl"] == "etc_jax" and r.get("events") == "grid"}
