@@ -7,6 +7,7 @@ can write its other chunks, on a fast or a busy machine, before the signal arriv
 (a CI run's Ctrl-C test exited 0 so). Only the timing is pinned: the signal, its
 handling and the files are the real ones."""
 
+import signal
 import sys
 import time
 from pathlib import Path
@@ -26,5 +27,10 @@ def write_then_wait(frame, path):
 
 
 if __name__ == "__main__":
+    # Ctrl-C as at a terminal: a test run started in the background (`... &` in a
+    # script) has SIGINT ignored, which children inherit and Python keeps ignored.
+    # Set here rather than in a preexec_fn of the test: forking the test's
+    # multithreaded (JAX) process to run Python before exec can deadlock.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     runner._atomic_csv = write_then_wait
     sys.exit(sweep.run(sys.argv[1:]))

@@ -122,11 +122,9 @@ def interrupted_and_resumed(tmp_path_factory):
     held = [sys.executable, str(ROOT / "tests" / "held_sweep.py"), "small.toml", "--out", "out"]
     env = {**ENV, "JAX_COMPILATION_CACHE_DIR": str(root / "xla-cache"),
            "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
-    # The child gets the default SIGINT disposition: a test run started in the background
-    # (`... &` in a script) has SIGINT ignored, which children inherit, and Python keeps an
-    # ignored SIGINT ignored, so the Ctrl-C below would never arrive.
-    proc = subprocess.Popen(held, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    # held_sweep.py restores Python's Ctrl-C handler itself (a test run in the background
+    # has SIGINT ignored, and children inherit that).
+    proc = subprocess.Popen(held, cwd=root, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
     while time.time() < deadline and proc.poll() is None and not list(root.glob("out/chunks/*/*.runs.csv")):
         time.sleep(0.05)
