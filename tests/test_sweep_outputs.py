@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.text import Text
 
 import etc_jax as ej
 from etc_jax.sweep import plots
@@ -340,15 +341,17 @@ def test_tradeoff_labels_stay_inside_their_panel():
     assert "left out" not in fig._suptitle.get_text()
 
 
-def test_tradeoff_labels_that_would_overlap_are_left_out_and_the_figure_says_so():
-    # Twelve grid points of one rule at nearly one place (a channel grid where no run
-    # settles and every count is alike): their labels were printed over each other.
-    # Drawn as saved: no two labels shown overlap, none covers a labelled point's
-    # marker, each stays inside its panel, and the title says labels are left out.
+def _crowded_tradeoff(diverged_rates=()):
+    """The trade-off figure of twelve grid points of one rule at nearly one place (a
+    channel grid where no run settles and every count is alike), the i-th with
+    `diverged_rates[i]` of its runs diverged (0 past the end), drawn as saved."""
     rows = [dict(topology="g", agents=4, dt=0.001, count=10, mechanism="ct", rho=0.01 * (i + 1),
                  triggers_ok_median=1000.0 + i, settled_rate=0.0, diverged_rate=0.0) for i in range(12)]
+    for row, rate in zip(rows, diverged_rates):
+        row["diverged_rate"] = rate
     # Two unlabelled points of another rule span the axis (as the other rules do).
-    rows += [dict(rows[0], mechanism="open", rho=np.nan, triggers_ok_median=m, settled_rate=0.5) for m in (10.0, 1e5)]
+    rows += [dict(rows[0], mechanism="open", rho=np.nan, diverged_rate=0.0, triggers_ok_median=m, settled_rate=0.5)
+             for m in (10.0, 1e5)]
     frame = pd.DataFrame(rows)
     for name in ("triggers_ok_ci_low", "triggers_ok_ci_high"):
         frame[name] = frame["triggers_ok_median"]
@@ -360,12 +363,23 @@ def test_tradeoff_labels_that_would_overlap_are_left_out_and_the_figure_says_so(
             frame[f"{prefix}_{end}"] = np.nan
     fig = plots.tradeoff(frame, dict(SETTING, mechanisms=["ct", "open"]), "g, N = 4")
     FigureCanvasAgg(fig).draw()
+    return fig
+
+
+def test_tradeoff_labels_that_would_overlap_are_left_out_and_the_figure_says_so():
+    # The twelve labels were printed over each other. Now no two labels shown overlap,
+    # none covers a labelled point's marker, each stays inside its panel, and the
+    # title says labels are left out. A label moved a row from its place has a thin
+    # line to its point; one in its place has none.
+    fig = _crowded_tradeoff()
     renderer = fig.canvas.get_renderer()
     left = fig.axes[0]
     panel = left.get_window_extent(renderer)
     shown = [t for t in left.texts if t.get_visible()]
     assert len(left.texts) == 12 and 2 <= len(shown) < 12
-    boxes = [t.get_window_extent(renderer) for t in shown]
+    leaders = [t.arrow_patch.get_visible() for t in shown]
+    assert any(leaders) and not all(leaders), leaders
+    boxes = [Text.get_window_extent(t, renderer) for t in shown]  # the text, not its leader
     half = plots.MARKER_HALF_POINTS * fig.dpi / 72
     for i, box in enumerate(boxes):
         assert panel.x0 <= box.x0 and box.x1 <= panel.x1 and panel.y0 <= box.y0 and box.y1 <= panel.y1
@@ -374,6 +388,16 @@ def test_tradeoff_labels_that_would_overlap_are_left_out_and_the_figure_says_so(
             x, y = left.transData.transform(t.xy)
             assert not (box.x0 < x + half and x - half < box.x1 and box.y0 < y + half and y - half < box.y1)
     assert "point labels without room beside their point are left out" in fig._suptitle.get_text()
+
+
+def test_tradeoff_labels_that_tell_of_diverged_runs_are_the_last_left_out():
+    # The last two points in the rule's order lost runs to divergence (10 % and 30 %,
+    # below the majority that makes the marker a cross). Placed in order, their labels
+    # were among those left out; now they are placed first and both are shown.
+    fig = _crowded_tradeoff([0.0] * 10 + [0.1, 0.3])
+    shown = [t.get_text() for t in fig.axes[0].texts if t.get_visible()]
+    assert len(shown) < 12  # crowded: some labels are left out
+    assert "rho=0.11 (10 % diverged)" in shown and "rho=0.12 (30 % diverged)" in shown, shown
 
 
 def test_step_sentence_blames_the_step_only_where_dt_gain_lambda_max_exceeds_the_limit():

@@ -43,6 +43,7 @@ from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
+from matplotlib.text import Text
 from matplotlib.transforms import Bbox
 
 from .tables import median_interval
@@ -275,6 +276,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     left, right = fig.subplots(1, 2)
     not_left, not_right = [], []
     handles, labels = [], []
+    diverging = []  # the labels that say how many of their point's runs diverged
     # On the settling-time axis too, labels point inwards (to the left of a point in
     # the right half of the times shown), so that none is cut at the panel's edge.
     shown = block.loc[block["settled_count"] > 0, "settling_time_median"]
@@ -287,7 +289,8 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
         for j, (_, row) in enumerate(rows.iterrows()):
             dx, dy = OFFSETS[j % len(OFFSETS)]
             align = dict(ha="left" if dx > 0 else "right", fontsize=6, textcoords="offset points",
-                         color=colour[mech], xytext=(dx, dy), clip_on=True, path_effects=LABEL_HALO)
+                         color=colour[mech], xytext=(dx, dy), clip_on=True, path_effects=LABEL_HALO,
+                         arrowprops=_leader(colour[mech]))
             # On the rate axis labels point inwards, so that they stay inside the panel.
             inward = dict(align, ha="left" if row["settled_rate"] < 0.5 else "right",
                           xytext=(4 if row["settled_rate"] < 0.5 else -4, dy))
@@ -306,6 +309,8 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                 if tag.strip():
                     labels.append(left.annotate(tag.strip(), (row["settled_rate"], row["triggers_ok_median"]),
                                                 **inward))
+                    if row["diverged_rate"] > 0:
+                        diverging.append(labels[-1])
             else:
                 not_left.append(name)
             if row["settled_count"] > 0 and np.isfinite(row["settling_time_median"]):
@@ -340,6 +345,11 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     heading = (f"{setting['name']}: {title}: broadcasts and outcome, with 95 % bootstrap intervals of the "
                f"medians\n{setting_line(setting)}")
     fig.suptitle(heading, fontsize=9)
+    # Labels that tell of diverged runs are placed first: where labels compete for
+    # room, a point's divergence is the last thing left out (the marker shows it
+    # only above MAJORITY).
+    first = {id(label) for label in diverging}
+    labels.sort(key=lambda label: id(label) not in first)
     offsets = [tuple(label.xyann) for label in labels]
     if not declutter(fig, labels, offsets):
         # The note changes the layout a little: the labels are placed again after it.
@@ -358,13 +368,20 @@ MARKER_HALF_POINTS = 3.5
 LABEL_HALO = (patheffects.withStroke(linewidth=2, foreground="white"),)
 
 
+def _leader(colour):
+    """A thin line from a label to its point, shown by `declutter` only where the
+    label had to leave its first place (a row up or down, beside other points)."""
+    return dict(arrowstyle="-", lw=0.4, color=colour, shrinkA=0, shrinkB=MARKER_HALF_POINTS)
+
+
 def declutter(fig, labels, offsets) -> bool:
     """Show each label (an `Annotation` in offset points) only where it has room: at
     its offset (`offsets`, one per label), else one row higher or lower
     (`_OTHER_ROWS`) on the same side of its point, wherever it overlaps no label
     shown before it and no labelled point's marker and stays inside its panel;
-    else it is hidden. Returns whether every label is shown. The labels take no
-    part in the layout.
+    else it is hidden. A label moved from its offset shows its leader (the
+    annotation's arrow, if it has one) to its point. Returns whether every label
+    is shown. The labels take no part in the layout.
 
     A channel grid puts tens of points of one mechanism within a few pixels (a
     settled rate of 0, counts alike), and their labels were printed over each
@@ -386,10 +403,12 @@ def declutter(fig, labels, offsets) -> bool:
         panel = label.axes.get_window_extent(renderer)
         for row in (dy,) + tuple(r for r in _OTHER_ROWS if r != dy):
             label.xyann = (dx, row)
-            box = label.get_window_extent(renderer)
+            box = Text.get_window_extent(label, renderer)  # the text alone, not its leader
             inside = panel.x0 <= box.x0 and box.x1 <= panel.x1 and panel.y0 <= box.y0 and box.y1 <= panel.y1
             if inside and not any(box.overlaps(other) for other in kept):
                 kept.append(box)
+                if label.arrow_patch is not None:
+                    label.arrow_patch.set_visible(row != dy)
                 break
         else:
             label.xyann = (dx, dy)
