@@ -403,6 +403,7 @@ def declutter(fig, labels, offsets) -> bool:
         panel = label.axes.get_window_extent(renderer)
         for row in (dy,) + tuple(r for r in _OTHER_ROWS if r != dy):
             label.xyann = (dx, row)
+            label.update_positions(renderer)
             box = Text.get_window_extent(label, renderer)  # the text alone, not its leader
             inside = panel.x0 <= box.x0 and box.x1 <= panel.x1 and panel.y0 <= box.y0 and box.y1 <= panel.y1
             if inside and not any(box.overlaps(other) for other in kept):
