@@ -276,7 +276,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     left, right = fig.subplots(1, 2)
     not_left, not_right = [], []
     handles, labels = [], []
-    diverging = []  # the labels that say how many of their point's runs diverged
+    diverging = set()  # id() of the labels that say how many of their point's runs diverged
     # On the settling-time axis too, labels point inwards (to the left of a point in
     # the right half of the times shown), so that none is cut at the panel's edge.
     shown = block.loc[block["settled_count"] > 0, "settling_time_median"]
@@ -310,7 +310,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                     labels.append(left.annotate(tag.strip(), (row["settled_rate"], row["triggers_ok_median"]),
                                                 **inward))
                     if row["diverged_rate"] > 0:
-                        diverging.append(labels[-1])
+                        diverging.add(id(labels[-1]))
             else:
                 not_left.append(name)
             if row["settled_count"] > 0 and np.isfinite(row["settling_time_median"]):
@@ -348,8 +348,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     # Labels that tell of diverged runs are placed first: where labels compete for
     # room, a point's divergence is the last thing left out (the marker shows it
     # only above MAJORITY).
-    first = {id(label) for label in diverging}
-    labels.sort(key=lambda label: id(label) not in first)
+    labels.sort(key=lambda label: id(label) not in diverging)
     offsets = [tuple(label.xyann) for label in labels]
     if not declutter(fig, labels, offsets):
         # The note changes the layout a little: the labels are placed again after it.
