@@ -4,6 +4,7 @@
     etc-jax paper [options]                the paper's example and claims (benchmarks/paper.py)
     etc-jax tune [CONFIG] [options]        tune a mechanism with optax (benchmarks/tune.py)
     etc-jax perf [options]                 performance measurements (benchmarks/perf.py)
+    etc-jax conditioning [options]         how trigger counts move under last-bit changes (benchmarks/conditioning.py)
 
 Installed by pip (pyproject.toml, [project.scripts]); `python -m benchmarks.<command>`
 does the same. Each command chooses the JAX host devices before JAX's first
@@ -20,6 +21,7 @@ COMMANDS = {
     "paper": "reproduce the paper's numerical example and check its claims (results/paper/)",
     "tune": "tune a mechanism's parameters with optax, then check them on fresh replicates",
     "perf": "performance measurements against numpy and numba baselines (results/perf/)",
+    "conditioning": "count spread under 1-ulp changes of the initial state, grid and located (results/conditioning/)",
 }
 
 
@@ -28,7 +30,8 @@ def usage() -> str:
 
     lines = ["usage: etc-jax {" + ",".join(COMMANDS) + "} ...", "",
              "Event-triggered consensus benchmarks (etc-jax).", "", "commands:"]
-    lines += [f"  {name:7s} {text}" for name, text in COMMANDS.items()]
+    width = max(map(len, COMMANDS))
+    lines += [f"  {name:{width}s} {text}" for name, text in COMMANDS.items()]
     names = shipped_configs()
     lines += ["", "shipped sweep configs (etc-jax sweep NAME): " + (", ".join(names) if names else "none found"),
               f"config reference (every key and its default): {CONFIG_REFERENCE}",

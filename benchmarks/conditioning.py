@@ -1,6 +1,8 @@
 """How sensitive trigger counts are to the last bit of the initial state.
 
-    python -m benchmarks.conditioning [--out DIR] [--copies N] [--events grid located]
+    etc-jax conditioning [--out DIR] [--copies N] [--T T] [--ulps N ...] [--events grid located]
+
+(or `python -m benchmarks.conditioning ...`).
 
 The relative baseline (`ConstantThresholdETM(rho=0.1)`, a chattering rule) on the
 paper's G1, seed 0, float64, dt = 1e-3, T = 10 s: `copies` scenarios whose
@@ -118,13 +120,16 @@ def print_table(rows, horizons=HORIZONS):
 
 
 def main(argv=None, prog="python -m benchmarks.conditioning"):
-    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT)
-    p.add_argument("--copies", type=int, default=64)
-    p.add_argument("--T", type=float, default=10.0)
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT,
+                   help="output folder (conditioning.csv), relative to the working directory")
+    p.add_argument("--copies", type=int, default=64, help="perturbed copies of the initial state (copy 0 unmoved)")
+    p.add_argument("--T", type=float, default=10.0, help="horizon in seconds (counts at every whole second)")
     p.add_argument("--ulps", type=int, nargs="+", default=[1, 1000],
-                   help="perturbation sizes in units in the last place (default: 1 and 1000)")
-    p.add_argument("--events", nargs="+", default=["grid", "located"], choices=list(ej.simulator.EVENTS))
+                   help="perturbation sizes in units in the last place")
+    p.add_argument("--events", nargs="+", default=["grid", "located"], choices=list(ej.simulator.EVENTS),
+                   help="event modes")
     args = p.parse_args(argv)
     # As `benchmarks.paper`, which runs `measure` for its report: the same programs.
     ej.use_host_devices()  # one host device per core, before JAX's first computation

@@ -45,16 +45,19 @@ def tables(out):
 def test_help_lists_the_shipped_configs_and_the_config_reference(tmp_path):
     top = cli(["--help"], tmp_path)
     assert top.returncode == 0
-    for text in ("sweep", "paper", "tune", "perf", "monte_carlo", "paper_rho_curve", "docs/config.md"):
+    for text in ("sweep", "paper", "tune", "perf", "conditioning", "monte_carlo", "paper_rho_curve", "docs/config.md"):
         assert text in top.stdout, text
     sweep = cli(["sweep", "--help"], tmp_path)
     assert sweep.returncode == 0 and "monte_carlo" in sweep.stdout and "docs/config.md" in sweep.stdout
 
 
-def test_paper_help_gives_every_option_its_default(tmp_path):
-    text = cli(["paper", "--help"], tmp_path).stdout
+@pytest.mark.parametrize("command, some_options", [
+    ("paper", {"--out", "--seed", "--T", "--replicates", "--lmi-steps", "--lmi-starts"}),
+    ("conditioning", {"--out", "--copies", "--T", "--ulps", "--events"})])
+def test_command_help_gives_every_option_its_default(tmp_path, command, some_options):
+    text = cli([command, "--help"], tmp_path).stdout
     options = [w for w in text.split() if w.startswith("--") and w != "--help"]
-    assert {"--out", "--seed", "--T", "--replicates", "--lmi-steps", "--lmi-starts"} <= set(options)
+    assert some_options <= set(options)
     # argparse prints "(default: ...)" once per documented option
     assert text.count("(default:") == len(set(options))
 
