@@ -576,9 +576,10 @@ def main_cases(quick):
 
 def located_cases(quick):
     """Grid beside located events on the target workload (N = 6, B = 4096, G1 and
-    G2 alternating, float32, RK4, two host devices), the same steps for both; the
-    Zeno case (G2's example, seed 0, in every scenario: events accumulate near
-    t = 0.018 s) over 0.1 s; and scipy's solve_ivp with events on a few scenarios."""
+    G2 alternating, float32, RK4, two host devices), the same steps for both (100, and
+    the main table's 1000 for the target rules); the Zeno case (G2's example, seed 0,
+    in every scenario: events accumulate near t = 0.018 s) over 0.02 s; and scipy's
+    solve_ivp with events on a few scenarios."""
     # 100 steps (0.1 s, the densest events of a run: the first ones): a located
     # step of the whole batch costs what its busiest scenario costs (up to the cap
     # of events), about 0.02-0.15 s per step of 4096 scenarios on two CPU cores.
@@ -605,6 +606,14 @@ def located_cases(quick):
         for events in ("grid", "located"):
             cases.append(dict(base, mechanism=mech, events=events, loop_kernels=False,
                               label=f"etc_jax, {events} events, no loop kernels"))
+    # The target rules over the main table's horizon too (1 s): the first 100 steps
+    # hold the densest events, but later steps hold the scenarios whose events
+    # accumulate (at the cap of every step), so neither window flatters the ratio.
+    horizon = 200 if quick else 1000
+    for mech in ("adaptive", "exponential"):
+        for events in ("grid", "located"):
+            cases.append(dict(base, mechanism=mech, events=events, steps=horizon,
+                              label=f"etc_jax, {events} events, {horizon} steps"))
     for events in ("grid", "located"):
         # 20 steps reach the accumulation point near t = 0.018 s.
         cases.append(dict(base, mechanism="adaptive", events=events, graph="zeno", steps=20,
@@ -637,19 +646,21 @@ LOCATED_COLUMNS = ["table", "label", "impl", "mechanism", "events", "loop_kernel
 
 def located_ratios(rows):
     """ratio_located_vs_grid: a located row's rate over the grid row of the same
-    mechanism, graph, loop kernels and dtype; ratio_vs_scipy: a located etc_jax row's rate over scipy's
-    (same mechanism) where there is one."""
-    grid = {(r["mechanism"], r["graph"], r.get("loop_kernels", True), r["dtype"]): r["rate"] for r in rows
+    mechanism, graph, loop kernels, dtype and steps; ratio_vs_scipy: a located etc_jax row's rate over
+    scipy's (same mechanism and steps) where there is one."""
+    def key(r):
+        return r["mechanism"], r["graph"], r.get("loop_kernels", True), r["dtype"], r["steps"]
+
+    grid = {key(r): r["rate"] for r in rows
             if r.get("rate") and r["impl"] == "etc_jax" and r.get("events") == "grid"}
-    scipy = {r["mechanism"]: r["rate"] for r in rows if r.get("rate") and r["impl"] == "scipy"}
+    scipy = {(r["mechanism"], r["steps"]): r["rate"] for r in rows if r.get("rate") and r["impl"] == "scipy"}
     for r in rows:
         if not r.get("rate") or r["impl"] != "etc_jax" or r.get("events") != "located":
             continue
-        key = (r["mechanism"], r["graph"], r.get("loop_kernels", True), r["dtype"])
-        if key in grid:
-            r["ratio_located_vs_grid"] = r["rate"] / grid[key]
-        if r["mechanism"] in scipy and r["graph"] == "per_scenario":
-            r["ratio_vs_scipy"] = r["rate"] / scipy[r["mechanism"]]
+        if key(r) in grid:
+            r["ratio_located_vs_grid"] = r["rate"] / grid[key(r)]
+        if (r["mechanism"], r["steps"]) in scipy and r["graph"] == "per_scenario":
+            r["ratio_vs_scipy"] = r["rate"] / scipy[r["mechanism"], r["steps"]]
 
 
 # What every row records of the machine and the code (`machine()`).
