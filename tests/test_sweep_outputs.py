@@ -484,10 +484,25 @@ def test_events_convergence_draws_one_line_per_mode_per_mechanism_and_rings_the_
     np.testing.assert_array_equal(lines["located events"].get_ydata(), [51.0, 51.0, 50.0])
     np.testing.assert_array_equal(lines["grid events"].get_ydata(), [400.0, 200.0, 100.0])
     assert lines["grid events"].get_linestyle() == "--" and lines["located events"].get_linestyle() == "-"
-    assert "located: cap reached in 25 % of runs at dt = 0.0001" in ax.texts[0].get_text()
+    # The note is under the panel, not over its points.
+    assert "located: cap reached in 25 % of runs at dt = 0.0001" in ax.get_xlabel()
+    assert not ax.texts
+    FigureCanvasAgg(fig).draw()
+    renderer = fig.canvas.get_renderer()
+    assert ax.xaxis.label.get_window_extent(renderer).y1 <= ax.get_window_extent(renderer).y0
     assert ax.get_title() == "ct rho=0.1, g, N = 4"
     np.testing.assert_array_equal(ax.get_xticks(), [1e-4, 1e-3, 1e-2])
     assert "T = 2 s, 8 runs per point" in fig._suptitle.get_text()
+    assert "cross: most runs diverged" in fig._suptitle.get_text()
+    # A point where every run diverged has no median: its panel says so, with no y scale.
+    gone = pd.DataFrame(rows).assign(rho=0.5, triggers_ok_median=np.nan, triggers_ok_ci_low=np.nan,
+                                     triggers_ok_ci_high=np.nan, diverged_rate=1.0)
+    fig = plots.events_convergence(pd.concat([pd.DataFrame(rows), gone]), setting)
+    kept, empty = fig.axes
+    assert empty.get_title() == "ct rho=0.5, g, N = 4"
+    assert [t.get_text() for t in empty.texts] == ["every run diverged"] and empty.get_yticks().size == 0
+    assert "grid: most runs diverged at dt = 0.0001, 0.001, 0.01" in empty.get_xlabel()
+    assert not kept.texts and kept.get_yticks().size > 0
     # One mode or one dt: nothing to compare.
     assert plots.events_convergence(pd.DataFrame(rows)[lambda t: t.events == "grid"], setting) is None
 

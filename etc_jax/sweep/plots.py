@@ -213,7 +213,7 @@ def _errors(centre, low, high):
 def _note(ax, lines):
     """Lines under the axis label (not inside the axes, where they could hide a point)."""
     if lines:
-        ax.set_xlabel(ax.get_xlabel() + "\n" + "\n".join(lines), fontsize=8)
+        ax.set_xlabel("\n".join(([ax.get_xlabel()] if ax.get_xlabel() else []) + list(lines)), fontsize=8)
 
 
 def percent(rate):
@@ -251,8 +251,6 @@ def _compact(points):
 
 def _wrap(names, width=70):
     """'header: a, b, c' in lines of at most `width` characters (broken between words)."""
-    import textwrap
-
     text = names[0] + (" " + ", ".join(names[1:]) if len(names) > 1 else "")
     return textwrap.wrap(text, width, break_on_hyphens=False)
 
@@ -621,7 +619,10 @@ def events_convergence(summary: pd.DataFrame, setting) -> Figure | None:
     one line per event mode: located counts that stay put as dt shrinks measure
     the rule; grid counts that move with dt measure the grid. A point where more
     than half the runs diverged is not joined (a cross); a point where some runs
-    reached the cap of located events is ringed in red and its share given."""
+    reached the cap of located events is ringed in red and its share given. The
+    notes go under each panel (`_note`), not over its points; a panel where no
+    run of any mode finished without diverging says so instead of showing an
+    empty axis."""
     if "events" not in summary or summary["events"].nunique() < 2 or summary["dt"].nunique() < 2:
         return None
     grid = setting["grid_columns"]
@@ -641,11 +642,12 @@ def events_convergence(summary: pd.DataFrame, setting) -> Figure | None:
         for i, point in enumerate(points):
             ax = axes[i, j]
             rows = labels[pick & (labels["point"] == point).to_numpy()]
-            notes = []
+            notes, shown = [], False
             for mode in ("grid", "located"):
                 curve = rows[rows["events"] == mode].sort_values("dt")
                 if curve.empty:
                     continue
+                shown |= bool(curve["triggers_ok_median"].notna().any())
                 style = MODE_STYLE[mode]
                 x, y = broken_curve(curve["dt"], curve["triggers_ok_median"], curve["diverged_rate"])
                 colour = "tab:blue" if mode == "located" else "tab:gray"
@@ -666,25 +668,30 @@ def events_convergence(summary: pd.DataFrame, setting) -> Figure | None:
                         notes.append(f"{mode}: cap reached in " + ", ".join(
                             f"{percent(r)} of runs at dt = {d:g}"
                             for d, r in zip(curve["dt"].to_numpy()[zeno], curve["zeno_suspected_rate"].to_numpy()[zeno])))
-            notes = [piece for note in notes for piece in textwrap.wrap(note, 75, subsequent_indent="  ")]
+            notes = [piece for note in notes for piece in textwrap.wrap(note, 90)]
             _dt_axis(ax, summary["dt"].dropna())
             ax.grid(alpha=0.3, which="both")
             ax.set_title(f"{point}, {', '.join(f'{v}' if k == 'topology' else f'N = {v}' for k, v in zip(keys, column))}",
                          fontsize=8)
-            if notes:
-                ax.text(0.02, 0.02, "\n".join(notes), transform=ax.transAxes, fontsize=6, color="tab:red", va="bottom")
+            if not shown:
+                # Medians are over the runs that did not diverge: here there is none.
+                ax.set_yticks([])
+                every = bool((rows["diverged_rate"] >= 1).all())
+                ax.text(0.5, 0.5, "every run diverged" if every else "no median to show", transform=ax.transAxes,
+                        ha="center", va="center", fontsize=8, color="0.35")
             if j == 0:
                 ax.set_ylabel("broadcasts, all agents\n(median, not diverged)", fontsize=8)
             if i == len(points) - 1:
-                ax.set_xlabel("time step dt (s)")
+                ax.set_xlabel("time step dt (s)", fontsize=8)  # the size of the notes under it
+            _note(ax, notes)
             if i == 0 and j == 0:
                 ax.legend(fontsize=7, loc="best")
     cap = setting.get("max_events_per_step")
     fig.suptitle(f"{setting['name']}: broadcasts against dt, grid and located events "
                  f"(T = {setting['T']:g} s, {runs} runs per point, {setting['dtype']}, {setting['method']}"
                  + (f", at most {cap} located events per step" if cap else "") + ")\n"
-                 "median and 95 % bootstrap interval over the runs that did not diverge; red ring: some runs "
-                 "reached the cap (zeno_suspected)", fontsize=9)
+                 "median and 95 % bootstrap interval over the runs that did not diverge; cross: most runs "
+                 "diverged (not joined); red ring: some runs reached the cap (zeno_suspected)", fontsize=9)
     return fig
 
 
