@@ -235,6 +235,11 @@ def test_parameter_curve_never_joins_across_a_majority_diverged_point_and_labels
     curve = next(line for line in top.get_lines() if line.get_label() == "ct")
     y = np.asarray(curve.get_ydata(), float)
     assert y[0] == 500.0 and np.isnan(y[1]) and y[2] == 200.0
+    # The gap is shaded, one column around rho = 0.2 only, and named in the figure's legend.
+    (span,) = top.patches
+    low, high = span.get_x(), span.get_x() + span.get_width()
+    assert 0.1 < low < 0.2 < high < 0.3
+    assert any(t.get_text().startswith("more than 50 % of a drawn curve's") for t in fig.legends[0].get_texts())
     labels = [line.get_label() for line in top.get_lines()]
     assert "adaptive (reference): median 12, settled 0 %, diverged 0 %" in labels
     assert any(label.startswith("open: median 0,") for label in labels)
@@ -260,9 +265,25 @@ def test_parameter_curves_colour_each_grid_value_apart_and_put_the_curves_legend
     labels = [t.get_text() for t in legend.get_texts()]
     assert labels[:3] == ["ct rho=0.1", "ct rho=0.2 (not drawn: more than 50 % diverged at every point)",
                           "ct rho=0.3"]
-    assert any(label.startswith("more than 50 %") for label in labels)
+    # A curve not drawn shades no column: shading every dt would say nothing of the curves shown.
+    assert not fig.axes[0].patches and not any(label.startswith("more than 50 %") for label in labels)
     # Every mechanism runs at every dt here, so no reference lines: no legend in the panel.
     assert fig.axes[0].get_legend() is None
+
+
+def test_a_curve_with_no_point_in_one_panel_is_named_under_it_and_shades_nothing_there():
+    # Block h: the ct curve diverges at every rho there, while block g draws it.
+    base = synthetic_summary()
+    gone = base.assign(topology="h")
+    gone.loc[gone["mechanism"] == "ct", "diverged_rate"] = 0.9
+    fig = plots.parameter_curves(pd.concat([base, gone]), "rho", SETTING)
+    top_g, top_h, rates_g, rates_h = fig.axes  # a row of axes after another
+    assert [top_g.get_title(), top_h.get_title()] == ["g, N = 4", "h, N = 4"]
+    assert len(top_g.patches) == 1 and not top_h.patches
+    assert rates_g.get_xlabel() == "rho"
+    assert rates_h.get_xlabel() == "rho\nnot drawn here, more than 50 % diverged at every point: ct"
+    # Drawn in some panel, so the legend does not call it not drawn.
+    assert "ct" in [t.get_text() for t in fig.legends[0].get_texts()]
 
 
 def test_many_reference_lines_are_named_in_a_row_under_their_panel_not_inside_it():

@@ -469,14 +469,21 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
     shade = {name: c for mech, names in variants.items() for name, c in zip(names, _shades(colour[mech], len(names)))}
     # The curves' legend is the figure's, below the panels (in a panel it covered
     # curves); a panel keeps the legend of its reference lines, whose labels are its own.
-    curve_handles, drawn = {}, {}
-    shaded_label = f"more than {100 * MAJORITY:.0f} % of some curve's runs diverged: no count"
+    curve_handles = {}
+    # Whether a curve has a point to draw in some panel: one with none is named so in the
+    # legend; one with none in a panel but some elsewhere, under that panel.
+    drawn = {}
+    for _, block in panels:
+        for (name, _), group in _series(block, x, setting["grid_columns"]):
+            kept = broken_curve(group[x], group[f"{column}_median"], group["diverged_rate"])[1]
+            drawn[name] = drawn.get(name, False) or bool(np.isfinite(kept).any())
+    shaded_label = f"more than {100 * MAJORITY:.0f} % of a drawn curve's runs diverged: no count"
     shaded_any = False
     for b, (values, block) in enumerate(panels):
         first, col = len(rows) * (b // ncols), b % ncols  # the panel's first row of axes
         top, bottom = axes[first, col], axes[first + 1, col]
         title = title_of(values, setting)
-        bad_x = []
+        bad_x, absent = [], []
         for (name, mech), group in _series(block, x, setting["grid_columns"]):
             c = shade[name]
             gx, gy = broken_curve(group[x], group[f"{column}_median"], group["diverged_rate"])
@@ -489,12 +496,16 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             top.plot(gx[ok & settled], gy[ok & settled], ls="", marker="o", ms=5, color=c)
             top.plot(gx[ok & ~settled], gy[ok & ~settled], ls="", marker="o", ms=5, mfc="white", color=c)
             curve_handles.setdefault(name, Line2D([], [], color=c, lw=1.2, marker="o", ms=4, label=name))
-            drawn[name] = drawn.get(name, False) or bool(ok.any())
             # A majority-diverged point gets no count (the few runs left say little), and nothing
             # that could be read as one: a shaded column marks it, once however many curves
-            # diverged there; the rates panel says whose.
+            # diverged there; the rates panel says whose. Only for a curve drawn in this panel:
+            # one that diverges at every point (a large rho) shaded every column, and the shading
+            # then told nothing about the curves shown; it is named under the panel instead.
             bad = group["diverged_rate"].to_numpy() > MAJORITY
-            bad_x.extend(np.asarray(gx, float)[bad])
+            if ok.any():
+                bad_x.extend(np.asarray(gx, float)[bad])
+            elif drawn[name]:
+                absent.append(name)
             bottom.plot(gx, group["settled_rate"], color=c, marker="o", ms=3.5, lw=1.0)
             bottom.plot(gx, group["diverged_rate"], color=c, marker="x", ms=4, lw=1.0, ls=":")
         if bad_x:
@@ -531,7 +542,10 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
         bottom.set_ylim(-0.04, 1.04)
         # Tick labels under every panel, not only the lowest row's (shared x).
         bottom.tick_params(labelbottom=True)
-        bottom.set(xlabel=x if x != "dt" else "time step dt (s)", ylabel="fraction of runs")
+        bottom.set_ylabel("fraction of runs")
+        bottom.set_xlabel(x if x != "dt" else "time step dt (s)", fontsize=8)  # the size of a note under it
+        _note(bottom, _wrap([f"not drawn here, more than {100 * MAJORITY:.0f} % diverged at every point:"]
+                            + absent, 80) if absent else [])
         bottom.grid(alpha=0.3)
         bottom.legend(handles=[Line2D([], [], color="0.3", marker="o", ms=3.5, label="settled"),
                                Line2D([], [], color="0.3", marker="x", ls=":", label="diverged")]
