@@ -23,6 +23,7 @@ __all__ = [
     "coupling_gains",
     "event_raster",
     "rho_vs_events",
+    "rho_figure",
     "thresholds",
     "error_vs_open_loop",
     "inter_event_gaps",
@@ -276,6 +277,26 @@ def _event_times(tr):
     return [tr["time"][:-1][fired[:, i]] for i in range(fired.shape[1])]
 
 
+def rho_figure(m):
+    """The paper's Fig. 'VAR-R' from the measurements alone (`rho_vs_events`; the rho grid
+    and the adaptive ETM's seed runs of `benchmarks.paper`, or its measurements.json)."""
+    s = m["setting"]
+    seed, T, dt = s["seed"], s["T"], s["dt"]
+    panels = []
+    for g in ("G1", "G2"):
+        series = {}
+        for form in ("relative", "degree_normalised"):
+            runs = m["rho_grid"][f"{g}/{form}/{dt:g}"]["runs"]
+            series[f"baseline, {form.replace('_', '-')} form"] = (
+                [r["triggers"][0] for r in runs], [r["diverged"] for r in runs])
+        adaptive = {f"adaptive ETM ({r}): {m['seed_runs'][f'{g}/adaptive_{r}']['triggers'][0]}":
+                    m["seed_runs"][f"{g}/adaptive_{r}"]["triggers"][0] for r in ("held", "current")}
+        panels.append(dict(rho=m["rho_grid"][f"{g}/relative/{dt:g}"]["rho"], series=series,
+                           adaptive=adaptive, title=f"{g} (dt = {dt:g} s, T = {T:g} s)"))
+    return rho_vs_events(
+        panels, f"Baseline (reconstructed constant threshold): rho vs broadcasts R of agent 1 (seed {seed})")
+
+
 def paper_figures(m, traces) -> dict:
     """file name -> Figure, from the measurements and traces of benchmarks.paper."""
     s = m["setting"]
@@ -305,20 +326,7 @@ def paper_figures(m, traces) -> dict:
          dict(times=_event_times(traces["G1", f"baseline_{form}_{rho:g}"]), T=T,
               title=f"baseline, {form.replace('_', '-')} form, rho = {rho:g} (reconstruction)")],
         f"Broadcast events per agent under G1 (seed {seed})")
-    dt = s["dt"]
-    panels = []
-    for g in ("G1", "G2"):
-        series = {}
-        for form in ("relative", "degree_normalised"):
-            runs = m["rho_grid"][f"{g}/{form}/{dt:g}"]["runs"]
-            series[f"baseline, {form.replace('_', '-')} form"] = (
-                [r["triggers"][0] for r in runs], [r["diverged"] for r in runs])
-        adaptive = {f"adaptive ETM ({r}): {m['seed_runs'][f'{g}/adaptive_{r}']['triggers'][0]}":
-                    m["seed_runs"][f"{g}/adaptive_{r}"]["triggers"][0] for r in ("held", "current")}
-        panels.append(dict(rho=m["rho_grid"][f"{g}/relative/{dt:g}"]["rho"], series=series,
-                           adaptive=adaptive, title=f"{g} (dt = {dt:g} s, T = {T:g} s)"))
-    figs["fig6_rho_vs_events.png"] = rho_vs_events(
-        panels, f"Baseline (reconstructed constant threshold): rho vs broadcasts R of agent 1 (seed {seed})")
+    figs["fig6_rho_vs_events.png"] = rho_figure(m)
     figs["fig7_threshold_d1.png"] = thresholds(
         [dict(time=traces[g, "adaptive_held"]["time"], title=f"d_1(t) under {g}",
               d={f"reading '{r}'": traces[g, f"adaptive_{r}"]["d"][:, 0] for r in ("held", "current")})
