@@ -152,25 +152,32 @@ def rho_vs_events(panels, suptitle):
 
     panels: list of dicts with "rho" (K,), "series": {label: (R (K,), diverged (K,) bool)},
     "adaptive": {label: R}, "title".
+
+    A diverged run's R counts its broadcasts until the divergence: a red cross, never
+    joined to the line (joined, a run that blew up read as a rule that broadcasts little).
     """
-    fig, axes = _figure(len(panels))
+    fig, axes = _figure(len(panels), height=4.6)
     markers = ("o", "s", "^", "D")
     for ax, p in zip(axes[0], panels):
+        crossed = False  # the first series with a diverged run names the crosses
         for k, (label, (counts, diverged)) in enumerate(p["series"].items()):
             counts = np.asarray(counts, dtype=float)
             diverged = np.asarray(diverged, dtype=bool)
-            line, = ax.plot(p["rho"], counts, marker=markers[k % 4], markersize=4, label=label)
+            ax.plot(p["rho"], np.where(diverged, np.nan, counts), marker=markers[k % 4], markersize=4,
+                    label=label)
             if diverged.any():
                 ax.plot(np.asarray(p["rho"])[diverged], counts[diverged], "x", color="red",
                         markersize=9, markeredgewidth=2,
-                        label="diverged" if k == 0 else None)
+                        label=None if crossed else "diverged (broadcasts until then)")
+                crossed = True
         for k, (label, value) in enumerate(p["adaptive"].items()):
             ax.axhline(max(value, 0.8), color="black", linestyle=("-", ":")[k % 2], linewidth=1.2,
                        label=label)
         ax.set(title=p["title"], xlabel="threshold parameter rho [-]",
                ylabel="broadcasts R of agent 1 in [0, T]", yscale="log")
         ax.grid(alpha=0.3, which="both")
-        ax.legend(fontsize=8)
+        # Under the panel: inside, wherever it went, it covered some of the points.
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
     fig.suptitle(suptitle)
     return fig
 
