@@ -286,6 +286,35 @@ def test_a_curve_with_no_point_in_one_panel_is_named_under_it_and_shades_nothing
     assert "ct" in [t.get_text() for t in fig.legends[0].get_texts()]
 
 
+def test_channel_curves_tick_every_value_run_and_tell_a_digraph_from_a_graph_in_the_legend():
+    # Two mechanisms on a graph and a digraph against delay 0, 0.004, 0.01, 0.05: the
+    # settled rate is the mean of the runs' flags, per delay.
+    rows = []
+    for mech in ("ct", "adaptive"):
+        for topology in ("er", "er_directed"):
+            for delay in (0.0, 0.004, 0.01, 0.05):
+                for r in range(4):
+                    rows.append(dict(mechanism=mech, topology=topology, channel_delay=delay, replicate=r,
+                                     settled=r < (2 if delay else 4), diverged=False, triggers_total=60,
+                                     agents=6, min_inter_event=0.01, dt=0.002, T=10.0))
+    fig = plots.channel_curve(pd.DataFrame(rows), "channel_delay")
+    rate, per_agent, gap = fig.axes
+    for ax in fig.axes:
+        np.testing.assert_array_equal(ax.get_xticks(), [0.0, 0.004, 0.01, 0.05])
+        assert ax.get_xticks(minor=True).size == 0
+    FigureCanvasAgg(fig).draw()
+    assert [t.get_text() for t in rate.get_xticklabels()] == ["0", "0.004", "0.01", "0.05"]
+    line = next(line for line in rate.get_lines() if line.get_label() == "ct, er")
+    np.testing.assert_array_equal(line.get_ydata(), [1.0, 0.5, 0.5, 0.5])
+    (legend,) = fig.legends
+    styles = {t.get_text(): h.get_linestyle() for t, h in zip(legend.get_texts(), legend.legend_handles)}
+    assert styles["ct, er"] == "-" and styles["ct, er_directed"] == "--"
+    # Long enough that the dash pattern shows on either side of the marker (at the
+    # default 2.0 the gap lay under it).
+    assert legend.handlelength >= 4
+    np.testing.assert_array_equal(per_agent.get_lines()[0].get_ydata(), [10.0] * 4)
+
+
 def test_many_reference_lines_are_named_in_a_row_under_their_panel_not_inside_it():
     # Three reference lines are named inside the panel; a fourth moves their legend into
     # a row of its own under the panel (inside, monte_carlo's nine covered the curves).

@@ -189,20 +189,25 @@ def _scale(ax, values, axis="y"):
 
 
 def _dt_axis(ax, dts):
-    """A log axis of time steps, ticked at the steps that were run: matplotlib's
-    own minor ticks of a log axis (2e-3, 3e-3, ... within a decade) overlap."""
+    """A log axis of time steps, ticked at the steps that were run (`_ticks_at`)."""
+    ax.set_xscale("log")
+    _ticks_at(ax, dts)
+
+
+def _ticks_at(ax, values):
+    """The x axis ticked at the values that were run, labelled as written: matplotlib's
+    own minor ticks of a log axis (2e-3, 3e-3, ... within a decade) overlap, and its
+    major ones (decades) leave most points of a grid unnamed."""
     from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
 
-    ax.set_xscale("log")
-    dts = sorted({float(d) for d in dts})
-    ax.xaxis.set_major_locator(FixedLocator(dts))
-    ax.xaxis.set_major_formatter(FuncFormatter(_dt_label))
+    ax.xaxis.set_major_locator(FixedLocator(sorted({float(v) for v in values})))
+    ax.xaxis.set_major_formatter(FuncFormatter(_tick_label))
     ax.xaxis.set_minor_locator(NullLocator())
 
 
-def _dt_label(d, _):
+def _tick_label(value, _):
     # Module level: figures are pickled to the process that saves them.
-    return f"{d:g}"
+    return f"{value:g}"
 
 
 def _errors(centre, low, high):
@@ -876,8 +881,11 @@ def channel_curve(runs: pd.DataFrame, x: str):
             # Linear from 0 to the smallest positive value, logarithmic above it.
             ax.set_xscale("symlog", linthresh=values[1])
             ax.set_xlim(0, values[-1] * 1.3)
+        _ticks_at(ax, values)
     handles, labels = axes[2].get_legend_handles_labels()
-    fig.legend(handles, labels, fontsize=7, loc="outside lower center", ncol=4)
+    # Long handles: in the default length a directed topology's dashes hid under the
+    # marker, and its entry looked like the undirected one's.
+    fig.legend(handles, labels, fontsize=7, loc="outside lower center", ncol=4, handlelength=4.5)
     per_point = table.groupby(["mechanism", "topology", x]).size()
     runs_text = (f"{per_point.min()} runs per point" if per_point.min() == per_point.max()
                  else f"{per_point.min()}-{per_point.max()} runs per point")
