@@ -990,24 +990,28 @@ def plots(out, main_rows, scaling_rows):
 
     # 1. side by side
     rows = [r for r in main_rows if r.get("rate") and r.get("table") == "main" and r["graph"] != "shared"]
+
+    def key_of(r):  # a row's bar label; scipy runs a few scenarios, not the batch
+        batch = int(r["batch"])
+        return (f"{r['label']} {r['dtype'].replace('float', 'f')}"
+                + (f" (B = {batch})" if batch != MAIN_BATCH else ""))
+
     labels = []
     for r in rows:
-        key = f"{r['label']} {r['dtype'].replace('float', 'f')}"
-        if key not in labels:
-            labels.append(key)
+        if key_of(r) not in labels:
+            labels.append(key_of(r))
     fig, ax = plt.subplots(figsize=(7, 0.32 * len(labels) + 1.2))
     for j, mech in enumerate(MECHANISMS):
         vals = []
         for key in labels:
-            match = [r["rate"] for r in rows if r["mechanism"] == mech
-                     and f"{r['label']} {r['dtype'].replace('float', 'f')}" == key]
+            match = [r["rate"] for r in rows if r["mechanism"] == mech and key_of(r) == key]
             vals.append(match[0] if match else np.nan)
         ax.barh(np.arange(len(labels)) + 0.4 * j, vals, height=0.4, label=mech.replace("_", " "))
     ax.set_yticks(np.arange(len(labels)) + 0.2)
     ax.set_yticklabels(labels, fontsize=8)
     ax.set_xscale("log")
     ax.invert_yaxis()
-    ax.set_xlabel("scenario-steps per second (N = 6, B = 4096, RK4)")
+    ax.set_xlabel(f"scenario-steps per second\n(N = 6, B = {MAIN_BATCH} unless named; RK4, scipy RK45)")
     ax.legend(fontsize=8)
     ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()
