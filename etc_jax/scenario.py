@@ -33,7 +33,7 @@ from ._pytree import concrete, pytree_dataclass, static_field
 from .dynamics import Pendulum, check_dynamics
 
 __all__ = ["Scenario", "EdgeLaplacian", "Switching", "check_graph", "check_edges", "default_float",
-           "SWITCHING_ORDERS"]
+           "dynamics_gain_problem", "SWITCHING_ORDERS", "DIRECTED_SWITCHING_GAIN_PROBLEM"]
 
 
 def default_float():
@@ -436,7 +436,7 @@ class Scenario:
         }
         dyn = _dynamics_leaves(dynamics, n, batch, dtype)
         return cls(dynamics=dyn, directed=directed,
-                   default_gain_problem=_default_gain_problem(dyn, batch), **out)
+                   default_gain_problem=dynamics_gain_problem(dyn, batch), **out)
 
 
     @classmethod
@@ -513,7 +513,7 @@ class Scenario:
                               dwell=_device(np.broadcast_to(dw, lead), dtype),
                               key=jnp.asarray(keys, jnp.uint32), order=order)
         dyn = _dynamics_leaves(dynamics, n, batch, dtype)
-        problem = _default_gain_problem(dyn, batch) or _switching_gain_problem(lap4, pin3, eps, directed,
+        problem = dynamics_gain_problem(dyn, batch) or _switching_gain_problem(lap4, pin3, eps, directed,
                                                                                 batch is not None)
         return cls(laplacian=laps[0], pinning=pins[0], dynamics=dyn, switching=switching, directed=directed,
                    default_gain_problem=problem, **states)
@@ -583,7 +583,7 @@ class Scenario:
         )
         dyn = _dynamics_leaves(dynamics, n, batch, dtype)
         return cls(laplacian=laplacian, dynamics=dyn, directed=bool(directed),
-                   default_gain_problem=_default_gain_problem(dyn, batch), **out)
+                   default_gain_problem=dynamics_gain_problem(dyn, batch), **out)
 
 
 def _as_edge_array(edges):
@@ -860,10 +860,11 @@ def _field(path):
     return getattr(path[0], "name", None) if path else None
 
 
-def _default_gain_problem(dynamics, batch) -> str:
+def dynamics_gain_problem(dynamics, batch=None) -> str:
     """Why margin * 2 rho_f / lambda_min(...) cannot serve as a default gain for
     these dynamics: rho_f = 0 (an open loop) or no global Lipschitz constant;
-    "" when it can. Evaluated once on concrete values, per scenario."""
+    "" when it can. Evaluated once on concrete values, per scenario (`batch`: the
+    number of scenarios along the dynamics' leading axis, None for one)."""
     if batch is not None and jax.tree_util.tree_leaves(dynamics):
         rho = jax.vmap(lambda d: d.lipschitz)(dynamics)
     else:
@@ -885,6 +886,13 @@ def _default_gain_problem(dynamics, batch) -> str:
     return ""
 
 
+# Why switching digraphs have no spectral default gain (`_switching_gain_problem`); a
+# sweep config says so before anything runs (`etc_jax.sweep.config`).
+DIRECTED_SWITCHING_GAIN_PROBLEM = ("a directed switching scenario has no common spectral default gain (each "
+                                   "digraph's condition uses its own weights P_j, which give no common Lyapunov "
+                                   "function)")
+
+
 def _switching_gain_problem(lap4, pin3, eps, directed, batched) -> str:
     """Why the spectral default gain is not defined for these switching graphs ("" when
     it is). The default is the largest over the graphs of each one's spectral gain,
@@ -893,8 +901,7 @@ def _switching_gain_problem(lap4, pin3, eps, directed, batched) -> str:
     follower from the leader. A digraph's condition weighs each graph by its own P_j,
     which gives no common Lyapunov function, so there is no default for digraphs."""
     if directed:
-        return ("a directed switching scenario has no common spectral default gain (each digraph's "
-                "condition uses its own weights P_j, which give no common Lyapunov function)")
+        return DIRECTED_SWITCHING_GAIN_PROBLEM
     size, k_graphs, n = pin3.shape
     scale = np.maximum(1.0, np.abs(lap4).max(axis=(2, 3)))[:, :, None, None]
     links = (lap4 < -16 * n * eps * scale).reshape(-1, n, n).astype(np.float32)
