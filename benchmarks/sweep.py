@@ -71,7 +71,7 @@ def main(argv=None, prog="python -m benchmarks.sweep"):
     args = parser.parse_args(argv)
 
     import etc_jax
-    from etc_jax.sweep import ConfigError, SweepInterrupted, load_config, replot, run_sweep
+    from etc_jax.sweep import ConfigError, SweepInterrupted, check_default_gains, load_config, replot, run_sweep
     from etc_jax.sweep.executor import open_executor
 
     etc_jax.use_host_devices()  # one host device per core, before JAX's first computation
@@ -87,6 +87,9 @@ def main(argv=None, prog="python -m benchmarks.sweep"):
         configs = [load_config(resolve_config(c)).with_overrides(
             replicates=args.replicates, chunk=args.chunk, dtype="float64" if args.x64 else None)
             for c in args.configs or [str(DEFAULT_CONFIG)]]
+        if not args.replot:
+            for config in configs:
+                check_default_gains(config)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from etc_jax.sweep import ConfigError, load_config, parse_config, report, run_sweep, runner
+from etc_jax.sweep import ConfigError, check_default_gains, load_config, parse_config, report, run_sweep, runner
 from etc_jax.sweep.tables import AGENT_COLUMNS, RUN_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -107,7 +107,7 @@ def test_the_issue_example_config_parses(tmp_path):
 
 def test_every_shipped_config_parses():
     for path in sorted((ROOT / "sweeps").glob("*.toml")):
-        load_config(path)
+        check_default_gains(load_config(path))
 
 
 @pytest.mark.parametrize(
@@ -159,6 +159,37 @@ def test_every_shipped_config_parses():
 def test_config_errors_name_the_file_and_key(changes, message):
     with pytest.raises(ConfigError, match=message):
         tiny(**changes)
+
+
+NO_DEFAULT_GAIN = {
+    # rho_f = 0: the spectral default would be a gain of 0 (an open loop)
+    "double_integrator": (dict(dynamics={"model": "double_integrator"}),
+                          r"the Lipschitz constant rho_f of DoubleIntegrator's f is 0"),
+    # b != 0 at a corner of the draw: no global Lipschitz constant
+    "duffing_drawn": (dict(dynamics={"model": "duffing", "b": {"uniform": [0.0, 0.5]}}),
+                      r"Duffing's f has no global Lipschitz constant, .* \(at dynamics.b = 0.5\); set gain"),
+    "switching_digraph": (dict(topology={"family": "erdos_renyi", "directed": True,
+                                         "switching": {"graphs": 2, "dwell": 0.1}}),
+                          r"topology erdos_renyi\(p=0.5,directed,switching=.*\): a directed switching scenario "
+                          r"has no common spectral default gain"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(NO_DEFAULT_GAIN))
+def test_a_rule_whose_default_gain_cannot_exist_is_a_config_error_before_any_chunk(name, tmp_path):
+    changes, message = NO_DEFAULT_GAIN[name]
+    config = tiny(**changes)  # parsing alone starts no JAX backend: it accepts the config
+    with pytest.raises(ConfigError, match=r"tiny.toml: mechanism\[1\].gain is required \(constant_threshold\): "
+                       + message):
+        check_default_gains(config)
+    with pytest.raises(ConfigError, match=message):
+        run_sweep(config, tmp_path, progress=False)
+    assert not (tmp_path / "chunks").exists()
+    # With the gain given, or only rules that need none (the adaptive ETM, the open loop),
+    # nothing to say.
+    mechanisms = [dict(m, gain=2.0) if m["kind"] == "constant_threshold" else m for m in TINY["mechanism"]]
+    check_default_gains(tiny(**changes, mechanism=mechanisms))
+    check_default_gains(tiny(**changes, mechanism=[{"kind": "adaptive"}, {"kind": "open_loop"}]))
 
 
 def test_events_is_a_grid_axis_like_dt():

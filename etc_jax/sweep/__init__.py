@@ -4,9 +4,9 @@
     result = run_sweep(load_config("sweeps/default.toml"))
 """
 
-from .config import ConfigError, SweepConfig, load_config, parse_config
+from .config import ConfigError, SweepConfig, check_default_gains, load_config, parse_config
 from .outputs import SweepTables, load_sweep, replot
 from .runner import SweepInterrupted, SweepResult, config_hash, run_sweep
 
-__all__ = ["ConfigError", "SweepConfig", "SweepInterrupted", "SweepResult", "SweepTables", "config_hash",
-           "load_config", "load_sweep", "parse_config", "replot", "run_sweep"]
+__all__ = ["ConfigError", "SweepConfig", "SweepInterrupted", "SweepResult", "SweepTables", "check_default_gains",
+           "config_hash", "load_config", "load_sweep", "parse_config", "replot", "run_sweep"]

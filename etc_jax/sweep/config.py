@@ -19,7 +19,8 @@ from .. import mechanisms, plugins
 from .._pytree import field_names
 from ..checks import is_not_numeric
 from ..graphs import PAPER_INITIAL_RANGE
-from ..scenario import SWITCHING_ORDERS
+from ..mechanisms._baseline import BaselineControlled
+from ..scenario import DIRECTED_SWITCHING_GAIN_PROBLEM, SWITCHING_ORDERS, dynamics_gain_problem
 from ..simulator import EVENTS, MAX_EVENTS_PER_STEP, METHODS, SETTLING_TOLERANCE
 from ..topologies import DIRECTED_FAMILIES, FAMILIES, USES_P, check_builder
 
@@ -220,6 +221,40 @@ def _shown(path: Path) -> Path:
 
 def parse_config(data: dict, source: str = "<config>") -> SweepConfig:
     return _Parser(source).config(data)
+
+
+def check_default_gains(config: SweepConfig):
+    """A ConfigError where a rule with the baseline controller and no `gain` can have
+    no spectral default margin * 2 rho_f / lambda_min(...) (`_baseline.bind_gain`)
+    and the config alone shows it: dynamics whose rho_f is 0 or infinite at some
+    corner of their draws, or switching digraphs. Found while binding, it was a
+    traceback after other chunks had run. Not part of `parse_config`: the Lipschitz
+    constants are JAX expressions, and parsing starts no JAX backend (so that
+    `etc_jax.use_loop_kernels()` may still follow it); `run_sweep` and the command
+    line call it before any chunk."""
+    uses_default = [(i, spec) for i, spec in enumerate(config.mechanisms)
+                    if issubclass(spec.cls, BaselineControlled) and spec.cls.bind is BaselineControlled.bind
+                    and not {"gain"} & (set(spec.fixed) | set(spec.drawn) | set(spec.grid))]
+    if not uses_default:
+        return
+    cls = dynamics_models.get(config.dynamics_model)
+    corners = [{}]
+    for name, draw in config.dynamics_drawn.items():
+        corners = [{**c, name: v} for c in corners for v in draw.bounds()]
+    problem = ""
+    for corner in corners:
+        problem = dynamics_gain_problem(cls(**{**config.dynamics_fixed, **corner}))
+        if problem:
+            if corner:
+                problem += " (at " + ", ".join(f"dynamics.{n} = {v:g}" for n, v in corner.items()) + ")"
+            break
+    switching = [t.name() for t in config.topologies if t.directed and t.switching is not None]
+    if not problem and switching:
+        problem = f"topology {switching[0]}: {DIRECTED_SWITCHING_GAIN_PROBLEM}"
+    if problem:
+        i, spec = uses_default[0]
+        raise ConfigError(f"{config.source}: mechanism[{i}].gain is required ({spec.kind}): {problem}; "
+                          "set gain = a positive number")
 
 
 class _Parser:

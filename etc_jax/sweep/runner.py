@@ -33,8 +33,7 @@ import pandas as pd
 from .. import plugins, sharding
 from ..simulator import simulate
 from . import tables
-from .config import SweepConfig
-from .config import CHANNEL_FIELDS
+from .config import CHANNEL_FIELDS, SweepConfig, check_default_gains
 from .executor import LocalExecutor
 from .outputs import write_figures_and_report
 from .plan import (build_channel, call_key, chunk_ranges, group_chunk, mechanism_parameters, pack_calls, plan,
@@ -306,6 +305,7 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     `on_chunk(group, start, stop)` is called after each chunk is written (tests use
     it to simulate a crash).
     """
+    check_default_gains(config)  # a ConfigError before any chunk (see there)
     out = Path(out_dir) if out_dir is not None else Path("results") / config.name
     chunk_root = out / "chunks"
     if not resume and chunk_root.exists():
