@@ -126,6 +126,8 @@ def test_every_shipped_config_parses():
         (dict(topology={"family": "scale_free"}), r"tiny.toml: topology.family must be one of"),
         (dict(topology={"family": "ring", "size": 5}), r"tiny.toml: topology.size is not a known key"),
         (dict(topology={"family": "ring", "agents": 0}), r"topology.agents must be a positive integer"),
+        (dict(topology={"family": "paper:G2", "agents": [6, 12]}),
+         r"topology.agents must be 6 for paper:G2 \(the paper's graph has 6 followers\), got \[6, 12\]"),
         (dict(topology={"family": "ring", "agents": 4, "informed": 5}), r"topology.informed = 5 is more than agents = 4"),
         (dict(topology={"family": "ring", "informed": 1.5}), r"topology.informed must be a count \(integer >= 1\) or a fraction"),
         (dict(topology={"family": "ring", "weights": [5.0, 1.0]}), r"topology.weights must have low <= high"),

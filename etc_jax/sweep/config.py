@@ -412,7 +412,11 @@ class _Parser:
         if not agents_list or any(isinstance(a, bool) or not isinstance(a, int) or a < 1 for a in agents_list):
             self.fail(f"{key}.agents", f"must be a positive integer or a list of them, got {agents_raw!r}")
         if family in PAPER_FAMILIES:
-            agents_list = [6]  # the paper's graphs have six followers; `agents` is ignored
+            # The paper's graphs have six followers: another count would silently be six.
+            if any(a != 6 for a in agents_list):
+                self.fail(f"{key}.agents", f"must be 6 for {family} (the paper's graph has 6 followers), "
+                          f"got {agents_raw!r}")
+            agents_list = [6]
         spec = TopologySpec(
             family=family,
             agents=tuple(dict.fromkeys(agents_list)),
