@@ -149,6 +149,11 @@ def test_every_shipped_config_parses():
         (dict(mechanism=[{"kind": "adaptive", "c0": {"normal": [0, 1]}}]), r"mechanism\[0\].c0 must be a value or one of"),
         (dict(mechanism=[{"kind": "adaptive", "beta": {"loguniform": [0.0, 1.0]}}]), r"beta.loguniform needs a positive range"),
         (dict(mechanism=[{"kind": "adaptive"}, {"kind": "adaptive"}]), r"two blocks labelled 'adaptive'"),
+        # A list of a scalar parameter was a batch of scenarios: paired with the replicates.
+        (dict(mechanism=[{"kind": "exponential", "c0": [0.1, 0.2]}]),
+         r"mechanism\[0\].c0 must be a number, got the list \[0.1, 0.2\] \(a list is for per-agent"),
+        (dict(mechanism=[{"kind": "adaptive", "xi": [0.4] * 6}]),
+         r"mechanism\[0\].xi has 6 values, one per agent, but topology erdos_renyi\(p=0.5\) has agents = 5"),
         (dict(events="continuous"), r"tiny.toml: events must be one of 'grid', 'located', got 'continuous'"),
         (dict(events=["grid", 1]), r"tiny.toml: events must be a string, got 1"),
         (dict(events=[]), r"tiny.toml: events must not be an empty list"),

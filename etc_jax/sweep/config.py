@@ -358,6 +358,13 @@ class _Parser:
             self.topology(f"topology[{i}]" if isinstance(topo_raw, list) else "topology", t, dt)
             for i, t in enumerate(topo_list)
         )
+        for i, spec in enumerate(mechs):  # one value per agent of every topology block
+            for param, value in spec.fixed.items():
+                if isinstance(value, tuple):
+                    for t in topologies:
+                        if any(n != len(value) for n in t.agents):
+                            self.fail(f"mechanism[{i}].{param}", f"has {len(value)} values, one per agent, but "
+                                      f"topology {t.name()} has agents = {', '.join(map(str, t.agents))}")
         names = [t.name() for t in topologies]
         if len(set(names)) != len(names):
             self.fail("topology", f"has two blocks named alike ({names}); give them distinct labels")
@@ -564,6 +571,12 @@ class _Parser:
         for name, value in spec.fixed.items():
             if name not in statics and name in field_names(cls) and is_not_numeric(value):
                 self.fail(f"{key}.{name}", f"must be a number or a list of numbers, got {value!r}")
+            # A list is one value per agent, for a per-agent parameter only: given to the
+            # class, a list of a scalar parameter is a batch of scenarios, which paired
+            # the values with the chunk's replicates (or failed in the middle of a run).
+            if isinstance(value, tuple) and name not in statics and not cls.param_ndim.get(name, 0):
+                self.fail(f"{key}.{name}", f"must be a number, got the list {list(value)!r} (a list is for "
+                          f"per-agent parameters; for several values, grid = {{ {name} = [...] }})")
         for name in spec.grid:
             if name in statics:
                 self.fail(f"{key}.grid.{name}", "is a fixed option, not a number; use one block per value")
