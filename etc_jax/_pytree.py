@@ -90,10 +90,8 @@ def pytree_dataclass(cls=None, *, kw_only=False):
     def __init__(self, *args, **kwargs):
         unknown = sorted(set(kwargs) - names)
         if unknown:
-            raise ValueError(
-                f"{cls.__name__} has no option {unknown[0]!r}; "
-                f"valid options are: {', '.join(sorted(names))}"
-            )
+            valid = f"valid options are: {', '.join(sorted(names))}" if names else "it takes no options"
+            raise ValueError(f"{cls.__name__} has no option {unknown[0]!r}; {valid}")
         original_init(self, *args, **kwargs)
 
     cls.__init__ = __init__

@@ -140,6 +140,9 @@ def test_every_shipped_config_parses():
         (dict(mechanism=[{"kind": "zhao"}]), r"mechanism\[0\].kind unknown mechanism kind 'zhao'"),
         (dict(mechanism=[{"rho": 0.1}]), r"mechanism\[0\].kind is required"),
         (dict(mechanism=[{"kind": "adaptive", "foo": 1.0}]), r"mechanism\[0\] \(adaptive\): AdaptiveETM has no option 'foo'"),
+        (dict(mechanism=[{"kind": "open_loop", "rho": 0.1}]), r"OpenLoop has no option 'rho'; it takes no options$"),
+        (dict(events=["grid", "located"], mechanism=[{"kind": "periodic", "period": 0.015}]),
+         r"mechanism\[0\].period \(periodic\): Periodic.period must be a multiple of the step dt = 0.01"),
         (dict(mechanism=[{"kind": "constant_threshold", "rho": -1.0}]), r"ConstantThresholdETM.rho must be nonnegative"),
         (dict(mechanism=[{"kind": "constant_threshold", "grid": {"rho": [0.1, -0.2]}}]), r"rho must be nonnegative"),
         (dict(mechanism=[{"kind": "constant_threshold", "grid": {"rho": []}}]), r"grid.rho must be a non-empty list"),
@@ -197,6 +200,13 @@ def test_a_rule_whose_default_gain_cannot_exist_is_a_config_error_before_any_chu
     mechanisms = [dict(m, gain=2.0) if m["kind"] == "constant_threshold" else m for m in TINY["mechanism"]]
     check_default_gains(tiny(**changes, mechanism=mechanisms))
     check_default_gains(tiny(**changes, mechanism=[{"kind": "adaptive"}, {"kind": "open_loop"}]))
+
+
+def test_a_period_need_not_be_a_multiple_of_dt_with_located_events_only():
+    # Time-triggered rules fire at exact multiples of their period in located mode, whatever
+    # dt (on the grid, a config error: see the list above).
+    config = tiny(events="located", mechanism=[{"kind": "periodic", "period": 0.015}])
+    assert config.mechanisms[0].fixed == {"period": 0.015}
 
 
 def test_events_is_a_grid_axis_like_dt():

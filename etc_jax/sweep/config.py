@@ -342,7 +342,8 @@ class _Parser:
         events = tuple(dict.fromkeys(self.string("events", v, EVENTS) for v in events_list))
         max_events = self.integer("max_events_per_step", data.get("max_events_per_step", MAX_EVENTS_PER_STEP),
                                   minimum=1)
-        mechs = self.mechanisms(data["mechanism"], dt)
+        # Located events need no grid alignment (a period need not be a multiple of dt).
+        mechs = self.mechanisms(data["mechanism"], dt if "grid" in events else ())
         labels = [m.label for m in mechs]
         reference = data.get("reference")
         if reference is not None:
