@@ -146,6 +146,11 @@ def test_every_shipped_config_parses():
         (dict(mechanism=[{"kind": "constant_threshold", "rho": -1.0}]), r"ConstantThresholdETM.rho must be nonnegative"),
         (dict(mechanism=[{"kind": "constant_threshold", "grid": {"rho": [0.1, -0.2]}}]), r"rho must be nonnegative"),
         (dict(mechanism=[{"kind": "constant_threshold", "grid": {"rho": []}}]), r"grid.rho must be a non-empty list"),
+        # A repeated grid value ran the same replicates twice and counted them twice.
+        (dict(mechanism=[{"kind": "constant_threshold", "grid": {"rho": [0.1, 0.2, 0.1]}}]),
+         r"mechanism\[0\].grid.rho has 0.1 twice; a grid axis lists each value once"),
+        (dict(dt=[0.01, 0.005, 0.01]), r"tiny.toml: dt has 0.01 twice"),
+        (dict(channel={"delay": [0.0, 0.0]}), r"tiny.toml: channel.delay has 0.0 twice"),
         (dict(mechanism=[{"kind": "constant_threshold", "rho": 0.1, "grid": {"rho": [0.2]}}]), r"rho is set and is also a grid axis"),
         (dict(mechanism=[{"kind": "constant_threshold", "grid": {"form": [1.0]}}]), r"grid.form is a fixed option"),
         (dict(mechanism=[{"kind": "constant_threshold", "form": "absolute"}]), r"form = 'absolute' is not an option"),

@@ -290,6 +290,16 @@ class _Parser:
             self.fail(key, f"must be one of {', '.join(map(repr, choices))}, got {value!r}")
         return value
 
+    def distinct(self, key, values):
+        """`values` (a grid axis) with no value twice: a repeated grid point would run the
+        same replicates twice and count each of them twice in summary.csv."""
+        seen = set()
+        for v in values:
+            if v in seen:
+                self.fail(key, f"has {v!r} twice; a grid axis lists each value once")
+            seen.add(v)
+        return values
+
     def boolean(self, key, value):
         if not isinstance(value, bool):
             self.fail(key, f"must be true or false, got {value!r}")
@@ -331,7 +341,7 @@ class _Parser:
         dts = dt_raw if isinstance(dt_raw, list) else [dt_raw]
         if not dts:
             self.fail("dt", "must not be an empty list")
-        dt = tuple(self.number("dt", v, positive=True) for v in dts)
+        dt = self.distinct("dt", tuple(self.number("dt", v, positive=True) for v in dts))
         for v in dt:
             if v > T:
                 self.fail("dt", f"= {v} is larger than T = {T}")
@@ -546,7 +556,8 @@ class _Parser:
             for name, values in grid_raw.items():
                 if not isinstance(values, list) or not values:
                     self.fail(f"{key}.grid.{name}", f"must be a non-empty list, got {values!r}")
-                grid[name] = tuple(self.number(f"{key}.grid.{name}", v) for v in values)
+                grid[name] = self.distinct(f"{key}.grid.{name}", tuple(self.number(f"{key}.grid.{name}", v)
+                                                                          for v in values))
             fixed, drawn = {}, {}
             for name, value in block.items():
                 if name in ("kind", "label", "grid"):
@@ -625,7 +636,7 @@ class _Parser:
                     self.fail(where, "can only be drawn with choice = [...] (a delay is a multiple of dt)")
                 drawn[name] = parsed
             elif isinstance(parsed, tuple):
-                grid[name] = parsed
+                grid[name] = self.distinct(where, parsed)
             else:
                 fixed[name] = parsed
             values = parsed.values if isinstance(parsed, Draw) else parsed if isinstance(parsed, tuple) else (parsed,)
