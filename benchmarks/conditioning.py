@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import math
 import time
 from pathlib import Path
 
@@ -65,7 +66,10 @@ def perturbed_scenarios(graph="G1", seed=0, copies=64, ulps=1, rng_seed=0):
         leader_x=np.full(b, float(sc.leader_x)), leader_v=np.full(b, float(sc.leader_v)))
 
 
-def measure(events=("grid", "located"), copies=64, T=10.0, dt=1e-3, rho=0.1, graph="G1", seed=0,
+DT = 1e-3  # the paper's step
+
+
+def measure(events=("grid", "located"), copies=64, T=10.0, dt=DT, rho=0.1, graph="G1", seed=0,
             ulps=(1,), log=lambda m: None):
     """Rows (dicts) of count spread and state difference per perturbation size,
     event mode and horizon T = 1, 2, ..., `T` s. A mode the simulator does not
@@ -134,6 +138,12 @@ def main(argv=None, prog="python -m benchmarks.conditioning"):
     # As `benchmarks.paper`, which runs `measure` for its report: the same programs.
     ej.use_host_devices()  # one host device per core, before JAX's first computation
     ej.use_loop_kernels()  # each simulation loop one XLA:CPU kernel (etc_jax.sharding)
+    if not (math.isfinite(args.T) and args.T >= 1):
+        p.error(f"--T must be at least 1 s (the counts are read at every whole second), got {args.T}")
+    try:
+        ej.simulator.grid_steps(args.T, DT)
+    except ValueError as err:
+        p.error(f"--T: {err}")
     if args.copies < 2:
         p.error(f"--copies must be at least 2, got {args.copies}")
     if min(args.ulps) < 1:

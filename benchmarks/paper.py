@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -530,8 +531,23 @@ def parse(argv=None, prog="python -m benchmarks.paper"):
     p.add_argument("--lmi-starts", type=int, default=defaults.lmi_starts,
                    help="random starts of that search, run at once (start 0 is the paper's point)")
     a = p.parse_args(argv)
-    if a.replicates < 1 or a.halving_replicates < 1:
-        p.error("--replicates and --halving-replicates must be positive")
+    # Every option is checked here, before minutes of simulation: a bad --lmi-steps
+    # failed in the Theorem 1 search after the Monte Carlo, a bad --T deep in simulate.
+    if not (math.isfinite(a.T) and a.T >= defaults.dt):
+        p.error(f"--T must be at least the step dt = {defaults.dt:g} s, got {a.T}")
+    try:  # the finest step of the Zeno check too
+        grid_steps(a.T, defaults.dt / 2 ** max(a.halvings, 0))
+    except ValueError as err:
+        p.error(f"--T: {err}")
+    if a.seed < 0:
+        p.error(f"--seed must be a nonnegative integer, got {a.seed}")
+    bad_rho = [r for r in a.rho_grid if not (math.isfinite(r) and r >= 0)]
+    if bad_rho:
+        p.error(f"--rho-grid values must be nonnegative, got {bad_rho[0]}")
+    if a.lmi_steps < 1 or a.lmi_starts < 1:
+        p.error("--lmi-steps and --lmi-starts must be positive")
+    if a.replicates < 1 or a.halving_replicates < 1 or a.located_replicates < 1:
+        p.error("--replicates, --halving-replicates and --located-replicates must be positive")
     if a.halvings < 1:
         p.error("--halvings must be at least 1")
     if not a.located_T > 0:

@@ -78,6 +78,8 @@ EVENTS = ("grid", "located")
 MAX_EVENTS_PER_STEP = 32
 # Settling: e(t) <= tol for the rest of the horizon (docs/model.md).
 SETTLING_TOLERANCE = 1e-2
+# The most grid steps of a run: step counters and event steps are int32.
+MAX_STEPS = 2**31 - 1
 # A scenario has diverged when a state is non-finite or e(t) exceeds this bound.
 DIVERGENCE_BOUND = 1e6
 class FinalState(NamedTuple):
@@ -262,7 +264,10 @@ def grid_steps(T, dt) -> int:
             raise ValueError(f"{name} must be positive and finite, got {value}")
     if dt > T:
         raise ValueError(f"dt = {dt} is larger than T = {T}")
-    return max(1, int(round(T / dt)))
+    steps = max(1, int(round(T / dt)))
+    if steps > MAX_STEPS:  # the step counters are int32
+        raise ValueError(f"T / dt = {T} / {dt} is {steps} steps, more than the {MAX_STEPS} a run can take")
+    return steps
 
 
 def _common_batch(a, b, what="the mechanism parameters"):

@@ -78,6 +78,7 @@ def test_dynamics_checks():
         (dict(dt=0.0), r"dt must be positive and finite"),
         (dict(dt=-1e-3), r"dt must be positive and finite"),
         (dict(T=float("nan")), r"T must be positive and finite"),
+        (dict(T=1e9), r"T / dt = 1000000000.0 / 0.001 is 1000000000000 steps, more than the 2147483647"),
         (dict(T=0.01, dt=0.02), r"dt = 0.02 is larger than T = 0.01"),
         (dict(method="rk5"), r"method='rk5' is not an option"),
         (dict(record_every=0), r"record_every must be a positive int"),

@@ -24,6 +24,37 @@ FIGURES = (
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["--T", "-1"], "--T must be at least the step dt = 0.001 s, got -1.0"),
+        (["--T", "nan"], "--T must be at least the step dt = 0.001 s, got nan"),
+        (["--T", "1e9"], "--T: T / dt = 1000000000.0 / 0.00025 is 4000000000000 steps, more than the 2147483647"),
+        (["--seed", "-3"], "--seed must be a nonnegative integer, got -3"),
+        (["--rho-grid", "0.1", "-0.2"], "--rho-grid values must be nonnegative, got -0.2"),
+        (["--lmi-steps", "0"], "--lmi-steps and --lmi-starts must be positive"),
+        (["--located-replicates", "0"], "--located-replicates must be positive"),
+    ],
+)
+def test_bad_options_are_one_line_before_anything_runs(argv, message, capsys):
+    # Before: a traceback from simulate (--T), or the Theorem 1 search failing after
+    # the Monte Carlo (--lmi-steps), or a value taken silently (--seed, --located-replicates).
+    with pytest.raises(SystemExit) as stop:
+        paper.parse(argv)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert message in err[-1] and err[-1].startswith("python -m benchmarks.paper: error: ")
+
+
+def test_the_conditioning_command_checks_its_horizon_first(capsys):
+    from benchmarks import conditioning
+
+    for T, message in (("0.5", "--T must be at least 1 s"), ("1e9", "--T: T / dt = 1000000000.0 / 0.001 is")):
+        with pytest.raises(SystemExit):
+            conditioning.main(["--T", T, "--out", "unused"])
+        assert message in capsys.readouterr().err
+
+
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("paper")

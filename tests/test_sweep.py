@@ -117,6 +117,8 @@ def test_every_shipped_config_parses():
         (dict(T="long"), r"tiny.toml: T must be a number, got 'long'"),
         (dict(T=-1.0), r"tiny.toml: T must be positive"),
         (dict(dt=[0.01, 0.5]), r"tiny.toml: dt = 0.5 is larger than T = 0.3"),
+        (dict(T=1e9), r"tiny.toml: T is too long for dt = 0.01: T / dt = .* is 100000000000 steps, more than the "
+                      r"2147483647 a run can take"),
         (dict(replicates=0), r"tiny.toml: replicates must be at least 1"),
         (dict(replicates=2.5), r"tiny.toml: replicates must be an integer"),
         (dict(dtype="float16"), r"tiny.toml: dtype must be one of 'float32', 'float64'"),

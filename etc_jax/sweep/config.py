@@ -21,7 +21,7 @@ from ..checks import is_not_numeric
 from ..graphs import PAPER_INITIAL_RANGE
 from ..mechanisms._baseline import BaselineControlled
 from ..scenario import DIRECTED_SWITCHING_GAIN_PROBLEM, SWITCHING_ORDERS, dynamics_gain_problem
-from ..simulator import EVENTS, MAX_EVENTS_PER_STEP, METHODS, SETTLING_TOLERANCE
+from ..simulator import EVENTS, MAX_EVENTS_PER_STEP, METHODS, SETTLING_TOLERANCE, grid_steps
 from ..topologies import DIRECTED_FAMILIES, FAMILIES, USES_P, check_builder
 
 __all__ = ["ConfigError", "SweepConfig", "TopologySpec", "MechanismSpec", "ChannelSpec", "Draw", "load_config",
@@ -345,6 +345,10 @@ class _Parser:
         for v in dt:
             if v > T:
                 self.fail("dt", f"= {v} is larger than T = {T}")
+            try:
+                grid_steps(T, v)
+            except ValueError as err:
+                self.fail("T", f"is too long for dt = {v}: {err}")
         events_raw = data.get("events", "grid")
         events_list = events_raw if isinstance(events_raw, list) else [events_raw]
         if not events_list:
