@@ -982,14 +982,8 @@ def print_table(rows):
               f"{r['load_start']:4.1f}-{r['load_end']:<4.1f}")
 
 
-def plots(out, main_rows, scaling_rows):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    # 1. side by side
-    rows = [r for r in main_rows if r.get("rate") and r.get("table") == "main" and r["graph"] != "shared"]
+def _side_by_side(plt, out, rows):
+    """perf.png: the main table's rates, a bar per implementation and mechanism."""
 
     def key_of(r):  # a row's bar label; scipy runs a few scenarios, not the batch
         batch = int(r["batch"])
@@ -1017,6 +1011,18 @@ def plots(out, main_rows, scaling_rows):
     fig.tight_layout()
     fig.savefig(out / "perf.png", dpi=80)
     plt.close(fig)
+
+
+def plots(out, main_rows, scaling_rows):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    # 1. side by side (none where the main table was not run: `--only scaling`)
+    rows = [r for r in main_rows if r.get("rate") and r.get("table") == "main" and r["graph"] != "shared"]
+    if rows:
+        _side_by_side(plt, out, rows)
 
     for sweep, xkey in (("batch", "batch"), ("agents", "agents")):
         sel = [r for r in scaling_rows if r.get("sweep") == sweep and r.get("rate")]
@@ -1046,6 +1052,12 @@ def plots(out, main_rows, scaling_rows):
         plt.close(fig)
 
 
+# The parts of `--only`: the first three write perf.csv (main, ablation) and scaling.csv;
+# the others each their own CSV.
+TABLE_PARTS = ("main", "ablation", "scaling")
+PARTS = TABLE_PARTS + ("sparse", "located", "dense")
+
+
 def main(argv=None, prog="python -m benchmarks.perf"):
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer steps, runs and scaling points")
@@ -1071,16 +1083,17 @@ def main(argv=None, prog="python -m benchmarks.perf"):
         return
     out.mkdir(parents=True, exist_ok=True)
     parts = set((args.only or ("main,scaling" if args.quick else "main,ablation,scaling")).split(","))
+    unknown = sorted(parts - set(PARTS))
+    if unknown:
+        # Checked first: a misspelt part ran nothing and then wrote an empty perf.csv.
+        parser.error(f"--only: unknown part {unknown[0]!r}; the parts are {', '.join(PARTS)}")
     info = machine()
     print(f"{info['cpu']}, {info['cores']} cores; load average {os.getloadavg()[0]:.2f}; {info['versions']}")
-    if parts == {"sparse"}:
-        run_sparse(out, args.quick, info)
-        return
-    if parts == {"located"}:
-        run_located(out, args.quick, info)
-        return
-    if parts == {"dense"}:
-        run_dense(out, args.quick, info)
+    separate = {"sparse": run_sparse, "located": run_located, "dense": run_dense}  # each its own CSV
+    if not parts & set(TABLE_PARTS):
+        for part in PARTS:
+            if part in parts and part in separate:
+                separate[part](out, args.quick, info)
         return
 
     t_start = time.time()
@@ -1111,12 +1124,9 @@ def main(argv=None, prog="python -m benchmarks.perf"):
             scaling_rows.append(spawn(case))
             print(".", end="", flush=True)
     print()
-    if "sparse" in parts:
-        run_sparse(out, args.quick, info)
-    if "located" in parts:
-        run_located(out, args.quick, info)
-    if "dense" in parts:
-        run_dense(out, args.quick, info)
+    for part in PARTS:
+        if part in parts and part in separate:
+            separate[part](out, args.quick, info)
     add_ratios(main_rows, flops, QUOTED_PEAK)
     for m in meta:
         m.update(table="meta", mechanism="", dtype="float32" if m["impl"] != "idle" else "", graph="",
@@ -1126,8 +1136,16 @@ def main(argv=None, prog="python -m benchmarks.perf"):
     all_rows = meta + main_rows
     for r in all_rows + scaling_rows:
         r.update({k: info[k] for k in MACHINE_KEYS})
-    write_csv(out / "perf.csv", all_rows, COLUMNS)
-    write_csv(out / "scaling.csv", scaling_rows, SCALING_COLUMNS)
+    # A table that was not rerun keeps its rows: `--only ablation` leaves the main
+    # table of perf.csv, `--only main` the scaling rows (before, each run rewrote both
+    # files with only what it ran).
+    if parts & {"main", "ablation"}:
+        if (out / "perf.csv").exists():
+            kept = {"main", "ablation"} - parts
+            all_rows += [r for r in read_csv(out / "perf.csv") if r.get("table") in kept]
+        write_csv(out / "perf.csv", all_rows, COLUMNS)
+    if "scaling" in parts:
+        write_csv(out / "scaling.csv", scaling_rows, SCALING_COLUMNS)
     print_table([r for r in main_rows if r.get("table") == "main"])
     abl = [r for r in main_rows if r.get("table") == "ablation"]
     if abl:
@@ -1142,8 +1160,10 @@ def main(argv=None, prog="python -m benchmarks.perf"):
                 and r.get("table") == "main" and r["graph"] == "per_scenario":
             print(f"{r['label']}, {r['mechanism']}: {r['flop_rate']:.3g} flop/s = "
                   f"{100 * r['peak_fraction']:.1f}% of {QUOTED_PEAK:.2g}")
-    plots(out, main_rows, scaling_rows)
-    print(f"wrote {out}/perf.csv, scaling.csv and plots in {time.time() - t_start:.0f} s")
+    plots(out, all_rows if parts & {"main", "ablation"} else [], scaling_rows)  # the figures of what ran
+    written = [name for name, ran in (("perf.csv", parts & {"main", "ablation"}), ("scaling.csv", "scaling" in parts))
+               if ran]
+    print(f"wrote {', '.join(f'{out}/{n}' for n in written)} and plots in {time.time() - t_start:.0f} s")
 
 
 if __name__ == "__main__":
