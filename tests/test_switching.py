@@ -273,7 +273,7 @@ def test_config_errors_name_the_key(switching, message):
     with pytest.raises(ConfigError, match=message):
         sweep_config(switching=switching)
     with pytest.raises(ConfigError, match=r"topology\[1\].switching draws K graphs of a random family"):
-        sweep_config(family="paper:G1", switching={"graphs": 2, "dwell": 0.05})
+        sweep_config(family="paper:G1", agents=6, switching={"graphs": 2, "dwell": 0.05})
 
 
 def test_sweep_graphs_are_drawn_per_replicate_with_common_random_numbers():
