@@ -496,6 +496,33 @@ def test_summary_splits_event_modes_pairs_within_a_mode_and_counts_the_cap():
     assert summary.loc[("ref", "located"), "event_overflow_total"] == 0
 
 
+def test_paired_broadcasts_leave_out_the_pairs_where_a_run_diverged():
+    from etc_jax.sweep.tables import summarize
+
+    # Four replicates: ct diverges in replicate 1, the reference in replicate 3.
+    # Differences ct - ref: 5, 6, 20, 7 -> over every pair median 6.5; over the pairs
+    # where neither diverged (replicates 0 and 2) median 12.5 of [5, 20], 2 pairs.
+    ref = [10, 30, 20, 1]
+    ct = [15, 36, 40, 8]
+    rows = []
+    for mech, counts, diverged in (("ref", ref, [False, False, False, True]), ("ct", ct, [False, True, False, False])):
+        for r, (c, d) in enumerate(zip(counts, diverged)):
+            rows.append(dict(mechanism=mech, topology="g", agents=6, dt=0.01, events="grid", replicate=r,
+                             triggers_total=c, settling_time=np.nan, settled=False, diverged=d, final_error=1.0))
+    summary = summarize(pd.DataFrame(rows), [], "ref", seed=0).set_index("mechanism")
+    assert summary.loc["ct", "paired_pairs"] == 4 and summary.loc["ct", "paired_triggers_median"] == 6.5
+    assert summary.loc["ct", "paired_triggers_ok_pairs"] == 2 and summary.loc["ct", "paired_triggers_ok_median"] == 12.5
+    assert 5 <= summary.loc["ct", "paired_triggers_ok_ci_low"] <= summary.loc["ct", "paired_triggers_ok_ci_high"] <= 20
+    # Every pair of the reference with itself where it did not diverge.
+    assert summary.loc["ref", "paired_triggers_ok_pairs"] == 3
+    # A point where every run diverged has no paired broadcasts; the report says n/a.
+    gone = pd.DataFrame(rows).assign(diverged=lambda t: t["mechanism"] == "ct")
+    row = summarize(gone, [], "ref", seed=0).set_index("mechanism").loc["ct"]
+    assert row["paired_triggers_ok_pairs"] == 0 and np.isnan(row["paired_triggers_ok_median"])
+    from etc_jax.sweep.report import _paired
+    assert _paired(row, "paired_triggers_ok", "paired_triggers_ok_pairs") == "n/a"
+
+
 def test_figures_and_titles_name_the_event_mode_only_when_there_are_several():
     both = dict(SETTING, events=["grid", "located"], max_events_per_step=32)
     assert plots.block_title("g", 4, 0.001, SETTING, "grid") == "g, N = 4"

@@ -66,7 +66,11 @@ def _block_table(block, grid, reference):
             if row["mechanism"] == reference:
                 cells += ["(reference)", "(reference)"]
             else:
-                cells += [_paired(row, "paired_triggers", "paired_pairs"),
+                # Broadcasts over the pairs where neither run diverged (a table written before
+                # those columns existed: every pair).
+                ok = "paired_triggers_ok_median" in row
+                cells += [_paired(row, "paired_triggers_ok", "paired_triggers_ok_pairs") if ok
+                          else _paired(row, "paired_triggers", "paired_pairs"),
                           _paired(row, "paired_settling", "paired_settling_pairs")]
         rows.append(cells)
     return table(header, rows)
@@ -268,8 +272,8 @@ def sweep_report(summary: pd.DataFrame, runs: pd.DataFrame, meta: dict, setting:
             "broadcasting when it blows up, so its count says nothing. *Broadcasts (settled)* and the settling "
             "time are over the settled runs only; a mechanism that never settles has no such numbers.",
             "- Paired differences are this mechanism minus the reference on the same replicates (the same "
-            "graph, initial state and draws), with the number of pairs; for settling times only the pairs "
-            "where both settled.",
+            "graph, initial state and draws), with the number of pairs: for broadcasts the pairs where neither "
+            "run diverged, for settling times the pairs where both settled.",
             "- Points are never pooled: each block is one topology, agent count, dt and event mode.", ""]
     out += ["## Results by block", ""]
     for values, block in blocks(summary):

@@ -199,7 +199,7 @@ def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int
         ref_runs = runs[runs["mechanism"] == reference]
         # A reference with a grid is paired at its first grid point.
         first = ref_runs.drop_duplicates(pair_keys)
-        ref = first[pair_keys + ["triggers_total", "settling_time"]]
+        ref = first[pair_keys + ["triggers_total", "settling_time", "diverged"]]
     rows = []
     for i, (key, group) in enumerate(runs.groupby(keys, dropna=False, sort=False)):
         rng = np.random.default_rng([seed, i])
@@ -235,6 +235,15 @@ def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int
             values = triggers[pick]
             row[f"triggers_{name}_median"] = np.median(values) if values.size else np.nan
             row[f"triggers_{name}_ci_low"], row[f"triggers_{name}_ci_high"] = _bootstrap_median(values, rng)
+        if ref is not None:
+            # The paired broadcasts on the same footing as `triggers_ok_*`: the pairs where
+            # neither run diverged (`paired_triggers_*` above keeps every pair, a run that
+            # blew up counted up to its blow-up).
+            both_ok = ~joined["diverged"].astype(bool).to_numpy() & ~joined["diverged_ref"].fillna(True).astype(bool).to_numpy()
+            d_ok = np.where(both_ok, d_trig, np.nan)
+            row["paired_triggers_ok_pairs"] = int(np.isfinite(d_ok).sum())
+            row["paired_triggers_ok_median"] = np.nanmedian(d_ok) if np.isfinite(d_ok).any() else np.nan
+            row["paired_triggers_ok_ci_low"], row["paired_triggers_ok_ci_high"] = _bootstrap_median(d_ok, rng)
         row["final_error_median"] = np.median(group["final_error"].to_numpy(float))
         # Located events: the share of runs that reached the cap of events per step
         # at least once, and the grid steps where it happened, over all runs.
