@@ -40,8 +40,10 @@ def main(argv=None, prog="python -m benchmarks.tune"):
         return 2
     tuned, result = run_tuning(config, settings, args.out, progress=not args.quiet)
     summary = result.summary
-    columns = ["mechanism", "count", "settled_rate", "diverged_rate", "triggers_median", "triggers_ci_low",
-               "triggers_ci_high", "settling_time_median", "paired_triggers_median"]
+    # Broadcasts of the runs that did not diverge, and paired over the pairs where neither
+    # did (a run that blew up counts its broadcasts up to the blow-up).
+    columns = ["mechanism", "count", "settled_rate", "diverged_rate", "triggers_ok_median", "triggers_ok_ci_low",
+               "triggers_ok_ci_high", "settling_time_median", "paired_triggers_ok_median"]
     runs = result.runs
     by_target = (runs["settled"] & (runs["settling_time"] <= settings.target)).groupby(runs["mechanism"]).mean()
     table = summary[columns].assign(settled_by_target=summary["mechanism"].map(by_target))
