@@ -927,9 +927,16 @@ def write_csv(path, rows, columns):
             w.writerow({k: _fmt(r.get(k)) for k in columns})
 
 
-def read_csv(path):
-    """Rows of a CSV written by `write_csv`, numbers as numbers."""
-    def value(v):
+# Columns kept as text by `read_csv`: a short commit hash such as 81598e5 reads as a number.
+TEXT_COLUMNS = ("commit",)
+
+
+def read_csv(path, raw=False):
+    """Rows of a CSV written by `write_csv`, numbers as numbers (`raw`: every value as
+    written, for rows that are written back unchanged)."""
+    def value(k, v):
+        if raw or k in TEXT_COLUMNS:
+            return v or None
         try:
             return int(v)
         except ValueError:
@@ -938,7 +945,7 @@ def read_csv(path):
             except ValueError:
                 return v or None
     with open(path, newline="") as fh:
-        return [{k: value(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+        return [{k: value(k, v) for k, v in row.items()} for row in csv.DictReader(fh)]
 
 
 def _fmt(v):
@@ -1142,7 +1149,7 @@ def main(argv=None, prog="python -m benchmarks.perf"):
     if parts & {"main", "ablation"}:
         if (out / "perf.csv").exists():
             kept = {"main", "ablation"} - parts
-            all_rows += [r for r in read_csv(out / "perf.csv") if r.get("table") in kept]
+            all_rows += [r for r in read_csv(out / "perf.csv", raw=True) if r.get("table") in kept]
         write_csv(out / "perf.csv", all_rows, COLUMNS)
     if "scaling" in parts:
         write_csv(out / "scaling.csv", scaling_rows, SCALING_COLUMNS)
@@ -1160,7 +1167,8 @@ def main(argv=None, prog="python -m benchmarks.perf"):
                 and r.get("table") == "main" and r["graph"] == "per_scenario":
             print(f"{r['label']}, {r['mechanism']}: {r['flop_rate']:.3g} flop/s = "
                   f"{100 * r['peak_fraction']:.1f}% of {QUOTED_PEAK:.2g}")
-    plots(out, all_rows if parts & {"main", "ablation"} else [], scaling_rows)  # the figures of what ran
+    # The figures of what ran, from the table as written (kept rows are text).
+    plots(out, read_csv(out / "perf.csv") if parts & {"main", "ablation"} else [], scaling_rows)
     written = [name for name, ran in (("perf.csv", parts & {"main", "ablation"}), ("scaling.csv", "scaling" in parts))
                if ran]
     print(f"wrote {', '.join(f'{out}/{n}' for n in written)} and plots in {time.time() - t_start:.0f} s")

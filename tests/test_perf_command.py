@@ -31,7 +31,10 @@ def test_an_unknown_part_is_refused_before_anything_runs(tmp_path, stub_workers,
     assert not stub_workers and not list(tmp_path.iterdir())
 
 
-def test_a_part_rerun_keeps_the_rows_of_the_parts_not_rerun(tmp_path, stub_workers):
+def test_a_part_rerun_keeps_the_rows_of_the_parts_not_rerun(tmp_path, stub_workers, monkeypatch):
+    # A commit hash that reads as a number (81598e5 = 8.1598e9) stays text.
+    machine = perf.machine
+    monkeypatch.setattr(perf, "machine", lambda: dict(machine(), commit="81598e5"))
     perf.main(["--quick", "--only", "main", "--out", str(tmp_path)])
     tables = {r["table"] for r in perf.read_csv(tmp_path / "perf.csv")}
     assert tables == {"meta", "main"} and not (tmp_path / "scaling.csv").exists()
@@ -39,7 +42,7 @@ def test_a_part_rerun_keeps_the_rows_of_the_parts_not_rerun(tmp_path, stub_worke
     # Rerunning the ablation alone keeps the main table (it rewrote perf.csv with the ablation only).
     perf.main(["--quick", "--only", "ablation", "--out", str(tmp_path)])
     rows = perf.read_csv(tmp_path / "perf.csv")
-    assert [r for r in rows if r["table"] == "main"] == main_rows
+    assert [r for r in rows if r["table"] == "main"] == main_rows and main_rows[0]["commit"] == "81598e5"
     assert any(r["table"] == "ablation" for r in rows)
     # A separate table writes its own file only.
     before = (tmp_path / "perf.csv").read_bytes()
