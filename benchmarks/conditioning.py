@@ -22,8 +22,8 @@ table; `benchmarks.paper` runs the same function for its report.
 from __future__ import annotations
 
 import argparse
-import sys
 import math
+import sys
 import time
 from pathlib import Path
 

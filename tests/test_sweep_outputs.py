@@ -87,7 +87,8 @@ BAD_CONFIGS = {
                "period.toml: mechanism[2].period (periodic): Periodic.period must be a multiple of the step dt"),
     "no_topology": (SMALL.replace('[topology]\nfamily = "paper:G1"\n', ''), "no_topology.toml: topology is required"),
     # Found when the rule is bound to its scenarios: a traceback after other chunks, before.
-    "no_default_gain": (SMALL.replace('family = "paper:G1"\n', 'family = "paper:G1"\n[dynamics]\nmodel = "van_der_pol"\n'),
+    "no_default_gain": (SMALL.replace('family = "paper:G1"\n',
+                                      'family = "paper:G1"\n[dynamics]\nmodel = "van_der_pol"\n'),
                         "no_default_gain.toml: mechanism[1].gain is required (constant_threshold): VanDerPol's f has "
                         "no global Lipschitz constant"),
 }

@@ -239,8 +239,8 @@ def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int
             # The paired broadcasts on the same footing as `triggers_ok_*`: the pairs where
             # neither run diverged (`paired_triggers_*` above keeps every pair, a run that
             # blew up counted up to its blow-up).
-            both_ok = ~joined["diverged"].astype(bool).to_numpy() & ~joined["diverged_ref"].fillna(True).astype(bool).to_numpy()
-            d_ok = np.where(both_ok, d_trig, np.nan)
+            diverged_ref = joined["diverged_ref"].fillna(True).astype(bool).to_numpy()  # no pair: left out
+            d_ok = np.where(~joined["diverged"].astype(bool).to_numpy() & ~diverged_ref, d_trig, np.nan)
             row["paired_triggers_ok_pairs"] = int(np.isfinite(d_ok).sum())
             row["paired_triggers_ok_median"] = np.nanmedian(d_ok) if np.isfinite(d_ok).any() else np.nan
             row["paired_triggers_ok_ci_low"], row["paired_triggers_ok_ci_high"] = _bootstrap_median(d_ok, rng)
