@@ -1088,12 +1088,12 @@ def main(argv=None, prog="python -m benchmarks.perf"):
     if args.replot:
         plots(out, read_csv(out / "perf.csv"), read_csv(out / "scaling.csv"))
         return
-    out.mkdir(parents=True, exist_ok=True)
     parts = set((args.only or ("main,scaling" if args.quick else "main,ablation,scaling")).split(","))
     unknown = sorted(parts - set(PARTS))
     if unknown:
         # Checked first: a misspelt part ran nothing and then wrote an empty perf.csv.
         parser.error(f"--only: unknown part {unknown[0]!r}; the parts are {', '.join(PARTS)}")
+    out.mkdir(parents=True, exist_ok=True)
     info = machine()
     print(f"{info['cpu']}, {info['cores']} cores; load average {os.getloadavg()[0]:.2f}; {info['versions']}")
     separate = {"sparse": run_sparse, "located": run_located, "dense": run_dense}  # each its own CSV

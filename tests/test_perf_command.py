@@ -26,9 +26,9 @@ def stub_workers(monkeypatch):
 
 def test_an_unknown_part_is_refused_before_anything_runs(tmp_path, stub_workers, capsys):
     with pytest.raises(SystemExit) as stop:
-        perf.main(["--only", "main,bogus", "--out", str(tmp_path)])
+        perf.main(["--only", "main,bogus", "--out", str(tmp_path / "perf")])
     assert stop.value.code == 2 and "--only: unknown part 'bogus'" in capsys.readouterr().err
-    assert not stub_workers and not list(tmp_path.iterdir())
+    assert not stub_workers and not (tmp_path / "perf").exists()
 
 
 def test_a_part_rerun_keeps_the_rows_of_the_parts_not_rerun(tmp_path, stub_workers, monkeypatch):
