@@ -497,6 +497,19 @@ def test_summary_splits_event_modes_pairs_within_a_mode_and_counts_the_cap():
     assert summary.loc[("ref", "located"), "event_overflow_total"] == 0
 
 
+def test_the_report_says_where_T_is_not_a_multiple_of_dt():
+    from etc_jax.sweep.report import _setting
+
+    # 0.3 s at dt = 0.07: round(4.29) = 4 steps, 0.28 s; at dt = 0.01: 30 steps, 0.3 s.
+    config = dict(seed=0, T=0.3, dt=[0.01, 0.07], mechanisms=[], topologies=[], initial_position=[-1, 1],
+                  initial_velocity=[-1, 1], dynamics_model="pendulum", dynamics_fixed={}, dynamics_drawn={})
+    text = _setting(dict(config=config), dict(SETTING, T=0.3, dt=[0.01, 0.07]))
+    assert "- T = 0.3 s is not a multiple of every dt: a run takes round(T / dt) steps, so at dt = 0.07 s it " \
+           "ends at t = 0.28 s." in text
+    config["dt"] = [0.01]
+    assert "not a multiple" not in _setting(dict(config=config), SETTING)
+
+
 def test_paired_broadcasts_leave_out_the_pairs_where_a_run_diverged():
     from etc_jax.sweep.tables import summarize
 

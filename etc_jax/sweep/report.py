@@ -12,6 +12,7 @@ import pandas as pd
 
 from ..reports.markdown import fmt, percent, table
 from ..reports.stats import Rate
+from ..simulator import grid_steps
 from .plots import _grid_text, blocks, point_label, setting_line, stem_of, title_of, varying_channel_columns
 from .tables import BOOTSTRAP_RESAMPLES
 
@@ -195,6 +196,12 @@ def _setting(meta, setting):
     config = meta["config"]
     lines = [f"- Config: `{meta.get('config_file', '?')}` (hash `{meta.get('config_hash', '?')}`), seed "
              f"{config['seed']}; {setting_line(setting)}."]
+    # A run takes round(T / dt) steps: where T is not a multiple of dt it ends elsewhere.
+    ends = [(dt, grid_steps(config["T"], dt) * dt) for dt in config["dt"]]
+    off = [(dt, end) for dt, end in ends if abs(end - config["T"]) > 1e-9 * config["T"]]
+    if off:
+        lines.append(f"- T = {config['T']:g} s is not a multiple of every dt: a run takes round(T / dt) steps, so "
+                     + ", ".join(f"at dt = {dt:g} s it ends at t = {end:.6g} s" for dt, end in off) + ".")
     for m in config["mechanisms"]:
         parts = [f"{k} = {v}" for k, v in m["fixed"].items()]
         parts += [f"{k} drawn {v}" for k, v in m["drawn"].items()]
