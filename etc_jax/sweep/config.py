@@ -223,6 +223,15 @@ def parse_config(data: dict, source: str = "<config>") -> SweepConfig:
     return _Parser(source).config(data)
 
 
+def _corners(drawn: dict) -> list[dict]:
+    """Every combination of the draws' bounds ({} without draws): where a check of
+    the values drawn is made before anything runs."""
+    corners = [{}]
+    for name, draw in drawn.items():
+        corners = [{**c, name: v} for c in corners for v in draw.bounds()]
+    return corners
+
+
 def check_default_gains(config: SweepConfig):
     """A ConfigError where a rule with the baseline controller and no `gain` can have
     no spectral default margin * 2 rho_f / lambda_min(...) (`_baseline.bind_gain`)
@@ -238,11 +247,8 @@ def check_default_gains(config: SweepConfig):
     if not uses_default:
         return
     cls = dynamics_models.get(config.dynamics_model)
-    corners = [{}]
-    for name, draw in config.dynamics_drawn.items():
-        corners = [{**c, name: v} for c in corners for v in draw.bounds()]
     problem = ""
-    for corner in corners:
+    for corner in _corners(config.dynamics_drawn):
         problem = dynamics_gain_problem(cls(**{**config.dynamics_fixed, **corner}))
         if problem:
             if corner:
@@ -596,11 +602,10 @@ class _Parser:
         for name in spec.grid:
             if name in statics:
                 self.fail(f"{key}.grid.{name}", "is a fixed option, not a number; use one block per value")
-        corners = [{}]
-        for name, draw in spec.drawn.items():
+        for name in spec.drawn:
             if name in statics:
                 self.fail(f"{key}.{name}", "is a fixed option and cannot be drawn")
-            corners = [{**c, name: v} for c in corners for v in draw.bounds()]
+        corners = _corners(spec.drawn)
         for point in spec.grid_points():
             for corner in corners:
                 try:

@@ -242,8 +242,8 @@ def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int
             diverged_ref = joined["diverged_ref"].fillna(True).astype(bool).to_numpy()  # no pair: left out
             d_ok = np.where(~joined["diverged"].astype(bool).to_numpy() & ~diverged_ref, d_trig, np.nan)
             row["paired_triggers_ok_pairs"] = int(np.isfinite(d_ok).sum())
-            row["paired_triggers_ok_median"] = np.nanmedian(d_ok) if np.isfinite(d_ok).any() else np.nan
-            row["paired_triggers_ok_ci_low"], row["paired_triggers_ok_ci_high"] = _bootstrap_median(d_ok, rng)
+            (row["paired_triggers_ok_median"], row["paired_triggers_ok_ci_low"],
+             row["paired_triggers_ok_ci_high"]) = median_interval(d_ok, rng)
         row["final_error_median"] = np.median(group["final_error"].to_numpy(float))
         # Located events: the share of runs that reached the cap of events per step
         # at least once, and the grid steps where it happened, over all runs.
