@@ -574,12 +574,100 @@ def main_cases(quick):
     return cases
 
 
+# The located rules as `benchmarks.numba_located` names them: (rule, params).
+NUMBA_LOCATED_RULES = {"adaptive": ("adaptive", None), "exponential": ("exponential", EXPONENTIAL),
+                       "chattering": ("constant_threshold", dict(rho=CHATTERING_RHO)),
+                       "constant_threshold": ("constant_threshold", dict(rho=RHO))}
+
+
+def _located_arrays(case):
+    """The located table's workload as numpy arrays, one Laplacian per scenario:
+    `workload`, or for graph "zeno" G2's example (seed 0) in every scenario, as
+    `_etc_jax` builds them."""
+    b, n = case["batch"], case["agents"]
+    if case["graph"] == "zeno":
+        import etc_jax as ej
+
+        one = ej.paper_scenario("G2", seed=0)
+        return dict(laplacian=np.broadcast_to(np.asarray(one.laplacian), (b, n, n)),
+                    pinning=np.broadcast_to(np.asarray(one.pinning), (b, n)),
+                    x=np.broadcast_to(np.asarray(one.x), (b, n)), v=np.broadcast_to(np.asarray(one.v), (b, n)),
+                    leader_x=np.full(b, float(one.leader_x)), leader_v=np.full(b, float(one.leader_v)))
+    arrays = workload(b, n, case["graph"])
+    arrays["laplacian"] = np.broadcast_to(arrays["laplacian"], (b, n, n))
+    arrays["pinning"] = np.broadcast_to(arrays["pinning"], (b, n))
+    return arrays
+
+
+def located_counts_check(case, arrays):
+    """etc_jax's located run and `benchmarks.numba_located`'s on the same scenarios
+    and steps, both in float64 (x64 is switched on here, for the rest of the process):
+    how many scenarios have every agent's count equal, the
+    largest difference of one agent's count, and the largest final-state difference
+    over the scenarios whose counts are equal."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import etc_jax as ej
+    from benchmarks import numba_located
+
+    rule, params = NUMBA_LOCATED_RULES[case["mechanism"]]
+    T = case["steps"] * DT
+    sc = ej.Scenario.from_arrays(**arrays)
+    ours = jax.block_until_ready(ej.simulate(sc, _mechanism(case["mechanism"]), T=T, dt=DT, events="located"))
+    peer = numba_located.simulate(**arrays, rule=rule, T=T, dt=DT, params=params, dtype="float64")
+    a, b = np.asarray(ours.triggers), peer["triggers"]
+    equal = np.all(a == b, axis=1)
+    dx = np.maximum(np.abs(np.asarray(ours.final_state.x) - peer["x"]).max(axis=1),
+                    np.abs(np.asarray(ours.final_state.v) - peer["v"]).max(axis=1))
+    return dict(check_dtype="float64", counts_checked=int(len(a)), counts_equal=int(equal.sum()),
+                counts_max_diff=int(np.abs(a - b).max()), check_triggers_etc_jax=int(a.sum()),
+                check_triggers_numba=int(b.sum()),
+                check_state_max_diff=float(dx[equal].max()) if equal.any() else None)
+
+
+def _numba_located(case):
+    """`benchmarks.numba_located` on the located table's workload: its counts
+    checked against etc_jax's in float64 first (`located_counts_check`), then
+    timed in the case's dtype as the other rows are (a first call, which
+    compiles, then the median of `runs` calls)."""
+    from benchmarks import numba_located
+
+    if not numba_located.available():
+        return dict(skipped="numba is not installed (pip install numba, or the bench extra)")
+    import numba
+
+    arrays = _located_arrays(case)
+    out = located_counts_check(case, arrays) if case.get("check", True) else {}
+    rule, params = NUMBA_LOCATED_RULES[case["mechanism"]]
+    steps, holder = case["steps"], {}
+
+    def call():
+        holder["res"] = numba_located.simulate(**arrays, rule=rule, T=steps * DT, dt=DT, params=params,
+                                               dtype=case["dtype"])
+
+    first, median, best = _timed(call, case["runs"])
+    res = holder["res"]
+    triggers = int(res["triggers"].sum())
+    out.update(compile_s=first - median, run_s=median, run_min_s=best, rate=case["batch"] * steps / median,
+               triggers_total=triggers, events_per_s=triggers / median,
+               zeno_suspected=int(res["zeno_suspected"].sum()), event_overflow=int(res["event_overflow"].sum()),
+               diverged=int(res["diverged"].sum()), devices_used=numba.get_num_threads(),
+               device=f"cpu (numba, {numba.get_num_threads()} threads)")
+    return out
+
+
+_IMPLS["numba_located"] = _numba_located
+
+
 def located_cases(quick):
     """Grid beside located events on the target workload (N = 6, B = 4096, G1 and
     G2 alternating, float32, RK4, two host devices), the same steps for both (100, and
     the main table's 1000 for the target rules); the Zeno case (G2's example, seed 0,
-    in every scenario: events accumulate near t = 0.018 s) over 0.02 s; and scipy's
-    solve_ivp with events on a few scenarios."""
+    in every scenario: events accumulate near t = 0.018 s) over 0.02 s; the located
+    numba peer (`benchmarks.numba_located`) beside each located setting, its counts
+    checked against etc_jax's in float64 first; and scipy's solve_ivp with events
+    on a few scenarios."""
     # 100 steps (0.1 s, the densest events of a run: the first ones): a located
     # step of the whole batch costs what its busiest scenario costs (up to the cap
     # of events), about 0.02-0.15 s per step of 4096 scenarios on two CPU cores.
@@ -624,6 +712,22 @@ def located_cases(quick):
     for events in ("grid", "located"):
         cases.append(dict(base, mechanism="adaptive", events=events, dtype="float64",
                           label=f"etc_jax, {events} events, float64"))
+    # The located peer a user would write (`benchmarks.numba_located`, parallel over
+    # scenarios on every core) beside each located setting above but the ones of
+    # etc_jax's own switches: its counts are checked against etc_jax's in float64
+    # on the same scenarios and steps first (`located_counts_check`), then it is
+    # timed in the row's dtype.
+    seen = set()
+    for c in list(cases):
+        key = (c["mechanism"], c["graph"], c["dtype"], c["steps"])
+        if c["events"] == "located" and key not in seen:
+            seen.add(key)
+            # (`devices`: the XLA host devices of its etc_jax check; numba runs a thread per core.)
+            cases.append(dict(c, impl="numba_located", events="located", switches={}, loop_kernels=True,
+                              label="numba, located events (parallel)"
+                              + (f", {c['steps']} steps" if c["steps"] == horizon else "")
+                              + (" [Zeno case]" if c["graph"] == "zeno" else "")
+                              + (", float64" if c["dtype"] == "float64" else "")))
     # scipy on the first SCIPY_SCENARIOS scenarios of the same workload over the same
     # steps (where events are densest), each stopped at the most broadcasts a located
     # run can make there (6 at t = 0 and the cap in every step): a scenario that
@@ -641,19 +745,27 @@ LOCATED_COLUMNS = ["table", "label", "impl", "mechanism", "events", "loop_kernel
                    "devices", "devices_used", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate",
                    "ratio_located_vs_grid", "ratio_vs_scipy", "triggers_total", "events_per_s", "zeno_suspected",
                    "event_overflow", "diverged", "peak_rss_mb", "load_start", "load_end", "device", "cpu",
-                   "cores", "versions", "commit", "date", "retried", "error", "skipped"]
+                   "cores", "versions", "commit", "date", "retried", "error", "skipped",
+                   "ratio_vs_numba", "check_dtype", "counts_checked", "counts_equal", "counts_max_diff",
+                   "check_triggers_etc_jax", "check_triggers_numba", "check_state_max_diff"]
 
 
 def located_ratios(rows):
     """ratio_located_vs_grid: a located row's rate over the grid row of the same
     mechanism, graph, loop kernels, dtype and steps; ratio_vs_scipy: a located etc_jax row's rate over
-    scipy's (same mechanism and steps) where there is one."""
+    scipy's (same mechanism and steps) where there is one; ratio_vs_numba: over the located
+    numba row's (`benchmarks.numba_located`) of the same mechanism, graph, dtype and steps."""
     def key(r):
         return r["mechanism"], r["graph"], r.get("loop_kernels", True), r["dtype"], r["steps"]
 
     grid = {key(r): r["rate"] for r in rows
             if r.get("rate") and r["impl"] == "etc_jax" and r.get("events") == "grid"}
     scipy = {(r["mechanism"], r["steps"]): r["rate"] for r in rows if r.get("rate") and r["impl"] == "scipy"}
+
+    def peer_key(r):
+        return r["mechanism"], r["graph"], r["dtype"], r["steps"]
+
+    numba = {peer_key(r): r["rate"] for r in rows if r.get("rate") and r["impl"] == "numba_located"}
     for r in rows:
         if not r.get("rate") or r["impl"] != "etc_jax" or r.get("events") != "located":
             continue
@@ -661,6 +773,8 @@ def located_ratios(rows):
             r["ratio_located_vs_grid"] = r["rate"] / grid[key(r)]
         if (r["mechanism"], r["steps"]) in scipy and r["graph"] == "per_scenario":
             r["ratio_vs_scipy"] = r["rate"] / scipy[r["mechanism"], r["steps"]]
+        if peer_key(r) in numba:
+            r["ratio_vs_numba"] = r["rate"] / numba[peer_key(r)]
 
 
 # What every row records of the machine and the code (`machine()`).
@@ -683,15 +797,18 @@ def run_located(out, quick, info):
     located_ratios(rows)
     write_csv(out / "located.csv", rows, LOCATED_COLUMNS)
     print(f"\n{'implementation':40s} {'mechanism':18s} {'rate (steps/s)':>15s} {'located/grid':>12s} "
-          f"{'x scipy':>8s} {'events/s':>10s} {'zeno':>5s} {'load':>9s}")
+          f"{'x scipy':>8s} {'x numba':>8s} {'events/s':>10s} {'zeno':>5s} {'load':>9s}  counts = etc_jax (float64)")
     for r in rows:
         if r.get("error") or r.get("skipped"):
             print(f"{r['label']:40s} {r['mechanism']:18s}  {r.get('error') or r.get('skipped')}")
             continue
         cell = lambda k, f: format(r[k], f) if r.get(k) is not None else ""  # noqa: E731
+        check = (f"{r['counts_equal']} of {r['counts_checked']} scenarios" if r.get("counts_checked") is not None
+                 else "")
         print(f"{r['label']:40s} {r['mechanism']:18s} {r['rate']:15.3g} {cell('ratio_located_vs_grid', '12.3f'):>12s} "
-              f"{cell('ratio_vs_scipy', '8.3g'):>8s} {cell('events_per_s', '10.3g'):>10s} "
-              f"{cell('zeno_suspected', 'd'):>5s} {r['load_start']:4.1f}-{r['load_end']:<4.1f}")
+              f"{cell('ratio_vs_scipy', '8.3g'):>8s} {cell('ratio_vs_numba', '8.3f'):>8s} "
+              f"{cell('events_per_s', '10.3g'):>10s} "
+              f"{cell('zeno_suspected', 'd'):>5s} {r['load_start']:4.1f}-{r['load_end']:<4.1f}  {check}")
     print(f"wrote {out / 'located.csv'}")
 
 
