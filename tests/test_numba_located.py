@@ -6,7 +6,8 @@ broadcasts, agent by agent, and final states equal to rounding (float64). numba
 is an optional extra (`bench`), so the file is skipped without it. The numba
 kernels run serially here (`parallel=False`, the same scenario function and the
 same bits, a third of the compile time), but for one check that the parallel
-kernel gives them too.
+kernel gives them too. Compiling takes most of the file's time (numba's three
+kernels and etc_jax's three located programs).
 """
 
 import numpy as np
@@ -31,12 +32,18 @@ RULES = {
 
 
 def _batch(size=4, seed=7):
-    """G1 and G2 alternating, initial states uniform in [-1, 1] (the perf workload's kind)."""
+    """G1 and G2 alternating, initial states uniform in [-1, 1] (the perf workload's
+    kind), and last the paper's G2 example, seed 0, where the adaptive ETM's events
+    accumulate near t = 0.0177 s (its Zeno case)."""
     rng = np.random.default_rng(seed)
-    graphs = [ej.paper_graph(("G1", "G2")[i % 2]) for i in range(size)]
-    return dict(laplacian=np.stack([g[0] for g in graphs]), pinning=np.stack([g[1] for g in graphs]),
-                x=rng.uniform(-1, 1, (size, 6)), v=rng.uniform(-1, 1, (size, 6)),
-                leader_x=rng.uniform(-1, 1, size), leader_v=rng.uniform(-1, 1, size))
+    graphs = [ej.paper_graph(("G1", "G2")[i % 2]) for i in range(size - 1)]
+    zeno = ej.paper_scenario("G2", 0)
+    return dict(laplacian=np.stack([g[0] for g in graphs] + [np.asarray(zeno.laplacian)]),
+                pinning=np.stack([g[1] for g in graphs] + [np.asarray(zeno.pinning)]),
+                x=np.vstack([rng.uniform(-1, 1, (size - 1, 6)), np.asarray(zeno.x)]),
+                v=np.vstack([rng.uniform(-1, 1, (size - 1, 6)), np.asarray(zeno.v)]),
+                leader_x=np.append(rng.uniform(-1, 1, size - 1), float(zeno.leader_x)),
+                leader_v=np.append(rng.uniform(-1, 1, size - 1), float(zeno.leader_v)))
 
 
 @pytest.mark.parametrize("name", list(RULES))
@@ -50,11 +57,18 @@ def test_counts_and_states_equal_etc_jax(name):
     assert (counts.sum(axis=1) > 6).all() and (peer["instants"] > 0).all()
     np.testing.assert_array_equal(peer["triggers"], counts)
     np.testing.assert_array_equal(peer["event_overflow"], np.asarray(ours.event_overflow))
+    np.testing.assert_array_equal(peer["zeno_suspected"], np.asarray(ours.zeno_suspected))
     np.testing.assert_array_equal(peer["diverged"], np.asarray(ours.diverged))
-    # Rounding only (measured: at most 3e-15 on the perf workload's first 64 scenarios, 0.1 s).
+    if name == "adaptive":  # the Zeno case reaches the cap, the others do not
+        np.testing.assert_array_equal(peer["zeno_suspected"], [False, False, False, True])
+    # Rounding, and one unpolished root: with loop kernels (as here) etc_jax's root
+    # finder ended one of the exponential rule's brackets on the G2 example (step
+    # 208) with E at its upper end -2.3e-19 for the agent that crosses, so that
+    # event kept its root unpolished (1.8e-10 s off) and the states end 2.6e-11 from
+    # the peer's; without loop kernels the polish is taken and they end 7e-16 apart.
     for ours_, peer_ in ((ours.final_state.x, peer["x"]), (ours.final_state.v, peer["v"]),
                          (ours.final_state.leader_x, peer["leader_x"])):
-        np.testing.assert_allclose(peer_, np.asarray(ours_), rtol=0, atol=1e-11)
+        np.testing.assert_allclose(peer_, np.asarray(ours_), rtol=0, atol=1e-9)
     np.testing.assert_allclose(peer["control_energy"], np.asarray(ours.control_energy), rtol=1e-10)
     if name == "adaptive":
         for ours_, peer_ in zip(ours.final_state.mechanism, peer["mechanism_state"]):
@@ -86,20 +100,6 @@ def test_counts_and_states_match_the_continuous_time_reference(name, graph, seed
     np.testing.assert_array_equal(peer["triggers"][0], ref.counts)
     assert max(np.abs(peer["x"][0] - ref.y["x"]).max(), np.abs(peer["v"][0] - ref.y["v"]).max()) < 1e-7
     assert not peer["zeno_suspected"][0]
-
-
-def test_zeno_case_is_flagged_as_etc_jax_flags_it():
-    # The paper's G2 example, seed 0: agent 1's events accumulate near t = 0.0177 s.
-    sc = ej.paper_scenario("G2", 0)
-    args = (np.asarray(sc.laplacian), np.asarray(sc.pinning), np.asarray(sc.x), np.asarray(sc.v),
-            float(sc.leader_x), float(sc.leader_v))
-    peer = numba_located.simulate(*args, "adaptive", T=0.03, dt=DT, max_events_per_step=8, parallel=False)
-    ours = ej.simulate(sc, ej.AdaptiveETM(), T=0.03, dt=DT, events="located", max_events_per_step=8)
-    assert peer["zeno_suspected"][0] and bool(ours.zeno_suspected)
-    assert peer["event_overflow"][0] == int(ours.event_overflow) > 0
-    # At most 8 located instants per step (and a cascade of at most N per instant).
-    assert peer["triggers"].sum() <= 6 + 30 * (8 + 1) * 6
-    np.testing.assert_array_equal(peer["triggers"][0], np.asarray(ours.triggers))
 
 
 def test_the_parallel_kernel_gives_the_serial_bits():
