@@ -5,9 +5,9 @@ imports every module of this folder, so a new rule needs only its own file. A
 rule outside the package is named by import path, "my_module:MyRule" (`get`).
 
 Everything a rule of one's own needs is exported here: the base classes
-(`Mechanism`, `BaselineControlled`, `AbsoluteFloor`, `AdaptiveProtocol`), the
-`Snapshot` a trigger sees, the held-value and state tuples, the error helpers
-(`relative_error`, `sampled_errors`, `measurement_error`), the baseline controller
+(`Mechanism`, `BaselineControlled`, `AbsoluteFloor`, `AdaptiveProtocol`, `Dwell`),
+the `Tradeoff` declaration, the `Snapshot` a trigger sees, the held-value and state tuples, the error helpers
+(`relative_error`, `sampled_errors`, `measurement_error`, `relative_slack`), the baseline controller
 (`baseline_control`, `spectral_gain`) and `static_field` for a fixed option.
 """
 
@@ -19,19 +19,24 @@ from ._baseline import (
     BaselineControlled,
     PositionVelocity,
     measurement_error,
+    relative_slack,
     sampled_errors,
     spectral_gain,
 )
 from ._baseline import control as baseline_control
 from .adaptive import AdaptiveETM, AdaptiveProtocol, AdaptiveState, HeldPosition, position_error
 from .adaptive_local import AdaptiveLocalETM
-from .base import Mechanism, Snapshot, missing_members, registry, relative_error
+from ._dwell import Dwell
+from .base import Mechanism, Snapshot, Tradeoff, missing_members, registry, relative_error
 from .constant_threshold import ConstantThresholdETM
 from .continuous import Continuous
 from .dynamic import DynamicETM
+from .dynamic_regularised import DynamicRegularisedETM
 from .exponential import ExponentialETM
 from .open_loop import OpenLoop
 from .periodic import Periodic
+from .petc import PETC
+from .time_regularised import TimeRegularisedETM
 
 
 def get(kind: str) -> type:
@@ -58,14 +63,19 @@ __all__ = [
     "ConstantThresholdETM",
     "Continuous",
     "DynamicETM",
+    "DynamicRegularisedETM",
+    "Dwell",
     "ExponentialETM",
     "GAIN_MARGIN",
     "HeldPosition",
     "Mechanism",
     "OpenLoop",
+    "PETC",
     "Periodic",
     "PositionVelocity",
     "Snapshot",
+    "TimeRegularisedETM",
+    "Tradeoff",
     "baseline_control",
     "get",
     "measurement_error",
@@ -73,6 +83,7 @@ __all__ = [
     "position_error",
     "registry",
     "relative_error",
+    "relative_slack",
     "sampled_errors",
     "spectral_gain",
     "static_field",

@@ -120,6 +120,14 @@ def measurement_error(s):
     return (s.held.x - s.x) ** 2 + (s.held.v - s.v) ** 2
 
 
+def relative_slack(sc, s, sigma):
+    """sigma z_i^2 - e_i^2, z_i^2 = zx_i^2 + zv_i^2, e_i^2 the measurement error:
+    positive while the static relative rule e_i^2 >= sigma z_i^2 stays silent
+    (the dynamic rules' slack; the time-regularised rules' trigger is its negative)."""
+    zx, zv = sampled_errors(sc, s)
+    return sigma * (zx**2 + zv**2) - measurement_error(s)
+
+
 class BaselineControlled(Mechanism):
     """A rule with the baseline controller (no `kind`: not a rule by itself).
 

@@ -125,6 +125,11 @@ class AdaptiveETM(AdaptiveProtocol):
     """The paper's adaptive ETM; defaults are the paper's values."""
 
     kind = "adaptive"
+    # No trade-off parameter: the rule adapts its threshold |d_i| by itself. xi is
+    # one value per agent, and neither xi nor d0 moves communication one way: d_i
+    # falls from d0 through 0 (d_i' = -xi_i q_i^2 <= 0), so |d_i| first shrinks,
+    # then grows, sooner the larger xi_i. Scored at the paper's parameters.
+    tradeoff = None
 
     delta: Any = 13.67
     gain_error: str = static_field("held")

@@ -23,12 +23,16 @@ from typing import Any
 import jax.numpy as jnp
 
 from .adaptive import AdaptiveProtocol
+from .base import Tradeoff
 
 
 class AdaptiveLocalETM(AdaptiveProtocol):
     """The paper's adaptive ETM, local gain law c_i' = kappa q_i^2, threshold floor."""
 
     kind = "adaptive_local"
+    # floor, not kappa: the floor is the smallest threshold factor, a direct knob
+    # on when agents broadcast; kappa is the speed of the gain law (the controller).
+    tradeoff = Tradeoff("floor", 1e-4, 1.0)
 
     kappa: Any = 1.0
     floor: Any = 0.01

@@ -21,6 +21,8 @@ The simulator calls only these methods:
                                                control input (N,) and d(state)/dt
     coupling_gain(sc)               -> ()      the constant gain used (NaN if adaptive)
     final_metrics(sc, state)        -> dict    extra per-agent metrics at t = T
+    min_inter_event_bound()         -> time    the rule's guaranteed smallest time between
+                                               two broadcasts of one agent, or None
 
 `s` is a `Snapshot` of time, states and held values; `since` is the time since
 each agent's last broadcast. Every method is pure and must be branch-free in
@@ -33,6 +35,12 @@ that name (sweep configs name it, or name any class by import path,
 what is missing. A subclass without `kind` is a base for other rules (like
 `BaselineControlled`); constructing one that still lacks a member is the same
 TypeError.
+
+A rule may declare its trade-off parameter, the one number that trades
+communication for performance, as the class attribute `tradeoff` (a `Tradeoff`:
+the field's name and the range a tuner searches); it is checked when the class is
+defined. A rule without one (`tradeoff = None`, the default) is scored at its
+given parameters only.
 """
 
 from __future__ import annotations
@@ -46,10 +54,31 @@ import numpy as np
 
 from .._pytree import array_module, check_numeric, concrete, pytree_dataclass
 
-__all__ = ["Mechanism", "Snapshot", "relative_error", "received", "registry", "missing_members"]
+__all__ = ["Mechanism", "Snapshot", "Tradeoff", "TRADEOFF_SCALES", "relative_error", "received", "registry",
+           "missing_members"]
 
 # Class-level settings of a rule, never dataclass fields (even when annotated).
-_CLASS_SETTINGS = ("kind", "param_ndim", "initial_broadcast", "continuous_hold")
+_CLASS_SETTINGS = ("kind", "param_ndim", "initial_broadcast", "continuous_hold", "tradeoff")
+
+TRADEOFF_SCALES = ("log", "linear")
+
+
+class Tradeoff(NamedTuple):
+    """A rule's trade-off parameter and the range a tuner searches over it.
+
+    `name`: a numeric parameter of the rule, one number per scenario (not a
+    per-agent field of `param_ndim`, not a `static_field`); `low` < `high`: finite
+    ends of the range; `scale`: "log" (then `low` > 0) or "linear", how a tuner
+    spaces its values. The range is where tuning makes sense, not every value
+    the rule accepts (its `check`): the constant-threshold rule takes rho = 0
+    (a broadcast at every step), but its range on a log scale starts above 0.
+    Convention of the built-in rules: a larger value communicates less.
+    """
+
+    name: str
+    low: float
+    high: float
+    scale: str = "log"
 
 _REGISTRY: dict[str, type] = {}
 _MISSING: dict[type, tuple] = {}  # class -> its unimplemented members (a cache)
@@ -103,6 +132,9 @@ class Mechanism:
     # current ones at every instant (the plain closed-loop ODE) instead of values
     # held between located events. On the grid it changes nothing.
     continuous_hold: ClassVar[bool] = False
+    # The rule's trade-off parameter and its tuning range (`Tradeoff`), or None: a
+    # rule without one is scored at its given parameters only.
+    tradeoff: ClassVar[Tradeoff | None] = None
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -110,6 +142,7 @@ class Mechanism:
         for name in _CLASS_SETTINGS:
             annotations.pop(name, None)
         pytree_dataclass(cls, kw_only=True)
+        check_tradeoff(cls)
         kind = cls.__dict__.get("kind")
         if kind is None:
             return
@@ -169,6 +202,14 @@ class Mechanism:
 
     def final_metrics(self, sc, state) -> dict:
         return {}
+
+    def min_inter_event_bound(self):
+        """The smallest time between two broadcasts of one agent that the rule
+        guarantees by construction, whatever the trajectory (seconds: a parameter,
+        with its batch axis if it has one), or None where it guarantees none
+        (a relative rule can be Zeno in continuous time). On the grid every gap is
+        also a multiple of dt."""
+        return None
 
     # -- checks, before anything is compiled --------------------------------------------
     def check(self):
@@ -251,6 +292,39 @@ class Mechanism:
             for f in _own_fields_first(type(self))
             if not f.metadata.get("static", False) and getattr(self, f.name) is not None
         ]
+
+
+def check_tradeoff(cls):
+    """A TypeError naming the problem if `cls.tradeoff` (its own or inherited) is
+    not None nor a valid `Tradeoff` of one of its scalar numeric parameters."""
+    tradeoff = getattr(cls, "tradeoff", None)
+    if tradeoff is None:
+        return
+    where = f"{cls.__name__}.tradeoff"
+    if not isinstance(tradeoff, Tradeoff) or not isinstance(tradeoff.name, str):
+        raise TypeError(f"{where} must be None or a Tradeoff(name, low, high, scale), got {tradeoff!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    field = fields.get(tradeoff.name)
+    if field is None or field.metadata.get("static", False):
+        numeric = ", ".join(n for n, f in fields.items() if not f.metadata.get("static", False)) or "none"
+        raise TypeError(f"{where} names {tradeoff.name!r}, which is not a numeric parameter of {cls.__name__} "
+                        f"(its numeric parameters: {numeric})")
+    if cls.param_ndim.get(tradeoff.name, 0):
+        raise TypeError(f"{where} names {tradeoff.name!r}, a per-agent parameter; a trade-off parameter is "
+                        "one number per scenario")
+    for end in ("low", "high"):
+        value = getattr(tradeoff, end)
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+                or not np.isfinite(value):
+            raise TypeError(f"{where}.{end} must be a finite number, got {value!r}")
+    if tradeoff.scale not in TRADEOFF_SCALES:
+        raise TypeError(f"{where}.scale = {tradeoff.scale!r} is not an option; choose one of "
+                        f"{', '.join(map(repr, TRADEOFF_SCALES))}")
+    if not tradeoff.low < tradeoff.high:
+        raise TypeError(f"{where}: low must be below high, got {tradeoff.low} and {tradeoff.high}")
+    if tradeoff.scale == "log" and not tradeoff.low > 0:
+        raise TypeError(f"{where}: a log scale needs low > 0, got {tradeoff.low} (use scale='linear' for a "
+                        "range from 0)")
 
 
 def _own_fields_first(cls):

@@ -21,6 +21,7 @@ from typing import Any
 from .._pytree import static_field
 from . import _baseline
 from ._absolute_floor import AbsoluteFloor
+from .base import Tradeoff
 
 FORMS = ("relative", "degree_normalised")
 # The paper's split of one rho into the position and velocity thresholds.
@@ -32,6 +33,9 @@ class ConstantThresholdETM(AbsoluteFloor, _baseline.BaselineControlled):
     """Constant relative threshold rho (reconstructed "Zhao 2017" rule)."""
 
     kind = "constant_threshold"
+    # rho scales the whole threshold (rho = 0, a broadcast at every step, lies below
+    # the log range).
+    tradeoff = Tradeoff("rho", 1e-2, 10.0)
 
     rho: Any = 0.5
     position_weight: Any = POSITION_WEIGHT

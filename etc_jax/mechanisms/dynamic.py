@@ -27,6 +27,7 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 
 from . import _baseline
+from .base import Tradeoff
 
 
 class DynamicState(NamedTuple):
@@ -37,6 +38,10 @@ class DynamicETM(_baseline.BaselineControlled):
     """Baseline controller; Girard's dynamic rule on the relative errors."""
 
     kind = "dynamic"
+    # sigma, the static rule's threshold, as for the other relative rules; theta
+    # only lets the agents wait longer, and its effect ends at the static rule
+    # (theta -> infinity).
+    tradeoff = Tradeoff("sigma", 1e-4, 1.0)
 
     sigma: Any = 0.01
     theta: Any = 10.0
@@ -52,8 +57,7 @@ class DynamicETM(_baseline.BaselineControlled):
 
     def slack(self, sc, s):
         """sigma z_i^2 - e_i^2: positive while the static rule would stay silent."""
-        zx, zv = _baseline.sampled_errors(sc, s)
-        return self.sigma * (zx**2 + zv**2) - _baseline.measurement_error(s)
+        return _baseline.relative_slack(sc, s, self.sigma)
 
     def init(self, sc):
         return DynamicState(eta=self.eta0 * jnp.ones_like(sc.x))

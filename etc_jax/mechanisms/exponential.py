@@ -24,12 +24,17 @@ from typing import Any
 import jax.numpy as jnp
 
 from . import _baseline
+from .base import Tradeoff
 
 
 class ExponentialETM(_baseline.BaselineControlled):
     """Baseline controller; threshold c0 + c1 exp(-rate t) on the error norm."""
 
     kind = "exponential"
+    # c0, not c1: c0 is the threshold for all t, the size of the neighbourhood the
+    # error settles in and the scale of the time between broadcasts late in a run;
+    # c1 exp(-rate t) shapes the transient only.
+    tradeoff = Tradeoff("c0", 1e-4, 1e-1)
 
     c0: Any = 3e-3
     c1: Any = 0.1

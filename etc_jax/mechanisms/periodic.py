@@ -21,16 +21,35 @@ import numpy as np
 
 from .._pytree import concrete
 from . import _baseline
+from .base import Tradeoff
 
 # How close period / dt must be to an integer (relative), to accept rounding in
 # user input such as period = 0.07, dt = 1e-3.
 MULTIPLE_RTOL = 1e-9
 
 
+def check_multiple_of_step(mechanism, name, dt):
+    """A ValueError unless the time `mechanism.<name>` (every value of a batch) is
+    a whole number of steps dt, to a relative MULTIPLE_RTOL."""
+    value = concrete(getattr(mechanism, name))
+    if value is None:
+        return
+    value = np.asarray(value, dtype=np.float64)
+    steps = np.round(value / dt)
+    multiple = (steps >= 1) & (np.abs(value / dt - steps) <= MULTIPLE_RTOL * np.maximum(steps, 1))
+    if not np.all(multiple):
+        bad = value[~multiple] if value.ndim else value
+        raise ValueError(
+            f"{type(mechanism).__name__}.{name} must be a multiple of the step dt = {dt}, got {bad}"
+        )
+
+
 class Periodic(_baseline.BaselineControlled):
     """Baseline controller, broadcasts every `period` seconds."""
 
     kind = "periodic"
+    # On the grid a period is a multiple of dt (`check_step`): a tuner rounds to one.
+    tradeoff = Tradeoff("period", 1e-3, 5e-2)
 
     period: Any = 0.01
 
@@ -39,17 +58,10 @@ class Periodic(_baseline.BaselineControlled):
         super().check()
 
     def check_step(self, dt):
-        period = concrete(self.period)
-        if period is None:
-            return
-        period = np.asarray(period, dtype=np.float64)
-        steps = np.round(period / dt)
-        multiple = (steps >= 1) & (np.abs(period / dt - steps) <= MULTIPLE_RTOL * np.maximum(steps, 1))
-        if not np.all(multiple):
-            bad = period[~multiple] if period.ndim else period
-            raise ValueError(
-                f"{type(self).__name__}.period must be a multiple of the step dt = {dt}, got {bad}"
-            )
+        check_multiple_of_step(self, "period", dt)
+
+    def min_inter_event_bound(self):
+        return self.period
 
     def trigger_function(self, sc, s, since):
         # Fires at since = period (a whole number of steps, checked by `check_step`).
