@@ -27,7 +27,7 @@ a float32 run cannot skip or double a check.
 Located events: the rule is sampled by definition, so events are located only at
 sampling times, never between them. The trigger is
 
-    min(E_i, RAMP (phase - h + guard))
+    min(E_i, RAMP (phase - h + guard), RAMP (since_i - h / 2))
 
 with phase the time since the last sampling time, from t, counted so that it runs
 up to h at a sampling time and restarts WINDOW dt after it. It is >= 0 exactly at
@@ -36,17 +36,22 @@ trigger does (linear: the root finder lands on it), and is negative between
 sampling times. The ramp is a function of t alone, the same for every agent, so
 that all agents are checked at one instant, to the bit: a ramp of each agent's own
 since_i would cross zero at instants an ulp apart, and the first agent's broadcast
-would change what the others' rules see before they were checked. guard, a few
-rounding errors of t, keeps a sampling time that rounding puts an ulp after the end
-of a step from being skipped (an event is early by rounding only). E_i enters
+would change what the others' rules see before they are checked. guard, a few
+rounding errors of t, keeps rounding (the end of a step an ulp short of m h) from
+skipping a sampling time; an event is early by rounding only. E_i enters
 without its derivative (`lax.stop_gradient`): every root is the ramp's, so the
 Newton polish moves an event along the ramp, onto the sampling time. The ramp
 jumps back below zero WINDOW dt after a sampling time; there E_i < 0 (else the
 agent had fired), and the locator's samples of a step start a quarter of a step
 after a sampling time, past the jump. Against the grid rule, the located one adds
 the cascade (README, "Located events"): an agent whose rule holds once another
-has broadcast at a sampling time broadcasts at that instant too. In float32 the
-sampling times are resolved to the rounding of t (about 1e-7 t).
+has broadcast at a sampling time broadcasts at that instant too. The last term
+lets an agent broadcast once per sampling time: the instant, early by up to guard,
+and the start of the next step, at the sampling time itself, are both in its
+window (it only matters where guard is not small beside the time the error takes
+to reach the threshold: in float32 the guard is 4.8e-6 s at t = 10 s, and without
+the term an agent near consensus can fire again that soon after a broadcast). In
+float32 the sampling times are resolved to the rounding of t (about 1e-7 t).
 """
 
 from __future__ import annotations
@@ -107,4 +112,5 @@ class PETC(_baseline.BaselineControlled):
         phase = t - passed * self.period
         guard = GUARD * jnp.finfo(t.dtype).eps * (jnp.abs(t) + s.dt)
         ramp = RAMP * (phase - self.period + guard)
-        return jnp.minimum(lax.stop_gradient(self.static_trigger(sc, s)), ramp)
+        once = RAMP * (since - 0.5 * self.period)  # one broadcast per sampling time
+        return jnp.minimum(jnp.minimum(lax.stop_gradient(self.static_trigger(sc, s)), ramp), once)
