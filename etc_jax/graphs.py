@@ -33,6 +33,7 @@ G1 = np.array(
     ],
     dtype=float,
 )
+"""The paper's graph G1: the followers' Laplacian (6 x 6), as printed."""
 
 # As printed in the paper: entry (5, 5) is 5, so row 5 sums to 1. The input checks
 # must reject it; G2 below is the corrected Laplacian (entry (5, 5) = 4).
@@ -47,7 +48,9 @@ G2_PRINTED = np.array(
     ],
     dtype=float,
 )
+"""The paper's G2 as printed: row 5 sums to 1, so the input checks reject it."""
 G2 = G2_PRINTED.copy()
+"""The paper's graph G2, corrected: entry (5, 5) = 4, so every row sums to 0."""
 G2[4, 4] = 4.0
 
 # The paper prints five-entry pinning matrices for six agents; docs/model.md fixes
@@ -56,6 +59,7 @@ PAPER_PINNING = {
     "G1": np.array([2.0, 0, 0, 0, 0, 0]),
     "G2": np.array([0, 0, 5.0, 0, 0, 0]),
 }
+"""The pinning gains k of the paper's example, by graph name ("G1", "G2")."""
 _GRAPHS = {"G1": G1, "G2": G2}
 
 # The paper draws initial positions and velocities uniformly in [-1, 1].

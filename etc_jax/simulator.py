@@ -83,6 +83,8 @@ MAX_STEPS = 2**31 - 1
 # A scenario has diverged when a state is non-finite or e(t) exceeds this bound.
 DIVERGENCE_BOUND = 1e6
 class FinalState(NamedTuple):
+    """The state at T: followers' `x`, `v`, the leader's, and the mechanism's own state."""
+
     x: Any
     v: Any
     leader_x: Any
@@ -108,6 +110,11 @@ class Trajectory(NamedTuple):
 
 
 class SimulationResult(NamedTuple):
+    """What `simulate` returns, per scenario (numpy arrays; a leading batch axis for a batch).
+
+    Each field is described next to it; `triggers_total` is the broadcasts of all agents.
+    """
+
     triggers: Any  # (N,) int32, broadcasts per agent including the one at t = 0
     settling_time: Any  # first grid time after which e <= tol to T; NaN if not settled
     settled: Any  # e(T) <= tol and not diverged
@@ -128,6 +135,7 @@ class SimulationResult(NamedTuple):
 
     @property
     def triggers_total(self):
+        """Broadcasts of all agents, including those at t = 0."""
         return self.triggers.sum(axis=-1)
 
 

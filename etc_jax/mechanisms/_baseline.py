@@ -26,6 +26,7 @@ from .base import Mechanism
 
 # The default margin over the reference's sufficient gain condition (docs/model.md).
 GAIN_MARGIN = 1.5
+"""The default `margin` of the spectral gain: margin * 2 rho_f / lambda_min(H + H^T)."""
 
 
 class PositionVelocity(NamedTuple):

@@ -39,12 +39,16 @@ GAIN_ERRORS = ("held", "current")
 
 
 class AdaptiveState(NamedTuple):
+    """The adaptive rules' own state per agent: estimator w, gain c, threshold d."""
+
     w: Any  # velocity estimator
     c: Any  # adaptive coupling gain
     d: Any  # adaptive threshold
 
 
 class HeldPosition(NamedTuple):
+    """Held values of a rule that broadcasts its position only."""
+
     x: Any
 
 

@@ -35,7 +35,7 @@ CHANNEL_FIELDS = ("delay", "dropout", "quantisation", "noise")
 
 
 class ConfigError(ValueError):
-    pass
+    """A config that cannot run: one line naming the file and the key."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,6 +134,8 @@ class ChannelSpec:
 
 @dataclasses.dataclass(frozen=True)
 class SweepConfig:
+    """A checked sweep config (`load_config`, `parse_config`); its keys are in docs/config.md."""
+
     name: str
     seed: int
     replicates: int
@@ -190,6 +192,7 @@ class SweepConfig:
 
 
 def load_config(path) -> SweepConfig:
+    """The checked `SweepConfig` of the TOML file at `path`; a `ConfigError` if it cannot run."""
     data, source = read_toml(path)
     return parse_config(data, source=source)
 
@@ -220,6 +223,7 @@ def _shown(path: Path) -> Path:
 
 
 def parse_config(data: dict, source: str = "<config>") -> SweepConfig:
+    """The checked `SweepConfig` of a config's table `data`; messages name `source`."""
     return _Parser(source).config(data)
 
 

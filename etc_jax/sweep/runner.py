@@ -46,6 +46,8 @@ _PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
 @dataclasses.dataclass
 class SweepResult:
+    """What `run_sweep` wrote to `out_dir`, and its tables (pandas) and meta."""
+
     out_dir: Path
     runs: pd.DataFrame
     agents: pd.DataFrame
