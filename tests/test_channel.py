@@ -208,6 +208,55 @@ def test_dropout_one_is_a_delay_beyond_the_horizon():
     np.testing.assert_array_equal(np.asarray(late.lost), 0)
 
 
+def documented_uniforms(key, batch, steps, n):
+    """(steps, batch, N): the dropout uniforms u(k, i) of every step and scenario
+    (`documented_draws`, all at once)."""
+    def one(k, r):
+        step = jax.random.fold_in(jax.random.fold_in(key, r), k)
+        return jax.random.uniform(jax.random.fold_in(step, 0), (n,), np.float64)
+
+    return np.asarray(jax.vmap(jax.vmap(one, (None, 0)), (0, None))(np.arange(steps), np.arange(batch)))
+
+
+@pytest.mark.parametrize("kind", ["constant_threshold", "adaptive"])
+def test_each_lost_broadcast_is_the_documented_draw(kind):
+    # Broadcast by broadcast: agent i's broadcast at step k >= 1 of scenario r is lost
+    # exactly where u(k, i) < p, u the documented uniforms (module docstring). A run of
+    # n steps is a prefix of a longer one (the same program: T is an argument), so the
+    # losses at step k are lost(k + 1 steps) - lost(k steps), taken at every step where
+    # someone broadcast. The adaptive ETM starts from a small threshold (d0) so that it
+    # broadcasts often, at dt = 1e-3 (at 1e-2 its fast transient diverges).
+    a = arrays(8, seed=9)
+    sc = ej.Scenario.from_arrays(**a)
+    mech = ej.AdaptiveETM(d0=1e-5) if kind == "adaptive" else mechanism(kind)
+    p, dt, steps, key = 0.5, 1e-3, 200, jax.random.key(12)
+    channel = ej.Channel(dropout=p)
+    whole = ej.simulate(sc, mech, T=steps * dt, dt=dt, channel=channel, key=key, record_every=1)
+    assert not whole.diverged.any()
+    fired = np.moveaxis(np.asarray(whole.trajectory.broadcasts)[:, 1:], 1, 0)  # (steps, batch, N), step k
+    assert set(np.unique(fired)) <= {0, 1} and (fired[0] == 1).all()
+
+    def after(n):  # (triggers, lost) after n steps
+        if n == 0:
+            return np.zeros((8, 6), int), np.zeros((8, 6), int)
+        res = ej.simulate(sc, mech, T=n * dt, dt=dt, channel=channel, key=key)
+        return np.asarray(res.triggers), np.asarray(res.lost)
+
+    u = documented_uniforms(key, 8, steps, 6)
+    np.testing.assert_array_equal(u[7, 3], documented_draws(key, 3, 7, 6)[0])
+    busy = [k for k in range(1, steps) if fired[k].any()]
+    for k in busy:
+        (t0, l0), (t1, l1) = after(k), after(k + 1)
+        np.testing.assert_array_equal(t1 - t0, fired[k], err_msg=f"broadcasts at step {k}")
+        np.testing.assert_array_equal(l1 - l0, (fired[k] == 1) & (u[k] < p), err_msg=f"losses at step {k}")
+    np.testing.assert_array_equal(whole.lost, ((fired[1:] == 1) & (u[1:] < p)).sum(axis=0))
+    # The check can tell p from a neighbour of it: broadcasts were lost and kept, and
+    # some were kept with p <= u < 1.1 p.
+    sent = fired[1:] == 1
+    assert (sent & (u[1:] < p)).sum() > 10 and (sent & (u[1:] >= p)).sum() > 10
+    assert (sent & (u[1:] >= p) & (u[1:] < 1.1 * p)).sum() >= 2
+
+
 def test_loss_fraction_is_within_binomial_error():
     sc = ej.Scenario.from_arrays(**arrays(4, seed=5))
     p = 0.3
