@@ -191,6 +191,7 @@ def simulate(laplacian, pinning, x, v, leader_x, leader_v, mechanism="adaptive",
         final_error=np.where(diverged, np.inf, _error(y)),
         max_error=np.where(diverged, np.inf, max_error),
         diverged=diverged,
+        diverged_time=np.where(diverged, diverged_step * dt, np.nan),
         control_energy=energy,
         x=y[0], v=y[1], leader_x=y[2], leader_v=y[3], mechanism_state=y[4],
     )

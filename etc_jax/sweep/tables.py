@@ -189,7 +189,15 @@ def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int
     quantiles, 95% bootstrap intervals of the median (percentile method, seeded),
     and the paired difference against `reference` on the same replicates (in the
     same event mode, and at the same values of the columns `paired_on`, e.g. the
-    channel's)."""
+    channel's).
+
+    Rows come in the order of their first run in `runs`. Row i's bootstrap draws
+    come from `numpy.random.default_rng([seed, i])`, one generator per row, its
+    intervals drawn in the order of their columns in the table; an interval of n
+    finite values draws `rng.integers(0, n, (BOOTSTRAP_RESAMPLES, n))` (nothing when
+    n = 0), takes the median of each resample and the 2.5 and 97.5 percentiles of
+    those (numpy's linear interpolation). tests/summary_reference.py recomputes the
+    table from these definitions."""
     if "events" not in runs:  # a table written before located events existed
         runs = runs.assign(events="grid")
     keys = ["mechanism", *grid_columns, "topology", "agents", "dt", "events"]
