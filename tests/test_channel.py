@@ -415,6 +415,12 @@ def test_sweep_channel_columns_and_common_random_numbers(tmp_path):
                                                   "replicate"])["lost"].sum().to_numpy(),
                                   runs.groupby(["mechanism", "channel_dropout", "channel_delay",
                                                 "replicate"])["lost"].sum().to_numpy())
+    # The figures show the tables: the channel curves' settled rates, broadcasts and gaps.
+    import figure_data
+    from etc_jax.sweep import plots
+
+    checked = figure_data.check_sweep_figures(result.out_dir, plots)
+    assert "channel_delay" in checked
 
 
 @pytest.mark.parametrize("channel, message", [

@@ -476,6 +476,17 @@ def test_plots_are_written_and_non_empty(reference_run):
     assert (reference_run.out_dir / "REPORT.md").exists()
 
 
+def test_figures_draw_the_tables(reference_run):
+    # What the files show, read back from the figures drawn again from the tables on
+    # disk (line data, markers, bands, error bars, reference lines: tests/figure_data.py).
+    import figure_data
+    from etc_jax.sweep import plots
+
+    checked = figure_data.check_sweep_figures(reference_run.out_dir, plots)
+    assert checked == sorted(["rho_triggers", "rho_agent1_events", "tradeoff_paper_G1_N6",
+                              "tradeoff_erdos_renyi_p0.5_N5"])
+
+
 def test_kill_9_in_the_middle_then_resume(tmp_path):
     """A real interrupted process: kill -9 once a chunk is on disk, rerun the same
     command, and compare with an uninterrupted run."""

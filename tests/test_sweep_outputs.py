@@ -189,6 +189,11 @@ def test_replot_redraws_figures_and_report_from_the_tables(interrupted_and_resum
         assert (out / name).is_file(), name
     report = (out / "REPORT.md").read_text()
     assert "### paper:G1, N = 6" in report and "T = 1 s, dt = 0.001 s, 16 runs per point, float32" in report
+    # The figures show the tables (tests/figure_data.py).
+    import figure_data
+
+    assert figure_data.check_sweep_figures(out, plots) == ["rho_agent1_events", "rho_triggers",
+                                                           "tradeoff_paper_G1_N6"]
 
 
 # -- plotting and report helpers on hand-made tables --------------------------------------------
