@@ -5,45 +5,13 @@ import pytest
 
 import etc_jax as ej
 from etc_jax import lmi
+from lmi_reference import hand_pi
 
 # A 2-agent H = L + diag(k) with L = [[1, -1], [-1, 1]], k = (2, 1).
 H2 = np.array([[3.0, -1.0], [-1.0, 2.0]])
 H2_SQUARED = np.array([[10.0, -5.0], [-5.0, 5.0]])  # by hand
 C_HAT = (0.1, 0.2)  # diagonal; C_hat H is then not symmetric
 DELTA_D = (0.5, 0.25)  # diagonal; Delta_D H^2 is then not symmetric
-
-
-def hand_pi(H, H_sq, c, dd, mu=2.0, varpi=1.5, eta=20.5, omega=40.0, varsigma=-0.5,
-            rho=-2.0, alpha=1.0, beta=30.0, gamma=35.0):
-    """Pi entry by entry from the printed eq. (5-a), for diagonal C_hat = diag(c) and
-    Delta_D = diag(dd): upper blocks as printed, "*" the transpose, diagonal blocks
-    replaced by their symmetric parts (the same quadratic form)."""
-    n = len(c)
-    kap = max(rho * (varpi + eta / 2 + alpha / (2 * beta)), eta / 2, alpha / (2 * beta))
-    P = np.zeros((4 * n, 4 * n))
-    X, V, W, E = 0, 1, 2, 3
-    for i in range(n):
-        for j in range(n):
-            eye = 1.0 if i == j else 0.0
-            ch, ch_t = c[i] * H[i, j], c[j] * H[j, i]
-            dh, dh_t = dd[i] * H_sq[i, j], dd[j] * H_sq[j, i]
-            upper = {
-                (X, X): 0.5 * (varpi * (alpha - beta) * (ch + ch_t) - omega * (dh + dh_t)) + kap * eye,
-                (X, V): (mu / 2 - varpi * varsigma / 2) * eye,
-                (X, W): varpi / 2 * (alpha - gamma) * eye + (alpha**2 - beta**2) / (2 * beta) * eta * ch,
-                (V, V): (-varpi + varsigma * eta + kap) * eye,
-                (V, W): (-alpha * eta + varpi / 2 + alpha * gamma * eta / (2 * beta)
-                         - varsigma * alpha / (2 * beta)) * eye,
-                (W, W): (alpha**2 * eta / beta - gamma * eta + kap) * eye,
-                (X, E): varpi * (alpha - beta) * ch - omega * dh,
-                (V, E): 0.0,
-                (W, E): (alpha**2 - beta**2) / beta * eta * ch,
-                (E, E): -omega * (eye + 0.5 * (dh + dh_t)),
-            }
-            for (a, b), value in upper.items():
-                P[a * n + i, b * n + j] = value
-                P[b * n + j, a * n + i] = value
-    return P
 
 
 def test_pi_is_symmetric_of_size_4n():

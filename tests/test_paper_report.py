@@ -56,12 +56,34 @@ def test_the_conditioning_command_checks_its_horizon_first(capsys):
 
 
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
+def paper_run(tmp_path_factory):
+    """The command on a tiny setting: its output folder, and what it drew the figures
+    from (the measurements and traces `paper.write` was given)."""
     out = tmp_path_factory.mktemp("paper")
-    paper.main(["--out", str(out), "--T", "0.2", "--replicates", "6", "--halving-replicates", "3",
-                "--rho-grid", "0", "0.5", "--halvings", "1", "--lmi-steps", "10", "--lmi-starts", "2",
-                "--no-located"])
-    return out
+    given = []
+    write = paper.write
+
+    def recording(measurements, traces, folder):
+        given.append((measurements, traces))
+        return write(measurements, traces, folder)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(paper, "write", recording)
+        paper.main(["--out", str(out), "--T", "0.2", "--replicates", "6", "--halving-replicates", "3",
+                    "--rho-grid", "0", "0.5", "--halvings", "1", "--lmi-steps", "10", "--lmi-starts", "2",
+                    "--no-located"])
+    (written,) = given
+    return out, written
+
+
+@pytest.fixture(scope="module")
+def tiny_run(paper_run):
+    return paper_run[0]
+
+
+@pytest.fixture(scope="module")
+def written(paper_run):
+    return paper_run[1]
 
 
 def test_command_writes_every_figure(tiny_run):
@@ -69,6 +91,101 @@ def test_command_writes_every_figure(tiny_run):
         data = (tiny_run / name).read_bytes()
         assert data.startswith(PNG_MAGIC), name
         assert 5_000 < len(data) < 400_000, (name, len(data))
+
+
+def _lines(ax):
+    return {line.get_label(): line for line in ax.get_lines()}
+
+
+def _same(a, b):
+    np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-12, atol=0)
+
+
+def test_figures_draw_the_measurements(tiny_run, written):
+    """Each figure's drawn data are the traces and the measurements.json they come from."""
+    from etc_jax.reports import figures
+
+    m, traces = written
+    on_disk = json.loads((tiny_run / "measurements.json").read_text())
+    figs = figures.paper_figures(m, traces)
+    assert sorted(figs) == sorted(FIGURES)
+    held = {g: traces[g, "adaptive_held"] for g in ("G1", "G2")}
+    for name, field, leader in (("fig1_positions.png", "x", "leader_x"), ("fig2_velocities.png", "v", "leader_v")):
+        for ax, g in zip(figs[name].axes, ("G1", "G2")):
+            lines = _lines(ax)
+            for i in range(6):
+                _same(lines[f"agent {i + 1}"].get_xdata(), held[g]["time"])
+                _same(lines[f"agent {i + 1}"].get_ydata(), held[g][field][:, i])
+            _same(lines["leader"].get_ydata(), held[g][leader])
+    tr = held["G1"]
+    for ax, field, leader in zip(figs["fig3_tracking_errors_G1.png"].axes, ("x", "v"), ("leader_x", "leader_v")):
+        for i in range(6):
+            _same(_lines(ax)[f"agent {i + 1}"].get_ydata(), tr[field][:, i] - tr[leader])
+    axes = figs["fig4_coupling_gains_G1.png"].axes
+    for row, reading in enumerate(("held", "current")):
+        c = traces["G1", f"adaptive_{reading}"]["c"]
+        early, whole = axes[2 * row], axes[2 * row + 1]
+        assert early.get_title().startswith(f"reading '{reading}'")
+        for i in range(6):
+            _same(_lines(whole)[f"agent {i + 1}"].get_ydata(), c[:, i])
+            _same(_lines(early)[f"agent {i + 1}"].get_ydata(), c[tr["time"] <= min(2.0, m["setting"]["T"]), i])
+    # Event raster: a broadcast counted in sample j (record_every = 1) happened at
+    # time[j - 1]; the label gives each agent's count, that of the run's summary.
+    form, rho = m["setting"]["mc_baselines"][0]
+    for ax, key in zip(figs["fig5_events_G1.png"].axes, ("adaptive_held", f"baseline_{form}_{rho:g}")):
+        run = traces["G1", key]
+        times = [run["time"][np.flatnonzero(run["broadcasts"][:, i] > 0) - 1] for i in range(6)]
+        drawn = [c.get_positions() for c in ax.collections]
+        for i in range(6):
+            _same(sorted(drawn[i]), times[i])
+        counts = [len(t) for t in times]
+        assert counts == list(m["seed_runs"][f"G1/{key}"]["triggers"])
+        assert [t.get_text() for t in ax.get_yticklabels()] == [f"{i + 1} ({c})" for i, c in enumerate(counts)]
+    # rho against agent 1's broadcasts, from measurements.json: a line through the runs
+    # that did not diverge, a cross at each that did.
+    dt = on_disk["setting"]["dt"]
+    for ax, g in zip(figs["fig6_rho_vs_events.png"].axes, ("G1", "G2")):
+        lines = _lines(ax)
+        for form_ in ("relative", "degree_normalised"):
+            grid = on_disk["rho_grid"][f"{g}/{form_}/{dt:g}"]
+            counts = np.array([r["triggers"][0] for r in grid["runs"]], float)
+            diverged = np.array([r["diverged"] for r in grid["runs"]])
+            line = lines[f"baseline, {form_.replace('_', '-')} form"]
+            _same(line.get_xdata(), grid["rho"])
+            _same(line.get_ydata(), np.where(diverged, np.nan, counts))
+        crosses = [line for line in ax.get_lines() if line.get_marker() == "x"]
+        expected = sorted((r, run["triggers"][0]) for f in ("relative", "degree_normalised")
+                          for r, run in zip(on_disk["rho_grid"][f"{g}/{f}/{dt:g}"]["rho"],
+                                            on_disk["rho_grid"][f"{g}/{f}/{dt:g}"]["runs"]) if run["diverged"])
+        assert sorted((x, y) for c in crosses for x, y in zip(c.get_xdata(), c.get_ydata())) == expected
+        for reading in ("held", "current"):
+            r1 = on_disk["seed_runs"][f"{g}/adaptive_{reading}"]["triggers"][0]
+            _same(lines[f"adaptive ETM ({reading}): {r1}"].get_ydata(), [max(r1, 0.8)] * 2)
+    for ax, g in zip(figs["fig7_threshold_d1.png"].axes, ("G1", "G2")):
+        for reading in ("held", "current"):
+            _same(_lines(ax)[f"reading '{reading}'"].get_ydata(), traces[g, f"adaptive_{reading}"]["d"][:, 0])
+    for ax, g in zip(figs["fig8_error_vs_open_loop.png"].axes, ("G1", "G2")):
+        lines = _lines(ax)
+        _same(lines["open loop (no control)"].get_ydata(), np.maximum(traces[g, "open_loop"]["error"], 1e-16))
+        _same(lines["adaptive (held)"].get_ydata(), np.maximum(traces[g, "adaptive_held"]["error"], 1e-16))
+    burst = on_disk["burst"]
+    lines = _lines(figs["fig9_event_accumulation_G2.png"].axes[0])
+    for run in burst["runs"].values():
+        gaps = np.diff(run["times"][burst["agent"]]) * 1e3
+        _same(lines[f"dt = {run['dt']:g} s"].get_ydata(), gaps)
+    # Monte Carlo boxes: the median of e(T) / e_open(T) per mechanism, clipped as drawn.
+    for ax, g in zip(figs["fig10_monte_carlo_final_error.png"].axes, ("G1", "G2")):
+        labels = [t.get_text() for t in ax.get_xticklabels()]
+        open_e = np.asarray(m["monte_carlo"][f"{g}/open_loop"]["final_error"], float)
+        medians = {tuple(np.round(line.get_xdata(), 9)): line.get_ydata()[0] for line in ax.get_lines()
+                   if len(line.get_ydata()) == 2 and line.get_ydata()[0] == line.get_ydata()[1]}
+        for k, label in enumerate(labels):
+            key = next(key for key in m["monte_carlo"] if key.startswith(f"{g}/")
+                       and figures.mechanism_label(key.split("/", 1)[1]) == label)
+            ratio = np.clip(np.asarray(m["monte_carlo"][key]["final_error"], float) / open_e, 1e-16, 1e16)
+            ratio = ratio[np.isfinite(ratio)] if np.isfinite(ratio).any() else np.array([1e16])
+            assert any(abs(np.mean(x) - (k + 1)) < 1e-9 and np.isclose(y, np.median(ratio), rtol=1e-12)
+                       for x, y in medians.items()), (g, label)
 
 
 def test_report_has_the_verdict_table(tiny_run):
@@ -92,8 +209,45 @@ def test_measurements_are_written_and_follow_the_setting(tiny_run):
     assert summary["replicates"] == 6
     k, n, low, high = summary["consensus"]
     assert n == 6 and 0 <= low <= k / n <= high <= 1
-    # Theorem 1 at the paper's point does not depend on the tiny setting.
-    assert m["lmi"]["graphs"]["G1"]["lambda_max"] == pytest.approx(9.3905, abs=1e-3)
+
+
+def test_theorem_1_numbers_are_those_of_the_hand_built_matrix(tiny_run):
+    # Pi entry by entry from the printed eq. (5-a) (tests/lmi_reference.py) at the
+    # paper's point, and with the pendulum's own constants varsigma = -k/m = -0.1,
+    # rho = g/l = 9.8/4 (Assumption 1): the numbers measurements.json holds, and the
+    # ones the report's table shows, to its digits.
+    import doc_blocks
+    import etc_jax as ej
+    from lmi_reference import kappa, paper_point
+
+    m = json.loads((tiny_run / "measurements.json").read_text())
+    theorem = m["lmi"]
+    assert theorem["pendulum_constants"] == pytest.approx({"varsigma": -0.1, "rho": 9.8 / 4}, rel=1e-15)
+    lines = (tiny_run / "REPORT.md").read_text().splitlines()
+    header = next(i for i, line in enumerate(lines) if line.startswith("| graph | lambda_min(H) | kappa |"))
+    for graph in ("G1", "G2"):
+        laplacian, pinning = ej.paper_graph(graph)
+        H = laplacian + np.diag(pinning)
+        n = len(H)
+        pi = paper_point(H)
+        hand = {
+            "lambda_min_H": np.linalg.eigvalsh(H)[0],
+            "kappa": kappa(1.5, 20.5, -2.0, 1.0, 30.0),
+            "A11_max_eig": np.linalg.eigvalsh(pi[:n, :n])[-1],
+            "A22": pi[n, n],
+            "A33": pi[2 * n, 2 * n],
+            "lambda_max": np.linalg.eigvalsh(pi)[-1],
+            "lambda_max_pendulum_constants": np.linalg.eigvalsh(paper_point(H, varsigma=-0.1, rho=9.8 / 4))[-1],
+        }
+        for name, value in hand.items():
+            assert theorem["graphs"][graph][name] == pytest.approx(value, rel=1e-10, abs=1e-10), (graph, name)
+        row = next(line for line in lines[header + 2:] if line.startswith(f"| {graph} |"))
+        cells = [c.strip() for c in row.strip("|").split("|")][1:]
+        assert len(cells) == len(hand)
+        for cell, (name, value) in zip(cells, hand.items()):
+            assert doc_blocks.agrees(repr(float(value)), cell), (graph, name, cell, value)
+    # The paper's claimed point is not feasible on either graph.
+    assert min(theorem["graphs"][g]["lambda_max"] for g in ("G1", "G2")) > 0
 
 
 def test_wilson_interval_matches_the_closed_form():
