@@ -1,29 +1,67 @@
 """The public API as the README shows it."""
 
-import re
+import shutil
 import textwrap
 from pathlib import Path
 
 import jax
 import numpy as np
+import pytest
 
+import doc_blocks
 import etc_jax as ej
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
 
 
-def python_blocks():
-    """Every ```python block of the README (dedented: a block inside a list item is
-    indented). A recipe that needs what a test cannot have (a batch cluster) is
-    fenced ```py instead and is not run."""
-    return [textwrap.dedent(b) for b in re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)]
+def test_documentation_examples_print_what_they_show(tmp_path, monkeypatch):
+    """Every ```python block of README.md and docs/*.md runs as written, as a user runs
+    it (float32, JAX's default), and prints what its ```text block shows
+    (tests/doc_blocks.py). The blocks run in a folder holding what a clean clone has
+    of results/default (its summary.csv and meta.json; runs.csv is not kept in git)."""
+    shutil.copytree(ROOT / "results" / "default", tmp_path / "results" / "default",
+                    ignore=shutil.ignore_patterns("runs.csv", "agents.csv", "chunks"))
+    monkeypatch.chdir(tmp_path)
+    found = [b for page in doc_blocks.pages(ROOT) for b in doc_blocks.blocks(page)]
+    assert len(found) >= 10 and sum(b.shown is not None for b in found) >= 8
+    for block in found:
+        # Every block that prints shows what it prints.
+        assert block.shown is not None or "print(" not in block.code, f"{block}: prints but shows no output"
+        with jax.enable_x64(False):
+            printed = doc_blocks.run(block)
+        if block.shown is not None:
+            problem = doc_blocks.mismatch(printed, block.shown, block.rules)
+            assert problem is None, f"{block}: {problem}\nprinted:\n{printed}"
 
 
-def test_readme_examples_run_as_written():
-    blocks = python_blocks()
-    assert blocks, "the README has no python example"
-    for block in blocks:
-        exec(compile(block, str(README), "exec"), {})
+def test_the_output_convention_compares_to_the_digits_shown(tmp_path):
+    page = tmp_path / "page.md"
+    page.write_text(textwrap.dedent("""\
+        ```python
+        print([1, 2], 0.123456, 150073)
+        ```
+
+        <!-- output: numbers 4: 2 digits -->
+        ```text
+        [1,  2] 0.1235 150073
+        ```
+
+        ```python
+        x = 1
+        ```
+        """))
+    (printing, quiet) = doc_blocks.blocks(page)
+    assert printing.shown == "[1,  2] 0.1235 150073\n" and printing.rules == {4: 2} and quiet.shown is None
+    assert doc_blocks.mismatch(doc_blocks.run(printing), printing.shown, printing.rules) is None
+    # Half a unit of the last digit shown, counts exactly, words exactly.
+    assert doc_blocks.mismatch("[1, 2] 0.12355 154999", printing.shown, printing.rules) is None
+    assert "numbers differ" in doc_blocks.mismatch("[1, 2] 0.12356 150073", printing.shown, printing.rules)
+    assert "numbers differ" in doc_blocks.mismatch("[1, 3] 0.1235 150073", printing.shown, printing.rules)
+    assert "numbers differ" in doc_blocks.mismatch("[1, 2] 0.1235 155100", printing.shown, printing.rules)
+    assert "text differs" in doc_blocks.mismatch("[1, 2] 0.1235 150073 True", printing.shown, printing.rules)
+    assert doc_blocks.mismatch("[1, 2] 0.1235 0", printing.shown, {4: None}) is None
+    assert doc_blocks.half_unit("1.25e-05") == pytest.approx(5e-8)
 
 
 def test_dtype_follows_x64_mode():
@@ -77,3 +115,4 @@ def test_continuous_equals_rho_zero():
     b = ej.simulate(sc, ej.ConstantThresholdETM(rho=0.0), T=0.5, dt=1e-3)
     np.testing.assert_array_equal(np.asarray(a.triggers), np.asarray(b.triggers))
     np.testing.assert_allclose(np.asarray(a.final_state.x), np.asarray(b.final_state.x), rtol=1e-14)
+
