@@ -116,3 +116,24 @@ def test_continuous_equals_rho_zero():
     np.testing.assert_array_equal(np.asarray(a.triggers), np.asarray(b.triggers))
     np.testing.assert_allclose(np.asarray(a.final_state.x), np.asarray(b.final_state.x), rtol=1e-14)
 
+
+def test_requires_python_is_what_the_code_and_its_dependencies_need():
+    # tomllib (sweep configs, two test files) came with Python 3.11, and the jax
+    # releases the project allows require 3.11: the stated lower bound must say so,
+    # here and in the README's install line.
+    import importlib.metadata
+    import sys
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    bound = project["requires-python"]
+    assert bound.startswith(">=")
+    lowest = tuple(int(p) for p in bound[2:].split("."))
+    sources = [p for folder in ("etc_jax", "benchmarks", "tests") for p in (ROOT / folder).rglob("*.py")]
+    if any("import tomllib" in p.read_text() for p in sources):
+        assert lowest >= (3, 11), bound
+    jax_needs = importlib.metadata.metadata("jax").get("Requires-Python")
+    if jax_needs:
+        assert lowest >= tuple(int(p) for p in jax_needs.lstrip(">=").split(".")), (bound, jax_needs)
+    assert sys.version_info[:2] >= lowest
+    assert f"Python >= {bound[2:]}" in README.read_text()
