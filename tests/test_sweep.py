@@ -282,8 +282,11 @@ def test_tables_have_the_documented_columns_and_rows(reference_run):
 
 
 def test_runs_agree_with_a_direct_simulation(reference_run):
-    # Replicate r of paper:G1 is ej.simulate on G1 with the initial state drawn
-    # from fold_in(key(seed), r), stream 1, as sweep/plan.py documents.
+    # Plumbing: replicate r of paper:G1 is ej.simulate on G1 with the initial state
+    # drawn from fold_in(key(seed), r), stream 1, as sweep/plan.py documents, in the
+    # sweep's float32. At rho = 0 every count is 6 x 30 whatever the trigger does: the
+    # rows against an independent simulator, where the trigger decides, are in
+    # tests/test_sweep_statistics.py.
     import jax
 
     import etc_jax as ej

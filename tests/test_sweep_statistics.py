@@ -198,3 +198,52 @@ def test_rows_agree_with_the_numpy_simulator(sweep):
     assert checked >= 0.9 * len(runs)
     # The chattering point chatters: most of its broadcasts one step after the previous one.
     assert np.median(chattering) > 0.5, chattering
+
+
+def _shown(value, cell_number):
+    """Whether `value` rounds to the number as a table shows it (to its last digit)."""
+    import doc_blocks
+
+    return abs(value - float(cell_number)) <= max(doc_blocks.half_unit(cell_number), 1e-12) * (1 + 1e-9)
+
+
+def test_the_report_tables_show_the_recomputed_numbers(sweep):
+    # REPORT.md's table of each block, row by row, against summary.csv as recomputed
+    # from runs.csv: rates and Wilson intervals in percent, medians with their
+    # bootstrap intervals, e(T), the paired differences and their pairs.
+    import doc_blocks
+    from etc_jax.sweep import plots, report
+
+    runs, summary = written(sweep)
+    meta = json.loads((sweep / "meta.json").read_text())
+    text = report.sweep_report(summary, runs, meta, plots.setting_of(meta["config"]), [])
+    expected = S.recompute(runs, ["rho"], "adaptive", CONFIG["seed"])
+    sections = dict(part.split("\n", 1) for part in text.split("\n### ")[1:])
+    for _, row in expected.iterrows():
+        label = row["mechanism"] + (f" rho={row['rho']:g}" if pd.notna(row["rho"]) else "")
+        lines = [line for line in sections[f"{row['topology']}, N = 6"].splitlines()
+                 if line.startswith(f"| {label} |")]
+        assert len(lines) == 1, label
+        cells = [c.strip() for c in lines[0].strip("|").split("|")][1:]
+        wanted = [[row["count"]],
+                  [100 * row["settled_rate"], 100 * row["settled_rate_low"], 100 * row["settled_rate_high"]],
+                  [100 * row["diverged_rate"], 100 * row["diverged_rate_low"], 100 * row["diverged_rate_high"]]]
+        wanted += [[row[f"{p}_median"], row[f"{p}_ci_low"], row[f"{p}_ci_high"]]
+                   for p in ("triggers_ok", "triggers_settled", "settling_time")]
+        wanted += [[row["final_error_median"]]]
+        if row["mechanism"] != "adaptive":
+            wanted += [[row["paired_triggers_ok_median"], row["paired_triggers_ok_ci_low"],
+                        row["paired_triggers_ok_ci_high"], row["paired_triggers_ok_pairs"]],
+                       [row["paired_settling_median"], row["paired_settling_ci_low"], row["paired_settling_ci_high"],
+                        row["paired_settling_pairs"]] if row["paired_settling_pairs"] else [np.nan]]
+        else:
+            assert cells[-2:] == ["(reference)", "(reference)"]
+            cells = cells[:-2]
+        assert len(cells) == len(wanted), (label, cells)
+        for cell, values in zip(cells, wanted):
+            if not np.isfinite(values[0]):
+                assert cell == ("inf" if values[0] == np.inf else "n/a"), (label, cell, values)
+                continue
+            numbers = doc_blocks.NUMBER.findall(cell)
+            assert len(numbers) == len(values) and all(_shown(v, n) for v, n in zip(values, numbers)), \
+                (label, cell, values)
