@@ -6,9 +6,9 @@ the replicates' documented initial states.
 The sweep is small and in float64: the paper's graphs, the adaptive ETM (the
 reference of the paired differences) and the constant-threshold rule at a point
 where it chatters (rho = 1e-6: most broadcasts one step after the agent's previous
-one, yet fewer than one per step) and at one where it broadcasts rarely and most
-runs diverge within T (rho = 0.2), from initial states within 0.05 of 0, so that
-some runs settle within T = 2 s and some do not.
+one, yet fewer than one per step) and at one where it broadcasts rarely (rho = 0.2;
+half of its runs on G1 diverge within T), from initial states within 0.05 of 0, so
+that some runs settle within T = 2 s and some do not.
 """
 
 import json
@@ -19,8 +19,7 @@ import pandas as pd
 import pytest
 
 from benchmarks import numpy_sim
-from etc_jax.sweep import parse_config, run_sweep
-from etc_jax.sweep import tables
+from etc_jax.sweep import parse_config, run_sweep, tables
 import summary_reference as S
 from reference import spectral_gain
 
@@ -31,12 +30,15 @@ CONFIG = {
     "initial": {"position": [-SPAN, SPAN], "velocity": [-SPAN, SPAN]},
     "mechanism": [{"kind": "adaptive"}, {"kind": "constant_threshold", "grid": {"rho": [1e-6, 0.2]}}],
 }
+
+
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory):
     out = tmp_path_factory.mktemp("stats")
     import etc_jax.sweep.runner as runner
 
-    # The tables only (figures are drawn from them in tests/test_sweep.py).
+    # The tables only: the figures are checked on other sweeps (tests/figure_data.py),
+    # and the report's tables are written from these below.
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(runner, "write_figures_and_report", lambda *args, **kwargs: [])
         run_sweep(parse_config(CONFIG, source="stats.toml"), out, progress=False)
