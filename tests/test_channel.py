@@ -7,6 +7,8 @@ scenario r's key fold_in(key, r), step k's key fold_in(key_r, k), dropout
 uniforms from fold_in(., 0) with shape (N,), noise from fold_in(., 1) with shape
 (2, N)."""
 
+import functools
+
 import jax
 import numpy as np
 import pytest
@@ -236,9 +238,8 @@ def test_each_lost_broadcast_is_the_documented_draw(kind):
     fired = np.moveaxis(np.asarray(whole.trajectory.broadcasts)[:, 1:], 1, 0)  # (steps, batch, N), step k
     assert set(np.unique(fired)) <= {0, 1} and (fired[0] == 1).all()
 
+    @functools.cache
     def after(n):  # (triggers, lost) after n steps
-        if n == 0:
-            return np.zeros((8, 6), int), np.zeros((8, 6), int)
         res = ej.simulate(sc, mech, T=n * dt, dt=dt, channel=channel, key=key)
         return np.asarray(res.triggers), np.asarray(res.lost)
 
