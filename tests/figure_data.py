@@ -25,8 +25,13 @@ MAJORITY = 0.5  # README: a point where more than half of the runs diverged gets
 BLOCK = ["topology", "agents", "dt", "events"]
 
 
-def _same(a, b):
-    np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-12, atol=1e-12)
+def _same(a, b, what="drawn data"):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ok = a.shape == b.shape
+    if ok:
+        with np.errstate(invalid="ignore"):
+            ok = bool(np.all((np.isnan(a) & np.isnan(b)) | (a == b) | (np.abs(a - b) <= 1e-12 * (1 + np.abs(b)))))
+    assert ok, f"{what}: drawn {a.tolist()[:8]}, the tables say {b.tolist()[:8]}"
 
 
 def _colour(artist):
@@ -135,8 +140,8 @@ def check_curves(fig, table, x, grid, column, title_of):
             line = lines[name]
             xs = rows[x].to_numpy(float)
             ys = np.where(rows["diverged_rate"] > MAJORITY, np.nan, rows[f"{column}_median"].to_numpy(float))
-            _same(line.get_xdata(), xs)
-            _same(line.get_ydata(), ys)
+            _same(line.get_xdata(), xs, f"{name} against {x}: x")
+            _same(line.get_ydata(), ys, f"{name} against {x}: the median {column}")
             colour = _colour(line)
             ok = np.isfinite(ys)
             filled = ok & (rows["settled_rate"].to_numpy() >= 0.5)
@@ -144,8 +149,9 @@ def check_curves(fig, table, x, grid, column, title_of):
             drawn_filled = [m for m in markers if to_rgba(m.get_markerfacecolor()) == colour]
             drawn_hollow = [m for m in markers if to_rgba(m.get_markerfacecolor()) == to_rgba("white")]
             assert sum(len(m.get_xdata()) for m in drawn_filled) == filled.sum()
-            _same(np.concatenate([m.get_xdata() for m in drawn_filled] or [[]]), xs[filled])
-            _same(np.concatenate([m.get_xdata() for m in drawn_hollow] or [[]]), xs[ok & ~filled])
+            _same(np.concatenate([m.get_xdata() for m in drawn_filled] or [[]]), xs[filled], f"{name}: filled markers")
+            _same(np.concatenate([m.get_xdata() for m in drawn_hollow] or [[]]), xs[ok & ~filled],
+                  f"{name}: hollow markers")
             band = [c for c in top.collections if to_rgba(c.get_facecolor()[0])[:3] == colour[:3]
                     and len(c.get_paths())]
             vertices = {tuple(np.round(v, 12)) for c in band for p in c.get_paths() for v in p.vertices}
@@ -163,7 +169,7 @@ def check_curves(fig, table, x, grid, column, title_of):
                       and line.get_label().startswith((f"{mech}:", f"{mech} (reference):"))]
             assert len(across) == 1, mech
             if np.isfinite(median):
-                _same(across[0].get_ydata(), [median, median])
+                _same(across[0].get_ydata(), [median, median], f"{mech}'s line across")
     assert seen == len(panels)
 
 

@@ -144,7 +144,8 @@ def apply(mutant: Mutant, copy: Path):
 
 def run_tests(copy: Path, tests, workers: int, timeout: float):
     """(pytest's exit code, the failing tests, seconds) for `tests` run in `copy`."""
-    env = {**os.environ, "PYTHONPATH": str(copy)}
+    # COLUMNS: pytest cuts its summary lines (and so the reasons) to the terminal's width.
+    env = {**os.environ, "PYTHONPATH": str(copy), "COLUMNS": "400"}
     env.pop("PYTEST_ADDOPTS", None)
     command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-n", str(workers),
                "-o", "addopts=", *(["--dist", "loadfile"] if workers else []), "-rfE", *tests]
@@ -153,10 +154,14 @@ def run_tests(copy: Path, tests, workers: int, timeout: float):
         done = subprocess.run(command, cwd=copy, env=env, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
         return None, ["(timed out)"], time.perf_counter() - start
-    failed = sorted(set(re.findall(r"^(?:FAILED|ERROR) (\S+)", done.stdout, flags=re.M)))
+    # pytest's short summary (-rfE): "FAILED node - the assertion's first line" (ERROR: a fixture failed).
+    failed = {}
+    for kind, node, why in re.findall(r"^(FAILED|ERROR) (\S+)(?: - (.*))?$", done.stdout, flags=re.M):
+        failed.setdefault(node, f"{'error: ' if kind == 'ERROR' else ''}{why.strip()[:160]}")
     if done.returncode not in (0, 1) and not failed:
-        failed = [done.stdout.strip().splitlines()[-1] if done.stdout.strip() else done.stderr.strip()[-200:]]
-    return done.returncode, failed, time.perf_counter() - start
+        failed = {"(no test ran)": done.stdout.strip().splitlines()[-1] if done.stdout.strip()
+                  else done.stderr.strip()[-200:]}
+    return done.returncode, dict(sorted(failed.items())), time.perf_counter() - start
 
 
 def main(argv=None):
@@ -199,6 +204,8 @@ def main(argv=None):
             rows.append((m, caught, failed, seconds))
             print(f"{m.name}: {'caught' if caught else 'MISSED'} in {seconds:.0f} s"
                   + (f" by {len(failed)}: {', '.join(failed)}" if failed else ""), flush=True)
+            for node, why in failed.items():
+                print(f"    {node}: {why}", flush=True)
             shutil.rmtree(copy)
     print()
     print("| mutant | change | caught | failing tests |")

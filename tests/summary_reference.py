@@ -262,7 +262,12 @@ def compare(written: pd.DataFrame, expected: pd.DataFrame, rtol=1e-12, atol=1e-1
         a, b = written[name].to_numpy(), expected[name].to_numpy()
         if pd.api.types.is_numeric_dtype(written[name]) and pd.api.types.is_numeric_dtype(expected[name]) \
                 and not pd.api.types.is_bool_dtype(written[name]):
-            np.testing.assert_allclose(a.astype(float), b.astype(float), rtol=rtol, atol=atol, err_msg=name)
+            x, y = a.astype(float), b.astype(float)
+            with np.errstate(invalid="ignore"):
+                same = (np.isnan(x) & np.isnan(y)) | (x == y) | (np.abs(x - y) <= atol + rtol * np.abs(y))
         else:
-            same = [(x == y) or (pd.isna(x) and pd.isna(y)) for x, y in zip(a, b)]
-            assert all(same), f"{name}: {[(x, y) for x, y, s in zip(a, b, same) if not s][:5]}"
+            same = np.array([(x == y) or (pd.isna(x) and pd.isna(y)) for x, y in zip(a, b)])
+        if not same.all():
+            i = int(np.flatnonzero(~same)[0])
+            raise AssertionError(f"summary.csv's {name} is not its definition's in {int((~same).sum())} of "
+                                 f"{len(same)} rows (row {i}: written {a[i]!r}, defined {b[i]!r})")
