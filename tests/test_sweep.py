@@ -282,8 +282,11 @@ def test_tables_have_the_documented_columns_and_rows(reference_run):
 
 
 def test_runs_agree_with_a_direct_simulation(reference_run):
-    # Replicate r of paper:G1 is ej.simulate on G1 with the initial state drawn
-    # from fold_in(key(seed), r), stream 1, as sweep/plan.py documents.
+    # Plumbing: replicate r of paper:G1 is ej.simulate on G1 with the initial state
+    # drawn from fold_in(key(seed), r), stream 1, as sweep/plan.py documents, in the
+    # sweep's float32. At rho = 0 every count is 6 x 30 whatever the trigger does: the
+    # rows against an independent simulator, where the trigger decides, are in
+    # tests/test_sweep_statistics.py.
     import jax
 
     import etc_jax as ej
@@ -474,6 +477,17 @@ def test_plots_are_written_and_non_empty(reference_run):
         assert (reference_run.out_dir / f"{stem}.svg").read_text().lstrip().startswith("<?xml"), stem
     assert sorted(reference_run.meta["figures"]) == sorted(f"{s}.{e}" for s in stems for e in ("png", "svg"))
     assert (reference_run.out_dir / "REPORT.md").exists()
+
+
+def test_figures_draw_the_tables(reference_run):
+    # What the files show, read back from the figures drawn again from the tables on
+    # disk (line data, markers, bands, error bars, reference lines: tests/figure_data.py).
+    import figure_data
+    from etc_jax.sweep import plots
+
+    checked = figure_data.check_sweep_figures(reference_run.out_dir, plots)
+    assert checked == sorted(["rho_triggers", "rho_agent1_events", "tradeoff_paper_G1_N6",
+                              "tradeoff_erdos_renyi_p0.5_N5"])
 
 
 def test_kill_9_in_the_middle_then_resume(tmp_path):
