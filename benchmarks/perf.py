@@ -5,6 +5,7 @@
     python -m benchmarks.perf --only sparse   # edge-list scenarios against N (sparse.csv)
     python -m benchmarks.perf --only located  # grid beside located events (located.csv)
     python -m benchmarks.perf --only dense    # per-scenario dense graphs, N = 12-50 (dense.csv)
+    python -m benchmarks.perf --only integration  # RK4 beside method="dopri5" (integration.csv)
 
 Writes `perf.csv` (the side-by-side table, the ablation of the optimisations),
 `scaling.csv` (batch sizes, chunk sizes, agent counts, with peak memory) and three
@@ -1059,10 +1060,112 @@ def plots(out, main_rows, scaling_rows):
         plt.close(fig)
 
 
+# -- RK4 beside the error-controlled method (`--only integration`) ---------------------------
+# The perf workload (N = 6, G1 and G2, float32) and the stiff case of
+# docs/integration.md (50-agent Erdos-Renyi graphs, p = 0.3, seed 77, float64, where
+# RK4 at dt = 1e-3 diverges within 5 ms), grid and located, each method with its
+# defaults; rows of one case share their steps, so rates compare within a case.
+INTEGRATION_METHODS = ("rk4", "dopri5")
+INTEGRATION_COLUMNS = ["table", "label", "impl", "case", "mechanism", "method", "events", "dtype", "batch", "agents",
+                       "devices", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate", "ratio_vs_rk4",
+                       "triggers_total", "diverged", "diverged_step", "zeno_suspected", "unresolved_steps",
+                       "peak_rss_mb", "load_start", "load_end", "device", "cpu", "cores", "versions", "commit", "date",
+                       "retried", "error", "skipped"]
+
+
+def stiff_scenarios(batch):
+    """The stiff case: replicates 0..batch-1 of 50-agent Erdos-Renyi graphs (p = 0.3,
+    weights and leader weights in [1, 5], 10 % informed), seed 77, float64, drawn
+    as a sweep draws them."""
+    from etc_jax.sweep.config import parse_config
+    from etc_jax.sweep.plan import sample_scenarios
+
+    config = parse_config(dict(name="stiff", seed=77, replicates=batch, T=0.5, dt=DT, dtype="float64",
+                               topology=dict(family="erdos_renyi", agents=50, p=0.3, weights=[1.0, 5.0],
+                                             informed=0.1, leader_weight=[1.0, 5.0]),
+                               mechanism=[dict(kind="adaptive")]))
+    return sample_scenarios(config, config.topologies[0], 50, np.arange(batch))[0]
+
+
+def _etc_jax_integration(case):
+    import jax
+
+    import etc_jax as ej
+
+    if case["case"] == "stiff":
+        sc = stiff_scenarios(case["batch"])
+    else:
+        arrays = workload(case["batch"], case["agents"], "per_scenario")
+        sc = ej.Scenario.from_arrays(**arrays)
+    mech = _mechanism(case["mechanism"])
+    steps, holder = case["steps"], {}
+
+    def call():
+        holder["res"] = jax.block_until_ready(ej.simulate(sc, mech, T=steps * DT, dt=DT, method=case["method"],
+                                                          events=case["events"]))
+
+    first, median, best = _timed(call, case["runs"])
+    res = holder["res"]
+    dev = jax.devices()[0]
+    return dict(compile_s=first - median, run_s=median, run_min_s=best, rate=case["batch"] * steps / median,
+                triggers_total=int(np.asarray(res.triggers).sum()), diverged=int(np.asarray(res.diverged).sum()),
+                diverged_step=int((np.asarray(res.diverged_cause) == "step").sum()),
+                zeno_suspected=int(np.asarray(res.zeno_suspected).sum()),
+                unresolved_steps=int(np.asarray(res.unresolved_steps).sum()),
+                device=f"{dev.platform} x{len(jax.devices())} ({platform.processor() or 'cpu'})")
+
+
+_IMPLS["etc_jax_integration"] = _etc_jax_integration
+
+
+def integration_cases(quick):
+    """Each method on the perf workload (the paper's two rules, grid and located,
+    float32, B = 4096 (1024 located), 2 host devices) and on the stiff case (the
+    adaptive ETM, 16 replicates, grid and located; RK4's runs diverge in the first
+    steps and stop there: its rate there is not comparable)."""
+    cases = []
+    for method in INTEGRATION_METHODS:
+        for mech in MECHANISMS:
+            for events in ("grid", "located"):
+                cases.append(dict(impl="etc_jax_integration", table="integration", case="perf", mechanism=mech,
+                                  method=method, events=events, dtype="float32", devices=2, agents=MAIN_AGENTS,
+                                  batch=MAIN_BATCH if events == "grid" else 1024,
+                                  steps=(100 if quick else 1000) if events == "grid" else (20 if quick else 100),
+                                  runs=3, label=f"etc_jax, {method}, {events} events"))
+        for events in ("grid", "located"):
+            cases.append(dict(impl="etc_jax_integration", table="integration", case="stiff", mechanism="adaptive",
+                              method=method, events=events, dtype="float64", devices=2, agents=50, batch=16,
+                              steps=50 if quick else 500, runs=1,
+                              label=f"etc_jax, {method}, {events} events [stiff case]"))
+    return cases
+
+
+def run_integration(out, quick, info):
+    rows = spawn_rows(integration_cases(quick), info, timeout=1800)
+    rk4 = {(r["case"], r["mechanism"], r["events"]): r["rate"] for r in rows
+           if r.get("rate") and r["method"] == "rk4"}
+    for r in rows:
+        base = rk4.get((r["case"], r["mechanism"], r["events"]))
+        if r.get("rate") and base:
+            r["ratio_vs_rk4"] = r["rate"] / base
+    write_csv(out / "integration.csv", rows, INTEGRATION_COLUMNS)
+    print(f"
+{'implementation':48s} {'mechanism':18s} {'rate (steps/s)':>15s} {'x rk4':>7s} {'diverged':>8s} "
+          f"{'step':>5s} {'unresolved':>10s}")
+    for r in rows:
+        if r.get("error"):
+            print(f"{r['label']:48s} {r['mechanism']:18s}  {r['error']}")
+            continue
+        ratio = format(r["ratio_vs_rk4"], "7.3f") if r.get("ratio_vs_rk4") else ""
+        print(f"{r['label']:48s} {r['mechanism']:18s} {r['rate']:15.3g} {ratio:>7s} {r['diverged']:8d} "
+              f"{r['diverged_step']:5d} {r['unresolved_steps']:10d}")
+    print(f"wrote {out / 'integration.csv'}")
+
+
 # The parts of `--only`: the first three write perf.csv (main, ablation) and scaling.csv;
 # the others each their own CSV.
 TABLE_PARTS = ("main", "ablation", "scaling")
-PARTS = TABLE_PARTS + ("sparse", "located", "dense")
+PARTS = TABLE_PARTS + ("sparse", "located", "dense", "integration")
 
 
 def main(argv=None, prog="python -m benchmarks.perf"):
@@ -1070,7 +1173,7 @@ def main(argv=None, prog="python -m benchmarks.perf"):
     parser.add_argument("--quick", action="store_true", help="fewer steps, runs and scaling points")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default results/perf)")
     parser.add_argument("--only", default=None,
-                        help="comma-separated parts: main, ablation, scaling, sparse, located, dense "
+                        help="comma-separated parts: main, ablation, scaling, sparse, located, dense, integration "
                              "(default: main, ablation, scaling; --quick: main, scaling)")
     parser.add_argument("--replot", action="store_true", help="redraw the plots from the CSV files")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
@@ -1096,7 +1199,8 @@ def main(argv=None, prog="python -m benchmarks.perf"):
     out.mkdir(parents=True, exist_ok=True)
     info = machine()
     print(f"{info['cpu']}, {info['cores']} cores; load average {os.getloadavg()[0]:.2f}; {info['versions']}")
-    separate = {"sparse": run_sparse, "located": run_located, "dense": run_dense}  # each its own CSV
+    separate = {"sparse": run_sparse, "located": run_located, "dense": run_dense,  # each its own CSV
+                "integration": run_integration}
     if not parts & set(TABLE_PARTS):
         for part in PARTS:
             if part in parts and part in separate:

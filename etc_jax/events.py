@@ -22,6 +22,12 @@ integration step and the grid of the metrics; inside one grid step:
    scenario advances there and goes back to 1. Without a root it advances to
    t_{k+1} and the step is done; E at t_{k+1} is carried as the next step's
    trigger (`StepCarry.ahead`), so nothing is evaluated twice.
+   With an error-controlled method (`etc_jax.methods.Dopri5`, docs/integration.md)
+   the search is controlled sub-steps from tau toward t_{k+1} (`_search_substeps`),
+   the triggers sampled on each accepted sub-step's dense output; the first
+   sub-step with a crossing bracketed ends it, the root is refined along that
+   sub-step's dense output and the state there is one step without control
+   from the sub-step's start (`_advance_substep`), then the same polish.
 3. Zeno cap: at most `cap` located instants per grid step and scenario (the
    instant t_k and cascade rounds do not count). When one more root is found,
    the rest of the step falls back to the grid rule (one step to t_{k+1} with the
@@ -79,9 +85,10 @@ import jax.numpy as jnp
 from jax import lax
 from jax.custom_batching import custom_vmap
 
+from . import methods as _methods
 from ._batch_last import per_scenario
-from .step import (StepCarry, StepInfo, fire, freeze, initial_carry as _grid_initial_carry, integrate, rhs,
-                   stage_loop as _stage_loop, stages, trigger_values)
+from .step import (StepCarry, StepInfo, fire, freeze, initial_carry as _grid_initial_carry, integrate,
+                   integrate_substeps, rhs, stage_loop as _stage_loop, stages, trigger_values)
 
 __all__ = ["located_step", "located_run", "initial_carry", "time_tolerance", "LOCATE_SAMPLES",
            "MAX_ROOT_ITERATIONS", "TIME_TOLERANCE"]
@@ -130,13 +137,22 @@ class _Bracket(NamedTuple):
 
 
 class _Search(NamedTuple):
-    """The search of the rest of the step from the current instant (`_search`)."""
+    """The search of the rest of the step from the current instant (`_search`;
+    `_search_substeps` with an error-controlled method)."""
 
-    ks: Any  # the stages of its RK4 step, for the continuous extension
-    y_end: Any  # y at t_{k+1}
-    e_end: Any  # (N,) E at t_{k+1}
+    ks: Any  # the stages of its RK4 step, for the continuous extension (a sub-step's dense data)
+    y_end: Any  # y at t_{k+1} (error control: at the end of the sub-step with the crossing)
+    e_end: Any  # (N,) E at t_{k+1} (error control: at the end of that sub-step)
     found: Any  # () some sample has some E_i >= 0: `bracket` holds the earliest crossing
     bracket: _Bracket
+    # Error control only (None with a fixed step): the sub-step that holds the
+    # bracket, as offsets from the current instant, and the search's bookkeeping.
+    start: Any = None  # its start
+    stop: Any = None  # its end
+    y_start: Any = None  # y at its start
+    h_next: Any = None  # the controller's proposal after it
+    attempts: Any = None  # () int32 sub-step attempts of this search
+    unresolved: Any = None  # () a forced sub-step failed its tolerance
 
 
 class _Instant(NamedTuple):
@@ -162,6 +178,10 @@ class _Instant(NamedTuple):
     overflow: Any  # () the cap was reached in this step
     iteration: Any  # () searches in this step (a bound against any hang)
     search: Any  # (`_Search`) the search from the current instant (zeros before the first)
+    # Error control only (None with a fixed step):
+    substeps: Any = None  # () int32 sub-step attempts in this step (bounded by `Dopri5.max_substeps`)
+    unresolved: Any = None  # () a forced sub-step of this step failed its tolerance
+    h_next: Any = None  # () the controller's proposal for the next sub-step
 
 
 def _since(k, h, last_event, offset, dt):
@@ -213,6 +233,37 @@ def _extension(sc, mech, dt, k, h0, y0, held, last_event, offset, ks):
     return trig
 
 
+def _sub_extension(sc, mech, method, dt, k, h0, held, last_event, offset, search: _Search):
+    """E along the dense output of the sub-step of `search` (error control), as a
+    function of the offset h from the current instant t_k + h0."""
+    t0 = k * dt + h0
+    since0 = _since(k, h0, last_event, offset, dt)
+    length = search.stop - search.start
+
+    def trig(h):
+        y = method.dense(search.y_start, length, search.ks, (h - search.start) / length)
+        return trigger_values(sc, mech, dt, t0 + h, since0 + h, y, held, located=True)
+
+    return trig
+
+
+def _earliest(hs, es):
+    """From samples at offsets `hs` with E values `es` (the first: the interval's
+    start): (some E_i >= 0 at a sample after the first, the bracket of the earliest
+    such sample: the sample before it and it). Written as masks from the last back."""
+    gs = [jnp.max(e) for e in es]
+    found = jnp.zeros((), bool)
+    lo, glo, hi, ghi, e_hi = hs[0], gs[0], hs[-1], gs[-1], es[-1]
+    for j in range(len(hs) - 1, 0, -1):
+        hit = gs[j] >= 0
+        found = found | hit
+        lo, glo = jnp.where(hit, hs[j - 1], lo), jnp.where(hit, gs[j - 1], glo)
+        hi, ghi = jnp.where(hit, hs[j], hi), jnp.where(hit, gs[j], ghi)
+        e_hi = jnp.where(hit, es[j], e_hi)
+    zero = jnp.zeros((), jnp.int32)
+    return found, _Bracket(lo, glo, hi, ghi, e_hi, zero, zero)
+
+
 def _search(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values, stage_loop=False) -> _Search:
     """The search's RK4 step from t_k + h0 to t_{k+1} (`values`: E at t_k + h0)
     and the triggers at its samples (LOCATE_SAMPLES): the earliest sample with
@@ -239,19 +290,92 @@ def _search(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values, s
         es.append(trig(h))
     hs.append(h_rem)
     es.append(e_end)
-    gs = [jnp.max(e) for e in es]
-    # The earliest sample with some E_i >= 0 (written as masks from the last back).
-    found = jnp.zeros((), bool)
-    lo, glo, hi, ghi, e_hi = hs[0], gs[0], hs[-1], gs[-1], es[-1]
-    for j in range(LOCATE_SAMPLES, 0, -1):
-        hit = gs[j] >= 0
-        found = found | hit
-        lo, glo = jnp.where(hit, hs[j - 1], lo), jnp.where(hit, gs[j - 1], glo)
-        hi, ghi = jnp.where(hit, hs[j], hi), jnp.where(hit, gs[j], ghi)
-        e_hi = jnp.where(hit, es[j], e_hi)
-    zero = jnp.zeros((), jnp.int32)
-    return _Search(ks=ks, y_end=y_end, e_end=e_end, found=found & (h_rem > 0),
-                   bracket=_Bracket(lo, glo, hi, ghi, e_hi, zero, zero))
+    # The earliest sample with some E_i >= 0.
+    found, bracket = _earliest(hs, es)
+    return _Search(ks=ks, y_end=y_end, e_end=e_end, found=found & (h_rem > 0), bracket=bracket)
+
+
+class _SubSearch(NamedTuple):
+    """The loop state of `_search_substeps`."""
+
+    tau: Any  # offset of the next sub-step's start from the current instant
+    y: Any  # y there
+    k1: Any  # f there (FSAL)
+    h: Any  # the proposed sub-step
+    e: Any  # (N,) E there
+    attempts: Any
+    unresolved: Any
+    found: Any
+    bracket: _Bracket
+    start: Any  # the last sub-step taken: its start, end, y at its start and its dense data
+    stop: Any
+    y_start: Any
+    data: Any
+
+
+def _search_substeps(sc, mech, method, dt, k, h0, y0, held, last_event, offset, values, h_next, used,
+                     active) -> _Search:
+    """The search of the rest of the step from t_k + h0 with an error-controlled
+    `method`: controlled sub-steps toward t_{k+1} (at most `method.max_substeps`
+    attempts in the grid step, `used` of them taken already; the last forced to
+    t_{k+1}), and after each accepted one the triggers at LOCATE_SAMPLES points of
+    its dense output (`values`: E at t_k + h0). The first sub-step with a crossing
+    bracketed ends the search; without one it ends at t_{k+1}. Nothing is searched
+    where `active` is False (a scenario done with the step)."""
+    h_rem = dt - h0
+    t0 = k * dt + h0
+    since0 = _since(k, h0, last_event, offset, dt)
+    since_end = _since(k + 1, 0.0, last_event, offset, dt)
+    def f(s, z):
+        return rhs(sc, mech, dt, s, z, held)
+
+    budget = method.max_substeps - used
+
+    def trig(h, y, at_end=False):
+        # The end of the step is evaluated as the next step's instant t_{k+1} sees it.
+        t = jnp.where(at_end, (k + 1) * dt, t0 + h)
+        since = jnp.where(at_end, since_end, since0 + h)
+        return trigger_values(sc, mech, dt, t, since, y, held, located=True)
+
+    def work(s):
+        return ~s.found & (s.tau < h_rem)
+
+    def body(s):
+        forced = s.attempts >= budget - 1
+        length, last, y1, accept, h_new, failed, data = _methods.attempt(method, f, t0 + s.tau, s.y, s.k1, s.h,
+                                                                         h_rem - s.tau, forced)
+        stop = jnp.where(last, h_rem, s.tau + length)
+        hs, es = [s.tau], [s.e]
+        for j in range(1, LOCATE_SAMPLES):
+            theta = j / LOCATE_SAMPLES
+            hs.append(s.tau + length * theta)
+            es.append(trig(hs[-1], method.dense(s.y, length, data, theta)))
+        e_stop = trig(stop, y1, at_end=last)
+        hs.append(stop)
+        es.append(e_stop)
+        found, bracket = _earliest(hs, es)
+        # The sub-step's data is kept whether or not it was accepted: it is read only
+        # where a crossing was found, which needs an accepted sub-step.
+        return _SubSearch(tau=jnp.where(accept, stop, s.tau), y=_where(accept, y1, s.y),
+                          k1=_where(accept, method.first_stage(data), s.k1), h=h_new,
+                          e=jnp.where(accept, e_stop, s.e), attempts=s.attempts + 1,
+                          unresolved=s.unresolved | failed, found=found & accept, bracket=bracket,
+                          start=s.tau, stop=stop, y_start=s.y, data=data)
+
+    dtype = jnp.result_type(h_rem)
+    k1 = f(t0, y0)
+    h = jnp.where(jnp.isfinite(h_next) & (h_next > 0), h_next, h_rem).astype(dtype)
+    zero = jnp.zeros((), dtype)
+    _, bracket = _earliest([zero, zero], [values, values])
+    data = jax.eval_shape(lambda: method.step(f, t0, y0, h_rem, k1)[2])
+    start = _SubSearch(tau=jnp.where(active, zero, h_rem), y=y0, k1=k1, h=h, e=values,
+                       attempts=jnp.zeros((), jnp.int32), unresolved=jnp.zeros((), bool),
+                       found=jnp.zeros((), bool), bracket=bracket, start=zero, stop=zero, y_start=y0,
+                       data=jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), data))
+    end = lax.while_loop(work, body, start)
+    return _Search(ks=end.data, y_end=end.y, e_end=end.e, found=end.found & (h_rem > 0), bracket=end.bracket,
+                   start=end.start, stop=end.stop, y_start=end.y_start, h_next=end.h, attempts=end.attempts,
+                   unresolved=end.unresolved)
 
 
 def _refine(trig, found, bracket: _Bracket, tol_h) -> _Bracket:
@@ -320,11 +444,11 @@ def _fire(mech, gate, mask, k, h, y, dt, slack, state: _Instant):
                           fired_here=state.fired_here | mask)
 
 
-def initial_carry(sc, mech, gate, metrics, dt, k0, last_event) -> StepCarry:
+def initial_carry(sc, mech, gate, metrics, dt, k0, last_event, method="rk4") -> StepCarry:
     """`step.initial_carry` for located events (ideal channel only: `simulate`
     refuses a channel with them): `ahead` holds the trigger values E at t_0 (not
     the gate's weights) and each agent's event offset is 0."""
-    carry = _grid_initial_carry(sc, mech, gate, metrics, dt, k0, last_event)
+    carry = _grid_initial_carry(sc, mech, gate, metrics, dt, k0, last_event, method=method)
     offset = jnp.zeros(sc.x.shape, sc.dtype)
     values = trigger_values(sc.at_step(k0, dt), mech, dt, k0 * dt, _since(k0, 0.0, last_event, offset, dt), carry.ode,
                             carry.held, located=True)
@@ -337,7 +461,7 @@ class _Setting(NamedTuple):
     sc: Any  # the scenario of the current grid step (`Scenario.at_step`)
     mech: Any
     gate: Any
-    method: str
+    method: Any  # an `etc_jax.methods` object
     dt: Any
     cap: int
     stage_loop: bool  # the search's RK4 stages as a loop (`_search`)
@@ -372,9 +496,21 @@ def _step_start(sc, mech, method, dt, carry: StepCarry):
         located=jnp.zeros((), jnp.int32), events=zeros, min_gap=jnp.asarray(jnp.inf, dtype),
         short_gaps=zeros, done=carry.diverged, overflow=jnp.zeros((), bool), iteration=jnp.zeros((), jnp.int32),
         search=None)
-    shapes = jax.eval_shape(lambda s: _search(sc, mech, method, dt, k, s.h, s.y, s.held, s.last_event, s.offset,
-                                              s.values), start)
+    if method.adaptive:
+        start = start._replace(substeps=jnp.zeros((), jnp.int32), unresolved=jnp.zeros((), bool),
+                               h_next=carry.substep)
+    shapes = jax.eval_shape(lambda s: _search_from(sc, mech, method, dt, k, s), start)
     return sc, start._replace(search=jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), shapes))
+
+
+def _search_from(sc, mech, method, dt, k, s: _Instant, stage_loop=False) -> _Search:
+    """The search of the rest of the step from the current instant of `s` (after
+    its cascade): `_search`, or `_search_substeps` with error control."""
+    if method.adaptive:
+        return _search_substeps(sc, mech, method, dt, k, s.h, s.y, s.held, s.last_event, s.offset, s.values,
+                                s.h_next, s.substeps, ~s.done)
+    return _search(sc, mech, method, dt, k, s.h, s.y, s.held, s.last_event, s.offset, s.values,
+                   stage_loop=stage_loop)
 
 
 def _has_work(s: _Instant, cap):
@@ -428,15 +564,18 @@ def _begin(setting: _Setting, k, s: _Instant) -> _Instant:
     which nothing reads once a scenario is done."""
     sc, mech, method, dt = setting.sc, setting.mech, setting.method, setting.dt
     c = _cascade(setting, k, s)
-    search = _search(sc, mech, method, dt, k, c.h, c.y, c.held, c.last_event, c.offset, c.values,
-                     stage_loop=setting.stage_loop)
+    search = _search_from(sc, mech, method, dt, k, c, stage_loop=setting.stage_loop)
     # Masks on the fields that differ only: a select per leaf of the whole state
     # (the search's stages included) was a large share of an instant's operations.
     # A scenario that came done is unchanged by the cascade (it has no rounds).
     ends = ~search.found & ~s.done
-    return c._replace(h=jnp.where(ends, jnp.asarray(dt, sc.dtype), c.h), y=_where(ends, search.y_end, c.y),
-                      values=jnp.where(ends, search.e_end, c.values), done=c.done | ends,
-                      iteration=c.iteration + 1, search=search)
+    c = c._replace(h=jnp.where(ends, jnp.asarray(dt, sc.dtype), c.h), y=_where(ends, search.y_end, c.y),
+                   values=jnp.where(ends, search.e_end, c.values), done=c.done | ends,
+                   iteration=c.iteration + 1, search=search)
+    if method.adaptive:  # (a scenario that came done searched nothing)
+        c = c._replace(substeps=c.substeps + search.attempts, unresolved=c.unresolved | search.unresolved,
+                       h_next=jnp.where(s.done, c.h_next, search.h_next))
+    return c
 
 
 def _polish(setting: _Setting, k, s: _Instant, h_root, e_root):
@@ -446,11 +585,32 @@ def _polish(setting: _Setting, k, s: _Instant, h_root, e_root):
     every event by up to ~1e-7 of its time scale in float64 and, through the held
     values, the states after it."""
     sc, mech, method, dt = setting.sc, setting.mech, setting.method, setting.dt
-    dtype = sc.dtype
     t0 = k * dt + s.h
     # Straight-line RK4 (`stages`), not `integrate`'s loop over stages: in the queue's
     # few scenarios the loop's copies of its state cost more than it saves.
     _, y_root = stages(sc, mech, method, t0, s.y, h_root, s.held, dt=dt)
+    return _newton(setting, k, s, h_root, e_root, y_root)
+
+
+def _polish_substep(setting: _Setting, k, s: _Instant, h_root, e_root):
+    """`_polish` with error control: the state at the root is one step without
+    control from the start of the sub-step that holds the root (of order 5
+    between events, as the sub-step itself)."""
+    sc, mech, method, dt = setting.sc, setting.mech, setting.method, setting.dt
+    search = s.search
+    t0 = k * dt + s.h
+    f = lambda z_t, z: rhs(sc, mech, dt, z_t, z, s.held)  # noqa: E731
+    # Its first stage is the sub-step's (FSAL: f at the sub-step's start).
+    y_root, _, _ = method.step(f, t0 + search.start, search.y_start, h_root - search.start, search.ks.ks[0])
+    return _newton(setting, k, s, h_root, e_root, y_root)
+
+
+def _newton(setting: _Setting, k, s: _Instant, h_root, e_root, y_root):
+    """The polish of `_polish`: one Newton step of the crossing trigger along the
+    flow's tangent at the state `y_root` at the root found."""
+    sc, mech, dt = setting.sc, setting.mech, setting.dt
+    dtype = sc.dtype
+    t0 = k * dt + s.h
     f_root = rhs(sc, mech, dt, t0 + h_root, y_root, s.held)
 
     def along(delta):  # E at h_root + delta along the flow's tangent
@@ -491,10 +651,40 @@ def _advance(setting: _Setting, k, s: _Instant) -> _Instant:
                       overflow=s.overflow | over)
 
 
+def _advance_substep(setting: _Setting, k, s: _Instant) -> _Instant:
+    """`_advance` with error control: the root along the dense output of the
+    sub-step that holds it, the state there from that sub-step's start
+    (`_polish_substep`). At the cap the rest of the step is integrated without
+    locating (controlled sub-steps from that sub-step's end to t_{k+1}, within
+    the step's bound of sub-steps), the step flagged."""
+    sc, mech, method, dt, cap = setting.sc, setting.mech, setting.method, setting.dt, setting.cap
+    tol_h, _ = _tolerances(sc.dtype, dt)
+    search = s.search
+    trig = _sub_extension(sc, mech, method, dt, k, s.h, s.held, s.last_event, s.offset, search)
+    b = _refine(trig, search.found, search.bracket, tol_h)
+    h_root, y_root, values = _polish_substep(setting, k, s, b.hi, b.e_hi)
+    over = s.located >= cap
+    h_rem = dt - s.h
+    rest = integrate_substeps(sc, mech, method, k * dt + s.h + search.stop, search.y_end, h_rem - search.stop,
+                              s.held, search.h_next, method.max_substeps - s.substeps, over & ~s.done, dt=dt)
+    e_rest = trigger_values(sc, mech, dt, (k + 1) * dt, _since(k + 1, 0.0, s.last_event, s.offset, dt), rest.y,
+                            s.held, located=True)
+    return s._replace(h=jnp.where(over, jnp.asarray(dt, sc.dtype), s.h + h_root),
+                      y=_where(over, rest.y, y_root), values=jnp.where(over, e_rest, values),
+                      located=s.located + (~over).astype(jnp.int32), done=s.done | over,
+                      overflow=s.overflow | over, substeps=s.substeps + rest.attempts,
+                      unresolved=s.unresolved | rest.unresolved, h_next=jnp.where(over, rest.h_next, s.h_next))
+
+
+def _advance_from(setting: _Setting, k, s: _Instant) -> _Instant:
+    """`_advance`, or `_advance_substep` with error control."""
+    return (_advance_substep if setting.method.adaptive else _advance)(setting, k, s)
+
+
 def _instant(setting: _Setting, k, s: _Instant) -> _Instant:
     """One located instant from a scenario with a crossing bracketed: go there
     (`_advance`), fire its cascade and search the rest of the step (`_begin`)."""
-    return _begin(setting, k, _advance(setting, k, s))
+    return _begin(setting, k, _advance_from(setting, k, s))
 
 
 def _step_end(metrics, bound, carry: StepCarry, state: _Instant):
@@ -505,12 +695,12 @@ def _step_end(metrics, bound, carry: StepCarry, state: _Instant):
     y_next, e_next, diverged, blew_up = freeze(state.y, y0, bound, carry.diverged)
     info = StepInfo(k=k, fire=state.events > 0, last_event=carry.last_event, ode=y_next, error=e_next,
                     diverged=diverged, blew_up=blew_up, overflow=state.overflow, events=state.events,
-                    min_gap=state.min_gap, short_gaps=state.short_gaps)
+                    min_gap=state.min_gap, short_gaps=state.short_gaps, unresolved=state.unresolved)
     metric_states = tuple(m.update(s, info) for m, s in zip(metrics, carry.metrics))
     # The event offsets are kept relative to each agent's own last step.
     new = carry._replace(step=k + 1, ode=y_next, held=state.held, last_event=state.last_event,
                          event_offset=state.offset, diverged=diverged, ahead=state.values,
-                         metrics=metric_states)
+                         metrics=metric_states, substep=state.h_next)
     return new, state.events
 
 
@@ -522,13 +712,20 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
     batch larger than it, the instants of the others run in a work queue
     (`_instants`); else a loop of `_instant` masked over the batch."""
     k, y0 = carry.step, carry.ode
+    method = _methods.get(method)
     sc, start = _step_start(sc, mech, method, dt, carry)
     if mech.continuous_hold:
         # Continuous communication: the grid step with held values following the state.
         _, slack = _tolerances(sc.dtype, dt)
         mask = ((start.values >= 0) | start.force) & ~carry.diverged
         state = _fire(mech, gate, mask, k, start.h, y0, dt, slack, start)
-        y_end = integrate(sc, mech, method, k * dt, y0, dt, state.held, options, dt=dt, follow=True)
+        if method.adaptive:
+            solved = integrate_substeps(sc, mech, method, k * dt, y0, dt, state.held, state.h_next,
+                                        method.max_substeps, ~carry.diverged, dt=dt, follow=True)
+            y_end = solved.y
+            state = state._replace(unresolved=solved.unresolved, h_next=solved.h_next)
+        else:
+            y_end = integrate(sc, mech, method, k * dt, y0, dt, state.held, options, dt=dt, follow=True)
         state = state._replace(h=jnp.asarray(dt, sc.dtype), y=y_end)
         offset_end = _since(k + 1, 0.0, state.last_event, state.offset, dt)
         values = trigger_values(sc, mech, dt, (k + 1) * dt, offset_end, y_end, state.held, located=True)
@@ -555,7 +752,7 @@ def _step_instants(setting: _Setting, k, start: _Instant) -> _Instant:
     the search outside the loop), at the price of `_advance` masked off for the
     whole batch in that first iteration."""
     def body(s):
-        return _begin(setting, k, _where_instant(s.iteration > 0, _advance(setting, k, s), s))
+        return _begin(setting, k, _where_instant(s.iteration > 0, _advance_from(setting, k, s), s))
 
     return lax.while_loop(lambda s: _has_work(s, setting.cap), body, start)
 
@@ -734,6 +931,7 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
     the metrics) and start, masked. Not for `Mechanism.continuous_hold` rules (one
     iteration per step: `located_step`).
     """
+    method = _methods.get(method)
     k_end = carry.step + length
     count = per_scenario(jnp.zeros(carry.ode.x.shape, jnp.int32), carry.ode.x)  # see `simulator._simulate_one`
 
@@ -753,7 +951,7 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
     def body(state):
         carry, s, count = state
         k = carry.step
-        s = _where_instant(_has_work(s, cap), _advance(setting_at(k), k, s), s)
+        s = _where_instant(_has_work(s, cap), _advance_from(setting_at(k), k, s), s)
         # A scenario done with its step ends it and starts the next; either way the
         # search goes on from where it now is (one search per iteration).
         ended = ~_has_work(s, cap)

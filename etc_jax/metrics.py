@@ -20,7 +20,8 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from .step import End, Start, ode_error
+from . import methods
+from .step import End, Start, ode_error, step_check
 
 __all__ = [
     "Start",
@@ -34,6 +35,8 @@ __all__ = [
     "ControlEnergy",
     "CouplingGain",
     "EventCap",
+    "Integration",
+    "CAUSES",
     "exact_metrics",
     "NO_GAP",
 ]
@@ -180,24 +183,74 @@ class CouplingGain(NamedTuple):
 class EventCap(NamedTuple):
     """`event_overflow` (int32: grid steps where the cap of located events per
     step was reached and the rest of the step fell back to the grid rule) and
-    `zeno_suspected` (bool: that happened at least once, so events may accumulate
-    and the counts no longer measure the continuous-time rule). On the grid there
-    is no cap (`StepInfo.overflow` is None): 0 and False."""
+    `zeno_suspected` (bool: that happened at least once in a step that did not
+    diverge, so events may accumulate and the counts no longer measure the
+    continuous-time rule). A state that blows up inside a step crosses a trigger
+    again and again: that step's overflow counts in `event_overflow` (the raw
+    count) but not for `zeno_suspected`, and the simulator also clears the flag of
+    a run whose divergence was the step's (`Integration`, `diverged_cause`
+    "step"; docs/integration.md, "Zeno flags"). On the grid there is no cap
+    (`StepInfo.overflow` is None): 0 and False."""
 
     def init(self, start):
-        return jnp.zeros((), jnp.int32)
+        return (jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
 
-    def update(self, overflow, info):
+    def update(self, state, info):
+        overflow, zeno = state
         if info.overflow is None:
-            return overflow
-        return overflow + info.overflow.astype(jnp.int32)
+            return state
+        return (overflow + info.overflow.astype(jnp.int32), zeno + (info.overflow & ~info.blew_up).astype(jnp.int32))
 
-    def finalize(self, overflow, end):
-        return dict(zeno_suspected=overflow > 0, event_overflow=overflow)
+    def finalize(self, state, end):
+        overflow, zeno = state
+        return dict(zeno_suspected=zeno > 0, event_overflow=overflow)
 
 
-def exact_metrics(tol, located: bool = False) -> tuple:
+# `diverged_cause`: the codes inside a program and their names in results.
+CAUSES = ("", "step", "state")
+NO_CAUSE, CAUSE_STEP, CAUSE_STATE = 0, 1, 2
+
+
+class Integration(NamedTuple):
+    """`unresolved_steps` (int32: grid steps where an error-controlled method
+    forced a sub-step that failed its tolerance; 0 with a fixed step) and
+    `diverged_cause` (int32 code of `CAUSES`, named on the host: "" where the run
+    did not diverge, "step" where the integrator's step was too large for the
+    dynamics it met, "state" where the solution itself grew past the bound with
+    the step resolved). docs/integration.md, "Divergence causes".
+
+    The step that diverged is judged once, at the end of the run: with an
+    error-controlled method, by whether that grid step had a sub-step forced
+    unresolved (its estimate failed or the bound of sub-steps was reached); with
+    a fixed step (RK4, Euler), by `etc_jax.step.step_check` from the state the
+    freeze kept (the step's start) and the held values of that step.
+    """
+
+    method: Any  # an `etc_jax.methods` object
+
+    def init(self, start):
+        return (jnp.zeros((), jnp.int32), jnp.asarray(-1, jnp.int32), jnp.zeros((), bool))
+
+    def update(self, state, info):
+        count, blown_step, blown_unresolved = state
+        unresolved = jnp.zeros((), bool) if info.unresolved is None else info.unresolved
+        return (count + unresolved.astype(jnp.int32), jnp.where(info.blew_up, info.k, blown_step),
+                jnp.where(info.blew_up, unresolved, blown_unresolved))
+
+    def finalize(self, state, end):
+        count, blown_step, blown_unresolved = state
+        if self.method.adaptive:
+            step_cause = blown_unresolved
+        else:
+            sc = end.sc.at_step(jnp.maximum(blown_step, 0), end.dt)
+            step_cause = ~step_check(sc, end.mech, self.method, blown_step * end.dt, end.ode, end.dt, end.held)
+        cause = jnp.where(end.diverged, jnp.where(step_cause, CAUSE_STEP, CAUSE_STATE), NO_CAUSE)
+        return dict(unresolved_steps=count, diverged_cause=cause.astype(jnp.int32))
+
+
+def exact_metrics(tol, located: bool = False, method="rk4") -> tuple:
     """The metrics of `SimulationResult`, with settling tolerance `tol`;
-    `located`: for events located in continuous time (`etc_jax.events`)."""
+    `located`: for events located in continuous time (`etc_jax.events`);
+    `method`: the integration method (`etc_jax.methods`, or its name)."""
     return (Triggers(), InterEvent(located), Settling(tol), MaxError(), FinalError(), Divergence(),
-            ControlEnergy(), CouplingGain(), EventCap())
+            ControlEnergy(), CouplingGain(), EventCap(), Integration(methods.get(method)))

@@ -45,6 +45,7 @@ from jax import lax
 
 from . import channel as _channel
 from . import events as _events
+from . import methods as _methods
 from . import metrics as _metrics
 from . import sharding
 from ._batch_last import any_in_batch, per_scenario, vmap_last
@@ -68,7 +69,7 @@ __all__ = [
     "DIVERGENCE_BOUND",
 ]
 
-METHODS = ("rk4", "euler")
+METHODS = _methods.NAMES
 # When triggers are checked: at grid times only, or located in continuous time.
 EVENTS = ("grid", "located")
 # Located events: at most this many events per grid step and scenario; at the cap
@@ -118,8 +119,12 @@ class SimulationResult(NamedTuple):
     min_inter_event: Any  # smallest gap between two broadcasts of one agent; inf if none
     resolution_limited: Any  # (N,) broadcasts exactly one step after the previous one
     lost: Any  # (N,) int32, broadcasts lost by the channel (0 on the ideal channel)
-    zeno_suspected: Any  # located events: the cap per step was reached at least once (False on the grid)
+    zeno_suspected: Any  # located events: the cap per step was reached in a step that did not diverge, and the
+    # run did not diverge with cause "step" (False on the grid; docs/integration.md, "Zeno flags")
     event_overflow: Any  # int32, grid steps where the cap of located events was reached (0 on the grid)
+    diverged_cause: Any  # "" (not diverged), "step" (the integrator's step did not resolve the dynamics) or
+    # "state" (the solution grew past the bound with the step resolved); docs/integration.md
+    unresolved_steps: Any  # int32, grid steps where method="dopri5" forced a sub-step that failed its tolerance
     control_energy: Any  # integral of sum_i u_i^2 dt
     gain: Any  # the constant coupling gain used (NaN when adaptive)
     final_state: FinalState
@@ -138,6 +143,9 @@ def simulate(
     dt: float = 1e-3,
     *,
     method: str = "rk4",
+    rtol: float | None = None,
+    atol: float | None = None,
+    max_substeps: int | None = None,
     events: str = "grid",
     max_events_per_step: int = MAX_EVENTS_PER_STEP,
     record_every: int | None = None,
@@ -176,6 +184,16 @@ def simulate(
     "located" finds each trigger's instant in continuous time, with at most
     `max_events_per_step` located events per grid step and scenario (README,
     "Located events").
+
+    `method`: "rk4" (default) or "euler", one fixed step per grid step (between
+    located events, one step per interval); or "dopri5", Dormand-Prince 5(4) with
+    error control in sub-steps inside each grid step, to relative and absolute
+    tolerances `rtol` and `atol` (defaults `etc_jax.methods.DEFAULT_RTOL`, 1e-6,
+    and `DEFAULT_ATOL`, 1e-8), at most `max_substeps` attempts per grid step
+    (default `DEFAULT_MAX_SUBSTEPS`, 256): past it the rest of the step is one
+    sub-step without error control, counted in `unresolved_steps`. rtol, atol and
+    max_substeps are for "dopri5" only (an error with a fixed step).
+    docs/integration.md.
     """
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
@@ -184,8 +202,7 @@ def simulate(
     n_steps = grid_steps(T, dt)
     # A switching scenario's dwell is a multiple of dt in both modes (switches at grid times).
     scenario.check_step(dt)
-    if method not in METHODS:
-        raise ValueError(f"method={method!r} is not an option; choose one of {METHODS}")
+    method = _check_method(method, rtol, atol, max_substeps, scenario.dtype)
     if not isinstance(events, str) or events not in EVENTS:
         raise ValueError(f"events={events!r} is not an option; choose one of {EVENTS}")
     if (isinstance(max_events_per_step, bool) or not isinstance(max_events_per_step, (int, np.integer))
@@ -251,7 +268,44 @@ def simulate(
     )
     if batch is None:
         result = jax.tree_util.tree_map(lambda a: a[0], result)
-    return result
+    return result._replace(diverged_cause=_cause_names(result.diverged_cause))
+
+
+def _cause_names(code):
+    """`diverged_cause` as strings ("", "step", "state") on the host; the code as it
+    is while traced (e.g. under `jax.eval_shape`)."""
+    if isinstance(code, (np.ndarray, np.integer)):
+        return np.asarray(_metrics.CAUSES)[code]
+    return code
+
+
+def _check_method(method, rtol, atol, max_substeps, dtype):
+    """The `etc_jax.methods` object of `simulate`'s method arguments, or a one-line
+    ValueError naming the problem."""
+    if not isinstance(method, str) or method not in METHODS:
+        raise ValueError(f"method={method!r} is not an option; choose one of {METHODS}")
+    given = [name for name, value in (("rtol", rtol), ("atol", atol), ("max_substeps", max_substeps))
+             if value is not None]
+    if method != "dopri5":
+        if given:
+            raise ValueError(f"{', '.join(given)} {'is' if len(given) == 1 else 'are'} for method='dopri5' "
+                             f"(error control); method={method!r} has a fixed step")
+        return _methods.get(method)
+    for name, value in (("rtol", rtol), ("atol", atol)):
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+            raise ValueError(f"{name} must be a number, got {value!r}")
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be positive and finite, got {value}")
+    eps = float(np.finfo(dtype).eps)
+    if rtol is not None and rtol < 4 * eps:
+        raise ValueError(f"rtol = {rtol} is below 4 machine epsilons of {np.dtype(dtype).name} ({4 * eps:.3g}), "
+                         f"which no error estimate in that precision can meet")
+    if max_substeps is not None and (isinstance(max_substeps, bool)
+                                     or not isinstance(max_substeps, (int, np.integer)) or max_substeps < 1):
+        raise ValueError(f"max_substeps must be a positive int, got {max_substeps!r}")
+    return _methods.get(method, rtol, atol, max_substeps)
 
 
 def grid_steps(T, dt) -> int:
@@ -355,17 +409,18 @@ def _simulate_one(sc, mech, dt, tol, bound, n_steps, *, method, record_every, op
     `plan`, `links`: its channel (`etc_jax.channel.prepare`), or None; `located`:
     None on the grid, else the cap of located events per step (`etc_jax.events`)."""
     options = ExecutionOptions() if options is None else options
+    method = _methods.get(method)
     gate = HardGate()
-    metrics = _metrics.exact_metrics(tol, located=located is not None)
+    metrics = _metrics.exact_metrics(tol, located=located is not None, method=method)
     link = None if plan is None else (plan, links)
     no_event = jnp.zeros(sc.x.shape, jnp.int32) - 1
     k0 = jnp.zeros((), jnp.int32)
     if located is None:
-        carry = initial_carry(sc, mech, gate, metrics, dt, k0, no_event, link)
+        carry = initial_carry(sc, mech, gate, metrics, dt, k0, no_event, link, method=method)
         step = functools.partial(grid_step, sc, mech, gate, metrics, dt, bound, method, options, link=link)
         run = functools.partial(_run_steps, step, unroll=options.scan_unroll)
     else:
-        carry = _events.initial_carry(sc, mech, gate, metrics, dt, k0, no_event)
+        carry = _events.initial_carry(sc, mech, gate, metrics, dt, k0, no_event, method=method)
         if options.located_one_loop and not mech.continuous_hold:
             run = functools.partial(_events.located_run, sc, mech, gate, metrics, dt, bound, method, options,
                                     cap=located)
@@ -405,10 +460,14 @@ def _simulate_one(sc, mech, dt, tol, bound, n_steps, *, method, record_every, op
 
 def _result(sc, mech, metrics, carry, dt, n_steps, trajectory) -> SimulationResult:
     y = carry.ode
-    end = End(sc, mech, y, carry.diverged, dt, n_steps)
+    end = End(sc, mech, y, carry.diverged, dt, n_steps, held=carry.held)
     fields = {}
     for m, state in zip(metrics, carry.metrics):
         fields.update(m.finalize(state, end))
+    # A run whose state blew up within a step it did not resolve crossed its
+    # triggers again and again in that blow-up: not a Zeno suspect
+    # (docs/integration.md, "Zeno flags"; `event_overflow` keeps the raw count).
+    fields["zeno_suspected"] = fields["zeno_suspected"] & (fields["diverged_cause"] != _metrics.CAUSE_STEP)
     lost = jnp.zeros(y.x.shape, jnp.int32) if carry.channel is None else carry.channel.lost
     return SimulationResult(
         **fields,

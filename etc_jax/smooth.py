@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from . import methods
 from .options import ExecutionOptions
 from .step import End, SigmoidGate, grid_step, initial_carry, ode_error
 
@@ -107,6 +108,8 @@ def smooth_rollout(sc, mech, dt, temperature, target, tol, *, n_steps, method="r
     way for the broadcast count (more threshold, fewer broadcasts) and for the
     settling penalty (through the trajectory).
     """
+    if methods.get(method).adaptive:
+        raise ValueError(f"smooth_rollout has a fixed step: method must be 'rk4' or 'euler', got {method!r}")
     mech = mech.bind(sc)
     gate = SigmoidGate(temperature, frozen=frozen_gate)
     metrics = (SoftBroadcasts(), LateExcess(target, tol, dt))

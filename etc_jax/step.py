@@ -15,7 +15,10 @@ at each t_k:
    the control energy integral) advances over [t, t + h] by one RK4 (or Euler)
    step, the held values constant during it; `advance` does it for a grid step and
    freezes a scenario that diverged (a non-finite state or an error above the
-   bound) at its last finite state.
+   bound) at its last finite state. An error-controlled method
+   (`etc_jax.methods.Dopri5`) takes the grid step in sub-steps instead
+   (`integrate_substeps`; docs/integration.md), the proposed sub-step carried
+   from step to step (`StepCarry.substep`).
 4. every metric (`etc_jax.metrics.Metric`) is updated from a `StepInfo`.
 
 `grid_step` composes these; the exact simulator (`etc_jax.simulator`) and the
@@ -64,6 +67,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from . import channel as _channel
+from . import methods as _methods
 from .mechanisms.base import Snapshot
 from .options import ExecutionOptions
 
@@ -77,6 +81,9 @@ __all__ = [
     "initial_ode",
     "rhs",
     "integrate",
+    "integrate_substeps",
+    "step_error",
+    "step_check",
     "stages",
     "trigger_values",
     "gate_value",
@@ -116,6 +123,10 @@ class StepCarry(NamedTuple):
     # after the start of its step `last_event` (seconds, in [0, dt]); None on the
     # grid, where broadcasts happen at grid times only.
     event_offset: Any = None
+    # An error-controlled method (`etc_jax.methods.Dopri5`): the controller's proposal
+    # for the next sub-step (seconds), carried from grid step to grid step; None with
+    # a fixed-step method, whose carry and programs stay as they were.
+    substep: Any = None
 
 
 class StepInfo(NamedTuple):
@@ -134,6 +145,9 @@ class StepInfo(NamedTuple):
     events: Any = None  # (N,) int32 broadcasts of each agent in [t_k, t_{k+1})
     min_gap: Any = None  # () smallest time between two broadcasts of one agent in the step (inf if none)
     short_gaps: Any = None  # (N,) int32 broadcasts less than dt after the agent's previous one
+    # An error-controlled method: () bool, some sub-step of the step was forced
+    # without meeting the tolerance (`methods.solve`); None with a fixed step.
+    unresolved: Any = None
 
 
 class HardGate(NamedTuple):
@@ -221,22 +235,71 @@ def _axpy(y, a, k):
 
 def integrate(sc, mech, method, t, y: Ode, h, held, options: ExecutionOptions, dt=None,
               sample=None, follow=False) -> Ode:
-    """y at t + h from y at t by one RK4 (or Euler) step, held values constant.
+    """y at t + h from y at t by one RK4 (or Euler) step, held values constant
+    (`method`: a name or an `etc_jax.methods` object of a fixed-step method).
 
     `dt` is the grid step that the mechanism sees (`Snapshot.dt`); default h. A
     sub-interval of a grid step (located events) passes h < dt. `sample`: the
     channel's view of the step (see `rhs`), constant over it; `follow`: see `rhs`.
     """
+    method = _methods.get(method)
+    if method.adaptive:
+        raise ValueError(f"integrate takes a fixed-step method; {method.name} runs as integrate_substeps")
     if stage_loop(options, method, sc):
         rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt, sample=sample, follow=follow)
         return _rk4_loop(rhs_, t, y, h, held)
     return stages(sc, mech, method, t, y, h, held, dt=dt, sample=sample, follow=follow)[1]
 
 
+def integrate_substeps(sc, mech, method, t, y: Ode, span, held, h, budget, active, dt=None, sample=None,
+                       follow=False) -> _methods.Solve:
+    """y at t + span from y at t in sub-steps of an error-controlled `method`
+    (`etc_jax.methods.solve`), held values constant: the first sub-step of proposed
+    length `h`, at most `budget` attempts, the last forced to t + span; nothing is
+    integrated where `active` is False (a diverged scenario). `dt`, `sample`,
+    `follow` as in `integrate`."""
+    rhs_ = functools.partial(rhs, sc, mech, span if dt is None else dt, sample=sample, follow=follow)
+    return _methods.solve(method, lambda s, z: rhs_(s, z, held), t, y, span, h, budget, active)
+
+
+# `step_check`: a fixed step resolves the dynamics where one step of dt and two of
+# dt/2 agree to this relative tolerance in every component (plus the absolute one
+# near zero). Loose on purpose: the question is not accuracy but whether a
+# divergence is the integrator's; the numbers behind them are in
+# docs/integration.md, "Divergence causes".
+STEP_CHECK_RTOL = 1e-2
+STEP_CHECK_ATOL = 1e-6
+
+
+def step_error(sc, mech, method, t, y: Ode, h, held):
+    """The largest component of |y_2 - y_1| / (STEP_CHECK_ATOL + STEP_CHECK_RTOL
+    max(|y|, |y_1|, |y_2|)), with y_1 one fixed step of `method` from (t, y) of
+    length h and y_2 two of h/2 (step doubling): the relative size of the step's
+    own error, about (2^p - 1) / 2^p times the error of y_1 for a method of order
+    p where the step resolves the dynamics, and of order one or non-finite where it
+    does not. Held values constant, as in the step."""
+    method = _methods.get(method)
+    f = lambda s, z: rhs(sc, mech, h, s, z, held)  # noqa: E731
+    one, _, _ = method.step(f, t, y, h)
+    half, _, _ = method.step(f, t, y, h / 2)
+    two, _, _ = method.step(f, t + h / 2, half, h / 2)
+    ratios = jax.tree_util.tree_map(
+        lambda a, b, c: jnp.max(jnp.abs(c - b) / (STEP_CHECK_ATOL + STEP_CHECK_RTOL
+                                                  * jnp.maximum(jnp.abs(a), jnp.maximum(jnp.abs(b), jnp.abs(c))))),
+        y, one, two)
+    return jnp.max(jnp.stack(jax.tree_util.tree_leaves(ratios)))
+
+
+def step_check(sc, mech, method, t, y: Ode, h, held):
+    """Whether one fixed step of `method` of length h from (t, y) resolves the
+    dynamics there (`step_error` <= 1; False where it is not finite)."""
+    return step_error(sc, mech, method, t, y, h, held) <= 1
+
+
 def stage_loop(options: ExecutionOptions, method, sc) -> bool:
     """Whether an RK4 step runs its stages as a loop (`_rk4_loop`): the grid step's
     `integrate` and the located search's `stages(loop=...)` (`ExecutionOptions.stage_loop`)."""
-    return options.stage_loop and method == "rk4" and sc.n_agents <= options.stage_loop_max_agents
+    return options.stage_loop and _methods.get(method).name == "rk4" and sc.n_agents <= options.stage_loop_max_agents
 
 
 def stages(sc, mech, method, t, y: Ode, h, held, dt=None, sample=None, follow=False, loop=False):
@@ -244,12 +307,18 @@ def stages(sc, mech, method, t, y: Ode, h, held, dt=None, sample=None, follow=Fa
     straight-line form of `integrate`; located events keep the stages for the
     step's continuous extension (`etc_jax.events.dense_output`). `loop`: RK4's
     stages as `_rk4_loop`'s loop of four iterations, which also returns them (see
-    `_rk4_loop`: the same operations, rounded alike up to the last bits)."""
+    `_rk4_loop`: the same operations, rounded alike up to the last bits). An
+    error-controlled method (`methods.Dopri5`): (its dense data, y at t + h) of one
+    step without error control. `method`: a name or an `etc_jax.methods` object."""
+    method = _methods.get(method)
     rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt, sample=sample, follow=follow)
-    if loop and method == "rk4":
+    if loop and method.name == "rk4":
         return _rk4_loop(rhs_, t, y, h, held, keep_stages=True)
+    if method.adaptive:  # one step without error control (a located root, `events._polish`)
+        y1, _, data = method.step(lambda s, z: rhs_(s, z, held), t, y, h)
+        return data, y1
     k1 = rhs_(t, y, held)
-    if method == "euler":
+    if method.name == "euler":
         return (k1,), _axpy(y, h, k1)
     half = h / 2
     k2 = rhs_(t + half, _axpy(y, half, k1), held)
@@ -260,39 +329,8 @@ def stages(sc, mech, method, t, y: Ode, h, held, dt=None, sample=None, follow=Fa
     )
 
 
-def _rk4_loop(rhs_, t, y, h, held, keep_stages=False):
-    """Classic RK4 with its four stages as a loop of four iterations: y at t + h,
-    or with `keep_stages` (the stages k_1..k_4, y at t + h) as `stages` returns.
-
-    The same operations as the straight-line form: stage inputs y + (c h) k with
-    c h in {h/2, h/2, h} exactly, and the weighted sum accumulated left to
-    right, ((k1 + 2 k2) + 2 k3) + k4. XLA:CPU compiles the two forms differently
-    and the last bits can differ (measured: the constant-threshold rule's located
-    float32 states by up to 4.8e-7; the adaptive ETM's and the exponential rule's
-    the same bit for bit). Why a loop: in straight-line code XLA:CPU fuses each
-    consumer of a stage with the whole chain of stages before it and recomputes
-    that chain in each (README, "What limits it"); the loop's boundary stores
-    each stage once.
-    """
-    dtype = jnp.result_type(h)
-    c = jnp.asarray([0.0, 0.5, 0.5, 1.0], dtype)
-    w = jnp.asarray([1.0, 2.0, 2.0, 1.0], dtype)
-
-    def stage(state, cw):
-        k_prev, acc = state
-        ci, wi = cw
-        hi = ci * h
-        # Stage 1: y + 0 * 0 = y and 0 + 1 * k1 = k1 exactly.
-        k = rhs_(t + hi, _axpy(y, hi, k_prev), held)
-        acc = jax.tree_util.tree_map(lambda s_, kk: s_ + wi * kk, acc, k)
-        return (k, acc), (k if keep_stages else None)
-
-    zeros = jax.tree_util.tree_map(jnp.zeros_like, y)
-    (_, acc), ks = lax.scan(stage, (zeros, zeros), (c, w))
-    y_next = jax.tree_util.tree_map(lambda yi, a: yi + h / 6 * a, y, acc)
-    if keep_stages:
-        return tuple(jax.tree_util.tree_map(lambda a, j=j: a[j], ks) for j in range(4)), y_next
-    return y_next
+# RK4's stages as a loop (moved to `etc_jax.methods`, unchanged).
+_rk4_loop = _methods.rk4_loop
 
 
 def trigger_values(sc, mech, dt, t, since, y: Ode, held, sample=None, frozen=False, located=False):
@@ -367,12 +405,24 @@ class End(NamedTuple):
     diverged: Any
     dt: Any
     n_steps: Any  # an int, or traced (the simulator's programs serve every T and dt)
+    # The held values at the end: for a diverged scenario those of the step that
+    # diverged (a diverged scenario broadcasts no more), with which
+    # `metrics.Integration` re-examines that step. None where nobody asks.
+    held: Any = None
 
 
-def initial_carry(sc, mech, gate, metrics, dt, k0, last_event, link=None) -> StepCarry:
+def initial_carry(sc, mech, gate, metrics, dt, k0, last_event, link=None, method="rk4") -> StepCarry:
     """The carry at t_0: held values are the initial broadcast values; each metric
     starts from `Start`. With a channel `link`, the initial values are those sent
-    at t = 0 (measured, quantised), held by everybody."""
+    at t = 0 (measured, quantised), held by everybody. An error-controlled
+    `method` proposes the whole grid step dt as its first sub-step."""
+    carry = _initial_carry(sc, mech, gate, metrics, dt, k0, last_event, link)
+    if _methods.get(method).adaptive:
+        carry = carry._replace(substep=jnp.asarray(dt, sc.dtype))
+    return carry
+
+
+def _initial_carry(sc, mech, gate, metrics, dt, k0, last_event, link=None) -> StepCarry:
     y = initial_ode(sc, mech)
     start = Start(sc, mech, y, ode_error(y))
     sc = sc.at_step(k0, dt)
@@ -430,8 +480,18 @@ def grid_step(sc, mech, gate, metrics, dt, bound, method, options: ExecutionOpti
                                                 carry.last_event, carry.channel)
         control_view = trigger_view._replace(
             received=_channel.delivered_at(plan, state, k - params.delay_steps))
-    y_next, e_next, diverged, blew_up = advance(sc, mech, method, t, y, dt, held, bound, carry.diverged,
-                                                options, control_view)
+    method = _methods.get(method)
+    unresolved = substep = None
+    if method.adaptive:
+        if carry.substep is None:
+            raise ValueError(f"method {method.name!r} needs the carry of initial_carry(..., method=...)")
+        solved = integrate_substeps(sc, mech, method, t, y, dt, held, carry.substep, method.max_substeps,
+                                    ~carry.diverged, sample=control_view)
+        y_next, e_next, diverged, blew_up = freeze(solved.y, y, bound, carry.diverged)
+        unresolved, substep = solved.unresolved, solved.h_next
+    else:
+        y_next, e_next, diverged, blew_up = advance(sc, mech, method, t, y, dt, held, bound, carry.diverged,
+                                                    options, control_view)
     if options.trigger_ahead:
         ahead_view = None
         if link is not None:
@@ -441,8 +501,8 @@ def grid_step(sc, mech, gate, metrics, dt, bound, method, options: ExecutionOpti
     else:
         ahead = carry.ahead
     info = StepInfo(k=k, fire=w, last_event=carry.last_event, ode=y_next, error=e_next,
-                    diverged=diverged, blew_up=blew_up)
+                    diverged=diverged, blew_up=blew_up, unresolved=unresolved)
     states = tuple(m.update(s, info) for m, s in zip(metrics, carry.metrics))
     new = StepCarry(step=k + 1, ode=y_next, held=held, last_event=last_event, diverged=diverged,
-                    ahead=ahead, metrics=states, channel=state)
+                    ahead=ahead, metrics=states, channel=state, substep=substep)
     return new, w

@@ -173,6 +173,8 @@ def load_tune_config(path):
         p.fail("topology", "must be one block with one agent count, and dt one value, for tuning")
     if len(config.mechanisms) != 1:
         p.fail("mechanism", "must be exactly one block for tuning (the untuned starting point)")
+    if config.method == "dopri5":  # the smoothed simulator steps once per grid step
+        p.fail("method", "must be 'rk4' or 'euler' for tuning (the smoothed simulator has a fixed step)")
     spec = config.mechanisms[0]
     if spec.grid or spec.drawn:
         p.fail("mechanism[0]", "must have fixed values only (no grid, no draws) for tuning")

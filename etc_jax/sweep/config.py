@@ -156,6 +156,16 @@ class SweepConfig:
     channels: tuple = ()  # ChannelSpec blocks; () is the ideal channel (no channel columns)
     events: tuple[str, ...] = ("grid",)  # trigger modes, a grid axis like dt ("grid", "located")
     max_events_per_step: int = MAX_EVENTS_PER_STEP  # located events: the cap per grid step and scenario
+    # method = "dopri5" only (None: `simulate`'s defaults): tolerances and the bound of
+    # sub-steps per grid step (docs/integration.md)
+    rtol: float | None = None
+    atol: float | None = None
+    max_substeps: int | None = None
+
+    def method_arguments(self) -> dict:
+        """`simulate`'s method, rtol, atol and max_substeps as this config sets them."""
+        extra = {k: getattr(self, k) for k in ("rtol", "atol", "max_substeps") if getattr(self, k) is not None}
+        return dict(method=self.method, **extra)
 
     def channel_blocks(self) -> list:
         """(block index, its grid points) of every [channel] block; [None] without a channel."""
@@ -334,7 +344,7 @@ class _Parser:
     def config(self, data):
         top = {"name", "description", "seed", "replicates", "T", "dt", "dtype", "chunk", "method",
                "tol", "reference", "topology", "initial", "dynamics", "mechanism", "channel", "events",
-               "max_events_per_step"}
+               "max_events_per_step", "rtol", "atol", "max_substeps"}
         self.known("", data, top)
         for required in ("name", "mechanism"):
             if required not in data:
@@ -401,6 +411,21 @@ class _Parser:
         if "located" in events and channels:
             # Located events assume the ideal channel (simulate rejects the pair too).
             self.fail("events", "= 'located' cannot be combined with [channel] blocks; use events = 'grid' there")
+        method = self.string("method", data.get("method", "rk4"), METHODS)
+        dtype = self.string("dtype", data.get("dtype", "float32"), DTYPES)
+        control = {}
+        for key in ("rtol", "atol", "max_substeps"):
+            if key not in data:
+                continue
+            if method != "dopri5":
+                self.fail(key, f"is for method = 'dopri5' (error control); method = {method!r} has a fixed step")
+            if key == "max_substeps":
+                control[key] = self.integer(key, data[key], minimum=1)
+            else:
+                control[key] = self.number(key, data[key], positive=True)
+        eps = {"float32": 2.0**-23, "float64": 2.0**-52}[dtype]
+        if control.get("rtol", 1.0) < 4 * eps:
+            self.fail("rtol", f"= {control['rtol']} is below 4 machine epsilons of {dtype} ({4 * eps:.3g})")
         return SweepConfig(
             name=name,
             description=self.string("description", data.get("description", "")),
@@ -408,9 +433,9 @@ class _Parser:
             replicates=self.integer("replicates", data.get("replicates", 256), minimum=1),
             T=T,
             dt=dt,
-            dtype=self.string("dtype", data.get("dtype", "float32"), DTYPES),
+            dtype=dtype,
             chunk=self.integer("chunk", data.get("chunk", 1024), minimum=1),
-            method=self.string("method", data.get("method", "rk4"), METHODS),
+            method=method,
             tol=self.number("tol", data.get("tol", SETTLING_TOLERANCE), positive=True),
             topologies=topologies,
             initial_position=self.interval("initial.position", initial.get("position", list(PAPER_INITIAL_RANGE))),
@@ -424,6 +449,7 @@ class _Parser:
             channels=channels,
             events=events,
             max_events_per_step=max_events,
+            **control,
         )
 
     def topology(self, key, raw, dts=()):

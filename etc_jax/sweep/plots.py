@@ -72,7 +72,33 @@ def setting_of(config: dict) -> dict:
         # Configs written before located events existed ran on the grid.
         "events": list(config.get("events", ["grid"])),
         "max_events_per_step": config.get("max_events_per_step"),
+        # method = "dopri5": its tolerances (None: simulate's defaults; absent before they existed)
+        "rtol": config.get("rtol"), "atol": config.get("atol"),
     }
+
+
+def _method_text(setting):
+    """'rk4', or 'dopri5 (rtol = 1e-06, atol = 1e-08)'."""
+    method = setting["method"]
+    if method != "dopri5":
+        return method
+    from ..methods import DEFAULT_ATOL, DEFAULT_RTOL
+
+    rtol = setting.get("rtol") if setting.get("rtol") is not None else DEFAULT_RTOL
+    atol = setting.get("atol") if setting.get("atol") is not None else DEFAULT_ATOL
+    return f"{method} (rtol = {rtol:g}, atol = {atol:g})"
+
+
+def diverged_text(row):
+    """'25 % diverged', with the cause where the summary has it: '25 % diverged: step'
+    (every diverged run's cause the step), ': state', or ': step 3, state 1'."""
+    text = f"{percent(row['diverged_rate'])} diverged"
+    if "diverged_step_count" not in row or not np.isfinite(row["diverged_step_count"]):
+        return text
+    step, state = int(row["diverged_step_count"]), int(row["diverged_state_count"])
+    if step and state:
+        return f"{text}: step {step}, state {state}"
+    return f"{text}: {'step' if step else 'state'}" if step or state else text
 
 
 def _modes(setting):
@@ -93,7 +119,7 @@ def setting_line(setting) -> str:
     dts = setting["dt"]
     dt = f"dt = {dts[0]:g} s" if len(dts) == 1 else f"dt in {{{', '.join(f'{d:g}' for d in dts)}}} s"
     return (f"T = {setting['T']:g} s, {dt}{_events_text(setting)}, {setting['replicates']} runs per point, "
-            f"{setting['dtype']}, {setting['method']}; settled: e(t) <= {setting['tol']:g} from some time to T")
+            f"{setting['dtype']}, {_method_text(setting)}; settled: e(t) <= {setting['tol']:g} from some time to T")
 
 
 def block_title(topology, agents, dt, setting, events="grid"):
@@ -308,7 +334,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                     xerr=_errors([row["settled_rate"]], [row["settled_rate_low"]], [row["settled_rate_high"]]),
                     yerr=_errors([row["triggers_ok_median"]], [row["triggers_ok_ci_low"]],
                                  [row["triggers_ok_ci_high"]]), **style)
-                tag = text + (f" ({percent(row['diverged_rate'])} diverged)" if row["diverged_rate"] > 0 else "")
+                tag = text + (f" ({diverged_text(row)})" if row["diverged_rate"] > 0 else "")
                 if tag.strip():
                     labels.append(left.annotate(tag.strip(), (row["settled_rate"], row["triggers_ok_median"]),
                                                 **inward))
@@ -524,7 +550,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             is_ref = mech == reference
             median = row[f"{column}_median"]
             label = (f"{mech}{' (reference)' if is_ref else ''}: median {_count(median)}, "
-                     f"settled {percent(row['settled_rate'])}, diverged {percent(row['diverged_rate'])}")
+                     f"settled {percent(row['settled_rate'])}, {diverged_text(row)}")
             if np.isfinite(median):
                 top.axhline(median, color=c, ls="--", lw=1.2, label=label)
             else:
@@ -553,7 +579,8 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
                             + absent, 80) if absent else [])
         bottom.grid(alpha=0.3)
         bottom.legend(handles=[Line2D([], [], color="0.3", marker="o", ms=3.5, label="settled"),
-                               Line2D([], [], color="0.3", marker="x", ls=":", label="diverged")]
+                               Line2D([], [], color="0.3", marker="x", ls=":",
+                                      label="diverged (any cause; REPORT.md gives each)")]
                       + ([Line2D([], [], color="0.3", ls="--", label=f"{reference} settled")]
                          if reference in set(flat["mechanism"]) else []), fontsize=6.5, loc="best")
         if x == "dt":
@@ -678,7 +705,8 @@ def events_convergence(summary: pd.DataFrame, setting) -> Figure | None:
                     ax.plot(curve["dt"].to_numpy()[bad], curve["triggers_ok_median"].to_numpy()[bad], ls="",
                             marker="x", color=colour, ms=7)
                     notes.append(f"{mode}: most runs diverged at dt = "
-                                 + ", ".join(f"{d:g}" for d in curve["dt"].to_numpy()[bad]))
+                                 + ", ".join(f"{d:g} ({diverged_text(r)})" for d, (_, r) in
+                                             zip(curve["dt"].to_numpy()[bad], curve[bad].iterrows())))
                 if "zeno_suspected_rate" in curve:
                     zeno = curve["zeno_suspected_rate"].to_numpy() > 0
                     if zeno.any():
@@ -707,7 +735,7 @@ def events_convergence(summary: pd.DataFrame, setting) -> Figure | None:
                 ax.legend(fontsize=7, loc="best")
     cap = setting.get("max_events_per_step")
     fig.suptitle(f"{setting['name']}: broadcasts against dt, grid and located events "
-                 f"(T = {setting['T']:g} s, {runs} runs per point, {setting['dtype']}, {setting['method']}"
+                 f"(T = {setting['T']:g} s, {runs} runs per point, {setting['dtype']}, {_method_text(setting)}"
                  + (f", at most {cap} located events per step" if cap else "") + ")\n"
                  "median and 95 % bootstrap interval over the runs that did not diverge; cross: most runs "
                  "diverged (not joined); red ring: some runs reached the cap (zeno_suspected)", fontsize=9)

@@ -135,9 +135,43 @@ def _step_sentence(mech, group, block_runs, grid, dt):
     return text + "."
 
 
+def _has_causes(table):
+    """Whether the summary records why runs diverged (tables from before do not)."""
+    return "diverged_step_count" in table and table["diverged_step_count"].notna().all()
+
+
+def _cause(row):
+    """'; cause step in 3, state in 1' for a point with diverged runs (summary columns)."""
+    parts = [f"{name} in {int(row[f'diverged_{name}_count'])}" for name in ("step", "state")
+             if row[f"diverged_{name}_count"] > 0]
+    return "; cause " + ", ".join(parts) if parts else ""
+
+
+RERUN = 'rerun with method = "dopri5" or a smaller dt'
+
+
+def _step_warning(block, grid):
+    """The first finding of a block where some divergences are the integrator's step's."""
+    if not _has_causes(block):
+        return ""
+    stepped = block[block["diverged_step_count"] > 0]
+    if stepped.empty:
+        return ""
+
+    def share(row):
+        return f" ({int(row['diverged_step_count'])} of {int(row['diverged_count'])} diverged runs)"
+
+    return (f"**Divergences of the integrator's step** (`diverged_cause` = \"step\": the step did not resolve the "
+            f"dynamics where the run blew up): {_join(_points(stepped, grid, share))}. These say nothing about the "
+            f"mechanism yet: {RERUN}.")
+
+
 def _findings(block, block_runs, grid, reference, open_loops, dt):
     open_loop = next((m for m in block["mechanism"] if m in open_loops), None)
     lines = []
+    warning = _step_warning(block, grid)
+    if warning:
+        lines.append(warning)
     settled = block[block["settled_rate"] >= MOST]
     if len(settled):
         best = settled.loc[settled["triggers_settled_median"].idxmin()]
@@ -175,8 +209,10 @@ def _findings(block, block_runs, grid, reference, open_loops, dt):
         lines.append(text)
     diverging = block[block["diverged_count"] > 0]
     if len(diverging):
+        causes = _has_causes(diverging)
+
         def share(row):
-            return f" ({int(row['diverged_count'])} of {int(row['count'])})"
+            return f" ({int(row['diverged_count'])} of {int(row['count'])}{_cause(row) if causes else ''})"
 
         lines.append(f"Diverges in some runs: {_join(_points(diverging, grid, share))}.")
         for mech in dict.fromkeys(diverging["mechanism"]):
@@ -281,7 +317,18 @@ def sweep_report(summary: pd.DataFrame, runs: pd.DataFrame, meta: dict, setting:
             "- Paired differences are this mechanism minus the reference on the same replicates (the same "
             "graph, initial state and draws), with the number of pairs: for broadcasts the pairs where neither "
             "run diverged, for settling times the pairs where both settled.",
-            "- Points are never pooled: each block is one topology, agent count, dt and event mode.", ""]
+            "- Points are never pooled: each block is one topology, agent count, dt and event mode."]
+    if _has_causes(summary):
+        out += [f"- A diverged run's cause (`diverged_cause`, docs/integration.md): *step* where the integrator's step "
+                f"did not resolve the dynamics at the blow-up (with a fixed step, one step of dt against two of dt/2 "
+                f"from the last finite state; with method = \"dopri5\", a sub-step forced past its tolerance), "
+                f"*state* where the solution itself grew past the bound with the step resolved. A divergence of the "
+                f"step is the integrator's, not the mechanism's: {RERUN}."]
+        stepped = int(summary["diverged_step_count"].sum())
+        if stepped:
+            out += [f"- **{stepped} of the {int(summary['diverged_count'].sum())} diverged runs of this sweep diverged "
+                    f"with cause step: {RERUN} before reading them as a mechanism's.**"]
+    out += [""]
     out += ["## Results by block", ""]
     for values, block in blocks(summary):
         pick = np.ones(len(runs), bool)

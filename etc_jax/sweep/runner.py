@@ -234,7 +234,7 @@ def _call_tables(config: SweepConfig, pieces, param_columns, size):
     assert len(pieces) == 1 or group.channel is None, "a channel block's chunks run alone (call_key)"
     channel, keys, channel_columns = build_channel(config, group, channel_index, replicates)
     params = {**params, **channel_columns}
-    res = simulate(sc, mechanism, T=config.T, dt=group.dt, method=config.method, tol=config.tol,
+    res = simulate(sc, mechanism, T=config.T, dt=group.dt, **config.method_arguments(), tol=config.tol,
                    channel=channel, key=keys, events=group.events,
                    max_events_per_step=config.max_events_per_step)
     tables_of = []

@@ -26,6 +26,11 @@ RUN_COLUMNS = [
     # added: when triggers were checked (grid or located events), and whether the
     # cap of located events per step was reached (README, "Located events")
     "events", "zeno_suspected", "event_overflow",
+    # added: why a run diverged ("" where it did not; "step": the integrator's step
+    # did not resolve the dynamics, "state": the solution grew past the bound with
+    # the step resolved) and the grid steps where method = "dopri5" forced a
+    # sub-step that failed its tolerance (docs/integration.md)
+    "diverged_cause", "unresolved_steps",
 ]
 AGENT_COLUMNS = ["mechanism", "topology", "agents", "dt", "replicate", "agent", "triggers",
                  "resolution_limited", "informed", "leader_weight", "degree", "weighted_degree", "diverged",
@@ -120,6 +125,8 @@ def run_rows(*, sweep, label, kind, topology, family, dt, T, dtype, replicates, 
         "events": events,
         "zeno_suspected": np.asarray(res.zeno_suspected, bool),
         "event_overflow": np.asarray(res.event_overflow, np.int64),
+        "diverged_cause": np.asarray(res.diverged_cause, str),
+        "unresolved_steps": np.asarray(res.unresolved_steps, np.int64),
     }
     final = _final_run_columns(_final_metrics(res, n))
     # With a channel: the broadcasts it lost (total over agents), after the columns.
@@ -250,6 +257,16 @@ def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int
         zeno = group["zeno_suspected"].to_numpy(bool) if "zeno_suspected" in group else np.zeros(len(group), bool)
         row["zeno_suspected_rate"] = zeno.mean()
         row["event_overflow_total"] = (int(group["event_overflow"].sum()) if "event_overflow" in group else 0)
+        # Why runs diverged (docs/integration.md, "Divergence causes"): the count and
+        # share of each cause; NaN for a table written before the cause was recorded.
+        cause = group["diverged_cause"].fillna("").astype(str) if "diverged_cause" in group else None
+        for name in ("step", "state"):
+            if cause is None:
+                row[f"diverged_{name}_count"], row[f"diverged_{name}_rate"] = np.nan, np.nan
+            else:
+                hits = (cause == name).to_numpy()
+                row[f"diverged_{name}_count"] = int(hits.sum())
+                row[f"diverged_{name}_rate"] = hits.mean()
         rows.append(row)
     return pd.DataFrame(rows)
 
