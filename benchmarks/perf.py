@@ -1149,8 +1149,7 @@ def run_integration(out, quick, info):
         if r.get("rate") and base:
             r["ratio_vs_rk4"] = r["rate"] / base
     write_csv(out / "integration.csv", rows, INTEGRATION_COLUMNS)
-    print(f"
-{'implementation':48s} {'mechanism':18s} {'rate (steps/s)':>15s} {'x rk4':>7s} {'diverged':>8s} "
+    print(f"\n{'implementation':48s} {'mechanism':18s} {'rate (steps/s)':>15s} {'x rk4':>7s} {'diverged':>8s} "
           f"{'step':>5s} {'unresolved':>10s}")
     for r in rows:
         if r.get("error"):

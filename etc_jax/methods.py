@@ -43,7 +43,8 @@ NAMES = ("rk4", "euler", "dopri5")
 DEFAULT_RTOL = 1e-6
 DEFAULT_ATOL = 1e-8
 # Sub-step attempts (accepted and rejected) per grid step: the stiff adaptive ETM
-# case of docs/integration.md takes up to ~30 at rtol = 1e-6 and dt = 1e-3.
+# case of docs/integration.md takes 16 on average and 30 at most at the default
+# tolerances and dt = 1e-3, the paper's G1 1.3 and 5.
 DEFAULT_MAX_SUBSTEPS = 256
 
 

@@ -112,6 +112,8 @@ def _step_sentence(mech, group, block_runs, grid, dt):
         return ""
     gain = runs["gain"].to_numpy(float)
     if not np.isfinite(gain).any():
+        if "diverged_cause" in runs and runs["diverged_cause"].astype(str).isin(["step", "state"]).all():
+            return _cause_sentence(mech, runs["diverged_cause"].astype(str))
         return (f"{mech} has no constant gain (it adapts), so dt a lambda_max(H) cannot be read from the tables; "
                 f"rerun these runs at a smaller dt before blaming the mechanism.")
     ratio = dt * gain * runs["lambda_max_H"].to_numpy(float)
@@ -164,6 +166,21 @@ def _step_warning(block, grid):
     return (f"**Divergences of the integrator's step** (`diverged_cause` = \"step\": the step did not resolve the "
             f"dynamics where the run blew up): {_join(_points(stepped, grid, share))}. These say nothing about the "
             f"mechanism yet: {RERUN}.")
+
+
+def _cause_sentence(mech, causes):
+    """What the causes of a mechanism's diverged runs say, where dt a lambda_max(H)
+    cannot (an adaptive gain)."""
+    n, step = len(causes), int((causes == "step").sum())
+    resolved = ("grew past the bound with the step resolved where it blew up (cause state): the solution's "
+                "divergence, not the integrator's at that step (an earlier, less accurate step is not ruled out: "
+                "a rerun with method = \"dopri5\" rules it out)")
+    if step == 0:
+        return f"All {n} diverged runs of {mech} {resolved}."
+    if step == n:
+        return f"All {n} diverged runs of {mech} diverged by the step (cause step): {RERUN}."
+    return (f"Of the {n} diverged runs of {mech}, {step} diverged by the step (cause step: {RERUN}) and "
+            f"{n - step} {resolved}.")
 
 
 def _findings(block, block_runs, grid, reference, open_loops, dt):

@@ -259,7 +259,8 @@ def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int
         row["event_overflow_total"] = (int(group["event_overflow"].sum()) if "event_overflow" in group else 0)
         # Why runs diverged (docs/integration.md, "Divergence causes"): the count and
         # share of each cause; NaN for a table written before the cause was recorded.
-        cause = group["diverged_cause"].fillna("").astype(str) if "diverged_cause" in group else None
+        # (An empty cause reads back from a CSV as NaN, "nan" as text.)
+        cause = group["diverged_cause"].astype(str) if "diverged_cause" in group else None
         for name in ("step", "state"):
             if cause is None:
                 row[f"diverged_{name}_count"], row[f"diverged_{name}_rate"] = np.nan, np.nan
