@@ -35,8 +35,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-__all__ = ["RK4", "Euler", "Dopri5", "Controller", "Solve", "solve", "get", "NAMES", "DEFAULT_RTOL",
-           "DEFAULT_ATOL", "DEFAULT_MAX_SUBSTEPS", "rk4_loop", "rms_norm"]
+__all__ = ["RK4", "Euler", "Dopri5", "DopriDense", "Controller", "Solve", "solve", "attempt", "get", "NAMES",
+           "DEFAULT_RTOL", "DEFAULT_ATOL", "DEFAULT_MAX_SUBSTEPS", "rk4_loop", "rms_norm"]
 
 NAMES = ("rk4", "euler", "dopri5")
 # Defaults of the error-controlled method (docs/integration.md, "Choosing a method").

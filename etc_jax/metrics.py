@@ -227,6 +227,7 @@ class Integration(NamedTuple):
     """
 
     method: Any  # an `etc_jax.methods` object
+    located: bool = False  # events located in continuous time (`etc_jax.events`)
 
     def init(self, start):
         return (jnp.zeros((), jnp.int32), jnp.asarray(-1, jnp.int32), jnp.zeros((), bool))
@@ -243,7 +244,10 @@ class Integration(NamedTuple):
             step_cause = blown_unresolved
         else:
             sc = end.sc.at_step(jnp.maximum(blown_step, 0), end.dt)
-            step_cause = ~step_check(sc, end.mech, self.method, blown_step * end.dt, end.ode, end.dt, end.held)
+            # Located continuous communication integrates with the held values following the state.
+            follow = self.located and end.mech.continuous_hold
+            step_cause = ~step_check(sc, end.mech, self.method, blown_step * end.dt, end.ode, end.dt, end.held,
+                                     follow)
         cause = jnp.where(end.diverged, jnp.where(step_cause, CAUSE_STEP, CAUSE_STATE), NO_CAUSE)
         return dict(unresolved_steps=count, diverged_cause=cause.astype(jnp.int32))
 
@@ -253,4 +257,4 @@ def exact_metrics(tol, located: bool = False, method="rk4") -> tuple:
     `located`: for events located in continuous time (`etc_jax.events`);
     `method`: the integration method (`etc_jax.methods`, or its name)."""
     return (Triggers(), InterEvent(located), Settling(tol), MaxError(), FinalError(), Divergence(),
-            ControlEnergy(), CouplingGain(), EventCap(), Integration(methods.get(method)))
+            ControlEnergy(), CouplingGain(), EventCap(), Integration(methods.get(method), located))

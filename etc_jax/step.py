@@ -271,15 +271,16 @@ STEP_CHECK_RTOL = 1e-2
 STEP_CHECK_ATOL = 1e-6
 
 
-def step_error(sc, mech, method, t, y: Ode, h, held):
+def step_error(sc, mech, method, t, y: Ode, h, held, follow=False):
     """The largest component of |y_2 - y_1| / (STEP_CHECK_ATOL + STEP_CHECK_RTOL
     max(|y|, |y_1|, |y_2|)), with y_1 one fixed step of `method` from (t, y) of
     length h and y_2 two of h/2 (step doubling): the relative size of the step's
     own error, about (2^p - 1) / 2^p times the error of y_1 for a method of order
     p where the step resolves the dynamics, and of order one or non-finite where it
-    does not. Held values constant, as in the step."""
+    does not. Held values constant, as in the step (`follow`: the held values
+    follow the state, as `rhs`'s)."""
     method = _methods.get(method)
-    f = lambda s, z: rhs(sc, mech, h, s, z, held)  # noqa: E731
+    f = lambda s, z: rhs(sc, mech, h, s, z, held, follow=follow)  # noqa: E731
     one, _, _ = method.step(f, t, y, h)
     half, _, _ = method.step(f, t, y, h / 2)
     two, _, _ = method.step(f, t + h / 2, half, h / 2)
@@ -290,10 +291,10 @@ def step_error(sc, mech, method, t, y: Ode, h, held):
     return jnp.max(jnp.stack(jax.tree_util.tree_leaves(ratios)))
 
 
-def step_check(sc, mech, method, t, y: Ode, h, held):
+def step_check(sc, mech, method, t, y: Ode, h, held, follow=False):
     """Whether one fixed step of `method` of length h from (t, y) resolves the
     dynamics there (`step_error` <= 1; False where it is not finite)."""
-    return step_error(sc, mech, method, t, y, h, held) <= 1
+    return step_error(sc, mech, method, t, y, h, held, follow) <= 1
 
 
 def stage_loop(options: ExecutionOptions, method, sc) -> bool:

@@ -95,8 +95,7 @@ def test_the_report_says_rerun_before_anything_about_the_mechanism(swept):
     assert text.index(rerun) < text.index("## Results by block")
     assert "3 of the 3 diverged runs of this sweep diverged with cause step" in text
     quiet = (swept["dopri5"].out_dir / "REPORT.md").read_text()
-    assert rerun in quiet  # the definition of the causes, once
-    assert "Divergences of the integrator's step" not in quiet and "No run diverged" in quiet
+    assert rerun not in quiet and "No run diverged" in quiet
     assert "dopri5 (rtol = 1e-06, atol = 1e-08)" in quiet
 
 
@@ -130,6 +129,8 @@ def test_the_step_sentence_of_an_adaptive_gain_reads_the_causes():
         "All 3 diverged runs of a grew past the bound with the step resolved where it blew up (cause state)")
     assert "diverged by the step (cause step)" in _step_sentence("a", None, runs.assign(diverged_cause="step"), [],
                                                                   1e-3)
+    assert "every sub-step within its tolerance" in _step_sentence(
+        "a", None, runs.assign(diverged_cause="state"), [], 1e-3, method="dopri5")
     # Without the causes (a table from before them): as before.
     assert "no constant gain" in _step_sentence("a", None, runs.drop(columns="diverged_cause"), [], 1e-3)
 

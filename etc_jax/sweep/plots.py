@@ -82,6 +82,7 @@ def _method_text(setting):
     method = setting["method"]
     if method != "dopri5":
         return method
+    # Imported here: etc_jax.methods imports JAX, which a figure alone does not need.
     from ..methods import DEFAULT_ATOL, DEFAULT_RTOL
 
     rtol = setting.get("rtol") if setting.get("rtol") is not None else DEFAULT_RTOL
@@ -89,16 +90,31 @@ def _method_text(setting):
     return f"{method} (rtol = {rtol:g}, atol = {atol:g})"
 
 
-def diverged_text(row):
-    """'25 % diverged', with the cause where the summary has it: '25 % diverged: step'
-    (every diverged run's cause the step), ': state', or ': step 3, state 1'."""
-    text = f"{percent(row['diverged_rate'])} diverged"
+def _causes_of(rows):
+    """' (cause step 3, state 5)' over summary rows, '' where the summary has no causes."""
+    if not rows or any("diverged_step_count" not in r or not np.isfinite(r["diverged_step_count"]) for r in rows):
+        return ""
+    counts = [(name, int(sum(r[f"diverged_{name}_count"] for r in rows))) for name in ("step", "state")]
+    return " (cause " + ", ".join(f"{name} {n}" for name, n in counts if n) + ")" if any(n for _, n in counts) \
+        else ""
+
+
+def cause_text(row):
+    """The causes of a summary row's divergences: 'step' (every diverged run's cause
+    the step), 'state', 'step 3, state 1'; '' where none diverged or the summary has
+    no causes (a table from before them)."""
     if "diverged_step_count" not in row or not np.isfinite(row["diverged_step_count"]):
-        return text
+        return ""
     step, state = int(row["diverged_step_count"]), int(row["diverged_state_count"])
     if step and state:
-        return f"{text}: step {step}, state {state}"
-    return f"{text}: {'step' if step else 'state'}" if step or state else text
+        return f"step {step}, state {state}"
+    return "step" if step else "state" if state else ""
+
+
+def diverged_text(row):
+    """'25 % diverged', with the cause where the summary has it: '25 % diverged: step'."""
+    cause = cause_text(row)
+    return f"{percent(row['diverged_rate'])} diverged" + (f": {cause}" if cause else "")
 
 
 def _modes(setting):
@@ -304,6 +320,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     fig = Figure(figsize=(12, 5.2) if len(block) <= 20 else (16, 9), layout="constrained")
     left, right = fig.subplots(1, 2)
     not_left, not_right = [], []
+    gone = []  # the rows of the points not shown on the left (every run diverged)
     handles, labels = [], []
     diverging = set()  # id() of the labels that say how many of their point's runs diverged
     # On the settling-time axis too, labels point inwards (to the left of a point in
@@ -342,6 +359,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                         diverging.add(id(labels[-1]))
             else:
                 not_left.append(name)
+                gone.append(row)
             if row["settled_count"] > 0 and np.isfinite(row["settling_time_median"]):
                 right.errorbar(
                     row["settling_time_median"], row["triggers_settled_median"],
@@ -365,6 +383,9 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     right.set(xlabel="settling time (s), median of settled runs",
               ylabel="broadcasts, all agents (median of settled runs)",
               title="broadcasts against settling time (settled runs only)")
+    # Each mechanism not shown with the causes of its divergences.
+    cause = {m: _causes_of([r for r in gone if r["mechanism"] == m]) for m, _ in not_left}
+    not_left = [(m + cause[m], t) for m, t in not_left]
     _note(left, _wrap(["not shown, every run diverged:"] + _compact(not_left), 80) if not_left else [])
     _note(right, _wrap(["not shown, no run settled:"] + _compact(not_right), 80) if not_right else [])
     for ax in (left, right):
@@ -550,7 +571,8 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             is_ref = mech == reference
             median = row[f"{column}_median"]
             label = (f"{mech}{' (reference)' if is_ref else ''}: median {_count(median)}, "
-                     f"settled {percent(row['settled_rate'])}, {diverged_text(row)}")
+                     f"settled {percent(row['settled_rate'])}, diverged {percent(row['diverged_rate'])}"
+                     + (f": {cause_text(row)}" if cause_text(row) else ""))
             if np.isfinite(median):
                 top.axhline(median, color=c, ls="--", lw=1.2, label=label)
             else:
@@ -705,8 +727,8 @@ def events_convergence(summary: pd.DataFrame, setting) -> Figure | None:
                     ax.plot(curve["dt"].to_numpy()[bad], curve["triggers_ok_median"].to_numpy()[bad], ls="",
                             marker="x", color=colour, ms=7)
                     notes.append(f"{mode}: most runs diverged at dt = "
-                                 + ", ".join(f"{d:g} ({diverged_text(r)})" for d, (_, r) in
-                                             zip(curve["dt"].to_numpy()[bad], curve[bad].iterrows())))
+                                 + ", ".join(f"{d:g}" + (f" ({cause_text(r)})" if cause_text(r) else "")
+                                             for d, (_, r) in zip(curve["dt"].to_numpy()[bad], curve[bad].iterrows())))
                 if "zeno_suspected_rate" in curve:
                     zeno = curve["zeno_suspected_rate"].to_numpy() > 0
                     if zeno.any():

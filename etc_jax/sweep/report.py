@@ -105,7 +105,7 @@ def _join(items):
     return "; ".join(items[:-1]) + "; and " + items[-1]
 
 
-def _step_sentence(mech, group, block_runs, grid, dt):
+def _step_sentence(mech, group, block_runs, grid, dt, method="rk4"):
     """Whether the fixed step could have caused the divergences of `mech` in this block."""
     runs = block_runs[(block_runs["mechanism"] == mech) & block_runs["diverged"].astype(bool)]
     if runs.empty:
@@ -113,7 +113,7 @@ def _step_sentence(mech, group, block_runs, grid, dt):
     gain = runs["gain"].to_numpy(float)
     if not np.isfinite(gain).any():
         if "diverged_cause" in runs and runs["diverged_cause"].astype(str).isin(["step", "state"]).all():
-            return _cause_sentence(mech, runs["diverged_cause"].astype(str))
+            return _cause_sentence(mech, runs["diverged_cause"].astype(str), method)
         return (f"{mech} has no constant gain (it adapts), so dt a lambda_max(H) cannot be read from the tables; "
                 f"rerun these runs at a smaller dt before blaming the mechanism.")
     ratio = dt * gain * runs["lambda_max_H"].to_numpy(float)
@@ -168,13 +168,17 @@ def _step_warning(block, grid):
             f"mechanism yet: {RERUN}.")
 
 
-def _cause_sentence(mech, causes):
+def _cause_sentence(mech, causes, method="rk4"):
     """What the causes of a mechanism's diverged runs say, where dt a lambda_max(H)
     cannot (an adaptive gain)."""
     n, step = len(causes), int((causes == "step").sum())
-    resolved = ("grew past the bound with the step resolved where it blew up (cause state): the solution's "
-                "divergence, not the integrator's at that step (an earlier, less accurate step is not ruled out: "
-                "a rerun with method = \"dopri5\" rules it out)")
+    if method == "dopri5":
+        resolved = ("grew past the bound with every sub-step within its tolerance (cause state): the solution's "
+                    "divergence, not the integrator's")
+    else:
+        resolved = ("grew past the bound with the step resolved where it blew up (cause state): the solution's "
+                    "divergence, not the integrator's at that step (an earlier, less accurate step is not ruled "
+                    "out: a rerun with method = \"dopri5\" rules it out)")
     if step == 0:
         return f"All {n} diverged runs of {mech} {resolved}."
     if step == n:
@@ -183,7 +187,7 @@ def _cause_sentence(mech, causes):
             f"{n - step} {resolved}.")
 
 
-def _findings(block, block_runs, grid, reference, open_loops, dt):
+def _findings(block, block_runs, grid, reference, open_loops, dt, method="rk4"):
     open_loop = next((m for m in block["mechanism"] if m in open_loops), None)
     lines = []
     warning = _step_warning(block, grid)
@@ -233,7 +237,8 @@ def _findings(block, block_runs, grid, reference, open_loops, dt):
 
         lines.append(f"Diverges in some runs: {_join(_points(diverging, grid, share))}.")
         for mech in dict.fromkeys(diverging["mechanism"]):
-            sentence = _step_sentence(mech, diverging[diverging["mechanism"] == mech], block_runs, grid, dt)
+            sentence = _step_sentence(mech, diverging[diverging["mechanism"] == mech], block_runs, grid, dt,
+                                      method)
             if sentence:
                 lines.append(sentence)
     else:
@@ -335,7 +340,7 @@ def sweep_report(summary: pd.DataFrame, runs: pd.DataFrame, meta: dict, setting:
             "graph, initial state and draws), with the number of pairs: for broadcasts the pairs where neither "
             "run diverged, for settling times the pairs where both settled.",
             "- Points are never pooled: each block is one topology, agent count, dt and event mode."]
-    if _has_causes(summary):
+    if _has_causes(summary) and summary["diverged_count"].sum() > 0:
         out += [f"- A diverged run's cause (`diverged_cause`, docs/integration.md): *step* where the integrator's step "
                 f"did not resolve the dynamics at the blow-up (with a fixed step, one step of dt against two of dt/2 "
                 f"from the last finite state; with method = \"dopri5\", a sub-step forced past its tolerance), "
@@ -357,7 +362,8 @@ def sweep_report(summary: pd.DataFrame, runs: pd.DataFrame, meta: dict, setting:
         # Points that differ in the channel are told apart by it (as in the figures).
         block_grid = list(grid) + varying_channel_columns(block)
         out += [f"### {title_of(values, setting)}", "",
-                _findings(block, block_runs, block_grid, reference, open_loops, dt), "",
+                _findings(block, block_runs, block_grid, reference, open_loops, dt, setting.get("method", "rk4")),
+                "",
                 _block_table(block, block_grid, reference), ""]
         zeno = _zeno_sentence(block, block_grid, setting)
         if zeno:
