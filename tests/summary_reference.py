@@ -208,6 +208,21 @@ def located_cap(row):
     return {"zeno_suspected_rate": zeno.mean(), "event_overflow_total": overflow}
 
 
+def causes(row):
+    """diverged_<cause>_count and _rate (share of all the point's runs) for the
+    causes "step" and "state"; NaN where runs.csv has no cause column."""
+    runs = row.runs
+    out = {}
+    for name in ("step", "state"):
+        if "diverged_cause" not in runs:
+            out[f"diverged_{name}_count"] = out[f"diverged_{name}_rate"] = np.nan
+            continue
+        hits = np.array([str(c) == name for c in runs["diverged_cause"]])
+        out[f"diverged_{name}_count"] = int(hits.sum())
+        out[f"diverged_{name}_rate"] = hits.sum() / len(runs)
+    return out
+
+
 COLUMNS = (
     count,
     rates,
@@ -221,6 +236,7 @@ COLUMNS = (
     paired_ok,
     final_error,
     located_cap,
+    causes,
 )
 
 

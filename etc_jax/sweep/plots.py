@@ -72,7 +72,49 @@ def setting_of(config: dict) -> dict:
         # Configs written before located events existed ran on the grid.
         "events": list(config.get("events", ["grid"])),
         "max_events_per_step": config.get("max_events_per_step"),
+        # method = "dopri5": its tolerances (None: simulate's defaults; absent before they existed)
+        "rtol": config.get("rtol"), "atol": config.get("atol"),
     }
+
+
+def _method_text(setting):
+    """'rk4', or 'dopri5 (rtol = 1e-06, atol = 1e-08)'."""
+    method = setting["method"]
+    if method != "dopri5":
+        return method
+    # Imported here: etc_jax.methods imports JAX, which a figure alone does not need.
+    from ..methods import DEFAULT_ATOL, DEFAULT_RTOL
+
+    rtol = setting.get("rtol") if setting.get("rtol") is not None else DEFAULT_RTOL
+    atol = setting.get("atol") if setting.get("atol") is not None else DEFAULT_ATOL
+    return f"{method} (rtol = {rtol:g}, atol = {atol:g})"
+
+
+def _causes_of(rows):
+    """' (cause step 3, state 5)' over summary rows, '' where the summary has no causes."""
+    if not rows or any("diverged_step_count" not in r or not np.isfinite(r["diverged_step_count"]) for r in rows):
+        return ""
+    counts = [(name, int(sum(r[f"diverged_{name}_count"] for r in rows))) for name in ("step", "state")]
+    return " (cause " + ", ".join(f"{name} {n}" for name, n in counts if n) + ")" if any(n for _, n in counts) \
+        else ""
+
+
+def cause_text(row):
+    """The causes of a summary row's divergences: 'step' (every diverged run's cause
+    the step), 'state', 'step 3, state 1'; '' where none diverged or the summary has
+    no causes (a table from before them)."""
+    if "diverged_step_count" not in row or not np.isfinite(row["diverged_step_count"]):
+        return ""
+    step, state = int(row["diverged_step_count"]), int(row["diverged_state_count"])
+    if step and state:
+        return f"step {step}, state {state}"
+    return "step" if step else "state" if state else ""
+
+
+def diverged_text(row):
+    """'25 % diverged', with the cause where the summary has it: '25 % diverged: step'."""
+    cause = cause_text(row)
+    return f"{percent(row['diverged_rate'])} diverged" + (f": {cause}" if cause else "")
 
 
 def _modes(setting):
@@ -93,7 +135,7 @@ def setting_line(setting) -> str:
     dts = setting["dt"]
     dt = f"dt = {dts[0]:g} s" if len(dts) == 1 else f"dt in {{{', '.join(f'{d:g}' for d in dts)}}} s"
     return (f"T = {setting['T']:g} s, {dt}{_events_text(setting)}, {setting['replicates']} runs per point, "
-            f"{setting['dtype']}, {setting['method']}; settled: e(t) <= {setting['tol']:g} from some time to T")
+            f"{setting['dtype']}, {_method_text(setting)}; settled: e(t) <= {setting['tol']:g} from some time to T")
 
 
 def block_title(topology, agents, dt, setting, events="grid"):
@@ -278,6 +320,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     fig = Figure(figsize=(12, 5.2) if len(block) <= 20 else (16, 9), layout="constrained")
     left, right = fig.subplots(1, 2)
     not_left, not_right = [], []
+    gone = []  # the rows of the points not shown on the left (every run diverged)
     handles, labels = [], []
     diverging = set()  # id() of the labels that say how many of their point's runs diverged
     # On the settling-time axis too, labels point inwards (to the left of a point in
@@ -308,7 +351,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                     xerr=_errors([row["settled_rate"]], [row["settled_rate_low"]], [row["settled_rate_high"]]),
                     yerr=_errors([row["triggers_ok_median"]], [row["triggers_ok_ci_low"]],
                                  [row["triggers_ok_ci_high"]]), **style)
-                tag = text + (f" ({percent(row['diverged_rate'])} diverged)" if row["diverged_rate"] > 0 else "")
+                tag = text + (f" ({diverged_text(row)})" if row["diverged_rate"] > 0 else "")
                 if tag.strip():
                     labels.append(left.annotate(tag.strip(), (row["settled_rate"], row["triggers_ok_median"]),
                                                 **inward))
@@ -316,6 +359,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                         diverging.add(id(labels[-1]))
             else:
                 not_left.append(name)
+                gone.append(row)
             if row["settled_count"] > 0 and np.isfinite(row["settling_time_median"]):
                 right.errorbar(
                     row["settling_time_median"], row["triggers_settled_median"],
@@ -339,6 +383,9 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     right.set(xlabel="settling time (s), median of settled runs",
               ylabel="broadcasts, all agents (median of settled runs)",
               title="broadcasts against settling time (settled runs only)")
+    # Each mechanism not shown with the causes of its divergences.
+    cause = {m: _causes_of([r for r in gone if r["mechanism"] == m]) for m, _ in not_left}
+    not_left = [(m + cause[m], t) for m, t in not_left]
     _note(left, _wrap(["not shown, every run diverged:"] + _compact(not_left), 80) if not_left else [])
     _note(right, _wrap(["not shown, no run settled:"] + _compact(not_right), 80) if not_right else [])
     for ax in (left, right):
@@ -524,7 +571,8 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             is_ref = mech == reference
             median = row[f"{column}_median"]
             label = (f"{mech}{' (reference)' if is_ref else ''}: median {_count(median)}, "
-                     f"settled {percent(row['settled_rate'])}, diverged {percent(row['diverged_rate'])}")
+                     f"settled {percent(row['settled_rate'])}, diverged {percent(row['diverged_rate'])}"
+                     + (f": {cause_text(row)}" if cause_text(row) else ""))
             if np.isfinite(median):
                 top.axhline(median, color=c, ls="--", lw=1.2, label=label)
             else:
@@ -553,7 +601,8 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
                             + absent, 80) if absent else [])
         bottom.grid(alpha=0.3)
         bottom.legend(handles=[Line2D([], [], color="0.3", marker="o", ms=3.5, label="settled"),
-                               Line2D([], [], color="0.3", marker="x", ls=":", label="diverged")]
+                               Line2D([], [], color="0.3", marker="x", ls=":",
+                                      label="diverged (any cause; REPORT.md gives each)")]
                       + ([Line2D([], [], color="0.3", ls="--", label=f"{reference} settled")]
                          if reference in set(flat["mechanism"]) else []), fontsize=6.5, loc="best")
         if x == "dt":
@@ -678,7 +727,8 @@ def events_convergence(summary: pd.DataFrame, setting) -> Figure | None:
                     ax.plot(curve["dt"].to_numpy()[bad], curve["triggers_ok_median"].to_numpy()[bad], ls="",
                             marker="x", color=colour, ms=7)
                     notes.append(f"{mode}: most runs diverged at dt = "
-                                 + ", ".join(f"{d:g}" for d in curve["dt"].to_numpy()[bad]))
+                                 + ", ".join(f"{d:g}" + (f" ({cause_text(r)})" if cause_text(r) else "")
+                                             for d, (_, r) in zip(curve["dt"].to_numpy()[bad], curve[bad].iterrows())))
                 if "zeno_suspected_rate" in curve:
                     zeno = curve["zeno_suspected_rate"].to_numpy() > 0
                     if zeno.any():
@@ -707,7 +757,7 @@ def events_convergence(summary: pd.DataFrame, setting) -> Figure | None:
                 ax.legend(fontsize=7, loc="best")
     cap = setting.get("max_events_per_step")
     fig.suptitle(f"{setting['name']}: broadcasts against dt, grid and located events "
-                 f"(T = {setting['T']:g} s, {runs} runs per point, {setting['dtype']}, {setting['method']}"
+                 f"(T = {setting['T']:g} s, {runs} runs per point, {setting['dtype']}, {_method_text(setting)}"
                  + (f", at most {cap} located events per step" if cap else "") + ")\n"
                  "median and 95 % bootstrap interval over the runs that did not diverge; cross: most runs "
                  "diverged (not joined); red ring: some runs reached the cap (zeno_suspected)", fontsize=9)

@@ -105,13 +105,15 @@ def _join(items):
     return "; ".join(items[:-1]) + "; and " + items[-1]
 
 
-def _step_sentence(mech, group, block_runs, grid, dt):
+def _step_sentence(mech, group, block_runs, grid, dt, method="rk4"):
     """Whether the fixed step could have caused the divergences of `mech` in this block."""
     runs = block_runs[(block_runs["mechanism"] == mech) & block_runs["diverged"].astype(bool)]
     if runs.empty:
         return ""
     gain = runs["gain"].to_numpy(float)
     if not np.isfinite(gain).any():
+        if "diverged_cause" in runs and runs["diverged_cause"].astype(str).isin(["step", "state"]).all():
+            return _cause_sentence(mech, runs["diverged_cause"].astype(str), method)
         return (f"{mech} has no constant gain (it adapts), so dt a lambda_max(H) cannot be read from the tables; "
                 f"rerun these runs at a smaller dt before blaming the mechanism.")
     ratio = dt * gain * runs["lambda_max_H"].to_numpy(float)
@@ -135,9 +137,62 @@ def _step_sentence(mech, group, block_runs, grid, dt):
     return text + "."
 
 
-def _findings(block, block_runs, grid, reference, open_loops, dt):
+def _has_causes(table):
+    """Whether the summary records why runs diverged (tables from before do not)."""
+    return "diverged_step_count" in table and table["diverged_step_count"].notna().all()
+
+
+def _cause(row):
+    """'; cause step in 3, state in 1' for a point with diverged runs (summary columns)."""
+    parts = [f"{name} in {int(row[f'diverged_{name}_count'])}" for name in ("step", "state")
+             if row[f"diverged_{name}_count"] > 0]
+    return "; cause " + ", ".join(parts) if parts else ""
+
+
+RERUN = 'rerun with method = "dopri5" or a smaller dt'
+
+
+def _step_warning(block, grid):
+    """The first finding of a block where some divergences are the integrator's step's."""
+    if not _has_causes(block):
+        return ""
+    stepped = block[block["diverged_step_count"] > 0]
+    if stepped.empty:
+        return ""
+
+    def share(row):
+        return f" ({int(row['diverged_step_count'])} of {int(row['diverged_count'])} diverged runs)"
+
+    return (f"**Divergences of the integrator's step** (`diverged_cause` = \"step\": the step did not resolve the "
+            f"dynamics where the run blew up): {_join(_points(stepped, grid, share))}. These say nothing about the "
+            f"mechanism yet: {RERUN}.")
+
+
+def _cause_sentence(mech, causes, method="rk4"):
+    """What the causes of a mechanism's diverged runs say, where dt a lambda_max(H)
+    cannot (an adaptive gain)."""
+    n, step = len(causes), int((causes == "step").sum())
+    if method == "dopri5":
+        resolved = ("grew past the bound with every sub-step within its tolerance (cause state): the solution's "
+                    "divergence, not the integrator's")
+    else:
+        resolved = ("grew past the bound with the step resolved where it blew up (cause state): the solution's "
+                    "divergence, not the integrator's at that step (an earlier, less accurate step is not ruled "
+                    "out: a rerun with method = \"dopri5\" rules it out)")
+    if step == 0:
+        return f"All {n} diverged runs of {mech} {resolved}."
+    if step == n:
+        return f"All {n} diverged runs of {mech} diverged by the step (cause step): {RERUN}."
+    return (f"Of the {n} diverged runs of {mech}, {step} diverged by the step (cause step: {RERUN}) and "
+            f"{n - step} {resolved}.")
+
+
+def _findings(block, block_runs, grid, reference, open_loops, dt, method="rk4"):
     open_loop = next((m for m in block["mechanism"] if m in open_loops), None)
     lines = []
+    warning = _step_warning(block, grid)
+    if warning:
+        lines.append(warning)
     settled = block[block["settled_rate"] >= MOST]
     if len(settled):
         best = settled.loc[settled["triggers_settled_median"].idxmin()]
@@ -175,12 +230,15 @@ def _findings(block, block_runs, grid, reference, open_loops, dt):
         lines.append(text)
     diverging = block[block["diverged_count"] > 0]
     if len(diverging):
+        causes = _has_causes(diverging)
+
         def share(row):
-            return f" ({int(row['diverged_count'])} of {int(row['count'])})"
+            return f" ({int(row['diverged_count'])} of {int(row['count'])}{_cause(row) if causes else ''})"
 
         lines.append(f"Diverges in some runs: {_join(_points(diverging, grid, share))}.")
         for mech in dict.fromkeys(diverging["mechanism"]):
-            sentence = _step_sentence(mech, diverging[diverging["mechanism"] == mech], block_runs, grid, dt)
+            sentence = _step_sentence(mech, diverging[diverging["mechanism"] == mech], block_runs, grid, dt,
+                                      method)
             if sentence:
                 lines.append(sentence)
     else:
@@ -281,7 +339,18 @@ def sweep_report(summary: pd.DataFrame, runs: pd.DataFrame, meta: dict, setting:
             "- Paired differences are this mechanism minus the reference on the same replicates (the same "
             "graph, initial state and draws), with the number of pairs: for broadcasts the pairs where neither "
             "run diverged, for settling times the pairs where both settled.",
-            "- Points are never pooled: each block is one topology, agent count, dt and event mode.", ""]
+            "- Points are never pooled: each block is one topology, agent count, dt and event mode."]
+    if _has_causes(summary) and summary["diverged_count"].sum() > 0:
+        out += [f"- A diverged run's cause (`diverged_cause`, docs/integration.md): *step* where the integrator's step "
+                f"did not resolve the dynamics at the blow-up (with a fixed step, one step of dt against two of dt/2 "
+                f"from the last finite state; with method = \"dopri5\", a sub-step forced past its tolerance), "
+                f"*state* where the solution itself grew past the bound with the step resolved. A divergence of the "
+                f"step is the integrator's, not the mechanism's: {RERUN}."]
+        stepped = int(summary["diverged_step_count"].sum())
+        if stepped:
+            out += [f"- **{stepped} of the {int(summary['diverged_count'].sum())} diverged runs of this sweep diverged "
+                    f"with cause step: {RERUN} before reading them as a mechanism's.**"]
+    out += [""]
     out += ["## Results by block", ""]
     for values, block in blocks(summary):
         pick = np.ones(len(runs), bool)
@@ -293,7 +362,8 @@ def sweep_report(summary: pd.DataFrame, runs: pd.DataFrame, meta: dict, setting:
         # Points that differ in the channel are told apart by it (as in the figures).
         block_grid = list(grid) + varying_channel_columns(block)
         out += [f"### {title_of(values, setting)}", "",
-                _findings(block, block_runs, block_grid, reference, open_loops, dt), "",
+                _findings(block, block_runs, block_grid, reference, open_loops, dt, setting.get("method", "rk4")),
+                "",
                 _block_table(block, block_grid, reference), ""]
         zeno = _zeno_sentence(block, block_grid, setting)
         if zeno:
