@@ -54,6 +54,10 @@ RHO = 0.1
 # and the relative baseline's rho where it chatters.
 EXPONENTIAL = dict(c0=0.01, c1=0.1, rate=0.5)
 CHATTERING_RHO = 0.05
+# The smallest share (`etc_jax.sharding.LANES`), what a call of one scenario
+# computed before shares had one size per workload; rows with it beside the
+# default show what a small call costs now.
+SMALLEST_SHARE = 16
 # How many of the workload's scenarios scipy's solve_ivp runs in that table.
 SCIPY_SCENARIOS = 16
 # The float32 matrix-product peak quoted for this machine (flop/s); the
@@ -166,7 +170,6 @@ def _etc_jax_sparse(case):
     import jax
 
     import etc_jax as ej
-    from etc_jax import sharding
 
     arrays = sparse_workload(case["batch"], case["agents"], case["family"], case["graph"],
                              mean_degree=case.get("mean_degree", SPARSE_MEAN_DEGREE))
@@ -205,7 +208,8 @@ def _etc_jax_sparse(case):
                 max_degree=sc.laplacian.max_degree if sc.is_edge_list else None,
                 triggers_total=int(np.asarray(res.triggers).sum()),
                 diverged=int(np.asarray(res.diverged).sum()),
-                devices_used=sharding.LAST_PLAN.get("devices"),
+                **_plan_columns(ej.simulator.execution_plan(sc, mech, T=steps * DT, dt=DT,
+                                                            max_batch=case.get("max_batch"))),
                 device=f"{jax.devices()[0].platform} x{len(jax.devices())}")
 
 
@@ -239,7 +243,6 @@ def _etc_jax(case):
     import jax
 
     import etc_jax as ej
-    from etc_jax import sharding
 
     options = ej.ExecutionOptions(**case.get("switches", {}))
     arrays = workload(case["batch"], case["agents"], case["graph"])
@@ -275,8 +278,15 @@ def _etc_jax(case):
                 events_per_s=triggers / median,
                 zeno_suspected=int(np.asarray(res.zeno_suspected).sum()),
                 event_overflow=int(np.asarray(res.event_overflow).sum()),
-                devices_used=sharding.LAST_PLAN.get("devices"),
+                **_plan_columns(ej.simulator.execution_plan(sc, mech, T=steps * DT, dt=DT,
+                                                            max_batch=case.get("max_batch"))),
                 device=f"{dev.platform} x{len(jax.devices())} ({platform.processor() or 'cpu'})")
+
+
+def _plan_columns(plan):
+    """A row's columns of how the batch ran (`etc_jax.simulator.execution_plan`):
+    devices per call, scenarios per device and call (the workload's share), calls."""
+    return dict(devices_used=plan.devices, share=plan.share, calls=plan.calls)
 
 
 def _mechanism(name):
@@ -533,6 +543,7 @@ _IMPLS = dict(etc_jax=_etc_jax, numpy=_numpy, numba=_numba, scipy=_scipy, flops=
 def spawn(case, timeout=300, retry=True):
     env = dict(os.environ, ETC_JAX_HOST_DEVICES="off", JAX_PLATFORMS="cpu")
     env.pop("XLA_FLAGS", None)
+    env.update(case.get("env", {}))  # e.g. ETC_JAX_CHUNK_PER_DEVICE, the largest share
     # The worker asks for loop kernels itself (`main`) unless the case says not to.
     env["ETC_JAX_LOOP_KERNELS"] = "on" if case.get("loop_kernels", True) else "off"
     if case.get("devices", 1) > 1:
@@ -606,6 +617,12 @@ def located_cases(quick):
         for events in ("grid", "located"):
             cases.append(dict(base, mechanism=mech, events=events, loop_kernels=False,
                               label=f"etc_jax, {events} events, no loop kernels"))
+    # The target rules at the share the table ran at before shares had one size per
+    # workload (2048 per device: B = 4096 on two devices), beside the default (512).
+    for mech in ("adaptive", "exponential"):
+        for events in ("grid", "located"):
+            cases.append(dict(base, mechanism=mech, events=events, env=dict(ETC_JAX_CHUNK_PER_DEVICE="2048"),
+                              label=f"etc_jax, {events} events, share 2048"))
     # The target rules over the main table's horizon too (1 s): the first 100 steps
     # hold the densest events, but later steps hold the scenarios whose events
     # accumulate (at the cap of every step), so neither window flatters the ratio.
@@ -638,7 +655,7 @@ def located_cases(quick):
 
 
 LOCATED_COLUMNS = ["table", "label", "impl", "mechanism", "events", "loop_kernels", "dtype", "batch", "agents", "graph",
-                   "devices", "devices_used", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate",
+                   "devices", "devices_used", "share", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate",
                    "ratio_located_vs_grid", "ratio_vs_scipy", "triggers_total", "events_per_s", "zeno_suspected",
                    "event_overflow", "diverged", "peak_rss_mb", "load_start", "load_end", "device", "cpu",
                    "cores", "versions", "commit", "date", "retried", "error", "skipped"]
@@ -646,10 +663,10 @@ LOCATED_COLUMNS = ["table", "label", "impl", "mechanism", "events", "loop_kernel
 
 def located_ratios(rows):
     """ratio_located_vs_grid: a located row's rate over the grid row of the same
-    mechanism, graph, loop kernels, dtype and steps; ratio_vs_scipy: a located etc_jax row's rate over
+    mechanism, graph, loop kernels, dtype, steps and share; ratio_vs_scipy: a located etc_jax row's rate over
     scipy's (same mechanism and steps) where there is one."""
     def key(r):
-        return r["mechanism"], r["graph"], r.get("loop_kernels", True), r["dtype"], r["steps"]
+        return r["mechanism"], r["graph"], r.get("loop_kernels", True), r["dtype"], r["steps"], r.get("share")
 
     grid = {key(r): r["rate"] for r in rows
             if r.get("rate") and r["impl"] == "etc_jax" and r.get("events") == "grid"}
@@ -767,15 +784,22 @@ def scaling_cases(quick):
                 continue
             cases.append(dict(base, mechanism=mech, batch=b, steps=steps, devices=devices, sweep="batch",
                               label=f"etc_jax, {devices} host device{'s' if devices > 1 else ''}"))
-    big = batches[-1]
-    cases.append(dict(base, mechanism="adaptive", batch=big, steps=100, devices=2, max_batch=big,
-                      sweep="batch", label="etc_jax, 2 host devices, one chunk"))
+    # Small calls at the smallest share beside the default one: a call computes a
+    # whole share (one program shape per workload), so a call of one scenario pays
+    # for the share's lanes (`etc_jax.sharding.share_size`).
+    for b in [b for b in batches if b <= 256]:
+        steps = int(max(100, min(2000, 2**22 // b)))
+        cases.append(dict(base, mechanism="adaptive", batch=b, steps=steps, devices=2, sweep="batch",
+                          env=dict(ETC_JAX_CHUNK_PER_DEVICE=str(SMALLEST_SHARE)),
+                          label=f"etc_jax, 2 host devices, share {SMALLEST_SHARE}"))
     if not quick:
-        for per_device in (1024, 2048, 4096, 8192):
+        # The share against its size (ETC_JAX_CHUNK_PER_DEVICE, at most the cache
+        # budget's, which allows 2048 at N = 6 in float32): the default is 512.
+        for per_device in (128, 256, 512, 1024, 2048):
             for mech in MECHANISMS:
-                cases.append(dict(base, mechanism=mech, batch=16384, steps=500, devices=2,
-                                  max_batch=2 * per_device, sweep="chunk",
-                                  label=f"chunk {per_device} per device"))
+                cases.append(dict(base, mechanism=mech, batch=16384, steps=500, devices=2, sweep="chunk",
+                                  env=dict(ETC_JAX_CHUNK_PER_DEVICE=str(per_device)),
+                                  label=f"share {per_device} per device"))
     agents = [6, 256] if quick else [6, 8, 16, 32, 64, 128, 256]
     batch = 256 if quick else 1024
     for n in agents:
@@ -833,7 +857,8 @@ def sparse_cases(quick):
 
 
 SPARSE_COLUMNS = ["sweep", "label", "layout", "family", "graph", "mechanism", "dtype", "batch", "agents",
-                  "mean_degree", "edges", "max_degree", "devices", "devices_used", "steps", "runs", "build_s", "compile_s",
+                  "mean_degree", "edges", "max_degree", "devices", "devices_used", "share", "steps", "runs", "build_s",
+                  "compile_s",
                   "run_s", "run_min_s", "rate", "agent_rate", "peak_rss_mb", "triggers_total", "diverged",
                   "load_start", "load_end", "device", "cpu", "cores", "versions", "commit", "date",
                   "retried", "error"]
@@ -908,12 +933,12 @@ def machine():
 
 
 COLUMNS = ["table", "label", "impl", "mechanism", "dtype", "batch", "agents", "graph", "devices",
-           "devices_used", "max_batch", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate",
+           "devices_used", "share", "calls", "max_batch", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate",
            "ratio_vs_numpy", "ratio_vs_numba", "flops_per_step", "flop_rate", "peak_fraction",
            "peak_rss_mb", "triggers_total", "diverged", "load_start", "load_end", "device", "cpu",
            "cores", "versions", "commit", "date", "switches", "loop_kernels", "retried", "error", "skipped"]
 DENSE_COLUMNS = ["table", "label", "impl", "mechanism", "dtype", "batch", "agents", "graph", "devices",
-                 "devices_used", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate", "ratio_vs_first",
+                 "devices_used", "share", "steps", "runs", "compile_s", "run_s", "run_min_s", "rate", "ratio_vs_first",
                  "triggers_total", "diverged", "peak_rss_mb", "load_start", "load_end", "device", "cpu", "cores",
                  "versions", "commit", "date", "switches", "retried", "error", "skipped"]
 SCALING_COLUMNS = ["sweep"] + [c for c in COLUMNS if c not in ("table", "ratio_vs_numpy", "ratio_vs_numba")]

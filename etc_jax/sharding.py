@@ -2,17 +2,32 @@
 
 Scenarios never share arithmetic, so the batch axis is embarrassingly parallel:
 
-- **Devices.** The batch is split evenly over a 1-D `jax.sharding.Mesh` of devices
-  (axis name `"batch"`) with `jax.shard_map`: each device runs the same program
-  on its slice, with no communication at all. The batch is padded (with copies of
-  its first scenario) to whole shares of `LANES` scenarios per device, and the
-  padding is stripped. Default: every local device (`jax.local_devices()`), as
-  many as there are shares of LANES scenarios.
-- **Chunks.** A batch larger than `max_batch` runs as a Python loop of calls of
-  `max_batch` scenarios (the last one padded, so one compilation serves all). The
-  default is the smallest of what fits `MEMORY_BUDGET`, `CHUNK_PER_DEVICE` and
-  `CACHE_PER_DEVICE` per device, a size whose state stays in the CPU caches across
-  the steps.
+- **One program shape per workload.** Every device runs its part of a call as a
+  *share* of `P` scenarios, and `P` (`share_size`) depends only on what one
+  scenario needs (its state and working set in bytes: the number of agents, the
+  dtype, the mechanism, recorded samples) and on the budgets below, never on the
+  batch size, `max_batch` or the device count. So every program that computes a
+  scenario is the same program, however the batch is cut: XLA:CPU's code for one
+  array size can round differently from its code for another (fused
+  multiply-adds contracted differently, reductions ordered by the array's size),
+  which made results move with the chunk size before.
+- **Shares in order.** Share k of a batch is scenarios kP to (k + 1)P - 1; the
+  last one is completed with *dead* scenarios (copies of the batch's first
+  scenario marked diverged from the start: they change nothing, and a share of
+  them stops at once). A call runs one share on each of its devices
+  (`BatchPlan`), so a share holds the same scenarios in every call, on every
+  device: the located events' work queue, which looks at the other scenarios of
+  its share, sees the same share too.
+- **Devices.** The shares of a call are split over a 1-D `jax.sharding.Mesh` of
+  devices (axis name `"batch"`) with `jax.shard_map`, with no communication at
+  all. Default: every local device (`jax.local_devices()`), as many as there are
+  shares.
+- **Calls.** A batch of more shares than devices runs as a Python loop of calls
+  (the last one completed with dead shares, so one compilation serves all).
+  `max_batch` caps the scenarios per call, in whole shares (at least one).
+
+The budgets are read from the environment when they are asked for (`memory_budget`,
+`chunk_per_device`, `cache_per_device`), so a process can change them between calls.
 
 On CPU, XLA runs one computation's loop on one core (only some large kernels are
 split over threads), so a 2-core machine needs two host devices to use both
@@ -29,14 +44,15 @@ Several hosts: call `jax.distributed.initialize()` in each process and let each
 process simulate its own part of the Monte Carlo batch on its local devices (the
 default), e.g. with seeds offset by `jax.process_index()`; since scenarios are
 independent, nothing has to cross hosts until the result tables are gathered
-(`jax.experimental.multihost_utils.process_allgather`, or files).
+(`jax.experimental.multihost_utils.process_allgather`, or files). docs/execution.md
+says more.
 """
 
 from __future__ import annotations
 
 import math
 import os
-from typing import Callable, Sequence
+from typing import Callable, Mapping, NamedTuple, Sequence
 
 import jax
 import numpy as np
@@ -45,13 +61,19 @@ from jax.sharding import Mesh, PartitionSpec
 from ._pytree import array_module, on_host
 
 __all__ = [
-    "LAST_PLAN",
-    "MEMORY_BUDGET",
-    "CHUNK_PER_DEVICE",
-    "CACHE_PER_DEVICE",
+    "BatchPlan",
+    "DEFAULT_MEMORY_BUDGET",
+    "DEFAULT_CHUNK_PER_DEVICE",
+    "DEFAULT_CACHE_PER_DEVICE",
+    "LANES",
     "MAX_HOST_DEVICES",
+    "memory_budget",
+    "chunk_per_device",
+    "cache_per_device",
+    "execution_settings",
     "batch_devices",
-    "chunk_size",
+    "share_size",
+    "plan_batch",
     "run_batched",
     "default_host_devices",
     "use_host_devices",
@@ -60,34 +82,37 @@ __all__ = [
     "loop_kernels_enabled",
 ]
 
-# Bytes one call may use for the state of its batch (chunks beyond it). Override
-# with the environment variable ETC_JAX_MEMORY_BUDGET (bytes).
-MEMORY_BUDGET = int(os.environ.get("ETC_JAX_MEMORY_BUDGET", 2 * 2**30))
-# Scenarios per device and call, at most: larger batches run in chunks of this
-# size, so that a chunk's state stays in the CPU's caches from step to step.
-# Measured on a 2-core Xeon (benchmarks/perf.py, N = 6): throughput peaks from
-# about 512 to 2048 scenarios per device and falls by ~20-45% at 8192 per device;
-# 65536 scenarios in one call run at about half the rate of 2048-scenario chunks.
-CHUNK_PER_DEVICE = int(os.environ.get("ETC_JAX_CHUNK_PER_DEVICE", 2048))
-# Bytes of a chunk's working set (the step's arrays) per device, at most: larger
-# networks run in smaller chunks, so that a step's arrays stay in the cache shared
-# by the cores (here 32 MiB of L3 for 2 cores), and so that a chunk whose scenarios
-# have all diverged stops early (`simulator._run_steps`) without waiting for a
-# larger share. Measured on the Monte Carlo (the same tables byte for byte): at
-# 16 MiB, 256 scenarios per device instead of 512 had run 1.17-1.34x faster at
-# N = 50; with the early stop, 8 MiB (128 per device at N = 50, 256 at N = 25)
-# was ahead of 16 MiB over the whole config in both pairs of runs taken close
-# together (7:47 against 8:23, 9:05-9:17 against 9:24; README, Sweeps), where it
-# had saved nothing before the early stop. An earlier measurement found 16 per
-# device 1.2-1.4x faster than 128 at N = 4096 (edge lists) and no size better at
-# 16384. ETC_JAX_CACHE_PER_DEVICE overrides it.
-CACHE_PER_DEVICE = int(os.environ.get("ETC_JAX_CACHE_PER_DEVICE", 8 * 2**20))
-# Each device's share of a call is a whole number of LANES scenarios (the batch is
-# padded). XLA:CPU computes a loop's last element in scalar code when the length
-# is one past a multiple of the vector width, and that code can round differently
-# (measured: 1 ulp in float64 at 5 or 9 scenarios); with whole vectors only, every
-# scenario gets the same instructions whatever the batch, chunk or device count.
-# A single scenario thus runs as 16: at that size a step costs its fixed overhead.
+# Bytes one call may use for the state of its batch, by default (the environment
+# variable ETC_JAX_MEMORY_BUDGET overrides it): a call holds fewer shares, and a
+# share fewer scenarios, where more would not fit.
+DEFAULT_MEMORY_BUDGET = 2 * 2**30
+# The largest share, by default (ETC_JAX_CHUNK_PER_DEVICE overrides it): the
+# scenarios one device runs in one call, so that a share's state stays in the
+# CPU's caches from step to step. Measured on a 2-core Xeon (benchmarks/perf.py,
+# N = 6, before loop kernels and before shares had one size): throughput peaked
+# from about 512 to 2048 scenarios per device and fell by ~20-45% at 8192. 512
+# is the share the sweeps ran at N = 6 and 12 (calls of 1024 scenarios on two
+# devices), so their tables keep their numbers, and a larger share would leave
+# most of such a call's lanes dead. A call of one scenario computes a whole share.
+DEFAULT_CHUNK_PER_DEVICE = 512
+# Bytes of a share's working set (the step's arrays), at most, by default
+# (ETC_JAX_CACHE_PER_DEVICE overrides it): larger networks run in smaller shares,
+# so that a step's arrays stay in the cache shared by the cores (here 32 MiB of L3
+# for 2 cores), and so that a share whose scenarios have all diverged stops early
+# (`simulator._run_steps`) without waiting for a larger one. Measured on the Monte
+# Carlo (the same tables byte for byte): at 16 MiB, 256 scenarios per device
+# instead of 512 had run 1.17-1.34x faster at N = 50; with the early stop, 8 MiB
+# (128 per device at N = 50, 256 at N = 25) was ahead of 16 MiB over the whole
+# config in both pairs of runs taken close together (7:47 against 8:23, 9:05-9:17
+# against 9:24; README, Sweeps), where it had saved nothing before the early stop.
+# An earlier measurement found 16 per device 1.2-1.4x faster than 128 at N = 4096
+# (edge lists) and no size better at 16384.
+DEFAULT_CACHE_PER_DEVICE = 8 * 2**20
+# The smallest share, and shares are powers of two: XLA:CPU computes a loop's last
+# element in scalar code when the length is one past a multiple of the vector
+# width, and that code can round differently (measured: 1 ulp in float64 at 5 or 9
+# scenarios); with whole vectors only, every scenario of a share gets the same
+# instructions. A power of two also divides a sweep's calls of 1024 scenarios.
 LANES = 16
 # The most host (CPU) devices etc_jax asks XLA for by default.
 MAX_HOST_DEVICES = 8
@@ -97,8 +122,73 @@ _AXIS = "batch"
 LOOP_KERNEL_BYTES = 1_000_000_000
 # What ETC_JAX_HOST_DEVICES and ETC_JAX_LOOP_KERNELS take for "off".
 _OFF = ("0", "off", "false", "no")
-# How the last batch ran (batch, devices, chunk, chunks): a diagnostic.
-LAST_PLAN: dict = {}
+
+
+def _environment(environ):
+    return os.environ if environ is None else environ
+
+
+def _positive_setting(environ, name: str, default: int) -> int:
+    text = _environment(environ).get(name, "").strip()
+    if not text:
+        return default
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise ValueError(f"{name} must be a positive number, got {text!r}")
+    return value
+
+
+def memory_budget(environ: Mapping | None = None) -> int:
+    """Bytes one call may use for its batch's state: ETC_JAX_MEMORY_BUDGET, else
+    `DEFAULT_MEMORY_BUDGET` (read now, from `environ` or the process's environment)."""
+    return _positive_setting(environ, "ETC_JAX_MEMORY_BUDGET", DEFAULT_MEMORY_BUDGET)
+
+
+def chunk_per_device(environ: Mapping | None = None) -> int:
+    """The largest share (scenarios per device and call): ETC_JAX_CHUNK_PER_DEVICE,
+    else `DEFAULT_CHUNK_PER_DEVICE`."""
+    return _positive_setting(environ, "ETC_JAX_CHUNK_PER_DEVICE", DEFAULT_CHUNK_PER_DEVICE)
+
+
+def cache_per_device(environ: Mapping | None = None) -> int:
+    """Bytes of a share's working set, at most: ETC_JAX_CACHE_PER_DEVICE, else
+    `DEFAULT_CACHE_PER_DEVICE`."""
+    return _positive_setting(environ, "ETC_JAX_CACHE_PER_DEVICE", DEFAULT_CACHE_PER_DEVICE)
+
+
+def execution_settings(environ: Mapping | None = None) -> dict:
+    """The process's settings that choose how a workload is compiled, and so its
+    rounding: the three budgets (they set the share) and whether loops are
+    compiled as one kernel (`use_loop_kernels`). Two processes with the same
+    settings compute every scenario bit for bit alike; a sweep's config hash
+    includes them and a Dask worker with other settings is refused."""
+    return {"loop_kernels": loop_kernels_enabled(_environment(environ)),
+            "memory_budget": memory_budget(environ), "chunk_per_device": chunk_per_device(environ),
+            "cache_per_device": cache_per_device(environ)}
+
+
+class BatchPlan(NamedTuple):
+    """How `run_batched` runs a batch: `calls` calls, each of one share of `share`
+    scenarios on each of `devices` devices (the last call completed with dead
+    scenarios)."""
+
+    batch: int  # the scenarios asked for
+    share: int  # scenarios per device and call: the per-device program's batch
+    devices: int  # devices per call
+    calls: int
+
+    @property
+    def chunk(self) -> int:
+        """Scenarios per call, dead ones included."""
+        return self.share * self.devices
+
+    @property
+    def padded(self) -> int:
+        """Scenarios computed, dead ones included."""
+        return self.chunk * self.calls
 
 
 def batch_devices(devices=None) -> tuple:
@@ -117,73 +207,86 @@ def batch_devices(devices=None) -> tuple:
     return devices
 
 
-def chunk_size(batch: int, n_devices: int, bytes_per_scenario: int, max_batch: int | None = None,
-               working_bytes_per_scenario: int | None = None) -> int:
-    """Scenarios per call: `n_devices` shares of a multiple of LANES scenarios each,
-    covering the batch or limited by `max_batch` (rounded down to whole shares, but
-    at least one share) or by the memory budget, CHUNK_PER_DEVICE and (given the
-    bytes of a scenario's working set) CACHE_PER_DEVICE; within the limit, the
-    chunks of one batch are made about equal (the fewest chunks, the least padding)."""
+def share_size(bytes_per_scenario: int, working_bytes_per_scenario: int | None = None,
+               environ: Mapping | None = None) -> int:
+    """The share `P` of a workload: the largest power of two (at least LANES) that
+    is at most `chunk_per_device()`, fits `memory_budget()` with `bytes_per_scenario`
+    each and (given the bytes of a scenario's working set) `cache_per_device()`.
+    It depends on nothing else, so that one program computes every scenario of the
+    workload whatever the batch, its chunks and the devices."""
+    environ = _environment(environ)
+    limit = min(chunk_per_device(environ), memory_budget(environ) // max(1, bytes_per_scenario))
+    if working_bytes_per_scenario is not None:
+        limit = min(limit, cache_per_device(environ) // max(1, working_bytes_per_scenario))
+    return max(LANES, 1 << (limit.bit_length() - 1) if limit >= 1 else 0)
+
+
+def plan_batch(batch: int, share: int, n_devices: int, max_batch: int | None = None,
+               bytes_per_scenario: int = 0, environ: Mapping | None = None) -> BatchPlan:
+    """The calls of a batch of `batch` scenarios in shares of `share`: as many
+    devices per call as there are shares, at most `n_devices`, as many as fit
+    `memory_budget()` (`bytes_per_scenario` each) and at most `max_batch // share`
+    (`max_batch`: the most scenarios per call, in whole shares, at least one)."""
+    if max_batch is not None and (isinstance(max_batch, bool) or not isinstance(max_batch, (int, np.integer))
+                                  or max_batch < 1):
+        raise ValueError(f"max_batch must be a positive int, got {max_batch!r}")
+    shares = math.ceil(batch / share)
+    per_call = min(n_devices, shares)
+    if bytes_per_scenario > 0:
+        per_call = min(per_call, max(1, memory_budget(environ) // (share * bytes_per_scenario)))
     if max_batch is not None:
-        if isinstance(max_batch, bool) or not isinstance(max_batch, (int, np.integer)) or max_batch < 1:
-            raise ValueError(f"max_batch must be a positive int, got {max_batch!r}")
-        limit = int(max_batch) // n_devices
-    else:
-        limit = min(MEMORY_BUDGET // max(1, bytes_per_scenario) // n_devices, CHUNK_PER_DEVICE)
-        if working_bytes_per_scenario is not None:
-            limit = min(limit, CACHE_PER_DEVICE // max(1, working_bytes_per_scenario))
-    limit = max(LANES, limit // LANES * LANES)
-    needed = math.ceil(math.ceil(batch / n_devices) / LANES) * LANES
-    # As few chunks as the limit allows, all of about the same size: the limit
-    # itself could leave the last chunk mostly padding (a batch of 256 in chunks
-    # of 160 computes 320 scenarios; two chunks of 128 compute 256).
-    chunks = math.ceil(needed / limit)
-    return math.ceil(needed / chunks / LANES) * LANES * n_devices
+        per_call = min(per_call, max(1, int(max_batch) // share))
+    return BatchPlan(batch=batch, share=share, devices=per_call, calls=math.ceil(shares / per_call))
 
 
 def run_batched(fn: Callable, scenario_and_shared, mechanism, constants, batch: int, *,
                 devices=None, max_batch=None, bytes_per_scenario: int = 0,
                 working_bytes_per_scenario: int | None = None, prepare: Callable | None = None):
-    """Run `fn(sc_batched, sc_shared, mechanism, constants, devices=...)` over a batch.
+    """Run `fn(sc_batched, sc_shared, mechanism, live, constants, devices=...)` over
+    a batch, in the calls of `plan_batch`; returns (the joined outputs, the plan).
 
     `scenario_and_shared` is (scenario, shared) with `shared` a matching pytree of
     bools (True: one value for every scenario, passed unbatched). Every leaf of
     `mechanism` and the batched leaves of the scenario have the batch axis first.
-    `prepare(sc_batched, sc_shared, mechanism)`, if given, makes each chunk's
-    `mechanism` argument from its (padded) chunk, on one device, before the chunk
-    is split over the devices; chunks have one size, so it compiles once too.
+    `live` is a bool per scenario of the call: False for the dead ones that
+    complete the last share (copies of the batch's first scenario), which `fn`
+    must leave out of every other scenario's arithmetic.
+    `prepare(sc_batched, sc_shared, mechanism)`, if given, makes each call's
+    `mechanism` argument from its (completed) chunk, on one device, before the
+    chunk is split over the devices; calls have one size, so it compiles once too.
     """
     scenario, shared = scenario_and_shared
     devs = batch_devices(devices)
-    devs = devs[: max(1, min(len(devs), math.ceil(batch / LANES)))]
-    chunk = chunk_size(batch, len(devs), bytes_per_scenario, max_batch, working_bytes_per_scenario)
+    plan = plan_batch(batch, share_size(bytes_per_scenario, working_bytes_per_scenario), len(devs),
+                      max_batch, bytes_per_scenario)
+    devs = devs[:plan.devices]
+    chunk = plan.chunk
     sc_batched, sc_shared = split(scenario, shared)
-    n_chunks = math.ceil(batch / chunk)
-    whole = n_chunks == 1 and chunk == batch  # one call, no padding
-    # Chunks are cut and padded on the host, and results are joined there (see
+    whole = plan.calls == 1 and plan.padded == batch  # one call, no dead scenarios
+    # Chunks are cut and completed on the host, and results are joined there (see
     # `on_host`): jax.numpy would compile a slice, pad or concatenate per leaf shape.
     inputs = (sc_batched, mechanism) if whole else on_host((sc_batched, mechanism))
     outs = []
-    for i in range(n_chunks):
+    for i in range(plan.calls):
+        start = i * chunk
         if whole:
             args = inputs
         else:
-            part = lambda a: _padded(a[i * chunk:(i + 1) * chunk], chunk)  # noqa: E731
-            args = jax.tree_util.tree_map(part, inputs)
+            args = jax.tree_util.tree_map(lambda a: _rows(a, start, chunk), inputs)
+        live = np.arange(start, start + chunk) < batch
         per_scenario = args[1] if prepare is None else prepare(args[0], sc_shared, args[1])
-        # Every chunk is dispatched before any result is waited for.
-        outs.append(fn(args[0], sc_shared, per_scenario, constants, devices=devs))
+        # Every call is dispatched before any result is waited for.
+        outs.append(fn(args[0], sc_shared, per_scenario, live, constants, devices=devs))
     # Results come back to the host as numpy arrays. A result spread over several
     # devices is gathered shard by shard, with no collective between the devices:
     # joining chunks still spread over them would compile to an all-to-all, whose
     # rendezvous XLA:CPU aborts the process on (after 40 s) when a loaded machine
     # keeps one device's thread away (seen at N = 16384 on 2 busy cores).
     outs = on_host(outs)
-    out = outs[0] if n_chunks == 1 else jax.tree_util.tree_map(lambda *a: _concatenate(a), *outs)
-    if n_chunks * chunk != batch:
+    out = outs[0] if plan.calls == 1 else jax.tree_util.tree_map(lambda *a: _concatenate(a), *outs)
+    if plan.padded != batch:
         out = jax.tree_util.tree_map(lambda a: a[:batch], out)
-    LAST_PLAN.update(batch=batch, devices=len(devs), chunk=chunk, chunks=n_chunks)
-    return out
+    return out, plan
 
 
 def shard_batch(local: Callable, devices: Sequence, n_batched: int, n_shared: int):
@@ -214,13 +317,15 @@ def split(tree, shared):
     return batched, common
 
 
-def _padded(a, size):
-    """`a` padded along axis 0 to `size` rows with copies of its first row."""
-    n = a.shape[0]
+def _rows(a, start, size):
+    """Rows `start` to `start + size` of `a` along axis 0, completed past its end
+    with copies of its first row: the same rows whatever the cut."""
+    part = a[start:start + size]
+    n = part.shape[0]
     if n == size:
-        return a
+        return part
     xp = array_module(a)
-    return xp.concatenate([a, xp.broadcast_to(a[:1], (size - n,) + a.shape[1:])])
+    return xp.concatenate([part, xp.broadcast_to(a[:1], (size - n,) + a.shape[1:])])
 
 
 def _concatenate(arrays):

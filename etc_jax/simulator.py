@@ -26,7 +26,8 @@ Trade-offs taken:
   initial states) are passed once, not once per scenario.
 - A single scenario runs as a batch of one, so single and batched runs go through
   the same program. Batches are split over devices and chunks by
-  `etc_jax.sharding`; scenarios never interact, so neither changes any number.
+  `etc_jax.sharding`, in shares of one size per workload, so neither changes
+  any number.
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ from .step import End, HardGate, grid_step, initial_carry, tracking_error
 
 __all__ = [
     "simulate",
+    "execution_plan",
     "grid_steps",
     "SimulationResult",
     "FinalState",
@@ -158,11 +160,15 @@ def simulate(
     another T or dt (except with `record_every`, whose samples have a length, and
     with a delaying channel, whose buffer has one slot per step of delay).
 
-    Execution (the results do not depend on it): the batch is split over `devices`
-    (default: every local JAX device, see `etc_jax.sharding`) and run in chunks of
-    at most `max_batch` scenarios (default: what fits the memory budget
-    `sharding.MEMORY_BUDGET` and the cache-friendly `sharding.CHUNK_PER_DEVICE` and
-    `sharding.CACHE_PER_DEVICE`).
+    Execution (the results do not depend on it, bit for bit): each device computes
+    its part of a call as a share of a fixed number of scenarios, which depends on
+    the workload alone (what one scenario needs, and the budgets
+    `etc_jax.sharding.chunk_per_device`, `cache_per_device` and `memory_budget`,
+    read from the environment); the last share is completed with dead scenarios.
+    The shares are split over `devices` (default: every local JAX device) and run
+    in calls of at most `max_batch` scenarios, in whole shares (at least one share:
+    a smaller `max_batch` saves nothing). `execution_plan` says how a call will run;
+    docs/execution.md.
     `options` (`ExecutionOptions`, default: the fastest measured) sets how the
     program is built, never what it computes beyond rounding.
 
@@ -215,6 +221,52 @@ def simulate(
 
     if channel is not None and not isinstance(channel, _channel.Channel):
         raise ValueError(f"channel must be an etc_jax.Channel or None, got {type(channel).__name__}")
+    batch, size, scenario, shared_sc, mechanism_and_links, plan = _batch_inputs(
+        scenario, mechanism, channel, key, dt, n_steps)
+    constants = (*(np.asarray(c, scenario.dtype) for c in (dt, tol, divergence_bound)),
+                 np.asarray(n_steps, np.int32))
+    structural = record_every is not None or options.scan_unroll != 1
+    static = dict(static_steps=n_steps if structural else None, method=method, record_every=record_every,
+                  options=options, plan=plan,
+                  located=None if events == "grid" else max_events_per_step)
+    nbytes, working = _scenario_bytes(scenario, shared_sc, mechanism_and_links, plan, n_steps, record_every)
+    result, _ = sharding.run_batched(
+        functools.partial(_run_batch, **static),
+        (scenario, shared_sc), mechanism_and_links, constants, size,
+        devices=devices, max_batch=max_batch, bytes_per_scenario=nbytes,
+        working_bytes_per_scenario=working, prepare=_bind_chunk,
+    )
+    if batch is None:
+        result = jax.tree_util.tree_map(lambda a: a[0], result)
+    return result
+
+
+def execution_plan(scenario: Scenario, mechanism: Mechanism, T: float = 30.0, dt: float = 1e-3, *,
+                   record_every: int | None = None, max_batch: int | None = None, devices=None,
+                   channel: _channel.Channel | None = None, key=None) -> sharding.BatchPlan:
+    """How `simulate` with these arguments runs its batch, without running it: the
+    share of scenarios each device computes per call (one program shape per
+    workload: docs/execution.md), the devices per call and the calls
+    (`etc_jax.sharding.BatchPlan`). A diagnostic; the results never depend on it."""
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    if not isinstance(mechanism, Mechanism):
+        raise ValueError(f"mechanism must be a Mechanism, got {type(mechanism).__name__}")
+    if record_every is not None and (isinstance(record_every, bool) or not isinstance(record_every, (int, np.integer))
+                                     or record_every < 1):
+        raise ValueError(f"record_every must be None or a positive int, got {record_every!r}")
+    n_steps = grid_steps(T, dt)
+    _, size, scenario, shared_sc, mechanism_and_links, plan = _batch_inputs(
+        scenario, mechanism, channel, key, dt, n_steps)
+    nbytes, working = _scenario_bytes(scenario, shared_sc, mechanism_and_links, plan, n_steps, record_every)
+    return sharding.plan_batch(size, sharding.share_size(nbytes, working), len(sharding.batch_devices(devices)),
+                               max_batch, nbytes)
+
+
+def _batch_inputs(scenario, mechanism, channel, key, dt, n_steps):
+    """(batch or None, its size, the scenario with a leading batch axis on its
+    batched leaves, which leaves are shared, (the prepared mechanism, the channel's
+    links), the channel's plan) of a `simulate` call."""
     batch = _common_batch(scenario.batch_size, mechanism.batch_size())
     if channel is not None:
         batch = _common_batch(batch, channel.batch_size(), "the channel parameters")
@@ -233,25 +285,15 @@ def simulate(
     else:
         shared_sc = _shared_leaves(scenario)
         scenario = jax.tree_util.tree_map(lambda a, f: a[0] if f else a, scenario, shared_sc)
-    constants = (*(np.asarray(c, scenario.dtype) for c in (dt, tol, divergence_bound)),
-                 np.asarray(n_steps, np.int32))
-    structural = record_every is not None or options.scan_unroll != 1
-    static = dict(static_steps=n_steps if structural else None, method=method, record_every=record_every,
-                  options=options, plan=plan,
-                  located=None if events == "grid" else max_events_per_step)
     mechanism_and_links = (mechanism, links)  # batched along axis 0, like the scenario
+    return batch, size, scenario, shared_sc, mechanism_and_links, plan
+
+
+def _scenario_bytes(scenario, shared_sc, mechanism_and_links, plan, n_steps, record_every):
+    """(bytes of one scenario's state and recorded samples, bytes of its working
+    set): what sets the workload's share (`sharding.share_size`)."""
     working = _working_bytes(scenario, shared_sc, mechanism_and_links, plan)
-    result = sharding.run_batched(
-        functools.partial(_run_batch, **static),
-        (scenario, shared_sc), mechanism_and_links, constants, size,
-        devices=devices, max_batch=max_batch,
-        bytes_per_scenario=working + _recorded_bytes(scenario, n_steps, record_every),
-        working_bytes_per_scenario=working,
-        prepare=_bind_chunk,
-    )
-    if batch is None:
-        result = jax.tree_util.tree_map(lambda a: a[0], result)
-    return result
+    return working + _recorded_bytes(scenario, n_steps, record_every), working
 
 
 def grid_steps(T, dt) -> int:
@@ -349,11 +391,14 @@ def _sample(carry, count, dt):
 
 
 def _simulate_one(sc, mech, dt, tol, bound, n_steps, *, method, record_every, options=None, plan=None,
-                  links=None, located=None):
+                  links=None, located=None, live=None):
     """One scenario of `n_steps` steps (an int, or traced where the program does
     not depend on it); `mech` is bound to it already (`Mechanism.bind`, `_bind_batch`);
     `plan`, `links`: its channel (`etc_jax.channel.prepare`), or None; `located`:
-    None on the grid, else the cap of located events per step (`etc_jax.events`)."""
+    None on the grid, else the cap of located events per step (`etc_jax.events`);
+    `live`: False for a dead scenario completing a share (`etc_jax.sharding`),
+    which starts diverged: its steps change nothing, it has no located events,
+    and a share of dead ones stops at once (`_run_steps`)."""
     options = ExecutionOptions() if options is None else options
     gate = HardGate()
     metrics = _metrics.exact_metrics(tol, located=located is not None)
@@ -373,6 +418,8 @@ def _simulate_one(sc, mech, dt, tol, bound, n_steps, *, method, record_every, op
             step = functools.partial(_events.located_step, sc, mech, gate, metrics, dt, bound, method, options,
                                      cap=located)
             run = functools.partial(_run_steps, step, unroll=options.scan_unroll)
+    if live is not None:
+        carry = carry._replace(diverged=carry.diverged | ~live)
     # Every leaf of the carry per scenario but the step counter, which the batch
     # shares: the loops over steps would make them so, but only after batching
     # their body once more (`_batch_last.per_scenario`). A located step's body
@@ -423,10 +470,11 @@ _STATIC = ("static_steps", "method", "record_every", "options", "devices", "plan
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
-def _run_batch(sc_batched, sc_shared, mech, constants, *, static_steps, method, record_every,
+def _run_batch(sc_batched, sc_shared, mech, live, constants, *, static_steps, method, record_every,
                options, devices, plan=None, located=None):
     """The batch on `devices`: leaves of `sc_batched` and `mech` (the mechanism and
-    the channel's links) have the batch axis first; `sc_shared` holds the scenario
+    the channel's links) have the batch axis first, as `live` (False: a dead
+    scenario, `etc_jax.sharding.run_batched`); `sc_shared` holds the scenario
     leaves shared by the whole batch; `constants`: dt, tol, the divergence bound
     and the number of steps.
 
@@ -439,31 +487,30 @@ def _run_batch(sc_batched, sc_shared, mech, constants, *, static_steps, method, 
     one = functools.partial(_simulate_one, method=method, record_every=record_every,
                             options=options, plan=plan, located=located)
 
-    def local(sc_b, mech, sc_s, constants):
-        leaves = jax.tree_util.tree_leaves((sc_b, mech))
-        size = leaves[0].shape[0]
+    def local(sc_b, mech, live, sc_s, constants):
+        size = live.shape[0]
         *values, n_steps = constants
         n_steps = n_steps if static_steps is None else static_steps
 
-        def scenario(sc_b, mech_links, written_out=False):
+        def scenario(sc_b, mech_links, live, written_out=False):
             mech, links = mech_links
             sc = sharding.merge(sc_b, sc_s)
             if written_out and not sc.is_edge_list and sc.n_agents <= options.unroll_contraction:
                 sc = dataclasses.replace(sc, dense_product="sums")
-            return one(sc, mech, *values, n_steps, links=links)
+            return one(sc, mech, *values, n_steps, links=links, live=live)
 
         if not options.batch_last or (located is not None and not options.located_batch_last):
             # The batch-last evaluator writes its small products out itself; under
             # jax.vmap the scenario does (`ExecutionOptions.vmap_written_out`).
-            return jax.vmap(functools.partial(scenario, written_out=options.vmap_written_out))(sc_b, mech)
-        last = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), (sc_b, mech))
+            return jax.vmap(functools.partial(scenario, written_out=options.vmap_written_out))(sc_b, mech, live)
+        last = jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, -1), (sc_b, mech, live))
         out = vmap_last(scenario, size, vector_math=options.vector_math,
                         unroll_contraction=options.unroll_contraction,
                         product_loop=options.product_loop,
                         strict=options.strict_batch_last)(*last)
         return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, -1, 0), out)
 
-    return sharding.shard_batch(local, devices, 2, 2)(sc_batched, mech, sc_shared, constants)
+    return sharding.shard_batch(local, devices, 3, 2)(sc_batched, mech, live, sc_shared, constants)
 
 
 def _bind_chunk(sc_batched, sc_shared, mechanism_and_links):

@@ -108,6 +108,53 @@ def test_two_workers_give_the_one_process_tables(one_process, compile_cache, tmp
     assert_same_tables(one_process, tables_of(tmp_path))
 
 
+# Located events, the exponential rule: calls of 64 scenarios, four shares of 16
+# (the suite's share, tests/conftest.py, which the workers inherit). A worker with
+# two devices runs a call as two calls of two shares, a worker with one as four
+# calls of one share: other programs, the same shares.
+LOCATED = """
+name = "dist_located"
+seed = 11
+replicates = 128
+T = 0.3
+dt = 0.001
+chunk = 64
+events = ["located"]
+
+[[topology]]
+family = "erdos_renyi"
+agents = 6
+p = 0.3
+weights = [1.0, 5.0]
+informed = 1
+leader_weight = [1.0, 5.0]
+
+[[mechanism]]
+kind = "exponential"
+c0 = 0.01
+c1 = 0.1
+rate = 0.5
+"""
+
+
+def test_located_rows_do_not_depend_on_the_workers_devices(compile_cache, tmp_path, no_sweep_figures):
+    """One worker with two host devices against two with one each: the same rows bit
+    for bit. A call's shares are the same whatever the devices that run them; before
+    shares had one size, each device count compiled its own share size, and located
+    runs round with it (tests/test_sharding.py shows it without Dask)."""
+    config = parse_config(tomllib.loads(LOCATED), source="dist_located.toml")
+    tables = []
+    for workers, devices in ((1, 2), (2, 1)):
+        with DaskExecutor.local(workers, host_devices=devices, environ=compile_cache) as executor:
+            run_sweep(config, tmp_path / str(workers), progress=False, executor=executor)
+            # Asked for by the first chunk, before the worker's first computation.
+            found = executor.client.run(lambda: __import__("jax").local_device_count())
+            assert list(found.values()) == [devices] * workers
+        tables.append(tables_of(tmp_path / str(workers)))
+    assert tables[0]["runs"]["triggers_total"].sum() > 128 * 6  # events after the first broadcast
+    assert_same_tables(*tables)
+
+
 def test_a_worker_killed_mid_run_loses_nothing(one_process, compile_cache, tmp_path, no_sweep_figures):
     killed = []
     with DaskExecutor.local(2, environ=compile_cache) as executor:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import etc_jax as ej
-from etc_jax import sharding
+from etc_jax import sharding, simulator
 from etc_jax.topologies import random_topologies
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,9 +34,11 @@ def assert_identical(a, b):
 def test_chunks_give_identical_results():
     mech = ej.ConstantThresholdETM(rho=0.1)
     sc = batch(41)
-    whole = ej.simulate(sc, mech, T=T, dt=DT, record_every=40, devices=1)
+    whole = ej.simulate(sc, mech, T=T, dt=DT, record_every=40)
     chunked = ej.simulate(sc, mech, T=T, dt=DT, record_every=40, max_batch=16, devices=1)  # 16 + 16 + 9
-    assert sharding.LAST_PLAN == dict(batch=41, devices=1, chunk=16, chunks=3)
+    plan = simulator.execution_plan(sc, mech, T=T, dt=DT, record_every=40, max_batch=16, devices=1)
+    assert plan == sharding.BatchPlan(batch=41, share=16, devices=1, calls=3)
+    assert simulator.execution_plan(sc, mech, T=T, dt=DT, record_every=40).devices == 2
     assert whole.triggers.shape == (41, 6) and chunked.trajectory.x.shape == whole.trajectory.x.shape
     assert_identical(whole, chunked)
     alone = ej.simulate(sc.take(37), mech, T=T, dt=DT, record_every=40)
@@ -44,10 +46,12 @@ def test_chunks_give_identical_results():
 
 
 @pytest.mark.parametrize("shared_graph", [True, False], ids=["one_graph", "a_graph_each"])
-def test_chunks_give_identical_results_beyond_16_agents(shared_graph):
+def test_shares_of_another_size_give_identical_grid_results_beyond_16_agents(shared_graph, monkeypatch):
     """Sums over more than 16 agents (e(t), the control energy, a Laplacian product)
-    run in index order, so the chunk size moves no bit. With XLA's reduction and
-    matrix-product kernels it did, at 25 agents: their blocking follows the batch."""
+    run in index order, so a grid run's numbers do not follow the share's size
+    either (here 16 against 32; measured, not promised: docs/execution.md). With
+    XLA's reduction and matrix-product kernels they did, at 25 agents: their
+    blocking follows the batch."""
     n, b = 25, 256
     rng = np.random.default_rng(7)
     keys = jax.random.split(jax.random.key(7), 1 if shared_graph else b)
@@ -60,32 +64,126 @@ def test_chunks_give_identical_results_beyond_16_agents(shared_graph):
                                  v=rng.uniform(-1, 1, (b, n)), leader_x=rng.uniform(-1, 1, b),
                                  leader_v=rng.uniform(-1, 1, b))
     mech = ej.ConstantThresholdETM(rho=0.1)
-    whole = ej.simulate(sc, mech, T=0.1, dt=1e-3, devices=1)
-    chunked = ej.simulate(sc, mech, T=0.1, dt=1e-3, max_batch=32, devices=1)
-    assert sharding.LAST_PLAN == dict(batch=b, devices=1, chunk=32, chunks=8)
-    assert_identical(whole, chunked)
+    monkeypatch.setenv("ETC_JAX_CHUNK_PER_DEVICE", "32")
+    wide = ej.simulate(sc, mech, T=0.1, dt=1e-3, devices=1)
+    assert simulator.execution_plan(sc, mech, T=0.1, dt=1e-3, devices=1).share == 32
+    monkeypatch.setenv("ETC_JAX_CHUNK_PER_DEVICE", "16")
+    narrow = ej.simulate(sc, mech, T=0.1, dt=1e-3, devices=1)
+    assert simulator.execution_plan(sc, mech, T=0.1, dt=1e-3, devices=1) == sharding.BatchPlan(b, 16, 1, b // 16)
+    assert_identical(wide, narrow)
 
 
-def test_chunk_size_is_whole_shares_per_device_and_respects_the_budget():
-    lanes = sharding.LANES
-    assert sharding.chunk_size(10, 1, 100) == lanes  # padded to a whole share
-    assert sharding.chunk_size(40, 2, 100) == 2 * 2 * lanes
-    assert sharding.chunk_size(100, 1, 100, max_batch=40) == 2 * lanes  # rounded down to whole shares
-    assert sharding.chunk_size(100, 2, 100, max_batch=5) == 2 * lanes  # at least one share each
-    assert sharding.chunk_size(10**6, 2, sharding.MEMORY_BUDGET // 1024) == 1024
-    assert sharding.chunk_size(10**6, 2, 1) == 2 * sharding.CHUNK_PER_DEVICE
-    # A limit of 80 per device: 256 scenarios as 2 equal chunks of 128, not 160 + 96
-    # padded to 2 x 160.
-    assert sharding.chunk_size(256, 2, sharding.MEMORY_BUDGET // 160) == 128
-    assert sharding.chunk_size(100, 1, 100, max_batch=96) == 64  # 2 x 64, not 96 + 96
-    # A working set of 1/300 of the cache budget: at most 288 per device, so 1024
-    # scenarios on 2 devices run as 2 chunks of 2 x 256; max_batch overrides it.
-    working = sharding.CACHE_PER_DEVICE // 300
-    assert sharding.chunk_size(1024, 2, 1, None, working) == 512
-    assert sharding.chunk_size(1024, 2, 1, 1024, working) == 1024
-    assert sharding.chunk_size(1024, 2, 1, None, sharding.CACHE_PER_DEVICE) == 2 * lanes  # at least one share
-    with pytest.raises(ValueError, match="max_batch"):
-        sharding.chunk_size(10, 1, 100, max_batch=0)
+def random_batch(n_agents, size, seed):
+    """`size` scenarios of `n_agents` agents, a random Erdos-Renyi graph each (as in
+    the Monte Carlo: weights and leader links in [1, 5], a tenth of the agents
+    informed) and uniform initial states."""
+    rng = np.random.default_rng(seed)
+    tops = random_topologies(jax.random.split(jax.random.key(seed), size), "erdos_renyi", n_agents, p=0.3,
+                             weights=(1.0, 5.0), informed=max(1, n_agents // 10), leader_weight=(1.0, 5.0))
+    return ej.Scenario.from_arrays(laplacian=np.asarray(tops.laplacian), pinning=np.asarray(tops.pinning),
+                                   x=rng.uniform(-1, 1, (size, n_agents)), v=rng.uniform(-1, 1, (size, n_agents)),
+                                   leader_x=rng.uniform(-1, 1, size), leader_v=rng.uniform(-1, 1, size))
+
+
+# (events, dtype, agents, mechanism, share, horizon, devices): 2.3 shares of each
+# case's size run whole, in calls of one share and of two, and (devices=2) on two
+# devices against one. The first: the issue's 50-agent graphs, float32, the
+# exponential rule on the grid. Located runs at a share of 64 go through the work
+# queue (whole-batch iterations, then queues of 32 and 4 places), which before
+# shares had one size was taken at 64 and more per device but not at 32 (the whole
+# share masked), and the two rounded differently. That case stays on one device,
+# since its program takes ~20 s to compile (two devices against one with the
+# queue's share the same was checked by hand, N = 6, 1024 scenarios); its cut is
+# the batch's first two shares alone. The other located case, at a share of 32,
+# runs the whole share masked.
+CUTS = [
+    ("grid", "float32", 50, lambda: ej.ExponentialETM(c0=0.01, c1=0.1, rate=0.5), 64, 0.2, 2),
+    ("grid", "float64", 6, lambda: ej.AdaptiveETM(), 32, 0.3, 2),
+    ("grid", "float64", 6, lambda: ej.DynamicETM(), 32, 0.3, 2),
+    ("located", "float32", 6, lambda: ej.ExponentialETM(c0=0.01, c1=0.1, rate=0.5), 64, 0.3, 1),
+    ("located", "float64", 6, lambda: ej.ConstantThresholdETM(rho=0.1), 32, 0.2, 2),
+]
+
+
+@pytest.mark.parametrize("events,dtype,agents,make,share,horizon,devices", CUTS,
+                         ids=[f"{c[0]}-{c[1]}-{c[2]}-{c[3]().kind}" for c in CUTS])
+def test_no_number_depends_on_how_the_batch_is_cut(events, dtype, agents, make, share, horizon, devices,
+                                                   monkeypatch):
+    """Every field of every scenario the same bit for bit however the batch is cut:
+    whole, in calls of `max_batch` scenarios, on two devices and on one. Each device
+    runs the same program on the same share (docs/execution.md). Before, each cut
+    compiled a program for its own share size, and results moved with it: located
+    runs in shares of 32 against 64 and more (here 0.3 s of the exponential rule:
+    11 of 149 scenarios' states and errors), and on some CPUs the issue's grid case
+    (one scenario in 512 at T = 1 s, between max_batch 128 and 512)."""
+    monkeypatch.setenv("ETC_JAX_CHUNK_PER_DEVICE", str(share))
+    size = 2 * share + share // 3
+    with jax.enable_x64(dtype == "float64"):
+        sc, mech = random_batch(agents, size, seed=agents), make()
+        run = lambda sc=sc, **kw: ej.simulate(sc, mech, T=horizon, dt=1e-3, events=events, **kw)  # noqa: E731
+        whole = run(devices=devices)
+        assert np.asarray(whole.final_state.x).dtype == dtype and np.asarray(whole.triggers).sum() > size * agents
+        for cut in [dict(max_batch=share // 2, devices=1), dict(max_batch=2 * share + 3, devices=devices)]:
+            assert_identical(whole, run(**cut))
+        if devices == 2:
+            assert_identical(whole, run(devices=1))
+        first = run(sc.take(np.arange(2 * share)), devices=devices)
+        assert_identical(jax.tree_util.tree_map(lambda a: a[:2 * share], whole), first)
+        if events == "grid":
+            # A scenario's lane of its share changes nothing either: scenario 0 at
+            # position 37 of a permuted batch, and scenario 5 alone.
+            order = np.roll(np.arange(size), 37)
+            permuted = run(sc.take(order))
+            assert_identical(whole, jax.tree_util.tree_map(lambda a: a[np.argsort(order)], permuted))
+            assert_identical(jax.tree_util.tree_map(lambda a: a[5], whole), run(sc.take(5)))
+
+
+def test_the_share_depends_on_the_workload_and_the_budgets_alone():
+    env = {}  # the defaults: 512 at most, 8 MiB of working set, 2 GiB per call
+    share = lambda *a, **kw: sharding.share_size(*a, environ=env, **kw)  # noqa: E731
+    assert share(100) == sharding.DEFAULT_CHUNK_PER_DEVICE == 512
+    assert share(100, sharding.DEFAULT_CACHE_PER_DEVICE // 300) == 256  # a power of two: 300 -> 256
+    assert share(100, sharding.DEFAULT_CACHE_PER_DEVICE) == sharding.LANES == 16  # never below LANES
+    assert share(sharding.DEFAULT_MEMORY_BUDGET // 100) == 64  # one share must fit the memory budget
+    env = {"ETC_JAX_CHUNK_PER_DEVICE": "100", "ETC_JAX_CACHE_PER_DEVICE": str(2**20)}
+    assert share(100) == 64 and share(100, 2**20 // 40) == 32
+
+
+def test_a_batch_runs_in_whole_shares_one_per_device_and_call():
+    plan = lambda *a, **kw: sharding.plan_batch(*a, environ={}, **kw)  # noqa: E731
+    assert plan(10, 16, 2) == sharding.BatchPlan(batch=10, share=16, devices=1, calls=1)  # one share
+    assert plan(40, 16, 2) == sharding.BatchPlan(40, 16, 2, 2)  # 3 shares: the last call half dead
+    assert plan(40, 16, 2).padded == 64 and plan(40, 16, 2).chunk == 32
+    assert plan(100, 16, 2, max_batch=40) == sharding.BatchPlan(100, 16, 2, 4)  # max_batch in whole shares
+    assert plan(100, 16, 2, max_batch=5) == sharding.BatchPlan(100, 16, 1, 7)  # at least one share
+    assert plan(5000, 512, 8) == sharding.BatchPlan(5000, 512, 8, 2)
+    # Calls hold as many shares as fit the memory budget (at least one).
+    assert plan(5000, 512, 8, bytes_per_scenario=sharding.DEFAULT_MEMORY_BUDGET // 1536) == (5000, 512, 3, 4)
+    with pytest.raises(ValueError, match="max_batch must be a positive int, got 0"):
+        plan(10, 16, 1, max_batch=0)
+
+
+def test_the_budgets_are_read_from_the_environment_when_asked_for(monkeypatch):
+    """No module state: each call reads the environment (and says which variable is
+    wrong), and a plan is returned, never stored in the module."""
+    monkeypatch.setenv("ETC_JAX_CHUNK_PER_DEVICE", "64")
+    monkeypatch.setenv("ETC_JAX_MEMORY_BUDGET", str(3 * 2**20))
+    monkeypatch.setenv("ETC_JAX_CACHE_PER_DEVICE", str(2**20))
+    budgets = sharding.chunk_per_device(), sharding.memory_budget(), sharding.cache_per_device()
+    assert budgets == (64, 3 * 2**20, 2**20)
+    assert sharding.share_size(100) == 64
+    sc = batch(100)
+    assert simulator.execution_plan(sc, ej.AdaptiveETM(), devices=1) == sharding.BatchPlan(100, 64, 1, 2)
+    monkeypatch.setenv("ETC_JAX_CHUNK_PER_DEVICE", "32")
+    assert simulator.execution_plan(sc, ej.AdaptiveETM(), devices=1) == sharding.BatchPlan(100, 32, 1, 4)
+    assert sharding.execution_settings()["chunk_per_device"] == 32
+    monkeypatch.setenv("ETC_JAX_CHUNK_PER_DEVICE", "lots")
+    with pytest.raises(ValueError, match="ETC_JAX_CHUNK_PER_DEVICE must be a positive number, got 'lots'"):
+        ej.simulate(sc, ej.AdaptiveETM(), T=T, dt=DT)
+    # Nothing in the module is a mutable container (a plan or a cache that others read).
+    mutable = [name for name, value in vars(sharding).items()
+               if not name.startswith("__") and isinstance(value, (dict, list, set))]
+    assert mutable == [], mutable
 
 
 def test_default_host_devices_respects_the_users_choice():
@@ -110,7 +208,7 @@ import etc_jax as ej
 from etc_jax import sharding
 assert len(jax.devices()) == 2, jax.devices()
 rng = np.random.default_rng(1)
-n = 35  # two shares of 16 per device would be 64: the batch is padded
+n = 35  # three shares of 16, the last one completed with dead scenarios
 graphs = [ej.paper_graph("G1" if i % 2 else "G2") for i in range(n)]
 sc = ej.Scenario.from_arrays(laplacian=np.stack([g[0] for g in graphs]), pinning=np.stack([g[1] for g in graphs]),
                              x=rng.uniform(-1, 1, (n, 6)), v=rng.uniform(-1, 1, (n, 6)),
@@ -118,10 +216,11 @@ sc = ej.Scenario.from_arrays(laplacian=np.stack([g[0] for g in graphs]), pinning
 rhos = np.linspace(0, 0.3, n)
 for make in (lambda r: ej.AdaptiveETM(d0=0.05 + r), lambda r: ej.ConstantThresholdETM(rho=r)):
     run = lambda sc, r, **kw: ej.simulate(sc, make(r), T=0.3, dt=2e-3, record_every=50, **kw)
+    plan = lambda **kw: ej.simulator.execution_plan(sc, make(rhos), T=0.3, dt=2e-3, record_every=50, **kw)
     one = run(sc, rhos, devices=1)
-    assert sharding.LAST_PLAN == dict(batch=35, devices=1, chunk=48, chunks=1), sharding.LAST_PLAN
+    assert plan(devices=1) == sharding.BatchPlan(batch=35, share=16, devices=1, calls=3), plan(devices=1)
     two = run(sc, rhos, devices=2)
-    assert sharding.LAST_PLAN == dict(batch=35, devices=2, chunk=64, chunks=1), sharding.LAST_PLAN
+    assert plan(devices=2) == sharding.BatchPlan(batch=35, share=16, devices=2, calls=2), plan(devices=2)
     assert isinstance(two.triggers, np.ndarray)  # results gathered to the host
     alone = run(sc.take(20), rhos[20])
     for a, b, c in zip(*(jax.tree_util.tree_leaves(r) for r in (one, two, alone))):
@@ -133,7 +232,7 @@ print("identical")
 
 def test_two_host_devices_give_identical_results():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
-               ETC_JAX_HOST_DEVICES="off", JAX_PLATFORMS="cpu")
+               ETC_JAX_HOST_DEVICES="off", JAX_PLATFORMS="cpu", ETC_JAX_CHUNK_PER_DEVICE="16")
     out = subprocess.run([sys.executable, "-c", _TWO_DEVICES], cwd=ROOT, env=env,
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]

@@ -352,11 +352,10 @@ def test_group_chunk_shrinks_with_the_agents_to_fit_the_budget():
 
 def test_a_chunk_that_shrinks_to_fit_memory_gives_the_same_tables_and_never_mixes(
         reference_run, tmp_path, monkeypatch, no_sweep_figures):
-    from etc_jax import sharding
     from etc_jax.sweep.plan import chunk_bytes_per_scenario
 
     # A budget that fits 7 scenarios of 6 agents (paper:G1) and 8 of 5 (erdos_renyi).
-    monkeypatch.setattr(sharding, "MEMORY_BUDGET", 7 * chunk_bytes_per_scenario(6, 4) + 1)
+    monkeypatch.setenv("ETC_JAX_MEMORY_BUDGET", str(7 * chunk_bytes_per_scenario(6, 4) + 1))
     calls = []
 
     def crash(group, start, stop):
@@ -376,7 +375,7 @@ def test_a_chunk_that_shrinks_to_fit_memory_gives_the_same_tables_and_never_mixe
     assert resumed.meta["chunks"] == reference_run.meta["chunks"]
     assert_same_tables(tables_of(reference_run.out_dir), tables_of(tmp_path))
     # And the shrunk chunks, run to the end, give the same tables too.
-    monkeypatch.setattr(sharding, "MEMORY_BUDGET", 7 * chunk_bytes_per_scenario(6, 4) + 1)
+    monkeypatch.setenv("ETC_JAX_MEMORY_BUDGET", str(7 * chunk_bytes_per_scenario(6, 4) + 1))
     small = run_sweep(tiny(), tmp_path / "small", progress=False)
     assert small.meta["chunks"] > reference_run.meta["chunks"]
     assert_same_tables(tables_of(reference_run.out_dir), tables_of(tmp_path / "small"))

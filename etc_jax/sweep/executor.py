@@ -67,23 +67,40 @@ def _source_digest():
 
 def _run_on_worker(fn, args):
     """A chunk as a Dask task: its result, the worker's compute seconds, the
-    digest of the etc_jax source the worker runs and whether it runs with loop
-    kernels (both checked by the client: chunk files are named by the client's
-    source and setting, so a worker running other code, or rounding otherwise,
-    must not contribute)."""
+    digest of the etc_jax source the worker runs and its execution settings
+    (`etc_jax.sharding.execution_settings`: loop kernels and the budgets that set
+    each workload's share; both checked by the client: chunk files are named by
+    the client's source and settings, so a worker running other code, or rounding
+    otherwise, must not contribute). The worker's device count is not among them:
+    a share has one size whatever the devices, so no number depends on it."""
     # The worker's share of the cores (ETC_JAX_HOST_DEVICES in its environment, set
     # by `DaskExecutor.local`) and its loop kernels, before its first JAX
     # computation; harmless later on.
-    from ..sharding import loop_kernels_enabled, use_host_devices, use_loop_kernels
+    from ..sharding import execution_settings, use_host_devices, use_loop_kernels
 
     use_host_devices()
     try:
         use_loop_kernels()
-    except RuntimeError:  # the worker ran JAX before its first chunk: only its speed differs
+    except RuntimeError:  # the worker ran JAX before its first chunk: the check below says so
         pass
     t0 = time.perf_counter()
     result = fn(*args)
-    return result, time.perf_counter() - t0, _source_digest(), loop_kernels_enabled()
+    return result, time.perf_counter() - t0, _source_digest(), execution_settings()
+
+
+def _settings_mismatch(worker, theirs: dict, ours: dict) -> str:
+    """The refusal of a worker whose execution settings differ from the client's."""
+    if theirs.get("loop_kernels") != ours.get("loop_kernels"):
+        on = lambda flag: "on" if flag else "off"  # noqa: E731
+        return (f"Dask worker {worker} runs with loop kernels {on(theirs.get('loop_kernels'))} and this "
+                f"client with them {on(ours.get('loop_kernels'))} (etc_jax.use_loop_kernels; results round "
+                "differently): set ETC_JAX_LOOP_KERNELS alike for the client and every worker")
+    names = {"memory_budget": "ETC_JAX_MEMORY_BUDGET", "chunk_per_device": "ETC_JAX_CHUNK_PER_DEVICE",
+             "cache_per_device": "ETC_JAX_CACHE_PER_DEVICE"}
+    name = next(k for k in ours if theirs.get(k) != ours[k])
+    return (f"Dask worker {worker} runs with {names.get(name, name)} = {theirs.get(name)} and this client with "
+            f"{ours[name]} (they set each workload's share, and results round with it): set it alike for "
+            "the client and every worker")
 
 
 class DaskExecutor:
@@ -109,9 +126,9 @@ class DaskExecutor:
         task (each worker compiles a group's shape when it first meets it)."""
         from distributed import as_completed
 
-        from ..sharding import loop_kernels_enabled
+        from ..sharding import execution_settings
 
-        expected, loops = _source_digest(), loop_kernels_enabled()
+        expected, settings = _source_digest(), execution_settings()
         # Earlier chunks first (higher priority): the chunks of a group arrive
         # together, so a worker meets one shape after another.
         futures = {self.client.submit(_run_on_worker, fn, args, pure=False, retries=self.retries,
@@ -122,19 +139,15 @@ class DaskExecutor:
         try:
             for future in completed:
                 index = futures.pop(future)
-                result, seconds, digest, worker_loops = future.result()
+                result, seconds, digest, worker_settings = future.result()
                 worker = self._worker_of(future)
                 if digest != expected:
                     raise RuntimeError(
                         f"Dask worker {worker or '?'} runs a different etc_jax source than this "
                         f"client (digest {digest[:16]} vs {expected[:16]}): install the same "
                         "etc_jax version on every worker")
-                if worker_loops != loops:
-                    raise RuntimeError(
-                        f"Dask worker {worker or '?'} runs with loop kernels "
-                        f"{'on' if worker_loops else 'off'} and this client with them "
-                        f"{'on' if loops else 'off'} (etc_jax.use_loop_kernels; results round "
-                        "differently): set ETC_JAX_LOOP_KERNELS alike for the client and every worker")
+                if worker_settings != settings:
+                    raise RuntimeError(_settings_mismatch(worker or "?", worker_settings, settings))
                 self.log.append({"index": index, "worker": worker, "seconds": seconds})
                 future.release()
                 # Since the previous result: the seconds add up to the wall time.

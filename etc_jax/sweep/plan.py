@@ -146,7 +146,7 @@ def chunk_bytes_per_scenario(agents: int, itemsize: int) -> int:
 def group_chunk(config: SweepConfig, group: Group, budget: int | None = None, units: int | None = None) -> int:
     """Scenarios per chunk of `group`: the configured `chunk`, or fewer where that
     many scenarios of this size would not fit `budget` (bytes; default
-    `sharding.MEMORY_BUDGET`, the environment variable ETC_JAX_MEMORY_BUDGET).
+    `sharding.memory_budget()`, the environment variable ETC_JAX_MEMORY_BUDGET).
 
     The largest chunk <= config.chunk that fits, rounded down to a multiple of
     `sharding.LANES` when it is at least that (the simulator pads a batch to whole
@@ -158,7 +158,7 @@ def group_chunk(config: SweepConfig, group: Group, budget: int | None = None, un
     `units`: the units the chunk may hold at most, instead of the group's own (a
     call of chunks of several groups, `call_key`).
     """
-    budget = sharding.MEMORY_BUDGET if budget is None else budget
+    budget = sharding.memory_budget() if budget is None else budget
     itemsize = 8 if config.dtype == "float64" else 4
     fits = max(1, budget // chunk_bytes_per_scenario(group.agents, itemsize))
     chunk = min(config.chunk, group.units(config.replicates) if units is None else units, fits)

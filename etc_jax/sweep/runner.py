@@ -72,11 +72,13 @@ def _plugin_digests(config: SweepConfig) -> dict:
 
 def config_hash(config: SweepConfig) -> str:
     """Covers the config as run, the package's source, every plugin's source file and
-    whether XLA:CPU compiles loops as one kernel here (located runs and some grid
-    runs round differently; `etc_jax.use_loop_kernels`), so that a resumed sweep
-    never mixes the two."""
+    the settings that choose how this process compiles a workload
+    (`etc_jax.sharding.execution_settings`: whether XLA:CPU compiles loops as one
+    kernel, `etc_jax.use_loop_kernels`, and the budgets that set each workload's
+    share), under which located runs and some grid runs round differently, so that
+    a resumed sweep never mixes chunks of two settings."""
     content = {"config": config.as_dict(), "source": _source_digest(),
-               "loop_kernels": sharding.loop_kernels_enabled()}
+               "execution": sharding.execution_settings()}
     plugin_digests = _plugin_digests(config)
     if plugin_digests:  # absent otherwise, so that configs without plugins keep their hash
         content["plugins"] = plugin_digests
@@ -273,6 +275,7 @@ def _environment():
         "cpu_count": os.cpu_count(),
         "git_commit": commit,
         "git_modified": modified,
+        "execution": sharding.execution_settings(),
     }
 
 
