@@ -221,7 +221,7 @@ def run_worker(case):
     out.update(_IMPLS[impl](case))
     from etc_jax import sharding
 
-    out["loop_kernels"] = sharding.loop_kernels_enabled()
+    out["loop_kernels"] = sharding.loop_kernel_bytes() or False  # the threshold, or False: none
     out["load_end"] = os.getloadavg()[0]
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return out
@@ -544,8 +544,10 @@ def spawn(case, timeout=300, retry=True):
     env = dict(os.environ, ETC_JAX_HOST_DEVICES="off", JAX_PLATFORMS="cpu")
     env.pop("XLA_FLAGS", None)
     env.update(case.get("env", {}))  # e.g. ETC_JAX_CHUNK_PER_DEVICE, the largest share
-    # The worker asks for loop kernels itself (`main`) unless the case says not to.
-    env["ETC_JAX_LOOP_KERNELS"] = "on" if case.get("loop_kernels", True) else "off"
+    # The worker asks for loop kernels itself (`main`) unless the case says not to;
+    # a number is the threshold in bytes (`etc_jax.sharding.use_loop_kernels`).
+    loops = case.get("loop_kernels", True)
+    env["ETC_JAX_LOOP_KERNELS"] = "on" if loops is True else "off" if loops is False else str(loops)
     if case.get("devices", 1) > 1:
         env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={case['devices']}"
     env["JAX_ENABLE_X64"] = "1" if case.get("dtype") == "float64" else "0"
@@ -811,6 +813,9 @@ def scaling_cases(quick):
 
 
 SPARSE_AGENTS = (64, 256, 1024, 4096, 16384)
+# A loop-kernel threshold that makes every loop that can be one kernel one kernel
+# (what `use_loop_kernels` set before it chose by the program's size).
+EVERY_LOOP_BYTES = 1_000_000_000
 SPARSE_BATCHES = (8, 256)
 # The largest N with a dense row beside the sparse one (one N x N Laplacian shared
 # by the batch: its product costs N^2 B per step).
@@ -847,6 +852,18 @@ def sparse_cases(quick):
         cases.append(dict(base, family="erdos_renyi", batch=256, agents=4096, graph="shared", layout="sparse",
                           mean_degree=degree, steps=_sparse_steps(256, 4096), sweep="degree",
                           label=f"sparse, erdos_renyi, mean degree {degree}"))
+    # Loop kernels side by side on the ring (beside the rows above, at the default
+    # threshold, where large networks keep their kernels): every loop one kernel
+    # (the threshold 1e9, what `use_loop_kernels` set before) and none. The
+    # adaptive ETM: the constant threshold's gain grows as lambda_min falls, and
+    # these rings diverge within a few steps (256 agents after 7 steps, 4096 after
+    # one; B = 8), so its rate would count steps never taken.
+    for b in SPARSE_BATCHES:
+        for n in agents:
+            for loops, name in ((EVERY_LOOP_BYTES, "every loop one kernel"), (False, "no loop kernels")):
+                cases.append(dict(base, family="ring_chords", batch=b, agents=n, graph="shared", layout="sparse",
+                                  steps=_sparse_steps(b, n), sweep="loop_kernels", loop_kernels=loops,
+                                  label=f"sparse, ring_chords, B = {b}, {name}"))
     for family in SPARSE_FAMILIES:
         for n in CROSSOVER_AGENTS:
             for layout in ("sparse", "dense"):
@@ -857,8 +874,8 @@ def sparse_cases(quick):
 
 
 SPARSE_COLUMNS = ["sweep", "label", "layout", "family", "graph", "mechanism", "dtype", "batch", "agents",
-                  "mean_degree", "edges", "max_degree", "devices", "devices_used", "share", "steps", "runs", "build_s",
-                  "compile_s",
+                  "mean_degree", "edges", "max_degree", "loop_kernels", "devices", "devices_used", "share", "steps",
+                  "runs", "build_s", "compile_s",
                   "run_s", "run_min_s", "rate", "agent_rate", "peak_rss_mb", "triggers_total", "diverged",
                   "load_start", "load_end", "device", "cpu", "cores", "versions", "commit", "date",
                   "retried", "error"]

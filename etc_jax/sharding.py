@@ -79,6 +79,7 @@ __all__ = [
     "use_host_devices",
     "LOOP_KERNEL_BYTES",
     "use_loop_kernels",
+    "loop_kernel_bytes",
     "loop_kernels_enabled",
 ]
 
@@ -118,8 +119,21 @@ LANES = 16
 MAX_HOST_DEVICES = 8
 _AXIS = "batch"
 # What `use_loop_kernels` sets: XLA:CPU compiles a while loop as one kernel when
-# its body accesses fewer bytes than this (jaxlib's default is 1024).
-LOOP_KERNEL_BYTES = 1_000_000_000
+# its body accesses fewer bytes per iteration than this (jaxlib's default is 1024).
+# The threshold is process-wide but XLA applies it loop by loop, so it chooses per
+# program from the workload: found by compiling at thresholds in between (the
+# loops XLA makes one kernel, read from its optimised HLO), the step loop of the
+# target workload (N = 6, shares of 512, float32) accesses about 2 MB per
+# iteration, where loop kernels ran 1.5-2.2 times as fast (README, "Devices"),
+# and that of a ring of 4096 agents as an edge list (shares of 16) about 50-60 MB,
+# whose step is dominated by its kernels' work, which XLA:CPU can spread over the
+# cores, not by their dispatch. At 16 MB every program of the shipped sweeps (grid
+# and located, N = 6 to 50, float32 and float64, at their shares) has the same
+# loops as one kernel as at the 1e9 used before, so their numbers stay; the step
+# loop of a large network keeps its kernels. `python -m benchmarks.perf --only
+# sparse` measures edge lists at this default, with every loop one kernel and
+# without.
+LOOP_KERNEL_BYTES = 16_000_000
 # What ETC_JAX_HOST_DEVICES and ETC_JAX_LOOP_KERNELS take for "off".
 _OFF = ("0", "off", "false", "no")
 
@@ -161,11 +175,12 @@ def cache_per_device(environ: Mapping | None = None) -> int:
 
 def execution_settings(environ: Mapping | None = None) -> dict:
     """The process's settings that choose how a workload is compiled, and so its
-    rounding: the three budgets (they set the share) and whether loops are
-    compiled as one kernel (`use_loop_kernels`). Two processes with the same
+    rounding: the three budgets (they set the share) and the threshold below
+    which loops are compiled as one kernel (`loop_kernel_bytes`, None: XLA's
+    default; `use_loop_kernels`). Two processes with the same
     settings compute every scenario bit for bit alike; a sweep's config hash
     includes them and a Dask worker with other settings is refused."""
-    return {"loop_kernels": loop_kernels_enabled(_environment(environ)),
+    return {"loop_kernels": loop_kernel_bytes(_environment(environ)),
             "memory_budget": memory_budget(environ), "chunk_per_device": chunk_per_device(environ),
             "cache_per_device": cache_per_device(environ)}
 
@@ -412,8 +427,8 @@ _LOOP_OPTION = "xla_cpu_small_while_loop_byte_threshold"
 
 
 def use_loop_kernels(environ=os.environ) -> bool:
-    """Ask XLA:CPU to compile each while loop of a program as one kernel; call it
-    before JAX's first computation.
+    """Ask XLA:CPU to compile each small while loop of a program as one kernel; call
+    it before JAX's first computation.
 
         import etc_jax
         etc_jax.use_loop_kernels()
@@ -425,39 +440,63 @@ def use_loop_kernels(environ=os.environ) -> bool:
     is compiled as one kernel. A step of a batch of thousands of scenarios
     accesses more, so every step paid its dispatches. This sets the threshold to
     `LOOP_KERNEL_BYTES` (`--xla_backend_extra_options=...` appended to XLA_FLAGS):
-    loops whose bodies scatter, sort or call a library keep their kernels. Measured
-    (README, "Devices"): grid runs 1.5-2.2 times as fast, the same numbers bit for
-    bit in every comparison but the dynamic ETM of the Monte Carlo sweep, whose
-    rounding moved (so: equal up to rounding); located runs 1.0-1.3 times, and their
-    rounding differs (most likely XLA's own sin and exp under `jax.vmap`, which the
-    other code generator computes differently), which event sequences amplify; a
-    sweep's config hash therefore includes the setting (`loop_kernels_enabled`).
+    the step loops of small networks become one kernel, those of large networks
+    (whose dispatches are a small part of a step, and whose kernels XLA:CPU can
+    spread over the cores) keep theirs, and so do loops whose bodies scatter, sort
+    or call a library. XLA decides loop by loop, so the choice follows the workload of each
+    program, never the batch or its cut (docs/execution.md). Measured (README,
+    "Devices"): grid runs 1.5-2.2 times as fast, the same numbers bit for bit in
+    every comparison but the dynamic ETM of the Monte Carlo sweep, whose rounding
+    moved (so: equal up to rounding); located runs 1.0-1.3 times, and their rounding
+    differs (most likely XLA's own sin and exp under `jax.vmap`, which the other
+    code generator computes differently), which event sequences amplify; a sweep's
+    config hash therefore includes the threshold (`execution_settings`).
 
-    Leaves XLA_FLAGS alone when it sets xla_backend_extra_options already (the
-    user's choice) or ETC_JAX_LOOP_KERNELS is off (it takes on or off; anything
-    else is a ValueError). Returns True when it changed XLA_FLAGS. Raises
-    RuntimeError when it would change them after JAX's backends have started (XLA
-    reads XLA_FLAGS once, then). Other backends ignore it.
+    ETC_JAX_LOOP_KERNELS takes on (the default), off, or a threshold in bytes (e.g.
+    1000000000: every loop that can be one kernel); anything else is a
+    ValueError. Leaves XLA_FLAGS alone when it sets xla_backend_extra_options
+    already (the user's choice) or the variable is off. Returns True when it
+    changed XLA_FLAGS. Raises RuntimeError when it would change them after JAX's
+    backends have started (XLA reads XLA_FLAGS once, then). Other backends ignore it.
     """
     flags = environ.get("XLA_FLAGS", "")
     setting = environ.get("ETC_JAX_LOOP_KERNELS", "").strip().lower()
+    threshold = LOOP_KERNEL_BYTES
     if setting not in _OFF + ("", "1", "on", "true", "yes"):
-        raise ValueError(f"ETC_JAX_LOOP_KERNELS must be on or off, got {environ['ETC_JAX_LOOP_KERNELS']!r}")
+        if not setting.isdigit():
+            raise ValueError(f"ETC_JAX_LOOP_KERNELS must be on, off or a number of bytes, "
+                             f"got {environ['ETC_JAX_LOOP_KERNELS']!r}")
+        threshold = int(setting)
     if "xla_backend_extra_options" in flags or setting in _OFF:
         return False
     if _backends_started():
         raise RuntimeError(
             "etc_jax.use_loop_kernels() must run before JAX's first computation: XLA has read "
             "XLA_FLAGS already. Call it right after the imports, or set ETC_JAX_LOOP_KERNELS=off.")
-    environ["XLA_FLAGS"] = f"{flags} --xla_backend_extra_options={_LOOP_OPTION}={LOOP_KERNEL_BYTES}".strip()
+    environ["XLA_FLAGS"] = f"{flags} --xla_backend_extra_options={_LOOP_OPTION}={threshold}".strip()
     return True
 
 
+def loop_kernel_bytes(environ=os.environ) -> int | None:
+    """The small-loop threshold XLA_FLAGS sets (`use_loop_kernels`, or the user's own
+    value), or None where it sets none (XLA's default of 1024 bytes)."""
+    for flag in environ.get("XLA_FLAGS", "").split():
+        if flag.startswith("--xla_backend_extra_options="):
+            for option in flag.split("=", 1)[1].split(","):
+                name, _, value = option.partition("=")
+                if name.strip() == _LOOP_OPTION:
+                    try:
+                        return int(value)
+                    except ValueError:
+                        return None
+    return None
+
+
 def loop_kernels_enabled(environ=os.environ) -> bool:
-    """Whether XLA_FLAGS sets XLA:CPU's small-loop threshold (`use_loop_kernels`, or
-    the user's own value): located runs, and some grid runs, then round differently
-    (README, "Devices"), so a sweep's chunks are keyed by it."""
-    return _LOOP_OPTION in environ.get("XLA_FLAGS", "")
+    """Whether XLA_FLAGS sets XLA:CPU's small-loop threshold (`loop_kernel_bytes`):
+    located runs, and some grid runs, then round differently (README, "Devices"),
+    so a sweep's chunks are keyed by it (`execution_settings`)."""
+    return loop_kernel_bytes(environ) is not None
 
 
 def _backends_started() -> bool:

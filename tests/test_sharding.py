@@ -285,14 +285,64 @@ def test_loop_kernels_change_no_grid_number_of_three_rules(tmp_path):
         np.testing.assert_array_equal(on[key], off[key], err_msg=key)
 
 
+def step_loop_is_one_kernel(hlo: str) -> bool:
+    """Whether XLA:CPU compiled the program's step loop (its while loop with the
+    largest carry) as one kernel: the computation holding it is the callee of a
+    call XLA tagged `xla_cpu_small_call` (its small-loop hoisting), in the
+    optimised HLO text."""
+    hoisted, loops, current = set(), [], None
+    for line in hlo.splitlines():
+        if line.endswith("{") and not line.startswith(" "):
+            current = line.split()[1 if line.startswith("ENTRY") else 0].lstrip("%")
+        elif " while(" in line:
+            loops.append((line.split(" while(")[0].count("["), current))
+        if 'xla_cpu_small_call="true"' in line and "to_apply=%" in line:
+            hoisted.add(line.split("to_apply=%")[1].split(",")[0].split()[0])
+    return max(loops)[1] in hoisted
+
+
+def test_loop_kernels_follow_the_size_of_each_program(monkeypatch):
+    """`use_loop_kernels`' threshold is applied loop by loop: the step loop of six
+    agents in shares of 512 is one kernel, that of a 4096-agent ring as an edge list
+    (shares of 16) keeps its kernels, in the same process (docs/execution.md)."""
+    if sharding.loop_kernel_bytes() != sharding.LOOP_KERNEL_BYTES:
+        pytest.skip("this test process runs with another loop-kernel threshold (ETC_JAX_LOOP_KERNELS or XLA_FLAGS)")
+    monkeypatch.setenv("ETC_JAX_CHUNK_PER_DEVICE", str(sharding.DEFAULT_CHUNK_PER_DEVICE))
+    texts, real = [], simulator._run_batch
+
+    def compiled_once(*args, **static):
+        compiled = real.lower(*args, **static).compile()
+        texts.append(compiled.as_text())
+        return compiled(*args)
+
+    monkeypatch.setattr(simulator, "_run_batch", compiled_once)
+    n = 4096
+    ring = np.concatenate([np.stack([np.arange(n), (np.arange(n) + d) % n], 1) for d in (1, 2)])
+    pinning = np.zeros(n)
+    pinning[0] = 2.0
+    rng = np.random.default_rng(0)
+    with jax.enable_x64(False):
+        small = ej.paper_scenario("G1", 0)
+        large = ej.Scenario.from_edges(edges=ring, weights=np.ones(len(ring)), pinning=pinning,
+                                       x=rng.uniform(-1, 1, n), v=rng.uniform(-1, 1, n), leader_x=0.5, leader_v=0.0)
+        for sc in (small, large):
+            assert simulator.execution_plan(sc, ej.ConstantThresholdETM(rho=0.1)).share == (512 if sc is small else 16)
+            ej.simulate(sc, ej.ConstantThresholdETM(rho=0.1), T=0.002, dt=1e-3)
+    assert [step_loop_is_one_kernel(t) for t in texts] == [True, False]
+
+
 def test_use_loop_kernels_respects_the_users_choice_and_says_when_too_late():
     option = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=4096"
     environ = {"XLA_FLAGS": option}
     assert sharding.use_loop_kernels(environ) is False and environ["XLA_FLAGS"] == option
     assert sharding.use_loop_kernels({"ETC_JAX_LOOP_KERNELS": "off"}) is False
-    with pytest.raises(ValueError, match="ETC_JAX_LOOP_KERNELS must be on or off, got 'maybe'"):
+    with pytest.raises(ValueError, match="ETC_JAX_LOOP_KERNELS must be on, off or a number of bytes, got 'maybe'"):
         sharding.use_loop_kernels({"ETC_JAX_LOOP_KERNELS": "maybe"})
-    out = _devices_in_subprocess("import os, etc_jax; print(etc_jax.use_loop_kernels(), os.environ['XLA_FLAGS'])")
+    assert sharding.loop_kernel_bytes(environ) == 4096 and sharding.loop_kernel_bytes({}) is None
+    code = "import os, etc_jax; print(etc_jax.use_loop_kernels(), os.environ['XLA_FLAGS'])"
+    out = _devices_in_subprocess(code)
+    assert out.stdout.strip() == "True --xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=16000000"
+    out = _devices_in_subprocess(code, ETC_JAX_LOOP_KERNELS="1000000000")
     assert out.stdout.strip() == "True --xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"
     jax.numpy.zeros(1).block_until_ready()  # JAX's backends have started
     with pytest.raises(RuntimeError, match="must run before JAX's first computation"):

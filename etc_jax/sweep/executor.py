@@ -91,9 +91,10 @@ def _run_on_worker(fn, args):
 def _settings_mismatch(worker, theirs: dict, ours: dict) -> str:
     """The refusal of a worker whose execution settings differ from the client's."""
     if theirs.get("loop_kernels") != ours.get("loop_kernels"):
-        on = lambda flag: "on" if flag else "off"  # noqa: E731
-        return (f"Dask worker {worker} runs with loop kernels {on(theirs.get('loop_kernels'))} and this "
-                f"client with them {on(ours.get('loop_kernels'))} (etc_jax.use_loop_kernels; results round "
+        def loops(threshold):
+            return "off" if threshold is None else f"on (up to {threshold} bytes)"
+        return (f"Dask worker {worker} runs with loop kernels {loops(theirs.get('loop_kernels'))} and this "
+                f"client with them {loops(ours.get('loop_kernels'))} (etc_jax.use_loop_kernels; results round "
                 "differently): set ETC_JAX_LOOP_KERNELS alike for the client and every worker")
     names = {"memory_budget": "ETC_JAX_MEMORY_BUDGET", "chunk_per_device": "ETC_JAX_CHUNK_PER_DEVICE",
              "cache_per_device": "ETC_JAX_CACHE_PER_DEVICE"}
