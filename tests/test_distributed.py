@@ -211,8 +211,8 @@ def test_resume_after_an_interrupted_distributed_run(one_process, compile_cache,
 
             # A worker running other etc_jax code must not contribute chunks.
             def other_source():
-                import etc_jax.sweep.runner as runner
-                runner._source_digest = lambda: "0" * 64
+                import etc_jax.sweep.provenance as provenance
+                provenance.source_digest = lambda: "0" * 64
 
             executor.client.run(other_source)
             with pytest.raises(RuntimeError, match="different etc_jax source"):

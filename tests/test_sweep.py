@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from etc_jax.sweep import ConfigError, check_default_gains, load_config, parse_config, report, run_sweep, runner
+from etc_jax.sweep import ConfigError, check_default_gains, load_config, parse_config, provenance, report, run_sweep, runner
 from etc_jax.sweep.tables import AGENT_COLUMNS, RUN_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -563,15 +563,15 @@ def test_git_state_says_when_the_package_differs_from_its_commit(tmp_path):
     git("-c", "user.name=t", "-c", "user.email=t@t", "add", ".")
     git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "first")
     head = git("rev-parse", "HEAD").stdout.strip()
-    assert runner.git_state(package) == (head, False)
+    assert provenance.git_state(package) == (head, False)
     (repo / "NOTES.md").write_text("edited\n")
     (package / "new.py").write_text("y = 2\n")
-    assert runner.git_state(package) == (head, False)
+    assert provenance.git_state(package) == (head, False)
     (package / "core.py").write_text("x = 2\n")
-    assert runner.git_state(package) == (head, True)
+    assert provenance.git_state(package) == (head, True)
     outside = tmp_path / "outside"
     outside.mkdir()
-    assert runner.git_state(outside) == (None, None)
+    assert provenance.git_state(outside) == (None, None)
 
 
 def test_report_says_when_a_run_came_from_a_modified_package(reference_run):

@@ -30,6 +30,8 @@ import os
 import time
 from typing import Callable, Iterator, Sequence
 
+from . import provenance
+
 __all__ = ["LocalExecutor", "DaskExecutor", "open_executor", "host_devices_per_worker"]
 
 
@@ -60,11 +62,6 @@ def host_devices_per_worker(workers: int, cores: int | None = None) -> int:
     return max(1, cores // workers)
 
 
-def _source_digest():
-    from .runner import _source_digest as digest
-    return digest()
-
-
 def _run_on_worker(fn, args):
     """A chunk as a Dask task: its result, the worker's compute seconds, the
     digest of the etc_jax source the worker runs and its execution settings
@@ -85,7 +82,7 @@ def _run_on_worker(fn, args):
         pass
     t0 = time.perf_counter()
     result = fn(*args)
-    return result, time.perf_counter() - t0, _source_digest(), execution_settings()
+    return result, time.perf_counter() - t0, provenance.source_digest(), execution_settings()
 
 
 def _settings_mismatch(worker, theirs: dict, ours: dict) -> str:
@@ -129,7 +126,7 @@ class DaskExecutor:
 
         from ..sharding import execution_settings
 
-        expected, settings = _source_digest(), execution_settings()
+        expected, settings = provenance.source_digest(), execution_settings()
         # Earlier chunks first (higher priority): the chunks of a group arrive
         # together, so a worker meets one shape after another.
         futures = {self.client.submit(_run_on_worker, fn, args, pure=False, retries=self.retries,

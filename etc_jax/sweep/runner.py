@@ -15,22 +15,17 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import json
 import os
-import platform
 import shutil
-import subprocess
 import sys
 import time
-from importlib import metadata
 from pathlib import Path
 
 import jax
 import numpy as np
 import pandas as pd
 
-from .. import plugins, sharding
 from ..simulator import simulate
 from . import tables
 from .config import CHANNEL_FIELDS, SweepConfig, check_default_gains
@@ -38,10 +33,9 @@ from .executor import LocalExecutor
 from .outputs import write_figures_and_report
 from .plan import (build_channel, call_key, chunk_ranges, group_chunk, mechanism_parameters, pack_calls, plan,
                    sample_parts)
+from .provenance import config_hash, environment
 
 __all__ = ["run_sweep", "SweepResult", "SweepInterrupted", "config_hash"]
-
-_PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
 
 @dataclasses.dataclass
@@ -53,39 +47,6 @@ class SweepResult:
     agents: pd.DataFrame
     summary: pd.DataFrame
     meta: dict
-
-
-def _source_digest():
-    digest = hashlib.sha256()
-    for path in sorted(_PACKAGE_DIR.rglob("*.py")):
-        digest.update(path.relative_to(_PACKAGE_DIR).as_posix().encode())
-        digest.update(path.read_bytes())
-    return digest.hexdigest()
-
-
-def _plugin_digests(config: SweepConfig) -> dict:
-    """import path -> sha256 of the source file that defines it (None if it has none)."""
-    out = {}
-    for path in config.plugins():
-        source = plugins.source_file(plugins.load(path))
-        out[path] = hashlib.sha256(source.read_bytes()).hexdigest() if source is not None else None
-    return out
-
-
-def config_hash(config: SweepConfig) -> str:
-    """Covers the config as run, the package's source, every plugin's source file and
-    the settings that choose how this process compiles a workload
-    (`etc_jax.sharding.execution_settings`: whether XLA:CPU compiles loops as one
-    kernel, `etc_jax.use_loop_kernels`, and the budgets that set each workload's
-    share), under which located runs and some grid runs round differently, so that
-    a resumed sweep never mixes chunks of two settings."""
-    content = {"config": config.as_dict(), "source": _source_digest(),
-               "execution": sharding.execution_settings()}
-    plugin_digests = _plugin_digests(config)
-    if plugin_digests:  # absent otherwise, so that configs without plugins keep their hash
-        content["plugins"] = plugin_digests
-    text = json.dumps(content, sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def _atomic_write(path: Path, write):
@@ -261,44 +222,6 @@ def _piece_tables(config, group, replicates, res, info, params, param_columns):
     return runs, agents
 
 
-def _environment():
-    versions = {"python": platform.python_version()}
-    for package in ("etc-jax", "jax", "jaxlib", "numpy", "pandas", "optax", "matplotlib"):
-        try:
-            versions[package] = metadata.version(package)
-        except metadata.PackageNotFoundError:
-            versions[package] = None
-    commit, modified = git_state(_PACKAGE_DIR)
-    return {
-        "versions": versions,
-        "devices": [str(d) for d in jax.devices()],
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "cpu_count": os.cpu_count(),
-        "git_commit": commit,
-        "git_modified": modified,
-        "execution": sharding.execution_settings(),
-    }
-
-
-def git_state(directory):
-    """(the checkout's HEAD commit, whether tracked files under `directory` differ
-    from it), or (None, None) outside a git checkout or without git. A sweep run
-    from a modified package records its commit with `git_modified` true, so that
-    its report does not pass the run off as that commit's."""
-    def git(*args):
-        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=directory, timeout=5)
-
-    try:
-        head = git("rev-parse", "HEAD")
-        if head.returncode != 0 or not head.stdout.strip():
-            return None, None
-        status = git("status", "--porcelain", "--untracked-files=no", "--", ".")
-    except (OSError, subprocess.SubprocessError):
-        return None, None
-    return head.stdout.strip(), (bool(status.stdout.strip()) if status.returncode == 0 else None)
-
-
 def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, on_chunk=None,
               executor=None) -> SweepResult:
     """Run (or resume) `config`; write tables, plots and meta.json to `out_dir`.
@@ -416,7 +339,7 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
         "executor": executor.describe(),
         "compute_seconds": bar.compute_seconds,
         "scenarios_per_second": bar.rate(),
-        **_environment(),
+        **environment(),
     }
     _atomic_csv(runs, out / "runs.csv")
     _atomic_csv(agents, out / "agents.csv")
