@@ -161,14 +161,15 @@ TUNE_KEYS = {"parameters", "target", "penalty", "steps", "learning_rate", "tempe
 def load_tune_config(path):
     """A sweep config with one topology, agent count, dt and mechanism block, plus a
     [tune] table. Returns (SweepConfig, TuneSettings)."""
-    from .sweep.config import ConfigError, _Parser, parse_config, read_toml
+    from .sweep.config import parse_config
+    from .sweep.reader import ConfigError, TableReader, read_toml
 
     data, source = read_toml(path)
     if "tune" not in data:
         raise ConfigError(f"{source}: tune is required (a [tune] table)")
     raw = data.pop("tune")
     config = parse_config(data, source=source)
-    p = _Parser(source)
+    p = TableReader(source)
     if len(config.topologies) != 1 or len(config.topologies[0].agents) != 1 or len(config.dt) != 1:
         p.fail("topology", "must be one block with one agent count, and dt one value, for tuning")
     if len(config.mechanisms) != 1:

@@ -11,8 +11,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import re
-import tomllib
-from pathlib import Path
 
 from .. import dynamics as dynamics_models
 from .. import mechanisms, plugins
@@ -23,19 +21,16 @@ from ..mechanisms import BaselineControlled
 from ..scenario import DIRECTED_SWITCHING_GAIN_PROBLEM, SWITCHING_ORDERS, dynamics_gain_problem
 from ..simulator import EVENTS, MAX_EVENTS_PER_STEP, METHODS, SETTLING_TOLERANCE, grid_steps
 from ..topologies import DIRECTED_FAMILIES, FAMILIES, USES_P, check_builder
+from .reader import ConfigError, TableReader, read_toml
 
 __all__ = ["ConfigError", "SweepConfig", "TopologySpec", "MechanismSpec", "ChannelSpec", "Draw", "load_config",
-           "parse_config", "CHANNEL_FIELDS"]
+           "parse_config", "read_toml", "CHANNEL_FIELDS"]
 
 PAPER_FAMILIES = ("paper:G1", "paper:G2")
 DTYPES = ("float32", "float64")
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
 # The keys of a [channel] block (etc_jax.Channel's fields); columns channel_<key>.
 CHANNEL_FIELDS = ("delay", "dropout", "quantisation", "noise")
-
-
-class ConfigError(ValueError):
-    """A config that cannot run: one line naming the file and the key."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -207,31 +202,6 @@ def load_config(path) -> SweepConfig:
     return parse_config(data, source=source)
 
 
-def read_toml(path) -> tuple[dict, str]:
-    """The file's TOML table and the name messages give it; a clear error if unreadable."""
-    path = _shown(Path(path))
-    try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such config file") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not valid TOML: {err}") from None
-    return data, str(path)
-
-
-def _shown(path: Path) -> Path:
-    """The path relative to the working directory when it lies below it.
-
-    Messages and meta.json then say `sweeps/default.toml`, not a path that only
-    exists on the machine that ran it.
-    """
-    try:
-        return path.resolve().relative_to(Path.cwd().resolve())
-    except ValueError:
-        return path
-
-
 def parse_config(data: dict, source: str = "<config>") -> SweepConfig:
     """The checked `SweepConfig` of a config's table `data`; messages name `source`."""
     return _Parser(source).config(data)
@@ -277,159 +247,35 @@ def check_default_gains(config: SweepConfig):
                           "set gain = a positive number")
 
 
-class _Parser:
-    def __init__(self, source):
-        self.source = source
+class _Parser(TableReader):
+    """The sections of a sweep config, each read and checked by one method."""
 
-    def fail(self, key, message):
-        raise ConfigError(f"{self.source}: {key} {message}")
+    # The top-level keys; each section below reads and checks some of them.
+    TOP_KEYS = frozenset({"name", "description", "seed", "replicates", "T", "dt", "dtype", "chunk", "method",
+                          "tol", "reference", "topology", "initial", "dynamics", "mechanism", "channel", "events",
+                          "max_events_per_step", "rtol", "atol", "max_substeps"})
 
-    # -- scalar readers -------------------------------------------------------------
-    def number(self, key, value, *, positive=False, nonnegative=False):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            self.fail(key, f"must be a number, got {value!r}")
-        if not math.isfinite(value):
-            self.fail(key, f"must be finite, got {value!r}")
-        if positive and value <= 0:
-            self.fail(key, f"must be positive, got {value!r}")
-        if nonnegative and value < 0:
-            self.fail(key, f"must be nonnegative, got {value!r}")
-        return float(value)
-
-    def integer(self, key, value, *, minimum=None):
-        if isinstance(value, bool) or not isinstance(value, int):
-            self.fail(key, f"must be an integer, got {value!r}")
-        if minimum is not None and value < minimum:
-            self.fail(key, f"must be at least {minimum}, got {value!r}")
-        return value
-
-    def string(self, key, value, choices=None):
-        if not isinstance(value, str):
-            self.fail(key, f"must be a string, got {value!r}")
-        if choices is not None and value not in choices:
-            self.fail(key, f"must be one of {', '.join(map(repr, choices))}, got {value!r}")
-        return value
-
-    def distinct(self, key, values):
-        """`values` (a grid axis) with no value twice: a repeated grid point would run the
-        same replicates twice and count each of them twice in summary.csv."""
-        seen = set()
-        for v in values:
-            if v in seen:
-                self.fail(key, f"has {v!r} twice; a grid axis lists each value once")
-            seen.add(v)
-        return values
-
-    def boolean(self, key, value):
-        if not isinstance(value, bool):
-            self.fail(key, f"must be true or false, got {value!r}")
-        return value
-
-    def interval(self, key, value):
-        if not (isinstance(value, list) and len(value) == 2):
-            self.fail(key, f"must be a range [low, high], got {value!r}")
-        low, high = (self.number(key, v) for v in value)
-        if low > high:
-            self.fail(key, f"must have low <= high, got {value!r}")
-        return (low, high)
-
-    def table(self, key, value):
-        if not isinstance(value, dict):
-            self.fail(key, f"must be a table, got {value!r}")
-        return value
-
-    def known(self, key, table, allowed):
-        for name in table:
-            if name not in allowed:
-                where = f"{key}.{name}" if key else name
-                self.fail(where, f"is not a known key; known keys here: {', '.join(sorted(allowed))}")
-
-    # -- sections -------------------------------------------------------------------
     def config(self, data):
-        top = {"name", "description", "seed", "replicates", "T", "dt", "dtype", "chunk", "method",
-               "tol", "reference", "topology", "initial", "dynamics", "mechanism", "channel", "events",
-               "max_events_per_step", "rtol", "atol", "max_substeps"}
-        self.known("", data, top)
+        """The whole config, section after section (a later section may depend on an
+        earlier one's values: the dt grid, the event modes), then assembled."""
+        self.known("", data, self.TOP_KEYS)
         for required in ("name", "mechanism"):
             if required not in data:
                 self.fail(required, "is required")
-        name = self.string("name", data["name"])
-        if not name or any(c in name for c in "/\\") or name.startswith("."):
-            self.fail("name", f"must be a plain folder name, got {name!r}")
-        T = self.number("T", data.get("T", 30.0), positive=True)
-        dt_raw = data.get("dt", 1e-3)
-        dts = dt_raw if isinstance(dt_raw, list) else [dt_raw]
-        if not dts:
-            self.fail("dt", "must not be an empty list")
-        dt = self.distinct("dt", tuple(self.number("dt", v, positive=True) for v in dts))
-        for v in dt:
-            if v > T:
-                self.fail("dt", f"= {v} is larger than T = {T}")
-            try:
-                grid_steps(T, v)
-            except ValueError as err:
-                self.fail("T", f"is too long for dt = {v}: {err}")
-        events_raw = data.get("events", "grid")
-        events_list = events_raw if isinstance(events_raw, list) else [events_raw]
-        if not events_list:
-            self.fail("events", "must not be an empty list")
-        events = tuple(dict.fromkeys(self.string("events", v, EVENTS) for v in events_list))
-        max_events = self.integer("max_events_per_step", data.get("max_events_per_step", MAX_EVENTS_PER_STEP),
-                                  minimum=1)
+        name = self.name(data)
+        T, dt = self.horizon(data)
+        events, max_events = self.events(data)
         # Located events need no grid alignment (a period need not be a multiple of dt).
         mechs = self.mechanisms(data["mechanism"], dt if "grid" in events else ())
-        labels = [m.label for m in mechs]
-        reference = data.get("reference")
-        if reference is not None:
-            reference = self.string("reference", reference, choices=labels)
-        else:
-            reference = next((m.label for m in mechs if m.kind == "adaptive"), None)
-        if "topology" not in data:
-            # No silent default graph: the results would be about a graph nobody chose.
-            self.fail("topology", 'is required: a [topology] table or [[topology]] blocks (e.g. family = "paper:G1")')
-        topo_raw = data["topology"]
-        topo_list = topo_raw if isinstance(topo_raw, list) else [topo_raw]
-        topologies = tuple(
-            self.topology(f"topology[{i}]" if isinstance(topo_raw, list) else "topology", t, dt)
-            for i, t in enumerate(topo_list)
-        )
-        for i, spec in enumerate(mechs):  # one value per agent of every topology block
-            for param, value in spec.fixed.items():
-                if isinstance(value, tuple):
-                    for t in topologies:
-                        if any(n != len(value) for n in t.agents):
-                            self.fail(f"mechanism[{i}].{param}", f"has {len(value)} values, one per agent, but "
-                                      f"topology {t.name()} has agents = {', '.join(map(str, t.agents))}")
-        names = [t.name() for t in topologies]
-        if len(set(names)) != len(names):
-            self.fail("topology", f"has two blocks named alike ({names}); give them distinct labels")
+        reference = self.reference(data, mechs)
+        topologies = self.topologies(data, dt)
+        self.per_agent_values(mechs, topologies)
+        self.distinct_names(topologies)
         initial = self.table("initial", data.get("initial", {}))
         self.known("initial", initial, {"position", "velocity"})
         model, dyn_fixed, dyn_drawn = self.dynamics(data.get("dynamics", {}))
-        channel_raw = data.get("channel", [])
-        channel_list = channel_raw if isinstance(channel_raw, list) else [channel_raw]
-        channels = tuple(
-            self.channel(f"channel[{i}]" if isinstance(channel_raw, list) else "channel", c, dt)
-            for i, c in enumerate(channel_list)
-        )
-        if "located" in events and channels:
-            # Located events assume the ideal channel (simulate rejects the pair too).
-            self.fail("events", "= 'located' cannot be combined with [channel] blocks; use events = 'grid' there")
-        method = self.string("method", data.get("method", "rk4"), METHODS)
-        dtype = self.string("dtype", data.get("dtype", "float32"), DTYPES)
-        control = {}
-        for key in ("rtol", "atol", "max_substeps"):
-            if key not in data:
-                continue
-            if method != "dopri5":
-                self.fail(key, f"is for method = 'dopri5' (error control); method = {method!r} has a fixed step")
-            if key == "max_substeps":
-                control[key] = self.integer(key, data[key], minimum=1)
-            else:
-                control[key] = self.number(key, data[key], positive=True)
-        eps = {"float32": 2.0**-23, "float64": 2.0**-52}[dtype]
-        if control.get("rtol", 1.0) < 4 * eps:
-            self.fail("rtol", f"= {control['rtol']} is below 4 machine epsilons of {dtype} ({4 * eps:.3g})")
+        channels = self.channels(data, dt, events)
+        method, dtype, control = self.integration(data)
         return SweepConfig(
             name=name,
             description=self.string("description", data.get("description", "")),
@@ -455,6 +301,106 @@ class _Parser:
             max_events_per_step=max_events,
             **control,
         )
+
+    def name(self, data):
+        name = self.string("name", data["name"])
+        if not name or any(c in name for c in "/\\") or name.startswith("."):
+            self.fail("name", f"must be a plain folder name, got {name!r}")
+        return name
+
+    def horizon(self, data):
+        """(T, the dt grid): every dt at most T, and T a whole number of steps of each."""
+        T = self.number("T", data.get("T", 30.0), positive=True)
+        dt_raw = data.get("dt", 1e-3)
+        dts = dt_raw if isinstance(dt_raw, list) else [dt_raw]
+        if not dts:
+            self.fail("dt", "must not be an empty list")
+        dt = self.distinct("dt", tuple(self.number("dt", v, positive=True) for v in dts))
+        for v in dt:
+            if v > T:
+                self.fail("dt", f"= {v} is larger than T = {T}")
+            try:
+                grid_steps(T, v)
+            except ValueError as err:
+                self.fail("T", f"is too long for dt = {v}: {err}")
+        return T, dt
+
+    def events(self, data):
+        """(the event modes, each once; the located events' cap per grid step)."""
+        events_raw = data.get("events", "grid")
+        events_list = events_raw if isinstance(events_raw, list) else [events_raw]
+        if not events_list:
+            self.fail("events", "must not be an empty list")
+        events = tuple(dict.fromkeys(self.string("events", v, EVENTS) for v in events_list))
+        max_events = self.integer("max_events_per_step", data.get("max_events_per_step", MAX_EVENTS_PER_STEP),
+                                  minimum=1)
+        return events, max_events
+
+    def reference(self, data, mechs):
+        """The label summary.csv pairs every other mechanism with: the one named, else
+        the first adaptive block, else None."""
+        reference = data.get("reference")
+        if reference is not None:
+            return self.string("reference", reference, choices=[m.label for m in mechs])
+        return next((m.label for m in mechs if m.kind == "adaptive"), None)
+
+    def topologies(self, data, dt):
+        if "topology" not in data:
+            # No silent default graph: the results would be about a graph nobody chose.
+            self.fail("topology", 'is required: a [topology] table or [[topology]] blocks (e.g. family = "paper:G1")')
+        topo_raw = data["topology"]
+        topo_list = topo_raw if isinstance(topo_raw, list) else [topo_raw]
+        topologies = tuple(
+            self.topology(f"topology[{i}]" if isinstance(topo_raw, list) else "topology", t, dt)
+            for i, t in enumerate(topo_list)
+        )
+        return topologies
+
+    def distinct_names(self, topologies):
+        names = [t.name() for t in topologies]
+        if len(set(names)) != len(names):
+            self.fail("topology", f"has two blocks named alike ({names}); give them distinct labels")
+
+    def per_agent_values(self, mechs, topologies):
+        """A mechanism's list of values has one value per agent of every topology block."""
+        for i, spec in enumerate(mechs):
+            for param, value in spec.fixed.items():
+                if isinstance(value, tuple):
+                    for t in topologies:
+                        if any(n != len(value) for n in t.agents):
+                            self.fail(f"mechanism[{i}].{param}", f"has {len(value)} values, one per agent, but "
+                                      f"topology {t.name()} has agents = {', '.join(map(str, t.agents))}")
+
+    def channels(self, data, dt, events):
+        channel_raw = data.get("channel", [])
+        channel_list = channel_raw if isinstance(channel_raw, list) else [channel_raw]
+        channels = tuple(
+            self.channel(f"channel[{i}]" if isinstance(channel_raw, list) else "channel", c, dt)
+            for i, c in enumerate(channel_list)
+        )
+        if "located" in events and channels:
+            # Located events assume the ideal channel (simulate rejects the pair too).
+            self.fail("events", "= 'located' cannot be combined with [channel] blocks; use events = 'grid' there")
+        return channels
+
+    def integration(self, data):
+        """(method, dtype, the error control of method = "dopri5": rtol, atol, max_substeps)."""
+        method = self.string("method", data.get("method", "rk4"), METHODS)
+        dtype = self.string("dtype", data.get("dtype", "float32"), DTYPES)
+        control = {}
+        for key in ("rtol", "atol", "max_substeps"):
+            if key not in data:
+                continue
+            if method != "dopri5":
+                self.fail(key, f"is for method = 'dopri5' (error control); method = {method!r} has a fixed step")
+            if key == "max_substeps":
+                control[key] = self.integer(key, data[key], minimum=1)
+            else:
+                control[key] = self.number(key, data[key], positive=True)
+        eps = {"float32": 2.0**-23, "float64": 2.0**-52}[dtype]
+        if control.get("rtol", 1.0) < 4 * eps:
+            self.fail("rtol", f"= {control['rtol']} is below 4 machine epsilons of {dtype} ({4 * eps:.3g})")
+        return method, dtype, control
 
     def topology(self, key, raw, dts=()):
         raw = self.table(key, raw)
