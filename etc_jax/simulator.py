@@ -55,6 +55,7 @@ from .mechanisms.base import Mechanism
 from .options import ExecutionOptions
 from .scenario import Scenario
 from .step import End, HardGate, grid_step, initial_carry, tracking_error
+from .time_grid import MAX_STEPS, grid_steps  # noqa: F401 (MAX_STEPS: simulator.MAX_STEPS as before)
 
 __all__ = [
     "simulate",
@@ -81,8 +82,6 @@ EVENTS = ("grid", "located")
 MAX_EVENTS_PER_STEP = 32
 # Settling: e(t) <= tol for the rest of the horizon (docs/model.md).
 SETTLING_TOLERANCE = 1e-2
-# The most grid steps of a run: step counters and event steps are int32.
-MAX_STEPS = 2**31 - 1
 # A scenario has diverged when a state is non-finite or e(t) exceeds this bound.
 DIVERGENCE_BOUND = 1e6
 class FinalState(NamedTuple):
@@ -358,22 +357,6 @@ def _check_method(method, rtol, atol, max_substeps, dtype):
     return _methods.get(method, rtol, atol, max_substeps)
 
 
-def grid_steps(T, dt) -> int:
-    """The number of steps n = round(T / dt) (at least 1) of the grid t_k = k dt;
-    a clear error if T or dt is not a positive finite number or dt > T."""
-    for name, value in (("T", T), ("dt", dt)):
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-            raise ValueError(f"{name} must be a number, got {value!r}")
-        if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"{name} must be positive and finite, got {value}")
-    if dt > T:
-        raise ValueError(f"dt = {dt} is larger than T = {T}")
-    steps = max(1, int(round(T / dt)))
-    if steps > MAX_STEPS:  # the step counters are int32
-        raise ValueError(f"T / dt = {T} / {dt} is {steps} steps, more than the {MAX_STEPS} a run can take")
-    return steps
-
-
 def _common_batch(a, b, what="the mechanism parameters"):
     if a is not None and b is not None and a != b:
         raise ValueError(f"the scenario batch has {a} scenarios but {what} have {b}")
@@ -631,7 +614,7 @@ def _working_bytes(sc: Scenario, shared, mech, plan=None) -> int:
     # The Laplacian and a transposed copy (large N; an edge list: its gathered
     # neighbour values), and the step's temporaries.
     graphs = 1 if sc.switching is None else 1 + sc.switching.n_graphs  # the K graphs and the active one
-    work = (2 * graphs * sc.laplacian_entries + _TEMPORARIES_PER_AGENT * n) * item
+    work = (2 * graphs * sc.laplacian_entries + TEMPORARIES_PER_AGENT * n) * item
     if plan is not None:
         # The channel's ring buffer (at most position and velocity per slot).
         work += 2 * plan.slots * n * item
@@ -650,5 +633,5 @@ def _recorded_bytes(sc: Scenario, n_steps: int, record_every: int | None) -> int
 # and values per agent in a recorded sample (x, v, broadcasts, mechanism states).
 # At N = 256 with one Laplacian per scenario it gives ~0.9 MB per scenario, more
 # than the ~0.6 MB the benchmark's peak memory shows (results/perf/scaling.csv).
-_TEMPORARIES_PER_AGENT = 128
+TEMPORARIES_PER_AGENT = 128  # also the sweep's estimate of a chunk (`sweep.plan.chunk_bytes_per_scenario`)
 _RECORDED_PER_AGENT = 8

@@ -19,7 +19,8 @@ from ..checks import is_not_numeric
 from ..graphs import PAPER_INITIAL_RANGE
 from ..mechanisms import BaselineControlled
 from ..scenario import DIRECTED_SWITCHING_GAIN_PROBLEM, SWITCHING_ORDERS, dynamics_gain_problem
-from ..simulator import EVENTS, MAX_EVENTS_PER_STEP, METHODS, SETTLING_TOLERANCE, grid_steps
+from ..simulator import EVENTS, MAX_EVENTS_PER_STEP, METHODS, SETTLING_TOLERANCE
+from ..time_grid import grid_steps
 from ..topologies import DIRECTED_FAMILIES, FAMILIES, USES_P, check_builder
 from .reader import ConfigError, TableReader, read_toml
 

@@ -33,7 +33,7 @@ from .. import dynamics as dynamics_models
 from .. import sharding, topologies
 from ..graphs import draw_initial_state, paper_graph
 from ..scenario import Scenario
-from ..simulator import _TEMPORARIES_PER_AGENT
+from ..simulator import TEMPORARIES_PER_AGENT
 from ..topologies import edge_list_width, prefers_edge_list, random_topologies
 from .config import Draw, MechanismSpec, SweepConfig, TopologySpec
 
@@ -140,7 +140,7 @@ def chunk_bytes_per_scenario(agents: int, itemsize: int) -> int:
     N x N Laplacian, also those simulated as edge lists) and the simulator's state
     (as `simulate` estimates it for a Laplacian per scenario)."""
     entries = agents * agents
-    return _HOST_BYTES_PER_ENTRY * entries + (3 * entries + _TEMPORARIES_PER_AGENT * agents) * itemsize
+    return _HOST_BYTES_PER_ENTRY * entries + (3 * entries + TEMPORARIES_PER_AGENT * agents) * itemsize
 
 
 def group_chunk(config: SweepConfig, group: Group, budget: int | None = None, units: int | None = None) -> int:
