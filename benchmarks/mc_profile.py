@@ -15,7 +15,8 @@ and once in the other form (as edge lists with each of `--widths` slots, default
 the sweep's `edge_list_width`). The layouts are measured side by side in one
 process (a ratio under load is meaningful, an absolute time less so). `run_s`
 leaves out the binding (`Mechanism.bind`: the spectral gain, an iterative estimate
-on the host for edge lists, a fixed cost per call), given apart as `bind_s`; a run
+on the host for edge lists, a fixed cost per call), timed apart as `bind_s`
+(`etc_jax.bind_batch`, the binding `simulate` does first); a run
 over the config's T costs about bind_s + run_s * T_config / T.
 """
 
@@ -47,8 +48,6 @@ def main(argv=None):
     ej.use_loop_kernels()
     import jax
 
-    from etc_jax import simulator
-    from etc_jax.simulator import simulate
     from etc_jax.sweep import load_config
     from etc_jax.sweep.plan import build_mechanism, plan, sample_scenarios
     from etc_jax.topologies import edge_list_width, prefers_edge_list
@@ -60,16 +59,6 @@ def main(argv=None):
     print(f"{'family':12s} {'N':>3s} {'mechanism':12s} {'layout':9s} {'width':>5s} "
           f"{'compile_s':>9s} {'bind_s':>6s} {'run_s':>7s} {'ratio':>6s}  (T = {args.T:g}, B = {args.batch}, "
           f"load {os.getloadavg()[0]:.1f})", flush=True)
-    bound = [0.0]
-    bind_batch = simulator._bind_batch
-
-    def timed_bind(*a):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(bind_batch(*a))
-        bound[0] += time.perf_counter() - t0
-        return out
-
-    simulator._bind_batch = timed_bind
     for group in plan(config):
         if (group.agents not in sizes or group.topology.family not in families
                 or group.mechanism.label not in labels):
@@ -88,10 +77,14 @@ def main(argv=None):
         chosen = f"edges{edge_list_width(degree)}" if prefers_edge_list(group.agents, degree) else "dense"
 
         def call(scenario):
-            bound[0] = 0.0
+            # The binding as `simulate` runs it first (`etc_jax.bind_batch`), timed on
+            # its own, then left out of the whole call's time.
             t0 = time.perf_counter()
-            jax.block_until_ready(simulate(scenario, mech, T=args.T, dt=group.dt, tol=config.tol))
-            return time.perf_counter() - t0 - bound[0], bound[0]
+            jax.block_until_ready(ej.bind_batch(scenario, mech))
+            bind_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            jax.block_until_ready(ej.simulate(scenario, mech, T=args.T, dt=group.dt, tol=config.tol))
+            return time.perf_counter() - t0 - bind_s, bind_s
 
         first = {name: call(scenario) for name, scenario in layouts.items()}
         # The layouts alternate, `--runs` times; the fastest run of each is kept (the

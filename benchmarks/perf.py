@@ -209,7 +209,7 @@ def _etc_jax_sparse(case):
                 max_degree=sc.laplacian.max_degree if sc.is_edge_list else None,
                 triggers_total=int(np.asarray(res.triggers).sum()),
                 diverged=int(np.asarray(res.diverged).sum()),
-                **_plan_columns(ej.simulator.execution_plan(sc, mech, T=steps * DT, dt=DT,
+                **_plan_columns(ej.execution_plan(sc, mech, T=steps * DT, dt=DT,
                                                             max_batch=case.get("max_batch"))),
                 device=f"{jax.devices()[0].platform} x{len(jax.devices())}")
 
@@ -279,13 +279,13 @@ def _etc_jax(case):
                 events_per_s=triggers / median,
                 zeno_suspected=int(np.asarray(res.zeno_suspected).sum()),
                 event_overflow=int(np.asarray(res.event_overflow).sum()),
-                **_plan_columns(ej.simulator.execution_plan(sc, mech, T=steps * DT, dt=DT,
+                **_plan_columns(ej.execution_plan(sc, mech, T=steps * DT, dt=DT,
                                                             max_batch=case.get("max_batch"))),
                 device=f"{dev.platform} x{len(jax.devices())} ({platform.processor() or 'cpu'})")
 
 
 def _plan_columns(plan):
-    """A row's columns of how the batch ran (`etc_jax.simulator.execution_plan`):
+    """A row's columns of how the batch ran (`etc_jax.execution_plan`):
     devices per call, scenarios per device and call (the workload's share), calls."""
     return dict(devices_used=plan.devices, share=plan.share, calls=plan.calls)
 
@@ -445,21 +445,16 @@ def _flops(case):
     import jax.numpy as jnp
 
     import etc_jax as ej
-    from etc_jax import metrics, step
-    from etc_jax._batch_last import vector_sin
+    from etc_jax.batch_last import vector_sin
 
     sin_cost = _count(jax.make_jaxpr(vector_sin)(jnp.float32(0.5)).jaxpr, 1.0)["flops"]
     out = dict(sin_flops=sin_cost)
     for kind in MECHANISMS:
         sc = ej.paper_scenario("G1", 0)
         mech = (ej.AdaptiveETM() if kind == "adaptive" else ej.ConstantThresholdETM(rho=RHO))
-        mech = mech.prepared(6, sc.dtype, None).bind(sc)
         dt, tol, bound = (jnp.float32(c) for c in (DT, 1e-2, 1e6))
-        gate, metrics_ = step.HardGate(), metrics.exact_metrics(tol)
-        no_event = jnp.zeros(sc.x.shape, jnp.int32) - 1
-        carry = step.initial_carry(sc, mech, gate, metrics_, dt, jnp.zeros((), jnp.int32), no_event)
-        jaxpr = jax.make_jaxpr(lambda c: step.grid_step(sc, mech, gate, metrics_, dt, bound, "rk4",
-                                                        ej.ExecutionOptions(), c))(carry).jaxpr
+        step, carry = ej.step_function(sc, mech, dt, tol, bound, method="rk4")
+        jaxpr = jax.make_jaxpr(lambda c: step(c))(carry).jaxpr
         out[kind] = _count(jaxpr, sin_cost)
     return out
 

@@ -32,7 +32,7 @@ from .mechanisms import (
 from .scenario import EdgeLaplacian, Scenario, check_graph
 from .options import ExecutionOptions
 from .sharding import use_host_devices, use_loop_kernels
-from .simulator import FinalState, SimulationResult, Trajectory, simulate
+from .simulator import FinalState, SimulationResult, Trajectory, bind_batch, execution_plan, simulate, step_function
 
 __version__ = "0.1.0"
 
@@ -78,14 +78,17 @@ __all__ = [
     "TimeRegularisedETM",
     "Trajectory",
     "VanDerPol",
+    "bind_batch",
     "check_graph",
     "draw_initial_state",
+    "execution_plan",
     "load_sweep",
     "mechanisms",
     "paper_graph",
     "paper_scenario",
     "sharding",
     "simulate",
+    "step_function",
     "use_host_devices",
     "use_loop_kernels",
 ]

@@ -60,6 +60,8 @@ from .time_grid import MAX_STEPS, grid_steps  # noqa: F401 (MAX_STEPS: simulator
 __all__ = [
     "simulate",
     "execution_plan",
+    "step_function",
+    "bind_batch",
     "grid_steps",
     "SimulationResult",
     "FinalState",
@@ -635,3 +637,43 @@ def _recorded_bytes(sc: Scenario, n_steps: int, record_every: int | None) -> int
 # than the ~0.6 MB the benchmark's peak memory shows (results/perf/scaling.csv).
 TEMPORARIES_PER_AGENT = 128  # also the sweep's estimate of a chunk (`sweep.plan.chunk_bytes_per_scenario`)
 _RECORDED_PER_AGENT = 8
+
+
+def step_function(scenario: Scenario, mechanism: Mechanism, dt, tol=SETTLING_TOLERANCE, bound=DIVERGENCE_BOUND, *,
+                  method: str = "rk4", options: ExecutionOptions | None = None):
+    """One grid step of one scenario as `simulate` takes it on the grid (events =
+    "grid", the ideal channel): ``(step, carry)`` with ``step(carry)`` the step
+    t_k -> t_{k+1} (`etc_jax.step.grid_step`: the new carry and the gate's weights
+    at t_k) and ``carry`` the carry at t_0. For looking at the step itself (its
+    jaxpr, its operation count: ``jax.make_jaxpr(lambda c: step(c))(carry)``),
+    not for running a scenario (`simulate` does, in one compiled loop).
+
+    `scenario` has no batch axis; `mechanism` is prepared for it and bound to it
+    here (`Mechanism.prepared`, `Mechanism.bind`). `dt`, `tol` (settling) and
+    `bound` (divergence) are used as given: pass arrays of the scenario's dtype for
+    the step `simulate` compiles."""
+    if not isinstance(scenario, Scenario) or scenario.batch_size is not None:
+        raise ValueError("scenario must be one Scenario without a batch axis")
+    if not isinstance(mechanism, Mechanism):
+        raise ValueError(f"mechanism must be a Mechanism, got {type(mechanism).__name__}")
+    options = ExecutionOptions() if options is None else options
+    method = _methods.get(method)
+    mech = mechanism.prepared(scenario.n_agents, scenario.dtype, None).bind(scenario)
+    gate = HardGate()
+    metrics = _metrics.exact_metrics(tol, method=method)
+    no_event = jnp.zeros(scenario.x.shape, jnp.int32) - 1
+    carry = initial_carry(scenario, mech, gate, metrics, dt, jnp.zeros((), jnp.int32), no_event, method=method)
+    return functools.partial(grid_step, scenario, mech, gate, metrics, dt, bound, method, options), carry
+
+
+def bind_batch(scenario: Scenario, mechanism: Mechanism) -> Mechanism:
+    """`mechanism` bound to every scenario of the batch (`Mechanism.bind`: e.g. the
+    spectral gain of the constant-threshold rule), computed as `simulate` computes
+    it before it runs a chunk, with the batch axis first. A diagnostic: timing it
+    gives the binding's share of a `simulate` call."""
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    if not isinstance(mechanism, Mechanism):
+        raise ValueError(f"mechanism must be a Mechanism, got {type(mechanism).__name__}")
+    _, _, batched, shared, (prepared, _), _ = _batch_inputs(scenario, mechanism, None, None, 1.0, 1)
+    return _bind_batch(batched, shared, prepared)
