@@ -31,7 +31,7 @@ from . import tables
 from .config import CHANNEL_FIELDS, SweepConfig, check_default_gains
 from .executor import LocalExecutor
 from .outputs import write_figures_and_report
-from .plan import (build_channel, call_key, chunk_ranges, group_chunk, mechanism_parameters, pack_calls, plan,
+from .plan import (Group, build_channel, build_mechanism, call_key, chunk_ranges, group_chunk, pack_calls, plan,
                    sample_parts)
 from .provenance import config_hash, environment
 
@@ -185,16 +185,18 @@ def _call_tables(config: SweepConfig, pieces, param_columns, size):
     group = pieces[0][0]
     counts = [stop - start for _, start, stop in pieces]
     padding = size - sum(counts)
-    parts, params = [], []
+    parts, points = [], []
     for p, (g, start, stop) in enumerate(pieces):
         last = p == len(pieces) - 1
         units = np.minimum(np.arange(start, stop + (padding if last else 0)), stop - 1)
         point_index, channel_index, replicates = g.unit_indices(units, config.replicates)
         parts.append((g.topology, replicates))
-        params.append(mechanism_parameters(config, g, point_index, replicates))
+        points.append(point_index)
     sc, info = sample_parts(config, parts, group.agents)
-    params = {name: np.concatenate([pp[name] for pp in params]) for name in params[0]}
-    mechanism = group.mechanism.cls(**group.mechanism.fixed, **params)
+    # The pieces' groups share their mechanism block (`call_key`), and a unit's draws
+    # depend on its replicate alone: one mechanism for the whole call.
+    mechanism, params = build_mechanism(config, group, np.concatenate(points),
+                                        np.concatenate([replicates for _, replicates in parts]))
     params = {**params, **{f"dynamics_{k}": v for k, v in info["dynamics"].items()}, **info["switching"]}
     assert len(pieces) == 1 or group.channel is None, "a channel block's chunks run alone (call_key)"
     channel, keys, channel_columns = build_channel(config, group, channel_index, replicates)
@@ -222,6 +224,112 @@ def _piece_tables(config, group, replicates, res, info, params, param_columns):
     return runs, agents
 
 
+@dataclasses.dataclass(frozen=True)
+class _Chunk:
+    """One chunk of a group: units [start, stop), its two files under the chunk folder."""
+
+    group: Group
+    start: int
+    stop: int
+    runs_path: Path
+    agents_path: Path
+
+    @property
+    def units(self):
+        return self.stop - self.start
+
+    def finished(self):
+        return self.runs_path.exists() and self.agents_path.exists()
+
+
+@dataclasses.dataclass(frozen=True)
+class _Calls:
+    """The chunks still missing, packed into calls (lists of indices into `pending`),
+    and the batch size of each call."""
+
+    pending: list
+    calls: list
+    sizes: list
+    programs: list  # per call: what it compiles (calls of one program compile once)
+
+
+def _chunks(config: SweepConfig, groups, chunk_dir: Path) -> list[_Chunk]:
+    """Every chunk of the sweep, in order. Per group, the configured chunk or fewer
+    scenarios where a chunk of that size would not fit the memory budget (large N).
+    A chunk's files are named by group and unit range (not by position in the list),
+    so that chunks of another size (another memory budget) are never taken for these."""
+    out = []
+    for g in groups:
+        for start, stop in chunk_ranges(g.units(config.replicates), group_chunk(config, g)):
+            stem = chunk_dir / f"g{g.index:03d}-u{start:07d}-{stop:07d}"
+            out.append(_Chunk(g, start, stop, stem.with_suffix(".runs.csv"), stem.with_suffix(".agents.csv")))
+    return out
+
+
+def _pack(config: SweepConfig, groups, pending: list[_Chunk]) -> _Calls:
+    """Chunks that share a program run together, in calls of up to a chunk's
+    scenarios (`plan.call_key`), each padded to the size of its key's calls, so that
+    a key compiles once. That size is the configured chunk (or what fits the memory
+    budget), or all the units of the key where they are fewer; the same whatever has
+    been finished before a resume."""
+    keys = {g.index: call_key(config, g) for g in groups}
+    members = {}
+    for g in groups:
+        if keys[g.index] is not None:
+            members.setdefault(keys[g.index], []).append(g)
+    limits = {key: min(group_chunk(config, gs[0], units=config.chunk), sum(g.units(config.replicates) for g in gs))
+              for key, gs in members.items()}
+    calls = pack_calls([keys[c.group.index] for c in pending], [c.units for c in pending], limits)
+    sizes, programs = [], []
+    for call in calls:
+        group = pending[call[0]].group
+        key = keys[group.index]
+        sizes.append(group_chunk(config, group) if key is None else limits[key])
+        # Groups that differ only in dt share the program (the number of steps is an
+        # argument of it), except with a channel: its delay buffer has a slot per step.
+        programs.append(key[:1] + key[2:] if key is not None  # the call key without dt
+                        else (group.topology, group.agents, group.mechanism.label, group.events,
+                              None if group.channel is None else (group.channel[0], group.dt)))
+    return _Calls(pending, calls, sizes, programs)
+
+
+def _execute(config: SweepConfig, executor, work: _Calls, param_columns, bar: _Progress, on_chunk):
+    """Run the calls on `executor`; write each chunk's files as its call's result arrives."""
+    arguments = [(config, [(c.group, c.start, c.stop) for c in (work.pending[i] for i in call)], param_columns,
+                  size) for call, size in zip(work.calls, work.sizes)]
+    compiled = set()
+
+    def starting(index):
+        # The calls of one program share one batch shape: the first compiles.
+        if work.programs[index] not in compiled:
+            compiled.add(work.programs[index])
+            group = work.pending[work.calls[index][0]].group
+            bar.compiling(f"{group.mechanism.label} on {group.topology.name()} "
+                          f"(N = {group.agents}, dt = {group.dt:g}, {group.events} events)")
+
+    # closing: an interruption here stops the executor's work at once.
+    with contextlib.closing(executor.map(_run_call, arguments, on_start=starting)) as results:
+        for index, call_tables, seconds in results:
+            units = sum(work.pending[i].units for i in work.calls[index])
+            for i, (runs, agents) in zip(work.calls[index], call_tables):
+                chunk = work.pending[i]
+                # agents first: a runs file marks a finished chunk.
+                _atomic_csv(agents, chunk.agents_path)
+                _atomic_csv(runs, chunk.runs_path)
+                bar.update(chunk.units, seconds * chunk.units / units, computed=True)
+                if on_chunk is not None:
+                    on_chunk(chunk.group, chunk.start, chunk.stop)
+
+
+def _assemble(config: SweepConfig, chunks: list[_Chunk], grid_columns):
+    """(runs, agents, summary) from the chunk files, whichever run wrote them."""
+    runs = pd.concat([pd.read_csv(c.runs_path) for c in chunks], ignore_index=True)
+    agents = pd.concat([pd.read_csv(c.agents_path) for c in chunks], ignore_index=True)
+    channel_keys = [c for c in grid_columns if c.startswith("channel_")]
+    summary = tables.summarize(runs, grid_columns, config.reference, config.seed, paired_on=channel_keys)
+    return runs, agents, summary
+
+
 def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, on_chunk=None,
               executor=None) -> SweepResult:
     """Run (or resume) `config`; write tables, plots and meta.json to `out_dir`.
@@ -244,98 +352,32 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     grid_columns, param_columns = _columns(config)
 
     groups = plan(config)
-    # Per group, the configured chunk or fewer scenarios where a chunk of that size
-    # would not fit the memory budget (large N).
-    chunks = {g.index: group_chunk(config, g) for g in groups}
-    work = [(g, a, b) for g in groups for a, b in chunk_ranges(g.units(config.replicates), chunks[g.index])]
-    bar = _Progress(config.name, len(work), sum(g.units(config.replicates) for g in groups), progress)
+    chunks = _chunks(config, groups, chunk_dir)
     started = time.perf_counter()
-    files, pending, reused_sizes = [], [], []
-    for group, start, stop in work:
-        # Named by group and unit range (not by position in the work list), so that
-        # chunks of another size (another memory budget) are never taken for these.
-        stem = chunk_dir / f"g{group.index:03d}-u{start:07d}-{stop:07d}"
-        runs_path, agents_path = stem.with_suffix(".runs.csv"), stem.with_suffix(".agents.csv")
-        files.append((runs_path, agents_path))
-        if runs_path.exists() and agents_path.exists():
-            reused_sizes.append(stop - start)
-        else:
-            pending.append((group, start, stop, runs_path, agents_path))
-    reused = len(reused_sizes)
-    bar.start(reused)
-    for size in reused_sizes:
-        bar.update(size, 0.0, computed=False)
+    reused = [c for c in chunks if c.finished()]
+    work = _pack(config, groups, [c for c in chunks if not c.finished()])
+    bar = _Progress(config.name, len(chunks), sum(g.units(config.replicates) for g in groups), progress)
+    bar.start(len(reused))
+    for chunk in reused:
+        bar.update(chunk.units, 0.0, computed=False)
     executor = LocalExecutor() if executor is None else executor
-    # Chunks that share a program run together, in calls of up to a chunk's
-    # scenarios (`plan.call_key`), each padded to the size of its key's calls, so
-    # that a key compiles once. That size is the configured chunk (or what fits
-    # the memory budget), or all the units of the key where they are fewer; the
-    # same whatever has been finished before a resume.
-    keys = {g.index: call_key(config, g) for g in groups}
-    members = {}
-    for g in groups:
-        if keys[g.index] is not None:
-            members.setdefault(keys[g.index], []).append(g)
-    limits = {key: min(group_chunk(config, gs[0], units=config.chunk), sum(g.units(config.replicates) for g in gs))
-              for key, gs in members.items()}
-    calls = pack_calls([keys[group.index] for group, *_ in pending],
-                       [stop - start for _, start, stop, _, _ in pending], limits)
-
-    def call_size(call):
-        group = pending[call[0]][0]
-        key = keys[group.index]
-        return chunks[group.index] if key is None else limits[key]
-
-    arguments = [(config, [pending[i][:3] for i in call], param_columns, call_size(call)) for call in calls]
-    compiled = set()
-
-    def starting(index):
-        group = pending[calls[index][0]][0]
-        # The calls of one key (or a group's chunks) share one batch shape: the
-        # first compiles. Groups that differ only in dt share the program (the number
-        # of steps is an argument of it), except with a channel: its delay buffer has
-        # a slot per step.
-        key = keys[group.index]
-        program = (key[:1] + key[2:] if key is not None  # the call key without dt
-                   else (group.topology, group.agents, group.mechanism.label, group.events,
-                         None if group.channel is None else (group.channel[0], group.dt)))
-        if program not in compiled:
-            compiled.add(program)
-            bar.compiling(f"{group.mechanism.label} on {group.topology.name()} "
-                          f"(N = {group.agents}, dt = {group.dt:g}, {group.events} events)")
-
     try:
-        # closing: an interruption here stops the executor's work at once.
-        with contextlib.closing(executor.map(_run_call, arguments, on_start=starting)) as results:
-            for index, call_tables, seconds in results:
-                units = sum(pending[i][2] - pending[i][1] for i in calls[index])
-                for i, (runs, agents) in zip(calls[index], call_tables):
-                    group, start, stop, runs_path, agents_path = pending[i]
-                    # agents first: a runs file marks a finished chunk.
-                    _atomic_csv(agents, agents_path)
-                    _atomic_csv(runs, runs_path)
-                    bar.update(stop - start, seconds * (stop - start) / units, computed=True)
-                    if on_chunk is not None:
-                        on_chunk(group, start, stop)
+        _execute(config, executor, work, param_columns, bar, on_chunk)
     except KeyboardInterrupt:
         bar.close()
-        kept = sum(r.exists() and a.exists() for r, a in files)
-        raise SweepInterrupted(kept, len(work), chunk_dir) from None
+        raise SweepInterrupted(sum(c.finished() for c in chunks), len(chunks), chunk_dir) from None
     bar.close()
 
-    runs = pd.concat([pd.read_csv(r) for r, _ in files], ignore_index=True)
-    agents = pd.concat([pd.read_csv(a) for _, a in files], ignore_index=True)
-    channel_keys = [c for c in grid_columns if c.startswith("channel_")]
-    summary = tables.summarize(runs, grid_columns, config.reference, config.seed, paired_on=channel_keys)
+    runs, agents, summary = _assemble(config, chunks, grid_columns)
     meta = {
         "config": config.as_dict(),
         "config_file": config.source,
         "config_hash": digest,
         "dtype": config.dtype,
         "scenarios": int(len(runs)),
-        "chunks": len(work),
-        "chunks_reused": reused,
-        "calls": len(calls),
+        "chunks": len(chunks),
+        "chunks_reused": len(reused),
+        "calls": len(work.calls),
         "executor": executor.describe(),
         "compute_seconds": bar.compute_seconds,
         "scenarios_per_second": bar.rate(),
