@@ -150,7 +150,7 @@ def test_perf_integration_part_writes_its_own_table(tmp_path, monkeypatch):
                     peak_rss_mb=300.0, triggers_total=10, diverged=0, diverged_step=0, zeno_suspected=0,
                     unresolved_steps=0, device="stub")
 
-    monkeypatch.setattr(perf, "spawn", spawn)
+    monkeypatch.setattr(perf.workers, "spawn", spawn)
     perf.main(["--quick", "--only", "integration", "--out", str(tmp_path)])
     assert {c["method"] for c in calls} == {"rk4", "dopri5"} and {c["case"] for c in calls} == {"perf", "stiff"}
     rows = perf.read_csv(tmp_path / "integration.csv")

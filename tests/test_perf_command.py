@@ -20,7 +20,7 @@ def stub_workers(monkeypatch):
         return dict(case, rate=1e6, run_s=0.1, run_min_s=0.1, compile_s=1.0, load_start=0.5, load_end=0.5,
                     peak_rss_mb=300.0, triggers_total=10, events_per_s=1.0, zeno_suspected=0, device="stub")
 
-    monkeypatch.setattr(perf, "spawn", spawn)
+    monkeypatch.setattr(perf.workers, "spawn", spawn)
     return calls
 
 
@@ -33,8 +33,8 @@ def test_an_unknown_part_is_refused_before_anything_runs(tmp_path, stub_workers,
 
 def test_a_part_rerun_keeps_the_rows_of_the_parts_not_rerun(tmp_path, stub_workers, monkeypatch):
     # A commit hash that reads as a number (81598e5 = 8.1598e9) stays text.
-    machine = perf.machine
-    monkeypatch.setattr(perf, "machine", lambda: dict(machine(), commit="81598e5"))
+    machine = perf.io.machine
+    monkeypatch.setattr(perf.io, "machine", lambda: dict(machine(), commit="81598e5"))
     perf.main(["--quick", "--only", "main", "--out", str(tmp_path)])
     tables = {r["table"] for r in perf.read_csv(tmp_path / "perf.csv")}
     assert tables == {"meta", "main"} and not (tmp_path / "scaling.csv").exists()
