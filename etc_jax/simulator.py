@@ -675,5 +675,6 @@ def bind_batch(scenario: Scenario, mechanism: Mechanism) -> Mechanism:
         raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     if not isinstance(mechanism, Mechanism):
         raise ValueError(f"mechanism must be a Mechanism, got {type(mechanism).__name__}")
-    _, _, batched, shared, (prepared, _), _ = _batch_inputs(scenario, mechanism, None, None, 1.0, 1)
+    _, _, scenario, shared, (prepared, _), _ = _batch_inputs(scenario, mechanism, None, None, 1.0, 1)
+    batched, shared = sharding.split(scenario, shared)
     return _bind_batch(batched, shared, prepared)
