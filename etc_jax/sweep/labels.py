@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 
 __all__ = ["BLOCK", "CHANNEL_AXES", "setting_of", "setting_line", "block_title", "block_keys", "blocks", "title_of",
-           "grid_text", "varying_channel_columns", "point_label", "cause_text", "diverged_text", "percent",
+           "grid_text", "method_text", "varying_channel_columns", "point_label", "cause_text", "diverged_text", "percent",
            "block_stem", "stem_of"]
 
 # The keys of a block: the rows of a summary that share one figure and one report section.
@@ -45,7 +45,7 @@ def setting_of(config: dict) -> dict:
     }
 
 
-def _method_text(setting):
+def method_text(setting):
     """'rk4', or 'dopri5 (rtol = 1e-06, atol = 1e-08)'."""
     method = setting["method"]
     if method != "dopri5":
@@ -94,7 +94,7 @@ def setting_line(setting) -> str:
     dts = setting["dt"]
     dt = f"dt = {dts[0]:g} s" if len(dts) == 1 else f"dt in {{{', '.join(f'{d:g}' for d in dts)}}} s"
     return (f"T = {setting['T']:g} s, {dt}{_events_text(setting)}, {setting['replicates']} runs per point, "
-            f"{setting['dtype']}, {_method_text(setting)}; settled: e(t) <= {setting['tol']:g} from some time to T")
+            f"{setting['dtype']}, {method_text(setting)}; settled: e(t) <= {setting['tol']:g} from some time to T")
 
 
 def block_title(topology, agents, dt, setting, events="grid"):
