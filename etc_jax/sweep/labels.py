@@ -12,9 +12,9 @@ import re
 import numpy as np
 import pandas as pd
 
-__all__ = ["BLOCK", "CHANNEL_AXES", "setting_of", "setting_line", "block_title", "block_keys", "blocks", "title_of",
-           "grid_text", "method_text", "varying_channel_columns", "point_label", "cause_text", "diverged_text", "percent",
-           "block_stem", "stem_of"]
+__all__ = ["BLOCK", "CHANNEL_AXES", "setting_of", "setting_line", "method_text", "block_title", "block_keys", "blocks",
+           "title_of", "grid_text", "varying_channel_columns", "point_label", "cause_text", "diverged_text",
+           "percent", "block_stem", "stem_of"]
 
 # The keys of a block: the rows of a summary that share one figure and one report section.
 BLOCK = ["topology", "agents", "dt", "events"]
