@@ -55,10 +55,13 @@ from .mechanisms.base import Mechanism
 from .options import ExecutionOptions
 from .scenario import Scenario
 from .step import End, HardGate, grid_step, initial_carry, tracking_error
+from .time_grid import MAX_STEPS, grid_steps  # noqa: F401 (MAX_STEPS: simulator.MAX_STEPS as before)
 
 __all__ = [
     "simulate",
     "execution_plan",
+    "step_function",
+    "bind_batch",
     "grid_steps",
     "SimulationResult",
     "FinalState",
@@ -81,8 +84,6 @@ EVENTS = ("grid", "located")
 MAX_EVENTS_PER_STEP = 32
 # Settling: e(t) <= tol for the rest of the horizon (docs/model.md).
 SETTLING_TOLERANCE = 1e-2
-# The most grid steps of a run: step counters and event steps are int32.
-MAX_STEPS = 2**31 - 1
 # A scenario has diverged when a state is non-finite or e(t) exceeds this bound.
 DIVERGENCE_BOUND = 1e6
 class FinalState(NamedTuple):
@@ -358,22 +359,6 @@ def _check_method(method, rtol, atol, max_substeps, dtype):
     return _methods.get(method, rtol, atol, max_substeps)
 
 
-def grid_steps(T, dt) -> int:
-    """The number of steps n = round(T / dt) (at least 1) of the grid t_k = k dt;
-    a clear error if T or dt is not a positive finite number or dt > T."""
-    for name, value in (("T", T), ("dt", dt)):
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-            raise ValueError(f"{name} must be a number, got {value!r}")
-        if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"{name} must be positive and finite, got {value}")
-    if dt > T:
-        raise ValueError(f"dt = {dt} is larger than T = {T}")
-    steps = max(1, int(round(T / dt)))
-    if steps > MAX_STEPS:  # the step counters are int32
-        raise ValueError(f"T / dt = {T} / {dt} is {steps} steps, more than the {MAX_STEPS} a run can take")
-    return steps
-
-
 def _common_batch(a, b, what="the mechanism parameters"):
     if a is not None and b is not None and a != b:
         raise ValueError(f"the scenario batch has {a} scenarios but {what} have {b}")
@@ -631,7 +616,7 @@ def _working_bytes(sc: Scenario, shared, mech, plan=None) -> int:
     # The Laplacian and a transposed copy (large N; an edge list: its gathered
     # neighbour values), and the step's temporaries.
     graphs = 1 if sc.switching is None else 1 + sc.switching.n_graphs  # the K graphs and the active one
-    work = (2 * graphs * sc.laplacian_entries + _TEMPORARIES_PER_AGENT * n) * item
+    work = (2 * graphs * sc.laplacian_entries + TEMPORARIES_PER_AGENT * n) * item
     if plan is not None:
         # The channel's ring buffer (at most position and velocity per slot).
         work += 2 * plan.slots * n * item
@@ -650,5 +635,46 @@ def _recorded_bytes(sc: Scenario, n_steps: int, record_every: int | None) -> int
 # and values per agent in a recorded sample (x, v, broadcasts, mechanism states).
 # At N = 256 with one Laplacian per scenario it gives ~0.9 MB per scenario, more
 # than the ~0.6 MB the benchmark's peak memory shows (results/perf/scaling.csv).
-_TEMPORARIES_PER_AGENT = 128
+TEMPORARIES_PER_AGENT = 128  # also the sweep's estimate of a chunk (`sweep.plan.chunk_bytes_per_scenario`)
 _RECORDED_PER_AGENT = 8
+
+
+def step_function(scenario: Scenario, mechanism: Mechanism, dt, tol=SETTLING_TOLERANCE, bound=DIVERGENCE_BOUND, *,
+                  method: str = "rk4", options: ExecutionOptions | None = None):
+    """One grid step of one scenario as `simulate` takes it on the grid (events =
+    "grid", the ideal channel): ``(step, carry)`` with ``step(carry)`` the step
+    t_k -> t_{k+1} (`etc_jax.step.grid_step`: the new carry and the gate's weights
+    at t_k) and ``carry`` the carry at t_0. For looking at the step itself (its
+    jaxpr, its operation count: ``jax.make_jaxpr(lambda c: step(c))(carry)``),
+    not for running a scenario (`simulate` does, in one compiled loop).
+
+    `scenario` has no batch axis; `mechanism` is prepared for it and bound to it
+    here (`Mechanism.prepared`, `Mechanism.bind`). `dt`, `tol` (settling) and
+    `bound` (divergence) are used as given: pass arrays of the scenario's dtype for
+    the step `simulate` compiles."""
+    if not isinstance(scenario, Scenario) or scenario.batch_size is not None:
+        raise ValueError("scenario must be one Scenario without a batch axis")
+    if not isinstance(mechanism, Mechanism):
+        raise ValueError(f"mechanism must be a Mechanism, got {type(mechanism).__name__}")
+    options = ExecutionOptions() if options is None else options
+    method = _methods.get(method)
+    mech = mechanism.prepared(scenario.n_agents, scenario.dtype, None).bind(scenario)
+    gate = HardGate()
+    metrics = _metrics.exact_metrics(tol, method=method)
+    no_event = jnp.zeros(scenario.x.shape, jnp.int32) - 1
+    carry = initial_carry(scenario, mech, gate, metrics, dt, jnp.zeros((), jnp.int32), no_event, method=method)
+    return functools.partial(grid_step, scenario, mech, gate, metrics, dt, bound, method, options), carry
+
+
+def bind_batch(scenario: Scenario, mechanism: Mechanism) -> Mechanism:
+    """`mechanism` bound to every scenario of the batch (`Mechanism.bind`: e.g. the
+    spectral gain of the constant-threshold rule), computed as `simulate` computes
+    it before it runs a chunk, with the batch axis first. A diagnostic: timing it
+    gives the binding's share of a `simulate` call."""
+    if not isinstance(scenario, Scenario):
+        raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
+    if not isinstance(mechanism, Mechanism):
+        raise ValueError(f"mechanism must be a Mechanism, got {type(mechanism).__name__}")
+    _, _, scenario, shared, (prepared, _), _ = _batch_inputs(scenario, mechanism, None, None, 1.0, 1)
+    batched, shared = sharding.split(scenario, shared)
+    return _bind_batch(batched, shared, prepared)
