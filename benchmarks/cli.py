@@ -4,6 +4,7 @@
     etc-jax paper [options]                the paper's example and claims (benchmarks/paper.py)
     etc-jax tune [CONFIG] [options]        tune a mechanism with optax (benchmarks/tune.py)
     etc-jax perf [options]                 performance measurements (benchmarks/perf.py)
+    etc-jax score [MECH ...] [options]     score rules on the ETC-Bench battery (etc_jax/score/cli.py)
     etc-jax conditioning [options]         how trigger counts move under last-bit changes (benchmarks/conditioning.py)
 
 Installed by pip (pyproject.toml, [project.scripts]); `python -m benchmarks.<command>`
@@ -21,6 +22,7 @@ COMMANDS = {
     "paper": "reproduce the paper's numerical example and check its claims (results/paper/)",
     "tune": "tune a mechanism's parameters with optax, then check them on fresh replicates",
     "perf": "performance measurements against numpy and numba baselines (results/perf/)",
+    "score": "score rules on the ETC-Bench battery: scorecard, leaderboard, figure, report (results/score/)",
     "conditioning": "count spread under 1-ulp changes of the initial state, grid and located (results/conditioning/)",
 }
 

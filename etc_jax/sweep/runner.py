@@ -300,7 +300,7 @@ def git_state(directory):
 
 
 def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, on_chunk=None,
-              executor=None) -> SweepResult:
+              executor=None, figures=True) -> SweepResult:
     """Run (or resume) `config`; write tables, plots and meta.json to `out_dir`.
 
     `executor` runs the chunks still missing (`etc_jax.sweep.executor`: default
@@ -308,7 +308,8 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     Chunk files are written here as results arrive, whichever executor runs.
 
     `on_chunk(group, start, stop)` is called after each chunk is written (tests use
-    it to simulate a crash).
+    it to simulate a crash). `figures=False` writes the tables and meta.json only
+    (no figures, no REPORT.md: for callers that report themselves, `etc_jax.score`).
     """
     check_default_gains(config)  # a ConfigError before any chunk (see there)
     out = Path(out_dir) if out_dir is not None else Path("results") / config.name
@@ -423,7 +424,7 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     _atomic_csv(summary, out / "summary.csv")
     # The report, written with the figures, gives this; meta.json has both.
     meta["tables_seconds"] = time.perf_counter() - started
-    meta["figures"] = write_figures_and_report(out, runs, agents, summary, meta)
+    meta["figures"] = write_figures_and_report(out, runs, agents, summary, meta) if figures else []
     meta["wall_seconds"] = time.perf_counter() - started
     _atomic_write(out / "meta.json", lambda tmp: tmp.write_text(json.dumps(meta, indent=2, default=str)))
     return SweepResult(out, runs, agents, summary, meta)
