@@ -43,6 +43,9 @@ def parser(prog):
     p.add_argument("--against", default=None,
                    help="a score folder whose other rules join the ranking (default: the shipped one of this mode "
                         "when MECHs are given; 'none': rank the given rules alone)")
+    p.add_argument("--reuse", action="store_true",
+                   help="rebuild from the runs an earlier score left in --out for the same configs, even where "
+                        "the package has changed since (tables, figure and report only)")
     p.add_argument("--battery-hash", action="store_true",
                    help="print the hash of the battery's cases as they are (what battery.toml records) and exit")
     return p
@@ -86,7 +89,7 @@ def main(argv=None, prog="etc-jax score") -> int:
     command = " ".join([prog, *map(shlex.quote, argv if argv is not None else sys.argv[1:])])
     with open_executor(workers=args.workers) as executor:
         result = score(entries, battery, out, quick=args.quick, tune=args.tune, executor=executor,
-                       workers=args.workers, against=against, command=command)
+                       workers=args.workers, against=against, command=command, reuse=args.reuse)
     print(f"wrote {result.out}/: scorecard.csv, leaderboard.csv, scorecard.png/.svg, REPORT.md")
     print(result.leaderboard[["rank", "mechanism", "mean_score", "cases_settled_90"]].to_string(index=False))
     return 0

@@ -37,8 +37,8 @@ def _row(metric, value, low=np.nan, high=np.nan, runs=0):
 
 
 def _share(metric, flags):
-    r = rate(int(np.sum(flags)), int(len(flags)))
-    return _row(metric, r.rate, r.low, r.high, r.n)
+    r = rate(flags)
+    return _row(metric, r.value, r.low, r.high, r.n)
 
 
 def _median(metric, values, rng):

@@ -15,6 +15,8 @@ replicate (each replicate's draws are keyed by (seed, replicate)).
 from __future__ import annotations
 
 import dataclasses
+import functools
+import json
 import math
 from pathlib import Path
 
@@ -203,12 +205,25 @@ class CaseResult:
     tuning: dict | None  # None without tuning; else the tuning record (values, chosen, seeds)
 
 
+def _sweep(config, folder: Path, *, executor, progress, reuse):
+    """The runs of `config`: its sweep in `folder` (chunks kept, so a rerun of the same
+    package resumes), or with `reuse` the runs.csv an earlier sweep of the same config
+    left there, whatever package made it (to rebuild tables and reports)."""
+    if reuse and (folder / "runs.csv").is_file() and (folder / "meta.json").is_file():
+        earlier = json.loads((folder / "meta.json").read_text())["config"]
+        if json.dumps(earlier, sort_keys=True, default=str) == json.dumps(
+                json.loads(json.dumps(config.as_dict(), default=str)), sort_keys=True, default=str):
+            return pd.read_csv(folder / "runs.csv")
+    return run_sweep(config, folder, progress=progress, executor=executor, figures=False).runs
+
+
 def score_case(entry: Entry, case: Case, *, work: Path, quick=False, tune=False, executor=None,
-               progress=False) -> CaseResult:
+               progress=False, reuse=False) -> CaseResult:
     """Run `entry` on `case` (tuning first where asked and declared) and return its scored runs.
 
-    Sweeps run in folders under `work` (their chunks are kept, so a rerun resumes)."""
+    Sweeps run in folders under `work` (`_sweep`)."""
     work = Path(work)
+    sweep = functools.partial(_sweep, executor=executor, progress=progress, reuse=reuse)
     override, tuning = {}, None
     tradeoff = entry.tradeoff if tune else None
     if tradeoff is not None:
@@ -217,8 +232,7 @@ def score_case(entry: Entry, case: Case, *, work: Path, quick=False, tune=False,
         table.pop(tradeoff.name, None)
         table["grid"] = {tradeoff.name: values}
         config = case.config([table], replicates=case.tuning_count(quick), tuning=True)
-        result = run_sweep(config, work / "tuning", progress=progress, executor=executor, figures=False)
-        chosen, per_value = choose(result.runs, tradeoff.name)
+        chosen, per_value = choose(sweep(config, work / "tuning"), tradeoff.name)
         tuning = {"parameter": tradeoff.name, "values": per_value, "chosen": chosen,
                   "seed": config.seed, "replicates": config.replicates, "share": TUNE_SHARE}
         if chosen is not None:
@@ -228,7 +242,7 @@ def score_case(entry: Entry, case: Case, *, work: Path, quick=False, tune=False,
     config = case.config([entry.table(case, override)], replicates=case.scored_replicates(quick))
     if tuning is not None:
         tuning["scored_seed"] = config.seed
-    result = run_sweep(config, work / "scored", progress=progress, executor=executor, figures=False)
+    runs = sweep(config, work / "scored")
     if override:
         parameters = ",".join(f"{k}={_text(v)}" for k, v in override.items()) + " (tuned)"
     elif tuning is not None and tuning.get("parameter"):
@@ -237,4 +251,4 @@ def score_case(entry: Entry, case: Case, *, work: Path, quick=False, tune=False,
         parameters = entry.describe() + " (no trade-off declared)"
     else:
         parameters = entry.describe()
-    return CaseResult(entry, case, result.runs, parameters, tuning)
+    return CaseResult(entry, case, runs, parameters, tuning)

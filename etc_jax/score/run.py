@@ -45,12 +45,13 @@ def read_scorecard(folder) -> tuple[pd.DataFrame, dict] | None:
 
 
 def score(entries: list[Entry], battery: Battery, out, *, quick=False, tune=False, executor=None, workers=None,
-          against=None, progress=True, command="") -> ScoreResult:
+          against=None, progress=True, command="", reuse=False) -> ScoreResult:
     """Score `entries` on every case of `battery` into folder `out` (module docstring).
 
     `against`: a (scorecard, meta) of earlier rules (`read_scorecard`) on the same
     battery hash and mode, whose rows join this scorecard (rules of the same label
-    are replaced by this run's)."""
+    are replaced by this run's). `reuse`: take the runs of earlier sweeps of the same
+    configs in `out` whatever package made them (`protocol._sweep`)."""
     labels = [e.label for e in entries]
     if len(set(labels)) != len(labels):
         raise ValueError(f"two rules are labelled alike ({labels}); label them apart in a config file")
@@ -64,7 +65,7 @@ def score(entries: list[Entry], battery: Battery, out, *, quick=False, tune=Fals
             if progress:
                 print(f"score: {entry.label} on {case.name}", flush=True)
             res = score_case(entry, case, work=out / "chunks" / _folder(entry.label) / case.name, quick=quick,
-                             tune=tune, executor=executor, progress=False)
+                             tune=tune, executor=executor, progress=False, reuse=reuse)
             results.append(res)
             if tune:
                 tuning.append({"mechanism": entry.label, "case": case.name, "tuning": res.tuning})
