@@ -94,6 +94,7 @@ nav:
       - Sweeps: guides/sweeps.md
       - Distributed sweeps: guides/distributed.md
       - Tuning: guides/tuning.md
+      - Scoring a rule (ETC-Bench): benchmark.md
       - Paper reproduction: guides/paper.md
   - Reference:
       - Sweep configs: config.md
