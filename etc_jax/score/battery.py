@@ -81,6 +81,8 @@ class Case:
 
 @dataclasses.dataclass(frozen=True)
 class Battery:
+    """A checked battery: its folder name, version, cases (in file-name order) and hash."""
+
     name: str
     version: int
     description: str
@@ -89,6 +91,7 @@ class Battery:
     source: str
 
     def case(self, name: str) -> Case:
+        """The case called `name`."""
         for case in self.cases:
             if case.name == name:
                 return case
@@ -97,6 +100,7 @@ class Battery:
 
 
 def shipped_batteries() -> list[str]:
+    """The names of the batteries shipped in sweeps/battery/ (e.g. ["v1"])."""
     if not SHIPPED_BATTERIES.is_dir():
         return []
     return sorted(p.name for p in SHIPPED_BATTERIES.iterdir() if (p / "battery.toml").is_file())

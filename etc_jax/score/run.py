@@ -28,6 +28,8 @@ __all__ = ["score", "ScoreResult", "read_scorecard"]
 
 
 class ScoreResult:
+    """What `score` wrote to `out`: the scorecard and leaderboard (pandas) and meta."""
+
     def __init__(self, out, scorecard, board, meta):
         self.out, self.scorecard, self.leaderboard, self.meta = out, scorecard, board, meta
 
