@@ -20,7 +20,7 @@ def scorecard_figure(scores, settled, order, title: str, out: Path) -> list[str]
     scores = scores.reindex(index=order)
     settled = settled.reindex(index=scores.index, columns=scores.columns)
     rows, cols = scores.shape
-    fig, ax = plt.subplots(figsize=(1.0 + 0.75 * cols, 1.2 + 0.42 * rows), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(max(6.0, 3.0 + 0.7 * cols), 1.8 + 0.42 * rows), constrained_layout=True)
     image = ax.imshow(scores.to_numpy(float), cmap="viridis", vmin=0.0, vmax=1.0, aspect="auto")
     for i in range(rows):
         for j in range(cols):
@@ -32,7 +32,7 @@ def scorecard_figure(scores, settled, order, title: str, out: Path) -> list[str]
     ax.set_yticks(range(rows), scores.index, fontsize=8)
     ax.set_title(title, fontsize=9)
     bar = fig.colorbar(image, ax=ax, shrink=0.8)
-    bar.set_label("cell score: settled x (1 - Zeno) x min(1, fewest broadcasts / own)", fontsize=7)
+    bar.set_label("cell score", fontsize=8)
     names = []
     for suffix in ("png", "svg"):
         fig.savefig(out / f"scorecard.{suffix}", dpi=130)

@@ -95,7 +95,8 @@ def score(entries: list[Entry], battery: Battery, out, *, quick=False, tune=Fals
     settled = card[card["metric"] == "settled_share"].pivot_table(index="mechanism", columns="case", values="value",
                                                                   aggfunc="first")
     cases = [c.name for c in battery.cases if c.name in scores.columns]
-    title = f"ETC-Bench {battery.name} ({battery.hash}), {mode}: cell score (colour), settled share (text)"
+    title = (f"ETC-Bench battery {battery.name} (hash {battery.hash}), {mode}\n"
+             "colour: cell score; text: settled share")
     meta["figures"] = scorecard_figure(scores[cases], settled[cases], list(board["mechanism"]), title, out)
     meta["wall_seconds"] = time.perf_counter() - started
     (out / "REPORT.md").write_text(score_report(battery, card, board, meta))
