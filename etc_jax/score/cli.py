@@ -12,6 +12,7 @@ shipped one of the same mode) when it was made on the same battery.
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -63,6 +64,10 @@ def main(argv=None, prog="etc-jax score") -> int:
     from .protocol import builtin_entries, parse_entry
     from .run import read_scorecard, score
 
+    # Plugins in the working directory import as they do under `python -m` (whose
+    # sys.path starts with it), also from the installed `etc-jax` script.
+    if os.getcwd() not in sys.path and "" not in sys.path:
+        sys.path.insert(0, os.getcwd())
     try:
         if args.battery_hash:
             print(unchecked_hash(args.battery))
