@@ -12,7 +12,7 @@ import pytest
 from scipy import stats
 
 from etc_jax.score import battery as battery_module
-from etc_jax.score import cell_scores, leaderboard, load_battery, parse_entry, score, score_case
+from etc_jax.score import cell_scores, leaderboard, load_battery, parse_entry, score
 from etc_jax.score.battery import RELEASED, unchecked_hash
 from etc_jax.score.cli import main
 from etc_jax.score.metrics import case_metrics, margin, margin_rows
@@ -254,31 +254,32 @@ def one_case(tmp_path_factory):
     return load_battery(folder)
 
 
-def test_tuned_rule_runs_on_its_own_seed_then_fresh_replicates(one_case, tmp_path):
-    case = one_case.cases[0]
-    entry = Entry("periodic", "periodic")
-    res = score_case(entry, case, work=tmp_path, tune=True, quick=True)
-    t = res.tuning
-    assert t["parameter"] == "period" and t["seed"] == case.tuning_seed and t["scored_seed"] == case.seed
+def test_a_plugin_and_a_tuned_rule_are_scored_and_ranked(one_case, tmp_path):
     import json
-    tuned = json.loads((tmp_path / "tuning" / "meta.json").read_text())["config"]
-    scored = json.loads((tmp_path / "scored" / "meta.json").read_text())["config"]
-    assert (tuned["seed"], scored["seed"]) == (case.tuning_seed, case.seed)
-    assert sorted(t["values"]) == sorted(tune_values(entry.tradeoff))
-    assert len(res.runs) == case.quick_replicates
-    if t["chosen"] is not None:
-        assert res.parameters == f"period={t['chosen']:g} (tuned)"
-        assert (res.runs["kind"] == "periodic").all()
 
-
-def test_a_plugin_is_scored_and_ranked(one_case, tmp_path):
-    result = score(parse_entry("plugins.relative_position:RelativePosition") + parse_entry("periodic:period=0.02"),
+    case = one_case.cases[0]
+    result = score(parse_entry("plugins.relative_position:RelativePosition") + parse_entry("periodic"),
                    one_case, tmp_path, quick=True, tune=True, progress=False)
     for name in ("scorecard.csv", "leaderboard.csv", "scorecard.png", "scorecard.svg", "REPORT.md", "meta.json"):
         assert (tmp_path / name).is_file()
+    # The tuned rule: tuning runs on the tuning seed, then fresh replicates on the case's seed.
+    (t,) = [item["tuning"] for item in result.meta["tuning"] if item["mechanism"] == "periodic"]
+    assert t["parameter"] == "period" and (t["seed"], t["scored_seed"]) == (case.tuning_seed, case.seed)
+    work = tmp_path / "chunks" / "periodic" / case.name
+    tuned = json.loads((work / "tuning" / "meta.json").read_text())["config"]
+    scored = json.loads((work / "scored" / "meta.json").read_text())["config"]
+    assert (tuned["seed"], tuned["replicates"]) == (case.tuning_seed, case.quick_replicates)
+    assert (scored["seed"], scored["replicates"]) == (case.seed, case.quick_replicates)
+    assert sorted(t["values"]) == sorted(tune_values(Entry("periodic", "periodic").tradeoff))
     card = pd.read_csv(tmp_path / "scorecard.csv")
-    assert set(card["mechanism"]) == {"RelativePosition", "periodic(period=0.02)"}
+    periodic = card[card["mechanism"] == "periodic"]["parameters"].iloc[0]
+    assert periodic == (f"period={t['chosen']:g} (tuned)" if t["chosen"] is not None
+                        else "defaults (tuning: none qualified)")
+    # The plugin, which declares no trade-off: scored at its parameters.
+    assert set(card["mechanism"]) == {"RelativePosition", "periodic"}
     assert (card[card["mechanism"] == "RelativePosition"]["parameters"] == "defaults (no trade-off declared)").all()
+    settled = card[(card["mechanism"] == "RelativePosition") & (card["metric"] == "settled_share")]
+    assert settled["runs"].iloc[0] == case.quick_replicates
     board = pd.read_csv(tmp_path / "leaderboard.csv")
     assert sorted(board["mechanism"]) == sorted(card["mechanism"].unique())
     report = (tmp_path / "REPORT.md").read_text()

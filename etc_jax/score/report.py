@@ -110,7 +110,7 @@ def score_report(battery, scorecard: pd.DataFrame, board: pd.DataFrame, meta: di
               f"- cases: {len(battery.cases)}; rules: {len(board)}; scored runs: {meta['runs']}",
               f"- wall seconds: {meta['wall_seconds']:.0f} ({meta['workers'] or 1} "
               f"worker{'s' if (meta['workers'] or 1) > 1 else ''}, {meta['cpu_count']} cores)",
-              f"- seconds per rule: " + ", ".join(f"{m} {s:.0f}" for m, s in meta["seconds_per_rule"].items()),
+              "- seconds per rule: " + ", ".join(f"{m} {s:.0f}" for m, s in meta["seconds_per_rule"].items()),
               f"- etc-jax commit: {meta['git_commit']}" + (" (modified)" if meta.get("git_modified") else ""), ""]
     return "\n".join(lines)
 
