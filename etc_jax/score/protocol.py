@@ -233,6 +233,10 @@ def score_case(entry: Entry, case: Case, *, work: Path, quick=False, tune=False,
         table["grid"] = {tradeoff.name: values}
         config = case.config([table], replicates=case.tuning_count(quick), tuning=True)
         chosen, per_value = choose(sweep(config, work / "tuning"), tradeoff.name)
+        # runs.csv holds the values as the config's dtype rounded them: back to the grid's.
+        nearest = lambda v: min(values, key=lambda g: abs(g - v))  # noqa: E731
+        per_value = {nearest(v): row for v, row in per_value.items()}
+        chosen = None if chosen is None else nearest(chosen)
         tuning = {"parameter": tradeoff.name, "values": per_value, "chosen": chosen,
                   "seed": config.seed, "replicates": config.replicates, "share": TUNE_SHARE}
         if chosen is not None:
