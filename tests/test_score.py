@@ -174,8 +174,10 @@ def test_parse_entry_reads_mechanism_blocks_of_a_toml(tmp_path):
 # -- metrics and margins ---------------------------------------------------------------
 
 def hand_runs(rng, n=40):
+    diverged = rng.random(n) < 0.3
     return pd.DataFrame({
-        "settled": rng.random(n) < 0.7, "diverged": rng.random(n) < 0.1, "zeno_suspected": rng.random(n) < 0.2,
+        "settled": rng.random(n) < 0.7, "diverged": diverged,
+        "diverged_cause": np.where(diverged, rng.choice(["step", "state"], n), ""), "zeno_suspected": rng.random(n) < 0.2,
         "settling_time": rng.uniform(1, 5, n), "broadcast_rate": rng.uniform(0.1, 3, n),
         "min_inter_event": rng.uniform(1e-3, 1e-1, n), "control_energy": rng.uniform(1, 10, n)})
 
@@ -198,6 +200,7 @@ def test_case_metrics_against_numpy():
     assert got["min_inter_event_p05"]["value"] == np.percentile(gaps, 5)
     assert got["min_inter_event_min"]["value"] == gaps.min()
     assert got["zeno_share"]["value"] == runs["zeno_suspected"].mean()
+    assert got["diverged_step_share"]["value"] == (runs["diverged_cause"] == "step").mean() > 0
     lo, hi = got["control_energy_median"]["ci_low"], got["control_energy_median"]["ci_high"]
     assert lo <= got["control_energy_median"]["value"] <= hi
 

@@ -20,6 +20,8 @@ __all__ = ["METRICS", "MARGINS", "MARGIN_SHARE", "case_metrics", "margin", "marg
 METRICS = {
     "settled_share": "share of runs that settled (tracking error within the tolerance up to T)",
     "diverged_share": "share of runs that diverged",
+    "diverged_step_share": "share of runs that diverged because the integrator's step did not resolve the "
+                           "dynamics (diverged_cause = step): the step's, not the rule's",
     "zeno_share": "share of runs flagged Zeno-suspect (events accumulating)",
     "settling_time_median": "median settling time over settled runs (s)",
     "broadcast_rate_median": "median broadcasts per agent per second over settled, unflagged runs",
@@ -60,6 +62,7 @@ def case_metrics(runs: pd.DataFrame, seed: int = 0) -> list[dict]:
     return [
         _share("settled_share", settled),
         _share("diverged_share", diverged),
+        _share("diverged_step_share", diverged & (runs["diverged_cause"].fillna("").astype(str) == "step").to_numpy()),
         _share("zeno_share", zeno),
         _median("settling_time_median", runs["settling_time"].to_numpy(float)[settled], rng),
         _median("broadcast_rate_median", runs["broadcast_rate"].to_numpy(float)[good], rng),

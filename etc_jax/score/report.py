@@ -56,7 +56,13 @@ def _verdict(case, part: pd.DataFrame) -> str:
         words.append("Below that: " + ", ".join(f"{m} {_pct(s)}" for m, s in poor.items()) + ".")
     diverged = wide["diverged_share"][wide["diverged_share"] > 0]
     if len(diverged):
-        words.append("Diverged runs: " + ", ".join(f"{m} {_pct(s)}" for m, s in diverged.items()) + ".")
+        step = wide["diverged_step_share"]
+        words.append("Diverged runs: " + ", ".join(
+            f"{m} {_pct(s)}" + (f" ({_pct(step[m])} of the runs with cause 'step')" if step[m] > 0 else "")
+            for m, s in diverged.items()) + ".")
+        if (step > 0).any():
+            words.append("A divergence with cause 'step' is the integrator's (its step did not resolve the "
+                         "dynamics), not the rule's: a smaller dt or method = \"dopri5\" would tell.")
     zeno = wide["zeno_share"][wide["zeno_share"] > 0]
     if len(zeno):
         words.append("Zeno-flagged runs: " + ", ".join(f"{m} {_pct(s)}" for m, s in zeno.items()) + ".")
