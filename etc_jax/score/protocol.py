@@ -28,7 +28,7 @@ from ..sweep.config import ConfigError, read_toml
 from ..sweep.runner import run_sweep
 from .battery import Case
 
-__all__ = ["Entry", "CaseResult", "TUNE_POINTS", "TUNE_SHARE", "parse_entry", "builtin_entries", "tune_values",
+__all__ = ["Entry", "CaseResult", "TUNE_POINTS", "TUNE_SHARE", "parse_entry", "builtin_entries", "builtin_kinds", "tune_values",
            "choose", "score_case"]
 
 TUNE_POINTS = 6  # trade-off values tried per case
@@ -141,9 +141,14 @@ def _check_kind(where, kind):
         raise ValueError(f"{where}: {err}") from None
 
 
+def builtin_kinds() -> list[str]:
+    """The kinds of the package's own rules (the registry also holds imported plugins' kinds)."""
+    return sorted(kind for kind, cls in mechanisms.registry().items() if cls.__module__.startswith("etc_jax."))
+
+
 def builtin_entries() -> list[Entry]:
     """Every built-in rule at its defaults."""
-    return [Entry(kind, kind) for kind in sorted(mechanisms.registry())]
+    return [Entry(kind, kind) for kind in builtin_kinds()]
 
 
 def tune_values(tradeoff, points: int = TUNE_POINTS) -> list[float]:

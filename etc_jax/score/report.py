@@ -6,7 +6,9 @@ import math
 
 import pandas as pd
 
+
 from .metrics import MARGIN_SHARE, METRICS
+from .protocol import builtin_kinds
 from .scorecard import GOOD_SHARE
 
 __all__ = ["score_report"]
@@ -82,6 +84,12 @@ def score_report(battery, scorecard: pd.DataFrame, board: pd.DataFrame, meta: di
     if meta["quick"]:
         lines += ["**Quick run** (`--quick`): the battery's cases with fewer replicates "
                   "(each case's `quick_replicates`); intervals are wide.", ""]
+    builtin = builtin_kinds()
+    present = {m["kind"] for m in meta["mechanisms"]} | set(board["mechanism"])
+    missing = [kind for kind in builtin if kind not in present]
+    if missing:
+        lines += [f"**Not every built-in rule is on this scorecard**: {len(builtin) - len(missing)} of "
+                  f"{len(builtin)}; missing: {', '.join(missing)}.", ""]
     protocol = ("each rule at its given parameters" if not meta["tune"] else
                 "each rule at the value of its trade-off parameter chosen per case on tuning replicates "
                 f"(fewest broadcasts with a settled share >= {_pct(meta['tune_share'])}), then scored on fresh "
