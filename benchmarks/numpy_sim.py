@@ -106,11 +106,12 @@ def _axpy(y, a, k):
 
 
 def simulate(laplacian, pinning, x, v, leader_x, leader_v, mechanism="adaptive", *, T=30.0,
-             dt=1e-3, method="rk4", params=None, dtype=np.float64, tol=TOL, bound=BOUND):
+             dt=1e-3, method="rk4", params=None, dtype=np.float64, tol=TOL, bound=BOUND, events=False):
     """Simulate a batch; returns a dict of numpy arrays (see the module docstring).
 
     `mechanism` is "adaptive" or "constant_threshold"; `params` overrides entries
-    of ADAPTIVE or CONSTANT_THRESHOLD.
+    of ADAPTIVE or CONSTANT_THRESHOLD. `events`: also return "events", a list of
+    (scenario, agent, step) of every broadcast, in the order of the steps.
     """
     dtype = np.dtype(dtype).type
     x = np.array(x, dtype, ndmin=2)
@@ -144,6 +145,7 @@ def simulate(laplacian, pinning, x, v, leader_x, leader_v, mechanism="adaptive",
     last_unsettled = np.where(e0 > tol, 0, -1)
     diverged = np.zeros(batch, bool)
     diverged_step = np.full(batch, -1, np.int64)
+    log = []
 
     for step in range(n_steps):
         fire = fires(y, held)
@@ -157,6 +159,8 @@ def simulate(laplacian, pinning, x, v, leader_x, leader_v, mechanism="adaptive",
         resolution_limited += refire & (gap == 1)
         min_gap = np.minimum(min_gap, np.where(refire, gap, _NO_GAP).min(axis=1))
         triggers += fire
+        if events:
+            log.extend((int(b), int(i), step) for b, i in zip(*np.nonzero(fire)))
         last_event = np.where(fire, step, last_event)
 
         k1, e1 = rhs(y, held)
@@ -182,7 +186,8 @@ def simulate(laplacian, pinning, x, v, leader_x, leader_v, mechanism="adaptive",
         diverged_step = np.where(blew_up, step, diverged_step)
 
     settled = ~diverged & (last_unsettled < n_steps)
-    return dict(
+    extra = dict(events=log) if events else {}
+    return dict(**extra,
         triggers=triggers,
         resolution_limited=resolution_limited,
         min_inter_event=np.where(min_gap == _NO_GAP, np.inf, min_gap * dt),

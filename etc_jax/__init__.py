@@ -12,6 +12,8 @@ one kernel (`etc_jax.sharding`; the command lines call both).
 
 from . import sharding
 from . import mechanisms
+# Plots of the event log; matplotlib is imported by the functions themselves, on first use.
+from . import plots
 from .channel import Channel
 from .dynamics import DoubleIntegrator, Duffing, Pendulum, VanDerPol
 from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario
@@ -84,6 +86,7 @@ __all__ = [
     "mechanisms",
     "paper_graph",
     "paper_scenario",
+    "plots",
     "sharding",
     "simulate",
     "use_host_devices",

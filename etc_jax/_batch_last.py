@@ -671,6 +671,33 @@ def _gather(ev, eqn, ins):
     return [(jnp.moveaxis(out, position, -1), True)]
 
 
+def _scatter(ev, eqn, ins):
+    """A scatter that sets values (the event log's write at a per-scenario index,
+    `etc_jax.event_log.append`), batch axis last: the batch axis becomes a batching
+    axis of the operand and the indices (moved in front of the indices'
+    index-vector axis, as in `_gather`), and the last scatter axis of the updates,
+    which is where it already is. Unbatched operands are broadcast first."""
+    (operand, op_b), (indices, idx_b), (updates, up_b) = ins
+    p = eqn.params
+    dn = p["dimension_numbers"]
+    rank_op = len(eqn.invars[0].aval.shape)
+    rank_idx = len(eqn.invars[1].aval.shape)
+    if rank_idx == 0 or p.get("update_jaxpr") is not None and p.get("update_consts"):
+        return None
+    operand = ev.batched(operand, op_b, eqn.invars[0].aval.shape)
+    indices = ev.batched(indices, idx_b, eqn.invars[1].aval.shape)
+    updates = ev.batched(updates, up_b, eqn.invars[2].aval.shape)
+    indices = jnp.moveaxis(indices, -1, rank_idx - 1)  # (..., size, index vector)
+    new = lax.ScatterDimensionNumbers(
+        update_window_dims=dn.update_window_dims, inserted_window_dims=dn.inserted_window_dims,
+        scatter_dims_to_operand_dims=dn.scatter_dims_to_operand_dims,
+        operand_batching_dims=tuple(dn.operand_batching_dims) + (rank_op,),
+        scatter_indices_batching_dims=tuple(dn.scatter_indices_batching_dims) + (rank_idx - 1,))
+    out = lax.scatter(operand, indices, updates, new, indices_are_sorted=p["indices_are_sorted"],
+                      unique_indices=p["unique_indices"], mode=p["mode"])
+    return [(out, True)]
+
+
 def _canonical(x, shape, batch_dims, contract_dims, batched):
     """x transposed to (batch..., free..., contracted (flattened)[, size])."""
     n = len(shape)
@@ -700,6 +727,7 @@ _RULES = {
     P.while_p: _while,
     P.dot_general_p: _dot_general,
     P.gather_p: _gather,
+    P.scatter_p: _scatter,
     **{p: _same_params for p in _REDUCTIONS},
     **{p: _reduce for p in _REDUCE_OPS},
 }

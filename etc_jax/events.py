@@ -85,6 +85,7 @@ import jax.numpy as jnp
 from jax import lax
 from jax.custom_batching import custom_vmap
 
+from . import event_log as _event_log
 from . import methods as _methods
 from ._batch_last import per_scenario
 from .step import (StepCarry, StepInfo, fire, freeze, initial_carry as _grid_initial_carry, integrate,
@@ -182,6 +183,8 @@ class _Instant(NamedTuple):
     substeps: Any = None  # () int32 sub-step attempts in this step (bounded by `Dopri5.max_substeps`)
     unresolved: Any = None  # () a forced sub-step of this step failed its tolerance
     h_next: Any = None  # () the controller's proposal for the next sub-step
+    # With an event log (`etc_jax.event_log`; None without): the step's instants so far.
+    records: Any = None
 
 
 def _since(k, h, last_event, offset, dt):
@@ -439,9 +442,10 @@ def _fire(mech, gate, mask, k, h, y, dt, slack, state: _Instant):
     short = state.short_gaps + (refire & (since < dt * (1 - slack))).astype(jnp.int32)
     held, last_event = fire(mech, gate, mask, k, y, state.held, state.last_event)
     offset = jnp.where(mask, h, state.offset)
+    records = None if state.records is None else _event_log.log_instant(state.records, mask, h)
     return state._replace(held=held, last_event=last_event, offset=offset,
                           events=state.events + mask.astype(jnp.int32), min_gap=min_gap, short_gaps=short,
-                          fired_here=state.fired_here | mask)
+                          fired_here=state.fired_here | mask, records=records)
 
 
 def initial_carry(sc, mech, gate, metrics, dt, k0, last_event, method="rk4") -> StepCarry:
@@ -474,10 +478,11 @@ def _tolerances(dtype, dt):
     return rel * dt, 16 * rel
 
 
-def _step_start(sc, mech, method, dt, carry: StepCarry):
+def _step_start(sc, mech, method, dt, carry: StepCarry, log_size=None):
     """(the scenario of grid step k, the instant t_k of that step, before its
     cascade and search: `_begin`; its `search` holds zeros of the search's shapes,
-    so that the loop state has one structure from the start)."""
+    so that the loop state has one structure from the start). `log_size`: the
+    records of the step's instants for an event log (`cap + 1`), or None."""
     k, y0 = carry.step, carry.ode
     ahead = carry.ahead
     if sc.switching is not None:
@@ -496,6 +501,8 @@ def _step_start(sc, mech, method, dt, carry: StepCarry):
         located=jnp.zeros((), jnp.int32), events=zeros, min_gap=jnp.asarray(jnp.inf, dtype),
         short_gaps=zeros, done=carry.diverged, overflow=jnp.zeros((), bool), iteration=jnp.zeros((), jnp.int32),
         search=None)
+    if log_size is not None:
+        start = start._replace(records=_event_log.empty_step_records(log_size, sc.n_agents, dtype))
     if method.adaptive:
         start = start._replace(substeps=jnp.zeros((), jnp.int32), unresolved=jnp.zeros((), bool),
                                h_next=carry.substep)
@@ -529,7 +536,7 @@ def _trigger(setting: _Setting, k, h, y, s: _Instant):
 # What a cascade round changes: the loop over rounds carries only these (every
 # leaf of a while loop's state costs a select and often a copy per iteration).
 _CASCADE_FIELDS = ("held", "last_event", "offset", "values", "force", "fired_here", "events", "min_gap",
-                   "short_gaps")
+                   "short_gaps", "records")
 
 
 def _cascade(setting: _Setting, k, s: _Instant) -> _Instant:
@@ -695,7 +702,8 @@ def _step_end(metrics, bound, carry: StepCarry, state: _Instant):
     y_next, e_next, diverged, blew_up = freeze(state.y, y0, bound, carry.diverged)
     info = StepInfo(k=k, fire=state.events > 0, last_event=carry.last_event, ode=y_next, error=e_next,
                     diverged=diverged, blew_up=blew_up, overflow=state.overflow, events=state.events,
-                    min_gap=state.min_gap, short_gaps=state.short_gaps, unresolved=state.unresolved)
+                    min_gap=state.min_gap, short_gaps=state.short_gaps, unresolved=state.unresolved,
+                    records=state.records)
     metric_states = tuple(m.update(s, info) for m, s in zip(metrics, carry.metrics))
     # The event offsets are kept relative to each agent's own last step.
     new = carry._replace(step=k + 1, ode=y_next, held=state.held, last_event=state.last_event,
@@ -713,7 +721,7 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
     (`_instants`); else a loop of `_instant` masked over the batch."""
     k, y0 = carry.step, carry.ode
     method = _methods.get(method)
-    sc, start = _step_start(sc, mech, method, dt, carry)
+    sc, start = _step_start(sc, mech, method, dt, carry, _log_size(metrics, cap))
     if mech.continuous_hold:
         # Continuous communication: the grid step with held values following the state.
         _, slack = _tolerances(sc.dtype, dt)
@@ -737,6 +745,12 @@ def located_step(sc, mech, gate, metrics, dt, bound, method, options, carry: Ste
     else:
         state = _step_instants(setting, k, start)
     return _step_end(metrics, bound, carry, state)
+
+
+def _log_size(metrics, cap):
+    """Records per step of an event log (the instant t_k and at most `cap` located
+    ones), or None without a log."""
+    return cap + 1 if _event_log.recording(metrics) else None
 
 
 def _next_instant(setting: _Setting, k, s: _Instant) -> _Instant:
@@ -939,7 +953,8 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
         sc_k = sc.at_step(k, dt) if sc.switching is not None else sc
         return _Setting(sc_k, mech, gate, method, dt, cap, _stage_loop(options, method, sc_k))
 
-    _, start = _step_start(sc, mech, method, dt, carry)
+    log_size = _log_size(metrics, cap)
+    _, start = _step_start(sc, mech, method, dt, carry, log_size)
     start = _begin(setting_at(carry.step), carry.step, start)
 
     def pending(state):
@@ -956,7 +971,7 @@ def located_run(sc, mech, gate, metrics, dt, bound, method, options, carry: Step
         # search goes on from where it now is (one search per iteration).
         ended = ~_has_work(s, cap)
         new_carry, events = _step_end(metrics, bound, carry, s)
-        _, s_next = _step_start(sc, mech, method, dt, new_carry)
+        _, s_next = _step_start(sc, mech, method, dt, new_carry, log_size)
         carry = _where(ended, new_carry, carry)
         s = _where_instant(ended, s_next._replace(search=s.search), s)
         s = _begin(setting_at(carry.step), carry.step, s)

@@ -45,6 +45,7 @@ import numpy as np
 from jax import lax
 
 from . import channel as _channel
+from . import event_log as _event_log
 from . import events as _events
 from . import methods as _methods
 from . import metrics as _metrics
@@ -69,6 +70,7 @@ __all__ = [
     "MAX_EVENTS_PER_STEP",
     "SETTLING_TOLERANCE",
     "DIVERGENCE_BOUND",
+    "EventLogFull",
 ]
 
 METHODS = _methods.NAMES
@@ -139,11 +141,22 @@ class SimulationResult(NamedTuple):
     final_state: FinalState
     extra: dict  # the mechanism's own final metrics (per agent)
     trajectory: Trajectory | None
+    # `simulate(record_events=K)`: the run's events (`etc_jax.event_log.HostLog`:
+    # times, agents, kinds, count, dropped); None without. docs/semantics/event-log.md.
+    event_log: Any = None
 
     @property
     def triggers_total(self):
         """Broadcasts of all agents, including those at t = 0."""
         return self.triggers.sum(axis=-1)
+
+    @property
+    def events(self):
+        """The event log as a long pandas DataFrame (`scenario`, `agent`, `time`,
+        `kind`; `etc_jax.event_log.frame`); needs `simulate(..., record_events=K)`."""
+        if self.event_log is None:
+            raise ValueError("this result has no event log: pass record_events=K to simulate")
+        return _event_log.frame(self.event_log)
 
 
 def simulate(
@@ -159,6 +172,7 @@ def simulate(
     events: str = "grid",
     max_events_per_step: int = MAX_EVENTS_PER_STEP,
     record_every: int | None = None,
+    record_events: int | None = None,
     tol: float = SETTLING_TOLERANCE,
     divergence_bound: float = DIVERGENCE_BOUND,
     max_batch: int | None = None,
@@ -208,6 +222,12 @@ def simulate(
     sub-step without error control, counted in `unresolved_steps`. rtol, atol and
     max_substeps are for "dopri5" only (an error with a fixed step).
     docs/integration.md.
+
+    `record_events` (a positive int K, default None: no log): keep each
+    scenario's first K events (broadcasts; with a channel also losses and
+    deliveries) in `SimulationResult.event_log`, as a table in
+    `SimulationResult.events`; events past K are counted in `event_log.dropped`
+    and warned about (`EventLogFull`). docs/semantics/event-log.md.
     """
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
@@ -234,6 +254,7 @@ def simulate(
         if record_every < 1:
             raise ValueError(f"record_every must be a positive int, got {record_every}")
         record_every = int(record_every)
+    record_events = _event_log.check_capacity(record_events)
     for name, value in (("tol", tol), ("divergence_bound", divergence_bound)):
         if not (np.isfinite(value) and value > 0):
             raise ValueError(f"{name} must be positive and finite, got {value}")
@@ -253,8 +274,10 @@ def simulate(
     structural = record_every is not None or options.scan_unroll != 1
     static = dict(static_steps=n_steps if structural else None, method=method, record_every=record_every,
                   options=options, plan=plan,
-                  located=None if events == "grid" else max_events_per_step)
+                  located=None if events == "grid" else max_events_per_step, record_events=record_events)
     nbytes, working = _scenario_bytes(scenario, shared_sc, mechanism_and_links, plan, n_steps, record_every)
+    log_bytes = _event_log.bytes_per_scenario(record_events, scenario.n_agents, scenario.dtype)
+    nbytes, working = nbytes + log_bytes, working + log_bytes
     result, _ = sharding.run_batched(
         functools.partial(_run_batch, **static),
         (scenario, shared_sc), mechanism_and_links, constants, size,
@@ -263,7 +286,24 @@ def simulate(
     )
     if batch is None:
         result = jax.tree_util.tree_map(lambda a: a[0], result)
+    if record_events is not None:
+        result = result._replace(event_log=_host_log(result.event_log, dt, scenario.n_agents, record_events))
     return result._replace(diverged_cause=_cause_names(result.diverged_cause))
+
+
+class EventLogFull(UserWarning):
+    """Some scenario had more events than `simulate(record_events=K)` keeps."""
+
+
+def _host_log(records, dt, n_agents, capacity):
+    """The log's `Records` as a `HostLog`, with a warning when some scenario's is full."""
+    log = _event_log.to_host(records, float(dt), n_agents)
+    full = np.atleast_1d(log.dropped) > 0
+    if full.any():
+        warnings.warn(f"record_events={capacity}: the event log of {int(full.sum())} scenario(s) is full; "
+                      f"{int(np.sum(log.dropped))} later events were not kept (event_log.dropped)",
+                      EventLogFull, stacklevel=3)
+    return log
 
 
 def execution_plan(scenario: Scenario, mechanism: Mechanism, T: float = 30.0, dt: float = 1e-3, *,
@@ -453,18 +493,21 @@ def _sample(carry, count, dt):
 
 
 def _simulate_one(sc, mech, dt, tol, bound, n_steps, *, method, record_every, options=None, plan=None,
-                  links=None, located=None, live=None):
+                  links=None, located=None, live=None, record_events=None):
     """One scenario of `n_steps` steps (an int, or traced where the program does
     not depend on it); `mech` is bound to it already (`Mechanism.bind`, `_bind_batch`);
     `plan`, `links`: its channel (`etc_jax.channel.prepare`), or None; `located`:
     None on the grid, else the cap of located events per step (`etc_jax.events`);
     `live`: False for a dead scenario completing a share (`etc_jax.sharding`),
     which starts diverged: its steps change nothing, it has no located events,
-    and a share of dead ones stops at once (`_run_steps`)."""
+    and a share of dead ones stops at once (`_run_steps`); `record_events`: the
+    capacity of an event log (`etc_jax.event_log.EventLog`), or None."""
     options = ExecutionOptions() if options is None else options
     method = _methods.get(method)
     gate = HardGate()
     metrics = _metrics.exact_metrics(tol, located=located is not None, method=method)
+    if record_events is not None:
+        metrics += (_event_log.EventLog(record_events, n_steps, located is not None),)
     link = None if plan is None else (plan, links)
     no_event = jnp.zeros(sc.x.shape, jnp.int32) - 1
     k0 = jnp.zeros((), jnp.int32)
@@ -533,12 +576,12 @@ def _result(sc, mech, metrics, carry, dt, n_steps, trajectory) -> SimulationResu
     )
 
 
-_STATIC = ("static_steps", "method", "record_every", "options", "devices", "plan", "located")
+_STATIC = ("static_steps", "method", "record_every", "options", "devices", "plan", "located", "record_events")
 
 
 @functools.partial(jax.jit, static_argnames=_STATIC)
 def _run_batch(sc_batched, sc_shared, mech, live, constants, *, static_steps, method, record_every,
-               options, devices, plan=None, located=None):
+               options, devices, plan=None, located=None, record_events=None):
     """The batch on `devices`: leaves of `sc_batched` and `mech` (the mechanism and
     the channel's links) have the batch axis first, as `live` (False: a dead
     scenario, `etc_jax.sharding.run_batched`); `sc_shared` holds the scenario
@@ -552,7 +595,7 @@ def _run_batch(sc_batched, sc_shared, mech, live, constants, *, static_steps, me
     either way: a while loop over a traced count runs the body a scan would.
     """
     one = functools.partial(_simulate_one, method=method, record_every=record_every,
-                            options=options, plan=plan, located=located)
+                            options=options, plan=plan, located=located, record_events=record_events)
 
     def local(sc_b, mech, live, sc_s, constants):
         size = live.shape[0]

@@ -148,6 +148,12 @@ class StepInfo(NamedTuple):
     # An error-controlled method: () bool, some sub-step of the step was forced
     # without meeting the tolerance (`methods.solve`); None with a fixed step.
     unresolved: Any = None
+    # An imperfect channel (`etc_jax.channel`); None on the ideal channel:
+    lost: Any = None  # (N,) bool broadcasts of this step lost by the channel
+    delay_steps: Any = None  # () int32 the channel's delay D in steps
+    # Located events with an event log (`etc_jax.event_log.StepRecords`): the
+    # step's instants and who fired at each; None otherwise.
+    records: Any = None
 
 
 class HardGate(NamedTuple):
@@ -501,8 +507,12 @@ def grid_step(sc, mech, gate, metrics, dt, bound, method, options: ExecutionOpti
                            ahead_view)
     else:
         ahead = carry.ahead
+    lost = delay_steps = None
+    if link is not None:
+        lost, delay_steps = state.lost != carry.channel.lost, params.delay_steps
     info = StepInfo(k=k, fire=w, last_event=carry.last_event, ode=y_next, error=e_next,
-                    diverged=diverged, blew_up=blew_up, unresolved=unresolved)
+                    diverged=diverged, blew_up=blew_up, unresolved=unresolved, lost=lost,
+                    delay_steps=delay_steps)
     states = tuple(m.update(s, info) for m, s in zip(metrics, carry.metrics))
     new = StepCarry(step=k + 1, ode=y_next, held=held, last_event=last_event, diverged=diverged,
                     ahead=ahead, metrics=states, channel=state, substep=substep)
