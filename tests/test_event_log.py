@@ -78,6 +78,19 @@ def test_located_times_match_the_continuous_time_reference():
     off_grid = np.abs(table["time"] / dt - np.round(table["time"] / dt)) > 1e-3
     assert off_grid.sum() > 0
 
+    # In a batch of three whose located instants go through the work queue (a
+    # queue of 2 places), scenario 0's log is the one it has alone.
+    others = [ej.paper_scenario("G1", seed) for seed in (0, 1, 2)]
+    batch = ej.Scenario.from_arrays(laplacian=L, pinning=k, **{
+        name: np.stack([np.asarray(getattr(o, name)) for o in others]) for name in ("x", "v", "leader_x", "leader_v")})
+    queued = ej.simulate(batch, ej.ExponentialETM(c0=0.01, c1=0.1, rate=0.5, gain=a), T=T_located, dt=dt,
+                         events="located", record_events=500,
+                         options=ej.ExecutionOptions(located_queue=2, located_small_queue=0))
+    n = int(res.event_log.count)
+    assert int(queued.event_log.count[0]) == n
+    np.testing.assert_array_equal(queued.event_log.agent[0, :n], res.event_log.agent[:n])
+    np.testing.assert_allclose(queued.event_log.time[0, :n], res.event_log.time[:n], rtol=0, atol=1e-12)
+
 
 def test_channel_losses_and_delayed_deliveries():
     sc = ej.paper_scenario("G1", 1)
@@ -124,3 +137,38 @@ def test_events_without_a_log_is_an_error():
     assert res.event_log is None
     with pytest.raises(ValueError, match="no event log"):
         res.events
+
+
+def test_plots_of_the_log():
+    import matplotlib
+    matplotlib.use("Agg")
+    sc = ej.paper_scenario("G1", 0)
+    res = ej.simulate(sc, ej.ConstantThresholdETM(rho=0.1), T=T, dt=DT, record_events=2000)
+    ax = ej.plots.event_raster(res, scenario=0)
+    labels = [t.get_text() for t in ax.get_yticklabels()]
+    assert labels == [f"{i + 1} ({c})" for i, c in enumerate(np.asarray(res.triggers))]
+    gaps = ej.plots.inter_event_gaps(res)
+    assert len(gaps) == int(np.sum(res.triggers)) - 6 and gaps.min() >= DT * (1 - 1e-9)
+    np.testing.assert_allclose(gaps.min(), float(res.min_inter_event))
+    ax = ej.plots.inter_event_histogram(res, DT, cap=32)
+    assert ax.get_xscale() == "log"
+    assert [line.get_xdata()[0] for line in ax.get_lines()] == [DT, DT / 32]
+
+
+def test_keep_events_in_a_sweep(tmp_path, no_sweep_figures):
+    import pandas as pd
+    from etc_jax.sweep import parse_config, run_sweep
+
+    config = parse_config({
+        "name": "events", "seed": 1, "replicates": 3, "T": 0.05, "dt": 0.01, "keep_events": 2,
+        "topology": {"family": "paper:G1"},
+        "mechanism": [{"kind": "constant_threshold", "grid": {"rho": [0.0, 0.3]}}],
+    }, source="events.toml")
+    out = run_sweep(config, tmp_path / "events", progress=False).out_dir
+    events = pd.read_csv(out / "events.csv.gz")
+    runs = pd.read_csv(out / "runs.csv")
+    assert sorted(events["replicate"].unique()) == [0, 1]
+    assert set(events["kind"]) == {"broadcast"} and (events["dropped"] == 0).all()
+    counts = events.groupby(["rho", "replicate"]).size()
+    kept = runs[runs["replicate"] < 2].set_index(["rho", "replicate"])["triggers_total"]
+    pd.testing.assert_series_equal(counts.sort_index(), kept.sort_index(), check_names=False)

@@ -163,6 +163,10 @@ class SweepConfig:
     rtol: float | None = None
     atol: float | None = None
     max_substeps: int | None = None
+    # The event log (docs/semantics/event-log.md): the first `keep_events` replicates
+    # of every grid point keep their first `event_log_size` events (events.csv.gz); 0: none.
+    keep_events: int = 0
+    event_log_size: int = 4096
 
     def method_arguments(self) -> dict:
         """`simulate`'s method, rtol, atol and max_substeps as this config sets them."""
@@ -348,7 +352,7 @@ class _Parser:
     def config(self, data):
         top = {"name", "description", "seed", "replicates", "T", "dt", "dtype", "chunk", "method",
                "tol", "reference", "topology", "initial", "dynamics", "mechanism", "channel", "events",
-               "max_events_per_step", "rtol", "atol", "max_substeps"}
+               "max_events_per_step", "rtol", "atol", "max_substeps", "keep_events", "event_log_size"}
         self.known("", data, top)
         for required in ("name", "mechanism"):
             if required not in data:
@@ -453,6 +457,8 @@ class _Parser:
             channels=channels,
             events=events,
             max_events_per_step=max_events,
+            keep_events=self.integer("keep_events", data.get("keep_events", 0), minimum=0),
+            event_log_size=self.integer("event_log_size", data.get("event_log_size", 4096), minimum=1),
             **control,
         )
 

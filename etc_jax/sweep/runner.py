@@ -30,7 +30,7 @@ import jax
 import numpy as np
 import pandas as pd
 
-from .. import plugins, sharding
+from .. import event_log, plugins, sharding
 from ..simulator import simulate
 from . import tables
 from .config import CHANNEL_FIELDS, SweepConfig, check_default_gains
@@ -92,6 +92,15 @@ def _atomic_write(path: Path, write):
     tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
     write(tmp)
     os.replace(tmp, path)
+
+
+# The sweep's event logs (`keep_events`), a gzip-compressed long table.
+EVENTS_FILE = "events.csv.gz"
+
+
+def _events_path(runs_path: Path) -> Path:
+    """A chunk's events file beside its runs file."""
+    return runs_path.with_name(runs_path.name.replace(".runs.csv", ".events.csv"))
 
 
 def _atomic_csv(frame: pd.DataFrame, path: Path):
@@ -238,9 +247,12 @@ def _call_tables(config: SweepConfig, pieces, param_columns, size):
     assert len(pieces) == 1 or group.channel is None, "a channel block's chunks run alone (call_key)"
     channel, keys, channel_columns = build_channel(config, group, channel_index, replicates)
     params = {**params, **channel_columns}
+    # With `keep_events` every run of the call keeps its log (one program for the
+    # call), and the tables keep those of the first `keep_events` replicates.
     res = simulate(sc, mechanism, T=config.T, dt=group.dt, **config.method_arguments(), tol=config.tol,
                    channel=channel, key=keys, events=group.events,
-                   max_events_per_step=config.max_events_per_step)
+                   max_events_per_step=config.max_events_per_step,
+                   record_events=config.event_log_size if config.keep_events else None)
     tables_of = []
     offset = 0
     for (g, start, stop), n, (_, replicates) in zip(pieces, counts, parts):
@@ -258,7 +270,28 @@ def _piece_tables(config, group, replicates, res, info, params, param_columns):
     runs = tables.run_rows(sweep=config.name, kind=group.mechanism.kind, family=group.topology.family,
                            T=config.T, dtype=config.dtype, **common)
     agents = tables.agent_rows(**common)
-    return runs, agents
+    return runs, agents, _event_rows(config, runs, res, param_columns)
+
+
+# The columns of events.csv.gz that say which run an event belongs to (runs.csv's).
+EVENT_RUN_COLUMNS = ("mechanism", "topology", "dt", "events", "replicate")
+
+
+def _event_rows(config, runs, res, param_columns):
+    """The long event table of a piece's first `config.keep_events` replicates
+    (None without `keep_events`): the run's columns of runs.csv, then `agent`,
+    `time`, `kind` of each event and `dropped` (the run's events past
+    `event_log_size`, not kept)."""
+    if not config.keep_events:
+        return None
+    table = event_log.frame(res.event_log)
+    ids = [c for c in (*EVENT_RUN_COLUMNS[:2], *param_columns, *EVENT_RUN_COLUMNS[2:]) if c in runs.columns]
+    kept = np.flatnonzero(runs["replicate"].to_numpy() < config.keep_events)
+    table = table[table["scenario"].isin(kept)]
+    head = runs[ids].iloc[table["scenario"].to_numpy()].reset_index(drop=True)
+    out = pd.concat([head, table[["agent", "time", "kind"]].reset_index(drop=True)], axis=1)
+    out["dropped"] = np.asarray(res.event_log.dropped)[table["scenario"].to_numpy()]
+    return out
 
 
 def _environment():
@@ -334,7 +367,8 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
         stem = chunk_dir / f"g{group.index:03d}-u{start:07d}-{stop:07d}"
         runs_path, agents_path = stem.with_suffix(".runs.csv"), stem.with_suffix(".agents.csv")
         files.append((runs_path, agents_path))
-        if runs_path.exists() and agents_path.exists():
+        if runs_path.exists() and agents_path.exists() and (
+                not config.keep_events or _events_path(runs_path).exists()):
             reused_sizes.append(stop - start)
         else:
             pending.append((group, start, stop, runs_path, agents_path))
@@ -386,9 +420,11 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
         with contextlib.closing(executor.map(_run_call, arguments, on_start=starting)) as results:
             for index, call_tables, seconds in results:
                 units = sum(pending[i][2] - pending[i][1] for i in calls[index])
-                for i, (runs, agents) in zip(calls[index], call_tables):
+                for i, (runs, agents, events) in zip(calls[index], call_tables):
                     group, start, stop, runs_path, agents_path = pending[i]
-                    # agents first: a runs file marks a finished chunk.
+                    # agents (and events) first: a runs file marks a finished chunk.
+                    if events is not None:
+                        _atomic_csv(events, _events_path(runs_path))
                     _atomic_csv(agents, agents_path)
                     _atomic_csv(runs, runs_path)
                     bar.update(stop - start, seconds * (stop - start) / units, computed=True)
@@ -421,6 +457,9 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     _atomic_csv(runs, out / "runs.csv")
     _atomic_csv(agents, out / "agents.csv")
     _atomic_csv(summary, out / "summary.csv")
+    if config.keep_events:
+        events = pd.concat([pd.read_csv(_events_path(r)) for r, _ in files], ignore_index=True)
+        _atomic_write(out / EVENTS_FILE, lambda tmp: events.to_csv(tmp, index=False, compression="gzip"))
     # The report, written with the figures, gives this; meta.json has both.
     meta["tables_seconds"] = time.perf_counter() - started
     meta["figures"] = write_figures_and_report(out, runs, agents, summary, meta)
