@@ -672,30 +672,45 @@ def _gather(ev, eqn, ins):
 
 
 def _scatter(ev, eqn, ins):
-    """A scatter that sets values (the event log's write at a per-scenario index,
-    `etc_jax.event_log.append`), batch axis last: the batch axis becomes a batching
-    axis of the operand and the indices (moved in front of the indices'
-    index-vector axis, as in `_gather`), and the last scatter axis of the updates,
-    which is where it already is. Unbatched operands are broadcast first."""
+    """A scatter that sets rows of a per-scenario buffer (the event log's write at
+    a per-scenario index, `etc_jax.event_log.append`), batch axis last, on the
+    buffer seen as one flat array (row, rest, scenario in row-major order): the
+    updates that land (in range) are written one by one, each a
+    dynamic_update_slice of one element, in a loop of as many iterations. Both a
+    scatter with batching dimensions and one flat scatter of every update made a
+    grid step's time grow with the buffer's length (our reading: XLA:CPU's
+    scatter copied the buffer each step); this way it hardly does
+    (`benchmarks/event_log_cost.py`). Other scatters fall back."""
     (operand, op_b), (indices, idx_b), (updates, up_b) = ins
     p = eqn.params
     dn = p["dimension_numbers"]
-    rank_op = len(eqn.invars[0].aval.shape)
-    rank_idx = len(eqn.invars[1].aval.shape)
-    if rank_idx == 0 or p.get("update_jaxpr") is not None and p.get("update_consts"):
+    op_shape = tuple(eqn.invars[0].aval.shape)
+    idx_shape = tuple(eqn.invars[1].aval.shape)
+    rows, rest = op_shape[0] if op_shape else 0, math.prod(op_shape[1:])
+    if (len(idx_shape) != 2 or idx_shape[1] != 1 or tuple(dn.inserted_window_dims) != (0,)
+            or tuple(dn.scatter_dims_to_operand_dims) != (0,)
+            or tuple(dn.update_window_dims) != tuple(range(1, len(op_shape))) or dn.operand_batching_dims
+            or p["mode"] != lax.GatherScatterMode.FILL_OR_DROP or rows * rest * ev.size >= 2**31):
         return None
-    operand = ev.batched(operand, op_b, eqn.invars[0].aval.shape)
-    indices = ev.batched(indices, idx_b, eqn.invars[1].aval.shape)
-    updates = ev.batched(updates, up_b, eqn.invars[2].aval.shape)
-    indices = jnp.moveaxis(indices, -1, rank_idx - 1)  # (..., size, index vector)
-    new = lax.ScatterDimensionNumbers(
-        update_window_dims=dn.update_window_dims, inserted_window_dims=dn.inserted_window_dims,
-        scatter_dims_to_operand_dims=dn.scatter_dims_to_operand_dims,
-        operand_batching_dims=tuple(dn.operand_batching_dims) + (rank_op,),
-        scatter_indices_batching_dims=tuple(dn.scatter_indices_batching_dims) + (rank_idx - 1,))
-    out = lax.scatter(operand, indices, updates, new, indices_are_sorted=p["indices_are_sorted"],
-                      unique_indices=p["unique_indices"], mode=p["mode"])
-    return [(out, True)]
+    operand = ev.batched(operand, op_b, op_shape)  # (rows, *rest, size)
+    index = ev.batched(indices, idx_b, idx_shape)[:, 0, :].astype(jnp.int32)  # (M, size)
+    updates = ev.batched(updates, up_b, eqn.invars[2].aval.shape)  # (M, *rest, size)
+    m = idx_shape[0]
+    index = jnp.where((index >= 0) & (index < rows), index, rows)  # out of range stays out of range
+    flat = ((index[:, None, :] * rest + jnp.arange(rest, dtype=jnp.int32)[None, :, None]) * ev.size
+            + jnp.arange(ev.size, dtype=jnp.int32))
+    flat, values = flat.reshape(-1), updates.reshape(m * rest * ev.size)
+    inside = flat < rows * rest * ev.size
+    # The updates that land, first (a stable sort of the flags), written one by one
+    # with dynamic_update_slice in a loop of as many iterations.
+    order = jnp.argsort(jnp.where(inside, 0, 1).astype(jnp.int32), stable=True)
+
+    def put(j, buffer):
+        k = order[j]
+        return lax.dynamic_update_slice(buffer, values[k][None], (flat[k],))
+
+    out = lax.fori_loop(0, jnp.sum(inside, dtype=jnp.int32), put, operand.reshape(-1))
+    return [(out.reshape(operand.shape), True)]
 
 
 def _canonical(x, shape, batch_dims, contract_dims, batched):
