@@ -87,6 +87,7 @@ nav:
       - Agents and graphs: semantics/agents-and-graphs.md
       - Located events: semantics/located-events.md
       - Imperfect channels: semantics/channels.md
+      - Event log: semantics/event-log.md
       - Switching topologies: semantics/switching.md
       - Large networks: semantics/large-networks.md
       - Integration: integration.md
