@@ -47,6 +47,9 @@ GRAPHS = ("G1", "G2")
 READINGS = ("held", "current")  # AdaptiveETM(gain_error=...): the paper's x~_i, two readings
 FORMS = ("relative", "degree_normalised")  # the baseline's reconstructed forms
 DEFAULT_OUT = Path("results/paper")
+# The seed runs keep their event logs (Fig. "Comm" is drawn from them): more events
+# than a seed run of 30 s has, so none is dropped (a full log would warn).
+SEED_RUN_EVENTS = 200_000
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,7 +137,16 @@ def trace(res):
     if hasattr(tr.mechanism, "c"):
         out["c"] = np.asarray(tr.mechanism.c)
         out["d"] = np.asarray(tr.mechanism.d)
+    if res.event_log is not None:
+        out["event_times"] = event_times(res)
     return out
+
+
+def event_times(res):
+    """Each agent's broadcast times, from the run's event log."""
+    table = res.events
+    broadcasts = table[table["kind"] == "broadcast"]
+    return [broadcasts.loc[broadcasts["agent"] == i, "time"].to_numpy() for i in range(len(res.triggers))]
 
 
 def mc_scenarios(graph, seed, replicates):
@@ -164,7 +176,7 @@ def seed_runs(s: Setting):
     for graph in GRAPHS:
         sc = ej.paper_scenario(graph, seed=s.seed)
         for name, mech in mechanisms.items():
-            res = ej.simulate(sc, mech, T=s.T, dt=s.dt, record_every=1)
+            res = ej.simulate(sc, mech, T=s.T, dt=s.dt, record_every=1, record_events=SEED_RUN_EVENTS)
             traces[graph, name] = tr = trace(res)
             summaries[f"{graph}/{name}"] = summary(res)
             if "c" in tr:

@@ -279,7 +279,10 @@ def mechanism_label(key):
 
 
 def _event_times(tr):
-    """Broadcast times per agent from a trajectory recorded at every step."""
+    """Broadcast times per agent: from the run's event log where the trace has it
+    ("event_times"), else from a trajectory recorded at every step."""
+    if "event_times" in tr:
+        return tr["event_times"]
     fired = tr["broadcasts"][1:] > 0
     return [tr["time"][:-1][fired[:, i]] for i in range(fired.shape[1])]
 
