@@ -27,21 +27,28 @@ Trade-offs taken:
   located step at most `cap + 1` (one per instant: the instant t_k and each located
   one; a cascade's rounds share their instant's record). The price: K records can
   hold more than K events, which the host trims to K.
-- The write is a scatter at a per-scenario index. XLA:CPU does not compile a loop
-  whose body scatters as one kernel (`etc_jax.sharding.use_loop_kernels`), so a
-  run with the log is slower than one without; `benchmarks/event_log_cost.py`
-  measures by how much. Without `record_events` nothing of this is in the program.
+- The write is a scatter at a per-scenario index (in the batch-last evaluator of
+  grid runs, a loop over the updates that land: `etc_jax._batch_last._scatter`).
+  XLA:CPU does not compile a step loop whose body scatters or loops again as one
+  kernel (`etc_jax.sharding.use_loop_kernels`), and a located step flushes
+  `cap + 1` records per scenario, so a run with the log is slower than one
+  without; `benchmarks/event_log_cost.py` measures by how much. Without
+  `record_events` nothing of this is in the program.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
+from jax.custom_batching import custom_vmap
 
 __all__ = ["KINDS", "BROADCAST", "LOST", "DELIVERED", "Records", "EventLog", "HostLog", "StepRecords",
-           "check_capacity", "agent_bits", "append", "recording", "to_host", "frame", "bytes_per_scenario"]
+           "check_capacity", "agent_bits", "append", "append_batched", "recording", "to_host", "frame", "bytes_per_scenario"]
 
 KINDS = ("broadcast", "lost", "delivered")
 BROADCAST, LOST, DELIVERED = 0, 1, 2
@@ -133,6 +140,56 @@ def append(records: Records, step, offset, kind, agents, events, valid) -> Recor
                    events=records.events + jnp.sum(jnp.where(valid, events, 0), dtype=jnp.int32))
 
 
+def _flat_writes(buffer, index, values, size):
+    """`buffer` (size, K, *rest) with rows `index` (size, M) of each scenario set to
+    `values` (size, M, *rest) where in range: the updates that land written one by
+    one (a dynamic_update_slice of one element each) on the buffer seen flat, in a
+    loop of as many iterations (see `etc_jax._batch_last._scatter`, the same
+    under the batch-last evaluator)."""
+    rows, rest = buffer.shape[1], math.prod(buffer.shape[2:])
+    m = index.shape[1]
+    index = jnp.where((index >= 0) & (index < rows), index, rows)
+    scenario = jnp.arange(size, dtype=jnp.int32)[:, None, None]
+    flat = ((scenario * rows + index[:, :, None]) * rest + jnp.arange(rest, dtype=jnp.int32)).reshape(-1)
+    values = values.astype(buffer.dtype).reshape(size * m * rest)
+    inside = (index < rows)[:, :, None].repeat(rest, axis=2).reshape(-1)
+    order = jnp.argsort(jnp.where(inside, 0, 1).astype(jnp.int32), stable=True)
+
+    def put(j, flat_buffer):
+        k = order[j]
+        return lax.dynamic_update_slice(flat_buffer, values[k][None], (flat[k],))
+
+    return lax.fori_loop(0, jnp.sum(inside, dtype=jnp.int32), put, buffer.reshape(-1)).reshape(buffer.shape)
+
+
+@custom_vmap
+def append_batched(records: Records, step, offset, kind, agents, events, valid) -> Records:
+    """`append` whose batched form (under `jax.vmap`, as located runs are) writes
+    the records that land one by one (`_flat_writes`), not as a batched scatter,
+    which XLA:CPU ran at a cost growing with the buffer's length."""
+    return append(records, step, offset, kind, agents, events, valid)
+
+
+@append_batched.def_vmap
+def _append_batched_vmap(axis_size, in_batched, records, step, offset, kind, agents, events, valid):
+    args = (records, step, offset, kind, agents, events, valid)
+    records, step, offset, kind, agents, events, valid = jax.tree_util.tree_map(
+        lambda a, b: a if b else jnp.broadcast_to(a, (axis_size,) + jnp.shape(a)), args, tuple(in_batched))
+    capacity = records.step.shape[1]
+    valid = valid & (events > 0)
+    position = records.count[:, None] + jnp.cumsum(valid, axis=1, dtype=jnp.int32) - 1
+    index = jnp.where(valid & (position < capacity), position, capacity)
+
+    def put(buffer, values):
+        return _flat_writes(buffer, index, values, axis_size)
+
+    out = Records(step=put(records.step, step), offset=put(records.offset, offset),
+                  kind=put(records.kind, kind), agents=put(records.agents, agents),
+                  count=records.count + jnp.sum(valid, axis=1, dtype=jnp.int32),
+                  events=records.events + jnp.sum(jnp.where(valid, events, 0), axis=1, dtype=jnp.int32))
+    return out, jax.tree_util.tree_map(lambda _: True, out)
+
+
 class EventLog(NamedTuple):
     """The `event_log` field of `SimulationResult` (`Records`, made a `HostLog` by
     `simulate`): up to `capacity` records of broadcasts, losses and deliveries.
@@ -154,8 +211,8 @@ class EventLog(NamedTuple):
         if self.located:
             r = info.records
             m = r.offset.shape[0]
-            return append(records, jnp.broadcast_to(info.k, (m,)), r.offset, jnp.full((m,), BROADCAST, jnp.int8),
-                          r.agents, r.events, jnp.arange(m) < r.logged)
+            return append_batched(records, jnp.broadcast_to(info.k, (m,)), r.offset,
+                                  jnp.full((m,), BROADCAST, jnp.int8), r.agents, r.events, jnp.arange(m) < r.logged)
         fire = info.fire
         count = jnp.sum(fire, dtype=jnp.int32)
         zero = jnp.zeros((), records.offset.dtype)
