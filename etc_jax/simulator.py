@@ -308,7 +308,8 @@ def _host_log(records, dt, n_agents, capacity):
 
 def execution_plan(scenario: Scenario, mechanism: Mechanism, T: float = 30.0, dt: float = 1e-3, *,
                    record_every: int | None = None, max_batch: int | None = None, devices=None,
-                   channel: _channel.Channel | None = None, key=None) -> sharding.BatchPlan:
+                   channel: _channel.Channel | None = None, key=None,
+                   record_events: int | None = None) -> sharding.BatchPlan:
     """How `simulate` with these arguments runs its batch, without running it: the
     share of scenarios each device computes per call (one program shape per
     workload: docs/execution.md), the devices per call and the calls
@@ -324,6 +325,9 @@ def execution_plan(scenario: Scenario, mechanism: Mechanism, T: float = 30.0, dt
     _, size, scenario, shared_sc, mechanism_and_links, plan = _batch_inputs(
         scenario, mechanism, channel, key, dt, n_steps)
     nbytes, working = _scenario_bytes(scenario, shared_sc, mechanism_and_links, plan, n_steps, record_every)
+    log_bytes = _event_log.bytes_per_scenario(_event_log.check_capacity(record_events), scenario.n_agents,
+                                              scenario.dtype)
+    nbytes, working = nbytes + log_bytes, working + log_bytes
     return sharding.plan_batch(size, sharding.share_size(nbytes, working), len(sharding.batch_devices(devices)),
                                max_batch, nbytes)
 

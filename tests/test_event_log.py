@@ -47,9 +47,13 @@ def test_grid_log_is_the_hand_stepped_runs_broadcasts_and_a_batch_changes_none()
     np.testing.assert_array_equal(res.event_log.count, np.asarray(res.triggers).sum(axis=1))
 
     # Scenario 2 alone, with a log of 10: the first 10 of its events in the batch,
-    # the rest counted and warned about.
+    # the rest counted and warned about; beside a trajectory sampled every step.
     with pytest.warns(ej.simulator.EventLogFull, match="1 scenario"):
-        alone = ej.simulate(_scenario(arrays, 2), mech, T=T, dt=DT, record_events=10)
+        alone = ej.simulate(_scenario(arrays, 2), mech, T=T, dt=DT, record_events=10, record_every=1)
+    tr = alone.trajectory
+    steps, agents = np.nonzero(np.asarray(tr.broadcasts)[1:])  # broadcasts in [t_j, t_{j+1})
+    np.testing.assert_allclose(alone.event_log.time, np.asarray(tr.time)[steps[:10]], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(alone.event_log.agent, agents[:10])
     log = res.event_log
     assert int(alone.event_log.count) == 10 and bool(alone.event_log.full)
     assert int(alone.event_log.dropped) == int(log.count[2]) - 10
