@@ -15,9 +15,17 @@ bootstrap's seeding in `summarize`'s docstring:
   the median of each resample, and the 2.5 % and 97.5 % points of those medians;
   `rng = numpy.random.default_rng([seed, i])` for row i, one generator per row,
   its intervals drawn in the order of their columns in the table;
-- paired differences: each run minus the reference mechanism's run on the same
-  (topology, agents, dt, events, channel values, replicate), the reference at its
-  first grid point (its first run in runs.csv for that pair).
+- paired differences: each run minus the partner's run on the same
+  (topology, agents, dt, events, channel values, replicate), the partner at its
+  first grid point (its first run in runs.csv for that pair). The partner of a
+  block (topology, agents, dt, events) is the reference mechanism where one of its
+  runs in the block settled; else the cheapest settling point of the block: of the
+  points (mechanism and grid values other than the channel's) where at least half
+  the runs settled, or if there is none those with one settled run, the lowest
+  median broadcasts over its settled runs, the first such point in runs.csv on a
+  tie; where no run of the block settled, the reference. `paired_with` names it
+  ("ct rho=0.1");
+- flagged runs: `zeno_suspected` or `event_overflow` > 0.
 
 Each column (or family of columns) is one small function in `COLUMNS`, in the
 table's order. A column of summary.csv that no function defines fails the
@@ -85,9 +93,10 @@ class Row:
     """One row's runs (`runs`) and, where the table has a reference, each run
     joined with its reference run (`ref_*` arrays, NaN where there is none)."""
 
-    def __init__(self, runs, reference, ref_runs, pair_keys, rng):
+    def __init__(self, runs, reference, ref_runs, pair_keys, rng, partner=None):
         self.runs = runs
         self.reference = reference
+        self.partner = partner
         self.rng = rng
         self.paired = ref_runs is not None
         if self.paired:
@@ -113,6 +122,15 @@ class Row:
     @property
     def diverged(self):
         return self.column("diverged").astype(bool)
+
+    @property
+    def flagged(self):
+        out = np.zeros(len(self.runs), bool)
+        if "zeno_suspected" in self.runs:
+            out |= self.column("zeno_suspected").astype(bool)
+        if "event_overflow" in self.runs:
+            out |= self.column("event_overflow").astype(float) > 0
+        return out
 
 
 def _tuples(frame, keys):
@@ -223,6 +241,14 @@ def causes(row):
     return out
 
 
+def flagged(row):
+    return {"flagged_count": int(row.flagged.sum()), "flagged_rate": row.flagged.sum() / len(row.runs)}
+
+
+def paired_with(row):
+    return {"paired_with": row.partner or ""} if row.paired else {}
+
+
 COLUMNS = (
     count,
     rates,
@@ -237,6 +263,10 @@ COLUMNS = (
     final_error,
     located_cap,
     causes,
+    flagged,
+    triggers_of("ok_unflagged", lambda row: ~row.diverged & ~row.flagged),
+    triggers_of("settled_unflagged", lambda row: row.settled & ~row.flagged),
+    paired_with,
 )
 
 
@@ -246,21 +276,60 @@ def recompute(runs: pd.DataFrame, grid_columns, reference_label, seed, paired_on
         runs = runs.assign(events="grid")
     keys = ["mechanism", *grid_columns, *BLOCK]
     pair_keys = ["topology", "agents", "dt", "events", *paired_on, "replicate"]
-    ref_runs = None
-    if reference_label is not None and (runs["mechanism"] == reference_label).any():
-        ref_runs = runs[runs["mechanism"] == reference_label]
+    paired = reference_label is not None and (runs["mechanism"] == reference_label).any()
+    own = [c for c in grid_columns if c not in paired_on]
     order = {}
     for pos, key in enumerate(_tuples(runs, keys)):
         order.setdefault(key, []).append(pos)
+    partners = {}
+    if paired:
+        for block in dict.fromkeys(_tuples(runs, BLOCK)):
+            partners[block] = _partner(runs, block, own, reference_label)
     rows = []
     for i, (key, positions) in enumerate(order.items()):
         group = runs.iloc[positions]
-        row = Row(group, reference_label, ref_runs, pair_keys, np.random.default_rng([seed, i]))
+        label, ref_runs = partners.get(_tuples(group.iloc[:1], BLOCK)[0], (None, None)) if paired else (None, None)
+        if paired and ref_runs is None:
+            ref_runs = runs.iloc[:0]
+        row = Row(group, reference_label, ref_runs, pair_keys, np.random.default_rng([seed, i]), label)
         out = {name: group[name].iloc[0] for name in keys}
         for definition in COLUMNS:
             out.update(definition(row))
         rows.append(out)
     return pd.DataFrame(rows)
+
+
+def _partner(runs, block, own, reference_label):
+    """(label, runs) of the point a block's paired differences are against (module docstring)."""
+    in_block = np.array([t == block for t in _tuples(runs, BLOCK)])
+    runs = runs[in_block]
+    mine = runs[runs["mechanism"] == reference_label]
+    if len(mine) == 0:
+        return None, None
+    if mine["settled"].astype(bool).any():
+        return reference_label, mine
+    points = {}
+    for pos, point in enumerate(_tuples(runs, ["mechanism", *own])):
+        points.setdefault(point, []).append(pos)
+    half, some = [], []
+    for point, positions in points.items():
+        settled = runs["settled"].iloc[positions].astype(bool).to_numpy()
+        if not settled.any():
+            continue
+        cost = median(runs["triggers_total"].iloc[positions].to_numpy(float)[settled])
+        (half if settled.sum() * 2 >= len(settled) else some).append((cost, point))
+    candidates = half or some
+    if not candidates:
+        return reference_label, mine
+    best = candidates[0]
+    for candidate in candidates[1:]:
+        if candidate[0] < best[0]:
+            best = candidate
+    point = best[1]
+    pick = [t == point for t in _tuples(runs, ["mechanism", *own])]
+    label = " ".join([str(point[0])] + [f"{name}={value:g}" for name, value in zip(own, point[1:])
+                                         if value != "nan"])
+    return label, runs[np.array(pick)]
 
 
 def compare(written: pd.DataFrame, expected: pd.DataFrame, rtol=1e-12, atol=1e-12):

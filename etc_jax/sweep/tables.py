@@ -12,7 +12,8 @@ import pandas as pd
 
 from ..reports.stats import rate
 
-__all__ = ["RUN_COLUMNS", "AGENT_COLUMNS", "run_rows", "agent_rows", "summarize", "median_interval", "BOOTSTRAP_RESAMPLES"]
+__all__ = ["RUN_COLUMNS", "AGENT_COLUMNS", "run_rows", "agent_rows", "summarize", "median_interval", "BOOTSTRAP_RESAMPLES",
+           "partner_label"]
 
 # The issue's columns, in order; parameter columns go after `mechanism`.
 RUN_COLUMNS = [
@@ -196,7 +197,9 @@ def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int
     quantiles, 95% bootstrap intervals of the median (percentile method, seeded),
     and the paired difference against `reference` on the same replicates (in the
     same event mode, and at the same values of the columns `paired_on`, e.g. the
-    channel's).
+    channel's). In a block where `reference` never settles the differences are
+    taken against the block's cheapest settling point instead (`_partners`); the
+    column `paired_with` names the point they are against.
 
     Rows come in the order of their first run in `runs`. Row i's bootstrap draws
     come from `numpy.random.default_rng([seed, i])`, one generator per row, its
@@ -209,23 +212,22 @@ def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int
         runs = runs.assign(events="grid")
     keys = ["mechanism", *grid_columns, "topology", "agents", "dt", "events"]
     pair_keys = ["topology", "agents", "dt", "events", *paired_on, "replicate"]
-    ref = None
-    if reference is not None and (runs["mechanism"] == reference).any():
-        ref_runs = runs[runs["mechanism"] == reference]
-        # A reference with a grid is paired at its first grid point.
-        first = ref_runs.drop_duplicates(pair_keys)
-        ref = first[pair_keys + ["triggers_total", "settling_time", "diverged"]]
+    paired = reference is not None and bool((runs["mechanism"] == reference).any())
+    partners = _partners(runs, grid_columns, reference, pair_keys, paired_on) if paired else {}
     rows = []
     for i, (key, group) in enumerate(runs.groupby(keys, dropna=False, sort=False)):
         rng = np.random.default_rng([seed, i])
         row = dict(zip(keys, key))
+        partner, ref = partners.get(tuple(row[k] for k in BLOCK_KEYS), (None, None))
         row["count"] = len(group)
         row["settled_rate"] = group["settled"].mean()
         row["diverged_rate"] = group["diverged"].mean()
         row.update(_describe("triggers", group["triggers_total"].to_numpy(float), rng))
         row.update(_describe("settling_time", group["settling_time"].to_numpy(float), rng))
         row["reference"] = reference
-        if ref is not None:
+        if paired:
+            # A block without a reference run pairs nothing (NaN, no pairs).
+            ref = ref if ref is not None else runs.iloc[:0][pair_keys + _PAIRED]
             joined = group.merge(ref, on=pair_keys, how="left", suffixes=("", "_ref"))
             d_trig = (joined["triggers_total"] - joined["triggers_total_ref"]).to_numpy(float)
             d_settle = (joined["settling_time"] - joined["settling_time_ref"]).to_numpy(float)
@@ -250,7 +252,7 @@ def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int
             values = triggers[pick]
             row[f"triggers_{name}_median"] = np.median(values) if values.size else np.nan
             row[f"triggers_{name}_ci_low"], row[f"triggers_{name}_ci_high"] = _bootstrap_median(values, rng)
-        if ref is not None:
+        if paired:
             # The paired broadcasts on the same footing as `triggers_ok_*`: the pairs where
             # neither run diverged (`paired_triggers_*` above keeps every pair, a run that
             # blew up counted up to its blow-up).
@@ -276,8 +278,82 @@ def summarize(runs: pd.DataFrame, grid_columns, reference: str | None, seed: int
                 hits = (cause == name).to_numpy()
                 row[f"diverged_{name}_count"] = int(hits.sum())
                 row[f"diverged_{name}_rate"] = hits.mean()
+        # Added last (drawn last, so the columns above stay as they were): runs whose
+        # counts measure the event cap rather than the rule (`flagged`: zeno_suspected,
+        # or a step where the located events overflowed the cap), and the broadcast
+        # medians over the runs that are not flagged.
+        flagged = zeno.copy()
+        if "event_overflow" in group:
+            flagged |= group["event_overflow"].to_numpy(float) > 0
+        row["flagged_count"] = int(flagged.sum())
+        row["flagged_rate"] = flagged.mean()
+        for name, pick in (("ok", ~diverged & ~flagged), ("settled", settled & ~flagged)):
+            (row[f"triggers_{name}_unflagged_median"], row[f"triggers_{name}_unflagged_ci_low"],
+             row[f"triggers_{name}_unflagged_ci_high"]) = median_interval(triggers[pick], rng)
+        if paired:
+            row["paired_with"] = partner if partner is not None else ""
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+BLOCK_KEYS = ["topology", "agents", "dt", "events"]
+# What a pair needs of its partner run.
+_PAIRED = ["triggers_total", "settling_time", "diverged"]
+
+
+def _same(frame, name, value):
+    """Rows of `frame` where column `name` is `value` (NaN equal to NaN)."""
+    column = frame[name]
+    return np.array(column.isna() if pd.isna(value) else column == value, bool)
+
+
+def partner_label(mechanism, values: dict) -> str:
+    """'constant_threshold rho=0.1': a mechanism at its grid values (those not NaN)."""
+    parts = [f"{name}={value:g}" for name, value in values.items() if not pd.isna(value)]
+    return " ".join([str(mechanism), *parts])
+
+
+def _partners(runs, grid_columns, reference, pair_keys, paired_on):
+    """Per block (BLOCK_KEYS values): (the label of the point that paired
+    differences are taken against, its runs), or (None, None) where the block has no
+    such point.
+
+    The partner is the configured `reference` (at its first grid point) where it
+    settles in at least one run of the block. Where it never settles, differences
+    against it compare with a rule that does not work, so the partner is the block's
+    cheapest settling point: among the points (mechanism and grid values, the
+    channel values `paired_on` aside) where at least half the runs settle, else
+    among those with a settled run, the one with the fewest median broadcasts over
+    its settled runs (the first in table order on a tie). Where no point settles,
+    the reference stays."""
+    own = [c for c in grid_columns if c not in paired_on]
+    out = {}
+    for block, runs_b in runs.groupby(BLOCK_KEYS, dropna=False, sort=False):
+        block = block if isinstance(block, tuple) else (block,)
+        mine = runs_b[runs_b["mechanism"] == reference]
+        if mine.empty:
+            out[block] = (None, None)
+            continue
+        label, chosen = reference, mine
+        if not mine["settled"].astype(bool).any():
+            points = []
+            for point, group in runs_b.groupby(["mechanism", *own], dropna=False, sort=False):
+                point = point if isinstance(point, tuple) else (point,)
+                settled = group["settled"].astype(bool).to_numpy()
+                if settled.any():
+                    cost = float(np.median(group["triggers_total"].to_numpy(float)[settled]))
+                    points.append((settled.mean() >= 0.5, cost, point))
+            best = ([p for p in points if p[0]] or points)
+            if best:
+                _, _, point = min(best, key=lambda p: p[1])  # min keeps the first of equals
+                pick = _same(runs_b, "mechanism", point[0])
+                for name, value in zip(own, point[1:]):
+                    pick &= _same(runs_b, name, value)
+                chosen = runs_b[pick]
+                label = partner_label(point[0], dict(zip(own, point[1:])))
+        # A partner with a grid is paired at its first grid point.
+        out[block] = (label, chosen.drop_duplicates(pair_keys)[pair_keys + _PAIRED])
+    return out
 
 
 def median_interval(values, rng):
