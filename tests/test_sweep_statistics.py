@@ -233,7 +233,9 @@ def test_the_report_tables_show_the_recomputed_numbers(sweep):
         wanted += [[row[f"{p}_median"], row[f"{p}_ci_low"], row[f"{p}_ci_high"]]
                    for p in ("triggers_ok", "triggers_settled", "settling_time")]
         wanted += [[row["final_error_median"]]]
-        if row["mechanism"] != "adaptive":
+        # The partner of the paired differences (the adaptive ETM where it settles, else
+        # the block's cheapest settling point) has "(reference)" in their columns.
+        if label != row["paired_with"]:
             wanted += [[row["paired_triggers_ok_median"], row["paired_triggers_ok_ci_low"],
                         row["paired_triggers_ok_ci_high"], row["paired_triggers_ok_pairs"]],
                        [row["paired_settling_median"], row["paired_settling_ci_low"], row["paired_settling_ci_high"],

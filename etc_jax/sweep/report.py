@@ -14,7 +14,8 @@ from ..reports.markdown import fmt, percent, table
 from ..reports.stats import Rate
 from ..simulator import grid_steps
 from .plots import _grid_text, blocks, point_label, setting_line, stem_of, title_of, varying_channel_columns
-from .tables import BOOTSTRAP_RESAMPLES
+from .plots import percent as percent_text
+from .tables import BOOTSTRAP_RESAMPLES, partner_label
 
 __all__ = ["sweep_report", "STEP_LIMIT", "MOST"]
 
@@ -52,29 +53,83 @@ def _paired(row, prefix, pairs):
     return f"{_median(row, prefix)} ({int(row[pairs])})"
 
 
+FLAGGED_MARK = "†"
+FLAGGED_NOTE = (f"{FLAGGED_MARK} includes runs flagged `zeno_suspected` or `event_overflow` (they reached the cap "
+                f"of located events in a grid step, so their counts measure the cap, not the rule); the "
+                f"*unflagged* column leaves them out.")
+
+
+def _flagged(row):
+    """The number of a point's runs whose counts measure the event cap (0 for a table from before)."""
+    count = row.get("flagged_count", np.nan)
+    return int(count) if np.isfinite(count) else 0
+
+
+def _has_flags(table):
+    return "flagged_count" in table and table["flagged_count"].fillna(0).sum() > 0
+
+
+def _own_grid(grid):
+    """The grid columns a paired partner is named by (channel values are paired on)."""
+    return [c for c in grid if not c.startswith("channel_")]
+
+
+def partner_of(block, reference):
+    """The point a block's paired differences are against (summary's `paired_with`;
+    the reference for a table from before it)."""
+    if reference is None or reference not in set(block["mechanism"]):
+        return None
+    if "paired_with" in block:
+        named = [p for p in block["paired_with"] if isinstance(p, str) and p]
+        if named:
+            return named[0]
+    return reference
+
+
+def _is_partner(row, partner, grid):
+    return partner_label(row["mechanism"], {c: row[c] for c in _own_grid(grid) if c in row}) == partner
+
+
 def _block_table(block, grid, reference):
     header = ["mechanism", "runs", "settled", "diverged", "broadcasts (not diverged)", "broadcasts (settled)",
               "settling time (s)", "median e(T)"]
-    paired = reference is not None and "paired_triggers_median" in block
+    flags = _has_flags(block)
+    if flags:
+        header[4:4] = ["flagged"]
+        header[6:6] = ["broadcasts (not diverged, unflagged)"]
+        header[8:8] = ["broadcasts (settled, unflagged)"]
+    partner = partner_of(block, reference)
+    paired = partner is not None and "paired_triggers_median" in block
     if paired:
-        header += [f"broadcasts - {reference} (pairs)", f"settling time - {reference} (s, pairs)"]
+        header += [f"broadcasts - {partner} (pairs)", f"settling time - {partner} (s, pairs)"]
+    partner_flagged = paired and any(_flagged(r) for _, r in block.iterrows() if _is_partner(r, partner, grid))
     rows = []
     for _, row in block.iterrows():
+        mark = FLAGGED_MARK if _flagged(row) else ""
         cells = [point_label(row, grid), int(row["count"]), percent(_rate(row, "settled")),
-                 percent(_rate(row, "diverged")), _median(row, "triggers_ok"), _median(row, "triggers_settled"),
-                 _median(row, "settling_time"), fmt(row["final_error_median"])]
+                 percent(_rate(row, "diverged")), _median(row, "triggers_ok") + mark,
+                 _median(row, "triggers_settled") + mark, _median(row, "settling_time"),
+                 fmt(row["final_error_median"])]
+        if flags:
+            cells[4:4] = [f"{_flagged(row)} ({percent_text(row['flagged_rate'])})"]
+            cells[6:6] = [_median(row, "triggers_ok_unflagged")]
+            cells[8:8] = [_median(row, "triggers_settled_unflagged")]
         if paired:
-            if row["mechanism"] == reference:
+            if _is_partner(row, partner, grid):
                 cells += ["(reference)", "(reference)"]
             else:
                 # Broadcasts over the pairs where neither run diverged (a table written before
                 # those columns existed: every pair).
                 ok = "paired_triggers_ok_median" in row
-                cells += [_paired(row, "paired_triggers_ok", "paired_triggers_ok_pairs") if ok
-                          else _paired(row, "paired_triggers", "paired_pairs"),
+                pair_mark = FLAGGED_MARK if (mark or partner_flagged) else ""
+                cells += [(_paired(row, "paired_triggers_ok", "paired_triggers_ok_pairs") if ok
+                           else _paired(row, "paired_triggers", "paired_pairs")) + pair_mark,
                           _paired(row, "paired_settling", "paired_settling_pairs")]
-        rows.append(cells)
-    return table(header, rows)
+        rows.append([c.replace(f"n/a{FLAGGED_MARK}", "n/a") if isinstance(c, str) else c for c in cells])
+    text = table(header, rows)
+    if flags:
+        text += "\n\n" + FLAGGED_NOTE
+    return text
 
 
 def _grid_values(rows, grid):
@@ -187,47 +242,217 @@ def _cause_sentence(mech, causes, method="rk4"):
             f"{n - step} {resolved}.")
 
 
+def _flag_note(row, prefix):
+    """' (3 of its runs flagged at the event cap; 120 [..] without them)' where a median mixes flagged runs."""
+    flagged = _flagged(row)
+    if not flagged:
+        return ""
+    return (f" ({FLAGGED_MARK} {flagged} of its {int(row['count'])} runs are flagged at the event cap; "
+            f"{_median(row, prefix + '_unflagged')} without them)")
+
+
+def _cheapest(block):
+    """(row, whether it settles in at least MOST of its runs) of the point with the
+    fewest median broadcasts among its settled runs: among the points where at least
+    MOST of the runs settle, else among those with a settled run; None where no run
+    settled. The first such row on a tie (as `tables._partners` picks the partner)."""
+    for pick, half in ((block["settled_rate"] >= MOST, True), (block["settled_count"] > 0, False)):
+        rows = block[pick & block["triggers_settled_median"].notna()]
+        if len(rows):
+            return rows.loc[rows["triggers_settled_median"].idxmin()], half
+    return None
+
+
+def _mechanisms(block, open_loops):
+    return [m for m in dict.fromkeys(block["mechanism"]) if m not in open_loops]
+
+
+def _values_text(rows, grid):
+    """' at rho = 0.05, 0.1' for the grid values of `rows`; '' for a mechanism without a grid."""
+    values = [v for v in _grid_values(rows, grid) if v]
+    if not values:
+        return ""
+    first = values[0].split(" = ", 1)[0] if all(" = " in v and v.count(" = ") == 1 for v in values) else None
+    if first and all(v.startswith(first + " = ") for v in values):
+        return f" at {first} = " + ", ".join(v.split(" = ", 1)[1] for v in values)
+    return " at " + ", ".join(values)
+
+
+# A mechanism that never settles "ends where the open loop ends" when its median e(T)
+# is within this factor of the open loop's, at every grid value.
+OPEN_LOOP_FACTOR = 2.0
+
+
+def _against_open_loop(errors, open_error):
+    """How median final errors compare with the open loop's: 'where', 'below', 'above',
+    'diverges' (every one infinite), or '' (mixed, or no open loop to compare with)."""
+    errors = np.asarray(errors, float)
+    if errors.size and np.isinf(errors).all():
+        return "diverges"
+    errors = errors[np.isfinite(errors)]
+    if not errors.size or not np.isfinite(open_error) or open_error <= 0:
+        return ""
+    ratio = errors / open_error
+    if ((ratio >= 1 / OPEN_LOOP_FACTOR) & (ratio <= OPEN_LOOP_FACTOR)).all():
+        return "where"
+    if (ratio < 1 / OPEN_LOOP_FACTOR).all():
+        return "below"
+    if (ratio > OPEN_LOOP_FACTOR).all():
+        return "above"
+    return ""
+
+
+def _errors_text(errors):
+    errors = np.asarray(errors, float)
+    errors = errors[np.isfinite(errors)]
+    if not errors.size:
+        return "inf"
+    low, high = errors.min(), errors.max()
+    return fmt(low) if fmt(low) == fmt(high) else f"{fmt(low)} to {fmt(high)}"
+
+
+def _open_loop_error(block, open_loops):
+    rows = block[block["mechanism"].isin(open_loops)]
+    return float(rows["final_error_median"].iloc[0]) if len(rows) else np.nan
+
+
+def _never_text(mech, rows, grid, open_error):
+    """'adaptive (median e(T) 1.2, where the open loop ends)'."""
+    errors = rows["final_error_median"].to_numpy(float)
+    where = _against_open_loop(errors, open_error)
+    at = _values_text(rows, grid)
+    if where == "diverges":
+        return f"{mech}{at} (diverges in most runs)"
+    text = f"{mech}{at} (median e(T) {_errors_text(errors)}"
+    if where == "where":
+        text += f", where the open loop ends, {fmt(open_error)}: within T it does no better than no control"
+    elif where == "below":
+        text += f", below the open loop's {fmt(open_error)}"
+    elif where == "above":
+        text += f", above the open loop's {fmt(open_error)}"
+    elif np.isfinite(open_error):
+        text += f"; the open loop ends at {fmt(open_error)}"
+    return text + ")"
+
+
+def _join_and(items):
+    items = list(items)
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def _join_or(items):
+    items = list(items)
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " or " + items[-1]
+
+
+def _advice(mech, rows, mech_runs, grid, dt, open_error, events):
+    """What to try for a mechanism that never settles or diverges in most runs at
+    every grid value, from what the tables show; '' where it does neither."""
+    diverges = bool((rows["diverged_rate"] > MOST).all())
+    never = bool(rows["settled_count"].sum() == 0)
+    if not (diverges or never):
+        return ""
+    items = []
+    rho = rows["rho"].dropna() if "rho" in rows else pd.Series(dtype=float)
+    gain = mech_runs["gain"].to_numpy(float) if "gain" in mech_runs else np.array([])
+    gain = gain[np.isfinite(gain)]
+    if diverges:
+        if gain.size and "lambda_max_H" in mech_runs:
+            ratio = dt * mech_runs["gain"].to_numpy(float) * mech_runs["lambda_max_H"].to_numpy(float)
+            ratio = ratio[np.isfinite(ratio)]
+            if ratio.size and np.median(ratio) > STEP_LIMIT:
+                items.append(f"a smaller dt (dt a lambda_max(H) is {np.median(ratio):.2f} in the median run, above "
+                             f"{STEP_LIMIT:g})")
+        if len(rho):
+            items.append(f"a lower rho range (below {rho.min():g})")
+        if gain.size:
+            items.append(f"a smaller `gain` (its runs use a median gain of {np.median(gain):.3g}; the default is "
+                         f"`margin` x 2 rho_f / lambda_min(H + H^T), so a smaller `margin` lowers it)")
+        else:
+            items.append("other values of its parameters")
+    else:
+        if len(rho):
+            items.append(f"a lower rho range (below {rho.min():g})")
+            if events == "grid":
+                items.append('located events (`events = ["located"]`), so that the counts of a small rho are the '
+                             'rule\'s, not the grid\'s')
+        where = _against_open_loop(rows["final_error_median"].to_numpy(float), open_error)
+        if where == "where" and gain.size:
+            items.append(f"a larger `gain` or `margin` (its runs use a median gain of {np.median(gain):.3g})")
+        if not items:
+            items.append("other values of its parameters, or a longer T")
+    what = "diverges in most runs" if diverges else "never settles"
+    what += " at every grid value" if _values_text(rows, grid) else ""
+    first = f"first {RERUN}, then " if rows.get("diverged_step_count", pd.Series(0.0)).fillna(0).sum() > 0 else ""
+    return f"{mech} {what}: {first}try {_join_or(items)}."
+
+
+def _conclusion(block, block_runs, grid, reference, open_loops, dt):
+    """The block's opening sentences: which mechanisms settle, the cheapest settling
+    point, which never settle and where they end against the open loop, whom the
+    paired differences are against, and what to try where a mechanism fails at every
+    grid value."""
+    events = block["events"].iloc[0] if "events" in block else "grid"
+    open_error = _open_loop_error(block, open_loops)
+    mechanisms = _mechanisms(block, open_loops)
+    settle = [m for m in mechanisms if block.loc[block["mechanism"] == m, "settled_count"].sum() > 0]
+    never = [m for m in mechanisms if m not in settle]
+    out = []
+    if settle:
+        out.append("Settles in some runs: " + _join_and(
+            f"{m}{_values_text(block[(block['mechanism'] == m) & (block['settled_count'] > 0)], grid)}"
+            for m in settle) + ".")
+        best, half = _cheapest(block)
+        label = point_label(best, grid)
+        numbers = (f"a median {_median(best, 'triggers_settled')} broadcasts over its settled runs, which are "
+                   f"{percent_text(best['settled_rate'])} of its runs{_flag_note(best, 'triggers_settled')}")
+        out.append((f"The cheapest of the points where at least {100 * MOST:.0f} % of runs settle is **{label}**: "
+                    if half else f"No point settles in {100 * MOST:.0f} % of its runs; the cheapest with a settled "
+                                 f"run is **{label}**: ") + numbers + ".")
+    else:
+        out.append("No run settled, under any mechanism.")
+    if never:
+        out.append("Never settles: " + "; ".join(
+            _never_text(m, block[block["mechanism"] == m], grid, open_error) for m in never) + ".")
+    partner = partner_of(block, reference)
+    if partner is not None and partner != reference:
+        out.append(f"The reference, {reference}, never settles here, so paired differences are taken against the "
+                   f"cheapest settling point, {partner}, instead.")
+    elif reference is not None and reference in never:
+        out.append(f"The reference, {reference}, never settles here, and neither does any other point: the paired "
+                   f"differences compare with a rule that does not settle.")
+    for m in mechanisms:
+        rows = block[block["mechanism"] == m]
+        advice = _advice(m, rows, block_runs[block_runs["mechanism"] == m] if len(block_runs) else block_runs,
+                         grid, dt, open_error, events)
+        if advice:
+            out.append(advice)
+    return " ".join(out)
+
+
 def _findings(block, block_runs, grid, reference, open_loops, dt, method="rk4"):
     open_loop = next((m for m in block["mechanism"] if m in open_loops), None)
     lines = []
-    warning = _step_warning(block, grid)
-    if warning:
-        lines.append(warning)
-    settled = block[block["settled_rate"] >= MOST]
-    if len(settled):
-        best = settled.loc[settled["triggers_settled_median"].idxmin()]
-        sentence = (f"Of the points where at least {100 * MOST:.0f} % of runs settle, **{point_label(best, grid)}** reaches "
-                    f"consensus with the fewest broadcasts: median {_median(best, 'triggers_settled')} among its "
-                    f"settled runs, which are {percent(_rate(best, 'settled'))} of its runs")
-        if np.isfinite(best["settling_time_median"]):
-            sentence += f", settling in a median {fmt(best['settling_time_median'])} s"
-        lines.append(sentence + ".")
+    # Which points settle, the cheapest and which never settle are the opening's
+    # (`_conclusion`); here the details: the highest settled rate where it is not the
+    # cheapest point's, the divergences, the reference and the flagged runs.
+    cheapest = _cheapest(block)
+    if cheapest is not None:
+        best = cheapest[0]
         top = block.loc[block["settled_rate"].idxmax()]
+        if np.isfinite(best["settling_time_median"]):
+            lines.append(f"{point_label(best, grid)} settles in {percent(_rate(best, 'settled'))} of runs, in a "
+                         f"median {fmt(best['settling_time_median'])} s.")
         if top["settled_rate"] > best["settled_rate"]:
             lines.append(f"The highest settled rate is {point_label(top, grid)}'s, "
                          f"{percent(_rate(top, 'settled'))}, with a median {_number(top['triggers_settled_median'])} "
-                         f"broadcasts among its settled runs.")
-    elif block["settled_count"].sum() == 0:
-        lines.append("No run settled, under any mechanism.")
-    else:
-        top = block.loc[block["settled_rate"].idxmax()]
-        lines.append(f"No mechanism settles in {100 * MOST:.0f} % of runs or more; the highest settled rate is "
-                     f"{point_label(top, grid)}'s, {percent(_rate(top, 'settled'))}.")
+                         f"broadcasts among its settled runs{_flag_note(top, 'triggers_settled')}.")
     never = block[block["settled_count"] == 0]
-    if len(never):
-        ol = block[block["mechanism"] == open_loop] if open_loop else block.iloc[:0]
-        ol_error = ol["final_error_median"].iloc[0] if len(ol) else np.nan
-
-        def error(row):
-            e = row["final_error_median"]
-            if row["mechanism"] in open_loops or not np.isfinite(e):
-                return ""
-            return f" (median e(T) {fmt(e)})"
-
-        text = f"Never settles (0 runs of {int(never['count'].iloc[0])}): {_join(_points(never, grid, error))}."
-        if np.isfinite(ol_error):
-            text += f" The open loop ({open_loop}) ends at a median e(T) of {fmt(ol_error)}."
-        lines.append(text)
+    if len(never) and open_loop is not None:
+        ol = block[block["mechanism"] == open_loop]
+        if len(ol) and np.isfinite(ol["final_error_median"].iloc[0]):
+            lines.append(f"The open loop ({open_loop}) ends at a median e(T) of "
+                         f"{fmt(ol['final_error_median'].iloc[0])}.")
     diverging = block[block["diverged_count"] > 0]
     if len(diverging):
         causes = _has_causes(diverging)
@@ -243,10 +468,18 @@ def _findings(block, block_runs, grid, reference, open_loops, dt, method="rk4"):
                 lines.append(sentence)
     else:
         lines.append("No run diverged.")
-    if reference is not None and reference in set(block["mechanism"]):
+    partner = partner_of(block, reference)
+    if partner is not None:
         ref = block[block["mechanism"] == reference].iloc[0]
+        against = ("paired differences are taken against it" if partner == reference else
+                   f"paired differences are taken against {partner}, the cheapest settling point")
         lines.append(f"The reference, {reference}, settles in {percent(_rate(ref, 'settled'))} of runs and diverges "
-                     f"in {percent(_rate(ref, 'diverged'))}; paired differences are taken against it.")
+                     f"in {percent(_rate(ref, 'diverged'))}; {against}.")
+    if _has_flags(block):
+        flagged = block[block["flagged_count"] > 0]
+        lines.append("Flagged at the event cap (`zeno_suspected` or `event_overflow`): " + _join(_points(
+            flagged, grid, lambda r: f" ({_flagged(r)} of {int(r['count'])} runs)")) + f"; their medians marked "
+            f"{FLAGGED_MARK} include these runs, the unflagged columns do not.")
     return "\n".join(f"- {line}" for line in lines)
 
 
@@ -338,7 +571,12 @@ def sweep_report(summary: pd.DataFrame, runs: pd.DataFrame, meta: dict, setting:
             "time are over the settled runs only; a mechanism that never settles has no such numbers.",
             "- Paired differences are this mechanism minus the reference on the same replicates (the same "
             "graph, initial state and draws), with the number of pairs: for broadcasts the pairs where neither "
-            "run diverged, for settling times the pairs where both settled.",
+            "run diverged, for settling times the pairs where both settled. In a block where the reference never "
+            "settles they are taken against the block's cheapest settling point instead (named in the table's "
+            "header; `paired_with` in summary.csv).",
+            f"- *Flagged* runs reached the cap of located events in a grid step (`zeno_suspected` or "
+            f"`event_overflow`): their counts measure the cap, not the rule. Where a point has some, its medians "
+            f"that include them are marked {FLAGGED_MARK} and the *unflagged* columns leave them out.",
             "- Points are never pooled: each block is one topology, agent count, dt and event mode."]
     if _has_causes(summary) and summary["diverged_count"].sum() > 0:
         out += [f"- A diverged run's cause (`diverged_cause`, docs/integration.md): *step* where the integrator's step "
@@ -361,7 +599,10 @@ def sweep_report(summary: pd.DataFrame, runs: pd.DataFrame, meta: dict, setting:
         topology, n, dt = values["topology"], values["agents"], values["dt"]
         # Points that differ in the channel are told apart by it (as in the figures).
         block_grid = list(grid) + varying_channel_columns(block)
-        out += [f"### {title_of(values, setting)}", "",
+        # The step's divergences first: until they are rerun they say nothing of a mechanism.
+        warning = _step_warning(block, block_grid)
+        out += [f"### {title_of(values, setting)}", ""] + ([f"- {warning}", ""] if warning else []) + [
+                _conclusion(block, block_runs, block_grid, reference, open_loops, dt), "",
                 _findings(block, block_runs, block_grid, reference, open_loops, dt, setting.get("method", "rk4")),
                 "",
                 _block_table(block, block_grid, reference), ""]
