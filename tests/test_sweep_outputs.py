@@ -251,8 +251,9 @@ def test_parameter_curve_never_joins_across_a_majority_diverged_point_and_labels
     assert 0.1 < low < 0.2 < high < 0.3
     assert any(t.get_text().startswith("more than 50 % of a drawn curve's") for t in fig.legends[0].get_texts())
     labels = [line.get_label() for line in top.get_lines()]
-    assert "adaptive (reference): median 12, settled 0 %, diverged 0 %" in labels
-    assert any(label.startswith("open: median 0,") for label in labels)
+    # Neither settles in any run: each line says so (issue 37, a mechanism that never settles).
+    assert "adaptive (reference, never settles): median 12, settled 0 %, diverged 0 %" in labels
+    assert any(label.startswith("open (never settles): median 0,") for label in labels)
     title = fig._suptitle.get_text()
     assert "T = 2 s, dt = 0.001 s, 10 runs per point, float64" in title
     # the rates panel below: settled and diverged rates of every grid point
@@ -338,8 +339,8 @@ def test_many_reference_lines_are_named_in_a_row_under_their_panel_not_inside_it
     top, _, below = fig.axes
     assert top.get_legend() is None and not below.axison
     labels = [t.get_text() for t in below.get_legend().get_texts()]
-    assert len(labels) == 4 and "adaptive (reference): median 12, settled 0 %, diverged 0 %" in labels
-    assert "periodic: median 300, settled 0 %, diverged 20 %" in labels
+    assert len(labels) == 4 and "adaptive (reference, never settles): median 12, settled 0 %, diverged 0 %" in labels
+    assert "periodic (never settles): median 300, settled 0 %, diverged 20 %" in labels
     # The lines are still drawn in the panel.
     assert sum(line.get_linestyle() == "--" for line in top.get_lines()) == 4
 

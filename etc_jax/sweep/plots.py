@@ -56,7 +56,9 @@ __all__ = ["BLOCK", "setting_of", "setting_line", "block_title", "block_keys", "
 DPI = 150
 BLOCK = ["topology", "agents", "dt", "events"]
 MAJORITY = 0.5  # a point where more than this fraction diverged is not joined to its neighbours
-MARKERS = "osD^v<>pPX*h"
+MARKERS = "osD^v<>pPXh"
+FLAGGED_MARKER = "*"  # a trade-off point with runs flagged at the event cap (zeno_suspected, event_overflow)
+NEVER_COLOUR = "0.62"  # a mechanism that never settles: grey, so that it never reads as the best curve
 
 
 def setting_of(config: dict) -> dict:
@@ -218,16 +220,71 @@ def _order(labels, setting):
 
 
 def _scale(ax, values, axis="y"):
-    """Log scale for counts; symmetric log (linear below 1) when a count is 0 (the open loop)."""
+    """The count axis: logarithmic where the positive counts span a decade or more,
+    ticked at 1, 2 and 5 times each power of ten within them (at least three labelled
+    ticks; only the powers of ten over three decades or more), else linear, so that
+    no log axis shows a range its ticks cannot name (86k to 120k had two labels).
+    Counts of 0 (the open loop) on a log axis: symmetric log whose linear part below
+    the lowest decade is a fifth of a decade wide, so that the "0" tick is not spaced
+    like one more decade."""
+    from matplotlib.ticker import FixedLocator, FuncFormatter, MaxNLocator, NullLocator
+
     values = np.asarray(values, float)
     values = values[np.isfinite(values)]
+    if not values.size:
+        return
+    axis_ = ax.yaxis if axis == "y" else ax.xaxis
     setter = ax.set_yscale if axis == "y" else ax.set_xscale
-    if values.size and (values <= 0).any():
-        setter("symlog", linthresh=1.0)
-        # Counts are never negative: show 0 at the edge, not a mirrored negative decade.
-        (ax.set_ylim if axis == "y" else ax.set_xlim)(-0.3, max(2.0, 2 * values.max()))
-    elif values.size:
+    limits = ax.set_ylim if axis == "y" else ax.set_xlim
+    positive = values[values > 0]
+    zero = bool((values <= 0).any())
+    if not positive.size or positive.max() < 10 * positive.min():
+        setter("linear")
+        axis_.set_major_locator(MaxNLocator(nbins=6, min_n_ticks=3))
+        axis_.set_major_formatter(FuncFormatter(_count_tick))
+        if zero or not positive.size:
+            top = positive.max() if positive.size else 1.0
+            limits(-0.05 * top, 1.08 * top)
+        return
+    low, high = positive.min(), positive.max()
+    decades = math.log10(high / low)
+    first, last = math.floor(math.log10(low)), math.ceil(math.log10(high))
+    subs = (1,) if decades >= 3 else (1, 2, 5)
+    ticks = [m * 10.0 ** k for k in range(first, last + 1) for m in subs]
+    if zero:
+        threshold = 10.0 ** first
+        setter("symlog", linthresh=threshold, linscale=0.2)
+        # Counts are never negative: 0 at the edge, not a mirrored negative decade.
+        limits(-0.05 * threshold, high * 1.6)
+        ticks = [0.0] + [t for t in ticks if t >= threshold]
+    else:
         setter("log")
+        limits(low / 1.6, high * 1.6)
+    axis_.set_major_locator(FixedLocator(ticks))
+    axis_.set_major_formatter(FuncFormatter(_count_tick))
+    axis_.set_minor_locator(NullLocator())
+
+
+def _count_tick(value, _):
+    """A count tick: '0', '20', '5,000', '100,000' (module level: figures are pickled)."""
+    return f"{value:,.0f}" if abs(value) >= 1 or value == 0 else f"{value:g}"
+
+
+def _grid_axis(ax, values):
+    """A grid parameter's x axis (rho), ticked at the values that were run and at 0:
+    symmetric log, linear from 0 to the smallest positive value, where the values
+    span a decade or more (on a linear axis 0-1 every point of 0.01-0.1 was in its
+    first tenth), else linear from 0."""
+    values = np.unique(np.asarray(values, float)[np.isfinite(values)])
+    positive = values[values > 0]
+    if positive.size and positive.max() >= 10 * positive.min():
+        ax.set_xscale("symlog", linthresh=positive.min(), linscale=0.5)
+        ax.set_xlim(-0.1 * positive.min(), positive.max() * 1.35)
+    elif values.size:
+        ax.set_xscale("linear")
+        top = values.max() if values.max() > 0 else 1.0
+        ax.set_xlim(min(0.0, values.min()) - 0.05 * top, 1.05 * top)
+    _ticks_at(ax, np.union1d(values, [0.0]))
 
 
 def _dt_axis(ax, dts):
@@ -343,15 +400,17 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
             text = _grid_text(row, grid)
             name = (mech, text)
             most_diverged = row["diverged_rate"] > MAJORITY
-            style = dict(color=colour[mech], marker="x" if most_diverged else marker, ms=7 if most_diverged else 6,
-                         capsize=2, lw=0.8, ls="")
+            flagged = _flagged_rate(row) > 0
+            style = dict(color=colour[mech], marker="x" if most_diverged else FLAGGED_MARKER if flagged else marker,
+                         ms=7 if most_diverged else 9 if flagged else 6, capsize=2, lw=0.8, ls="")
+            flag = f"{percent(_flagged_rate(row))} flagged" if flagged else ""
             if np.isfinite(row["triggers_ok_median"]):
                 left.errorbar(
                     row["settled_rate"], row["triggers_ok_median"],
                     xerr=_errors([row["settled_rate"]], [row["settled_rate_low"]], [row["settled_rate_high"]]),
                     yerr=_errors([row["triggers_ok_median"]], [row["triggers_ok_ci_low"]],
                                  [row["triggers_ok_ci_high"]]), **style)
-                tag = text + (f" ({diverged_text(row)})" if row["diverged_rate"] > 0 else "")
+                tag = text + _parts([diverged_text(row) if row["diverged_rate"] > 0 else "", flag])
                 if tag.strip():
                     labels.append(left.annotate(tag.strip(), (row["settled_rate"], row["triggers_ok_median"]),
                                                 **inward))
@@ -368,7 +427,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                     yerr=_errors([row["triggers_settled_median"]], [row["triggers_settled_ci_low"]],
                                  [row["triggers_settled_ci_high"]]), **style)
                 later = row["settling_time_median"] > middle
-                labels.append(right.annotate(f"{text} ({percent(row['settled_rate'])} settled)".strip(),
+                labels.append(right.annotate((text + _parts([f"{percent(row['settled_rate'])} settled", flag])).strip(),
                                              (row["settling_time_median"], row["triggers_settled_median"]),
                                              **dict(align, ha="right" if later else "left",
                                                     xytext=(-abs(dx) if later else abs(dx), dy))))
@@ -391,6 +450,10 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     for ax in (left, right):
         ax.grid(alpha=0.3, which="both")
     handles.append(Line2D([], [], color="k", marker="x", ls="", label=f"more than {MAJORITY:.0%} of runs diverged".replace("%", " %")))
+    if (block.apply(_flagged_rate, axis=1) > 0).any():
+        handles.append(Line2D([], [], color="k", marker=FLAGGED_MARKER, ms=9, ls="",
+                              label="some runs flagged at the event cap (zeno_suspected or event_overflow): "
+                                    "counts include them"))
     fig.legend(handles=handles, fontsize=7, loc="outside lower center", ncol=min(6, len(handles)))
     heading = (f"{setting['name']}: {title}: broadcasts and outcome, with 95 % bootstrap intervals of the "
                f"medians\n{setting_line(setting)}")
@@ -401,11 +464,34 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     labels.sort(key=lambda label: id(label) not in diverging)
     offsets = [tuple(label.xyann) for label in labels]
     if not declutter(fig, labels, offsets):
-        # The note changes the layout a little: the labels are placed again after it.
+        # The note changes the layout a little: the labels are placed again after it,
+        # and each panel names the labels it left out (the title alone said some were).
         fig.suptitle(heading + "\npoint labels without room beside their point are left out (every point is "
-                     "a row of summary.csv)", fontsize=9)
-        declutter(fig, labels, offsets)
+                     "a row of summary.csv); each panel names its own under it", fontsize=9)
+        base = {ax: ax.get_xlabel() for ax in (left, right)}
+        hidden = None
+        for _ in range(4):  # until the notes name the labels that are left out
+            now = {ax: [t.get_text() for t in labels if t.axes is ax and not t.get_visible()] for ax in base}
+            if now == hidden:
+                break
+            hidden = now
+            for ax, text in base.items():
+                ax.set_xlabel(text)
+                _note(ax, _wrap(["labels left out for room:"] + [", ".join(hidden[ax])], 100) if hidden[ax] else [])
+            declutter(fig, labels, offsets)
     return fig
+
+
+def _parts(items):
+    """' (a, b)' of the non-empty items; '' where there is none."""
+    items = [i for i in items if i]
+    return f" ({', '.join(items)})" if items else ""
+
+
+def _flagged_rate(row):
+    """The share of a summary row's runs flagged at the event cap (0 for a table from before)."""
+    value = row.get("flagged_rate", np.nan) if hasattr(row, "get") else np.nan
+    return float(value) if pd.notna(value) else 0.0
 
 
 # Where a label may go instead of its first place (offsets in points, the side
@@ -530,24 +616,44 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             kept = broken_curve(group[x], group[f"{column}_median"], group["diverged_rate"])[1]
             drawn[name] = drawn.get(name, False) or bool(np.isfinite(kept).any())
     shaded_label = f"more than {100 * MAJORITY:.0f} % of a drawn curve's runs diverged: no count"
-    shaded_any = False
+    shaded_any = flagged_any = greyed_any = False
+    ever_settles = {}  # curve -> whether it settles in some panel
     for b, (values, block) in enumerate(panels):
         first, col = len(rows) * (b // ncols), b % ncols  # the panel's first row of axes
         top, bottom = axes[first, col], axes[first + 1, col]
         title = title_of(values, setting)
-        bad_x, absent = [], []
+        # The x axis first: shading and the notes are placed in its coordinates.
+        for ax in (top, bottom):
+            if x == "dt":
+                _dt_axis(ax, block["dt"].dropna())
+            else:
+                _grid_axis(ax, summary[x].dropna())
+        bad_x, absent, never_here, flagged_here = [], [], [], []
         for (name, mech), group in _series(block, x, setting["grid_columns"]):
-            c = shade[name]
+            # A curve that never settles in this panel is grey and dotted: drawn in its
+            # colour it was the lowest, best-looking curve.
+            never = bool((group["settled_count"] == 0).all())
+            c = NEVER_COLOUR if never else shade[name]
+            line = dict(color=c, lw=1.0, ls=":") if never else dict(color=c, lw=1.2)
             gx, gy = broken_curve(group[x], group[f"{column}_median"], group["diverged_rate"])
             lo = np.where(np.isnan(gy), np.nan, group[f"{column}_ci_low"])
             hi = np.where(np.isnan(gy), np.nan, group[f"{column}_ci_high"])
-            top.plot(gx, gy, color=c, lw=1.2, label=name)
+            top.plot(gx, gy, label=f"{name} (never settles)" if never else name, **line)
             top.fill_between(gx, lo, hi, color=c, alpha=0.18, lw=0)
             settled = group["settled_rate"].to_numpy() >= 0.5
             ok = ~np.isnan(gy)
             top.plot(gx[ok & settled], gy[ok & settled], ls="", marker="o", ms=5, color=c)
             top.plot(gx[ok & ~settled], gy[ok & ~settled], ls="", marker="o", ms=5, mfc="white", color=c)
-            curve_handles.setdefault(name, Line2D([], [], color=c, lw=1.2, marker="o", ms=4, label=name))
+            if never and ok.any():
+                never_here.append(name)
+            flagged = group.apply(_flagged_rate, axis=1).to_numpy() > 0
+            if (flagged & ok).any():
+                top.plot(gx[flagged & ok], gy[flagged & ok], ls="", marker="o", ms=10, mfc="none", mec=FLAG_COLOUR,
+                         mew=1.2)
+                flagged_here.append(f"{name} at {x} = " + ", ".join(
+                    f"{v:g} ({percent(r)})" for v, r in zip(gx[flagged & ok], group["flagged_rate"].to_numpy()[flagged & ok])))
+            ever_settles[name] = ever_settles.get(name, False) or not never
+            curve_handles.setdefault(name, Line2D([], [], color=shade[name], lw=1.2, marker="o", ms=4, label=name))
             # A majority-diverged point gets no count (the few runs left say little), and nothing
             # that could be read as one: a shaded column marks it, once however many curves
             # diverged there; the rates panel says whose. Only for a curve drawn in this panel:
@@ -558,27 +664,34 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
                 bad_x.extend(np.asarray(gx, float)[bad])
             elif drawn[name]:
                 absent.append(name)
-            bottom.plot(gx, group["settled_rate"], color=c, marker="o", ms=3.5, lw=1.0)
-            bottom.plot(gx, group["diverged_rate"], color=c, marker="x", ms=4, lw=1.0, ls=":")
+            bottom.plot(gx, group["settled_rate"], color=shade[name], marker="o", ms=3.5, lw=1.0)
+            bottom.plot(gx, group["diverged_rate"], color=shade[name], marker="x", ms=4, lw=1.0, ls=":")
         if bad_x:
             shaded_any = True
             columns = np.asarray(block[x].dropna().unique(), float)
-            _shade(top, columns, np.isin(columns, bad_x), log=x == "dt")
+            _shade(top, columns, np.isin(columns, bad_x))
         flat = _flat(block, x)
+        rates_handles = []
         for mech in _order(flat["mechanism"].unique(), setting):
             row = flat[flat["mechanism"] == mech].iloc[0]
-            c = colour[mech]
+            # A line across of a mechanism that never settles is grey, and says so.
+            never = row["settled_count"] == 0
+            c = NEVER_COLOUR if never else colour[mech]
             is_ref = mech == reference
             median = row[f"{column}_median"]
-            label = (f"{mech}{' (reference)' if is_ref else ''}: median {_count(median)}, "
+            tags = ", ".join(t for t in ("reference" if is_ref else "", "never settles" if never else "") if t)
+            label = (f"{mech}{f' ({tags})' if tags else ''}: median {_count(median)}, "
                      f"settled {percent(row['settled_rate'])}, diverged {percent(row['diverged_rate'])}"
-                     + (f": {cause_text(row)}" if cause_text(row) else ""))
+                     + (f": {cause_text(row)}" if cause_text(row) else "")
+                     + (f", {percent(_flagged_rate(row))} flagged at the event cap" if _flagged_rate(row) > 0 else ""))
             if np.isfinite(median):
-                top.axhline(median, color=c, ls="--", lw=1.2, label=label)
+                top.axhline(median, color=c, ls="--", lw=1.0 if never else 1.2, label=label)
             else:
                 top.plot([], [], color=c, ls="--", label=label + " (all diverged)")
             if is_ref:
-                bottom.axhline(row["settled_rate"], color=c, ls="--", lw=1.0)
+                # On top of the curves (at 0 it hid under them), in its colour, its rate in its legend entry.
+                rates_handles.append(bottom.axhline(row["settled_rate"], color=c, ls="--", lw=1.4, zorder=4,
+                                                    label=f"{mech} settled ({percent(row['settled_rate'])})"))
         plotted = pd.concat([block[f"{column}_median"], block[f"{column}_ci_low"], block[f"{column}_ci_high"]])
         _scale(top, plotted)
         top.set(title=title, ylabel=f"{ylabel}\n(median of runs that did not diverge)")
@@ -597,24 +710,36 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
         bottom.tick_params(labelbottom=True)
         bottom.set_ylabel("fraction of runs")
         bottom.set_xlabel(x if x != "dt" else "time step dt (s)", fontsize=8)  # the size of a note under it
-        _note(bottom, _wrap([f"not drawn here, more than {100 * MAJORITY:.0f} % diverged at every point:"]
-                            + absent, 80) if absent else [])
+        _note(bottom, (_wrap([f"not drawn here, more than {100 * MAJORITY:.0f} % diverged at every point:"]
+                             + absent, 80) if absent else [])
+              + (_wrap(["grey and dotted, never settles here:"] + never_here, 65) if never_here else [])
+              + (_wrap(["red ring, some runs flagged at the event cap (counts include them):"]
+                       + flagged_here, 65) if flagged_here else []))
+        flagged_any |= bool(flagged_here)
+        greyed_any |= bool(never_here)
         bottom.grid(alpha=0.3)
         bottom.legend(handles=[Line2D([], [], color="0.3", marker="o", ms=3.5, label="settled"),
                                Line2D([], [], color="0.3", marker="x", ls=":",
                                       label="diverged (any cause; REPORT.md gives each)")]
-                      + ([Line2D([], [], color="0.3", ls="--", label=f"{reference} settled")]
-                         if reference in set(flat["mechanism"]) else []), fontsize=6.5, loc="best")
-        if x == "dt":
-            for ax in (top, bottom):
-                _dt_axis(ax, block["dt"].dropna())
+                      + rates_handles, fontsize=6.5, loc="best")
     for b in range(len(panels), nrows * ncols):
         for r in range(len(rows)):
             axes[len(rows) * (b // ncols) + r, b % ncols].set_visible(False)
     for name, handle in curve_handles.items():
         if not drawn[name]:  # in the legend, but no count anywhere: say why
             handle.set_label(f"{name} (not drawn: more than {100 * MAJORITY:.0f} % diverged at every point)")
+    for name, handle in curve_handles.items():
+        if not ever_settles.get(name, True):  # grey wherever it is drawn: so in the legend
+            handle.set_color(NEVER_COLOUR)
+            handle.set_linestyle(":")
+            handle.set_label(handle.get_label() + " (never settles)")
     handles = list(curve_handles.values())
+    if greyed_any:
+        handles.append(Line2D([], [], color=NEVER_COLOUR, lw=1.0, ls=":", marker="o", ms=4,
+                              label="grey, dotted: never settles in that panel"))
+    if flagged_any:
+        handles.append(Line2D([], [], ls="", marker="o", ms=8, mfc="none", mec=FLAG_COLOUR, mew=1.2,
+                              label="red ring: some runs flagged at the event cap (counts include them)"))
     if shaded_any:
         handles.append(Patch(**SHADE, label=shaded_label))
     if handles:
@@ -634,6 +759,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
 
 
 SHADE = dict(color="tab:red", alpha=0.12, lw=0)  # a majority-diverged column (and its legend patch)
+FLAG_COLOUR = "tab:red"  # the ring of a point with runs flagged at the event cap
 REFERENCES_INSIDE = 3  # at most this many reference lines are named inside their panel
 
 
@@ -642,15 +768,17 @@ def _flat(block, x):
     return block[block[x].isna()] if x in block else block
 
 
-def _shade(ax, x, bad, log=False):
-    """Shade a column around each x[bad] (in log space for a log x axis)."""
+def _shade(ax, x, bad):
+    """Shade a column around each x[bad], in the x axis's own coordinates (log for
+    dt, symmetric log for a grid over decades): 0.3 of the smallest gap each side."""
     x = np.asarray(x, float)
-    log = log and (x > 0).all()
-    pos = np.log(x) if log else x
+    scale = ax.xaxis.get_transform()
+    pos = scale.transform(x.reshape(-1, 1)).ravel()
     gaps = np.diff(np.unique(pos))
     half = 0.3 * (gaps.min() if gaps.size else 1.0)
+    inverse = scale.inverted()
     for p in pos[bad]:
-        low, high = (np.exp(p - half), np.exp(p + half)) if log else (p - half, p + half)
+        low, high = inverse.transform(np.array([[p - half], [p + half]])).ravel()
         ax.axvspan(low, high, **SHADE)
 
 
