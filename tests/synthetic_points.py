@@ -40,11 +40,11 @@ def point(mechanism, rho=np.nan, *, count=64, settled=0, diverged=0, flagged=0, 
                "settling_time": settling if settled else np.nan,
                "triggers_ok_unflagged": unflagged if diverged + flagged < count else np.nan,
                "triggers_settled_unflagged": unflagged if settled > flagged else np.nan,
-               "paired_triggers_ok": paired, "paired_settling": np.nan}
+               "paired_triggers": paired, "paired_triggers_ok": paired, "paired_settling": np.nan}
     for prefix, value in medians.items():
         row[f"{prefix}_median"] = value
         row[f"{prefix}_ci_low"], row[f"{prefix}_ci_high"] = 0.9 * value, 1.1 * value
-    row["paired_triggers_ok_pairs"] = 0 if np.isnan(paired) else count
+    row["paired_triggers_ok_pairs"] = row["paired_pairs"] = 0 if np.isnan(paired) else count
     row["paired_settling_pairs"] = 0
     return row
 

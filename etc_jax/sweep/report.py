@@ -419,8 +419,9 @@ def _conclusion(block, block_runs, grid, reference, open_loops, dt):
         out.append(f"The reference, {reference}, never settles here, so paired differences are taken against the "
                    f"cheapest settling point, {partner}, instead.")
     elif reference is not None and reference in never:
-        out.append(f"The reference, {reference}, never settles here, and neither does any other point: the paired "
-                   f"differences compare with a rule that does not settle.")
+        out.append(f"The reference, {reference}, never settles here" + ("" if settle else
+                   ", and neither does any other point") + ": the paired differences compare with a rule that does "
+                   "not settle.")
     for m in mechanisms:
         rows = block[block["mechanism"] == m]
         advice = _advice(m, rows, block_runs[block_runs["mechanism"] == m] if len(block_runs) else block_runs,
