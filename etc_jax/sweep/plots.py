@@ -632,7 +632,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
         for (name, mech), group in _series(block, x, setting["grid_columns"]):
             # A curve that never settles in this panel is grey and dotted: drawn in its
             # colour it was the lowest, best-looking curve.
-            never = bool((group["settled_count"] == 0).all())
+            never = bool((group["settled_rate"] == 0).all())  # agent tables have no counts
             c = NEVER_COLOUR if never else shade[name]
             line = dict(color=c, lw=1.0, ls=":") if never else dict(color=c, lw=1.2)
             gx, gy = broken_curve(group[x], group[f"{column}_median"], group["diverged_rate"])
@@ -675,7 +675,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
         for mech in _order(flat["mechanism"].unique(), setting):
             row = flat[flat["mechanism"] == mech].iloc[0]
             # A line across of a mechanism that never settles is grey, and says so.
-            never = row["settled_count"] == 0
+            never = row["settled_rate"] == 0
             c = NEVER_COLOUR if never else colour[mech]
             is_ref = mech == reference
             median = row[f"{column}_median"]
@@ -800,7 +800,8 @@ def agent_curve_table(agents: pd.DataFrame, summary: pd.DataFrame, grid_columns,
         rows.append({**dict(zip(keys, key)), "events_ok_median": median, "events_ok_ci_low": low,
                      "events_ok_ci_high": high})
     table = pd.DataFrame(rows)
-    rates = summary[keys + ["settled_rate", "diverged_rate"]]
+    # The flagged share too, so that agent 1's curve rings the points whose runs reached the cap.
+    rates = summary[keys + ["settled_rate", "diverged_rate"] + [c for c in ("flagged_rate",) if c in summary]]
     return table.merge(rates, on=keys, how="left")
 
 
