@@ -285,6 +285,43 @@ def _grid_axis(ax, values):
         top = values.max() if values.max() > 0 else 1.0
         ax.set_xlim(min(0.0, values.min()) - 0.05 * top, 1.05 * top)
     _ticks_at(ax, np.union1d(values, [0.0]))
+    _thin_labels(ax, np.union1d(values, [0.0]))
+
+
+def _thin_labels(ax, ticks, fontsize=None):
+    """Label the x ticks from the left, each where it clears the last labelled one by
+    its own width (estimated from its characters), so that labels never print over
+    each other (0.6, 0.7, 0.8, 0.9, 1 at the end of a symmetric log axis did); a tick
+    without room keeps its mark. The first and last stay labelled."""
+    from matplotlib.ticker import FixedFormatter
+
+    ticks = np.asarray(sorted(ticks), float)
+    texts = [_tick_label(t, None) for t in ticks]
+    scale = ax.xaxis.get_transform()
+    low, high = scale.transform(np.asarray(ax.get_xlim(), float).reshape(-1, 1)).ravel()
+    where = (scale.transform(ticks.reshape(-1, 1)).ravel() - low) / (high - low)
+    fig = ax.get_figure()
+    width = ax.get_position().width * fig.get_figwidth() * 72  # the panel, in points
+    size = fontsize or matplotlib.rcParams["xtick.labelsize"]
+    size = size if isinstance(size, (int, float)) else matplotlib.font_manager.FontProperties(size=size).get_size()
+    half = [0.32 * size * len(t) / width for t in texts]  # half a label's width, in panel fractions
+    def clear(i, j):
+        return where[j] - half[j] >= where[i] + half[i] + 0.01
+
+    shown = [False] * len(ticks)
+    kept = []
+    for i in range(len(ticks)):
+        if not kept or clear(kept[-1], i):
+            kept.append(i)
+    # The last value is labelled: it gives way to none, its left neighbours give way to it.
+    last = len(ticks) - 1
+    if kept and kept[-1] != last:
+        while len(kept) > 1 and not clear(kept[-1], last):
+            kept.pop()
+        kept.append(last)
+    for i in kept:
+        shown[i] = True
+    ax.xaxis.set_major_formatter(FixedFormatter([t if keep else "" for t, keep in zip(texts, shown)]))
 
 
 def _dt_axis(ax, dts):
