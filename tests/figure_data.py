@@ -137,7 +137,11 @@ def check_curves(fig, table, x, grid, column, title_of):
         seen += 1
         lines = {line.get_label(): line for line in top.get_lines()}
         for name, rows in expected_curves(block, x, grid, column).items():
-            line = lines[name]
+            # A curve none of whose points settles is grey and says so (issue 37).
+            never = bool((rows["settled_rate"] == 0).all())
+            line = lines[f"{name} (never settles)" if never else name]
+            r, g, b, _ = _colour(line)
+            assert (r == g == b) == never, (name, _colour(line))
             xs = rows[x].to_numpy(float)
             ys = np.where(rows["diverged_rate"] > MAJORITY, np.nan, rows[f"{column}_median"].to_numpy(float))
             _same(line.get_xdata(), xs, f"{name} against {x}: x")
@@ -166,7 +170,8 @@ def check_curves(fig, table, x, grid, column, title_of):
         for mech, rows in flat.groupby("mechanism", sort=False):
             median = float(rows[f"{column}_median"].iloc[0])
             across = [line for line in top.get_lines() if line.get_linestyle() == "--"
-                      and line.get_label().startswith((f"{mech}:", f"{mech} (reference):"))]
+                      and line.get_label().startswith((f"{mech}:", f"{mech} (reference):", f"{mech} (never settles):",
+                                                       f"{mech} (reference, never settles):"))]
             assert len(across) == 1, mech
             if np.isfinite(median):
                 _same(across[0].get_ydata(), [median, median], f"{mech}'s line across")

@@ -209,3 +209,15 @@ def test_a_curve_point_with_flagged_runs_is_ringed_and_its_share_given():
     rings = [line for line in top.get_lines() if line.get_marker() == "o" and line.get_markerfacecolor() == "none"]
     assert len(rings) == 1 and list(rings[0].get_xdata()) == [0.05]
     assert "ct at rho = 0.05 (16 %)" in rates.get_xlabel().replace("\n", " ")
+
+
+@pytest.mark.parametrize("dts, scale", [([0.001, 0.002], "linear"), ([0.00025, 0.001, 0.004], "log")])
+def test_a_dt_axis_is_logarithmic_only_over_a_decade(dts, scale):
+    setting = dict(P.SETTING, dt=dts)
+    block = pd.concat([P.table([P.point("ct", 0.1, settled=40, triggers=1000.0, dt=d),
+                                P.point("adaptive", settled=40, triggers=20.0, dt=d)]) for d in dts])
+    fig = plots.parameter_curves(block, "dt", setting)
+    renderer = drawn(fig)
+    top, rates = fig.axes[:2]
+    assert top.get_xscale() == rates.get_xscale() == scale
+    assert [float(v) for v, _ in labelled_ticks(rates, renderer, "x")] == dts

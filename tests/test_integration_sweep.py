@@ -79,7 +79,11 @@ def test_summary_counts_each_cause_after_the_other_columns(swept):
     assert summary.loc["adaptive", "diverged_state_count"] == 0
     assert summary.loc["open_loop", "diverged_step_rate"] == 0
     columns = list(swept["rk4"].summary.columns)
-    assert columns[-4:] == ["diverged_step_count", "diverged_step_rate", "diverged_state_count", "diverged_state_rate"]
+    # After the other columns, and before the flagged runs' (issue 37), which come last.
+    causes = columns.index("diverged_step_count")
+    assert columns[causes:causes + 4] == ["diverged_step_count", "diverged_step_rate", "diverged_state_count",
+                                          "diverged_state_rate"]
+    assert columns[causes + 4] == "flagged_count"
 
 
 def test_the_report_says_rerun_before_anything_about_the_mechanism(swept):

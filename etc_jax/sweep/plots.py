@@ -325,8 +325,18 @@ def _thin_labels(ax, ticks, fontsize=None):
 
 
 def _dt_axis(ax, dts):
-    """A log axis of time steps, ticked at the steps that were run (`_ticks_at`)."""
-    ax.set_xscale("log")
+    """An axis of time steps, ticked at the steps that were run (`_ticks_at`):
+    logarithmic where they span a decade or more, else linear (a log axis over less
+    than a decade shows no more than a linear one, and reads as if it did)."""
+    dts = np.asarray(dts, float)
+    dts = dts[np.isfinite(dts) & (dts > 0)]
+    if dts.size and dts.max() >= 10 * dts.min():
+        ax.set_xscale("log")
+    else:
+        ax.set_xscale("linear")
+        if dts.size:
+            pad = 0.08 * (dts.max() - dts.min() or dts.max())
+            ax.set_xlim(dts.min() - pad, dts.max() + pad)
     _ticks_at(ax, dts)
 
 
@@ -642,6 +652,9 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
         for (name, mech), _ in _series(block, x, setting["grid_columns"]):
             variants.setdefault(mech, {})[name] = None
     shade = {name: c for mech, names in variants.items() for name, c in zip(names, _shades(colour[mech], len(names)))}
+    # A curve that never settles in a panel is grey there, each curve its own grey (its
+    # markers and rates stay its own), the same in every panel.
+    grey_of = {name: str(round(0.35 + 0.07 * (k % 6), 2)) for k, name in enumerate(shade)}
     # The curves' legend is the figure's, below the panels (in a panel it covered
     # curves); a panel keeps the legend of its reference lines, whose labels are its own.
     curve_handles = {}
@@ -670,7 +683,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             # A curve that never settles in this panel is grey and dotted: drawn in its
             # colour it was the lowest, best-looking curve.
             never = bool((group["settled_rate"] == 0).all())  # agent tables have no counts
-            c = NEVER_COLOUR if never else shade[name]
+            c = grey_of[name] if never else shade[name]
             line = dict(color=c, lw=1.0, ls=":") if never else dict(color=c, lw=1.2)
             gx, gy = broken_curve(group[x], group[f"{column}_median"], group["diverged_rate"])
             lo = np.where(np.isnan(gy), np.nan, group[f"{column}_ci_low"])
@@ -701,8 +714,8 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
                 bad_x.extend(np.asarray(gx, float)[bad])
             elif drawn[name]:
                 absent.append(name)
-            bottom.plot(gx, group["settled_rate"], color=shade[name], marker="o", ms=3.5, lw=1.0)
-            bottom.plot(gx, group["diverged_rate"], color=shade[name], marker="x", ms=4, lw=1.0, ls=":")
+            bottom.plot(gx, group["settled_rate"], color=c, marker="o", ms=3.5, lw=1.0)
+            bottom.plot(gx, group["diverged_rate"], color=c, marker="x", ms=4, lw=1.0, ls=":")
         if bad_x:
             shaded_any = True
             columns = np.asarray(block[x].dropna().unique(), float)
@@ -767,7 +780,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             handle.set_label(f"{name} (not drawn: more than {100 * MAJORITY:.0f} % diverged at every point)")
     for name, handle in curve_handles.items():
         if not ever_settles.get(name, True):  # grey wherever it is drawn: so in the legend
-            handle.set_color(NEVER_COLOUR)
+            handle.set_color(grey_of[name])
             handle.set_linestyle(":")
             handle.set_label(handle.get_label() + " (never settles)")
     handles = list(curve_handles.values())
