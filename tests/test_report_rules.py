@@ -148,7 +148,7 @@ def test_a_threshold_that_never_settles_on_the_grid_is_told_lower_rho_and_locate
     summary = P.table([P.point("ct", r, settled=0, triggers=100 / r, final_error=0.05) for r in (0.05, 0.1)]
                       + [P.point("adaptive", settled=40, triggers=12.0), P.point("open_loop", triggers=0.0)])
     first = opening(block_text(summary))
-    assert "ct never settles at every grid value: try a lower rho range (below 0.05) or located events" in first
+    assert "ct never settles at any grid value: try a lower rho range (below 0.05) or located events" in first
     located = opening(block_text(summary.assign(events="located")))
     assert "located events" not in located and "try a lower rho range (below 0.05)." in located
 

@@ -666,7 +666,8 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             kept = broken_curve(group[x], group[f"{column}_median"], group["diverged_rate"])[1]
             drawn[name] = drawn.get(name, False) or bool(np.isfinite(kept).any())
     shaded_label = f"more than {100 * MAJORITY:.0f} % of a drawn curve's runs diverged: no count"
-    shaded_any = flagged_any = greyed_any = False
+    shaded_any = flagged_any = False
+    greyed = set()  # curves grey in some panel
     ever_settles = {}  # curve -> whether it settles in some panel
     for b, (values, block) in enumerate(panels):
         first, col = len(rows) * (b // ncols), b % ncols  # the panel's first row of axes
@@ -766,7 +767,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
               + (_wrap(["red ring, some runs flagged at the event cap (counts include them):"]
                        + flagged_here, 65) if flagged_here else []))
         flagged_any |= bool(flagged_here)
-        greyed_any |= bool(never_here)
+        greyed.update(never_here)
         bottom.grid(alpha=0.3)
         bottom.legend(handles=[Line2D([], [], color="0.3", marker="o", ms=3.5, label="settled"),
                                Line2D([], [], color="0.3", marker="x", ls=":",
@@ -784,7 +785,8 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             handle.set_linestyle(":")
             handle.set_label(handle.get_label() + " (never settles)")
     handles = list(curve_handles.values())
-    if greyed_any:
+    # A key for the grey curves where some is in colour elsewhere (its legend entry shows the colour).
+    if any(ever_settles.get(name, False) for name in greyed):
         handles.append(Line2D([], [], color=NEVER_COLOUR, lw=1.0, ls=":", marker="o", ms=4,
                               label="grey, dotted: never settles in that panel"))
     if flagged_any:

@@ -324,6 +324,8 @@ def _never_text(mech, rows, grid, open_error):
     if where == "diverges":
         return f"{mech}{at} (diverges in most runs)"
     text = f"{mech}{at} (median e(T) {_errors_text(errors)}"
+    if np.isinf(errors).any():
+        text += ", inf where most runs diverged"
     if where == "where":
         text += f", where the open loop ends, {fmt(open_error)}: within T it does no better than no control"
     elif where == "below":
@@ -382,7 +384,8 @@ def _advice(mech, rows, mech_runs, grid, dt, open_error, events):
         if not items:
             items.append("other values of its parameters, or a longer T")
     what = "diverges in most runs" if diverges else "never settles"
-    what += " at every grid value" if _values_text(rows, grid) else ""
+    if _values_text(rows, grid):
+        what += " at every grid value" if diverges else " at any grid value"
     first = f"first {RERUN}, then " if rows.get("diverged_step_count", pd.Series(0.0)).fillna(0).sum() > 0 else ""
     return f"{mech} {what}: {first}try {_join_or(items)}."
 
