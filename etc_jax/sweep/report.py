@@ -56,7 +56,7 @@ def _paired(row, prefix, pairs):
 FLAGGED_MARK = "†"
 FLAGGED_NOTE = (f"{FLAGGED_MARK} includes runs flagged `zeno_suspected` or `event_overflow` (they reached the cap "
                 f"of located events in a grid step, so their counts measure the cap, not the rule); the "
-                f"*unflagged* column leaves them out.")
+                f"*unflagged* columns leave them out (paired differences have no such column).")
 
 
 def _flagged(row):
