@@ -20,6 +20,7 @@ import pandas as pd
 from matplotlib.colors import to_rgba
 
 import summary_reference as S
+from etc_jax.sweep import labels
 
 MAJORITY = 0.5  # README: a point where more than half of the runs diverged gets no count
 BLOCK = ["topology", "agents", "dt", "events"]
@@ -203,18 +204,18 @@ def check_sweep_figures(out: Path, plots):
     (`etc_jax.sweep.plots`), checked against those tables; the stems drawn are those
     meta.json lists. Returns the stems checked."""
     runs, agents, summary, meta = sweep_tables(out)
-    setting = plots.setting_of(meta["config"])
+    setting = labels.setting_of(meta["config"])
     seed = meta["config"]["seed"]
     figures = plots.all_figures(summary, agents, setting, seed=seed)
     figures.update(plots.channel_figures(runs))
     assert sorted(f"{s}.{e}" for s in figures for e in ("png", "svg")) == sorted(meta["figures"])
     grid = grid_columns(meta)
-    title = lambda values: plots.title_of(values, setting)  # noqa: E731
+    title = lambda values: labels.title_of(values, setting)  # noqa: E731
     for stem, fig in figures.items():
         if stem.startswith("tradeoff_"):
             keys = [k for k in BLOCK if k in summary]
             block = next(b for v, b in summary.groupby(keys, sort=False)
-                         if plots.stem_of(dict(zip(keys, v if isinstance(v, tuple) else (v,))), setting) == stem)
+                         if labels.stem_of(dict(zip(keys, v if isinstance(v, tuple) else (v,))), setting) == stem)
             check_tradeoff(fig, block)
         elif stem.endswith("_agent1_events"):
             x = stem[: -len("_agent1_events")]

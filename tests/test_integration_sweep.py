@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from etc_jax.sweep import ConfigError, parse_config, run_sweep
-from etc_jax.sweep import plots
+from etc_jax.sweep import labels
 from etc_jax.sweep.report import sweep_report
 from etc_jax.sweep.runner import config_hash
 from etc_jax.sweep.tables import summarize
@@ -108,17 +108,17 @@ def test_a_report_of_tables_from_before_the_causes_reads_as_before(swept):
     runs = result.runs.drop(columns=["diverged_cause", "unresolved_steps"])
     summary = summarize(runs, [], "adaptive", seed=1)
     assert summary["diverged_step_count"].isna().all()
-    setting = plots.setting_of(result.meta["config"])
+    setting = labels.setting_of(result.meta["config"])
     text = sweep_report(summary, runs, result.meta, setting, [])
     assert "cause" not in text and "Diverges in some runs: adaptive (3 of 3)." in text
 
 
 def test_figure_labels_name_the_cause():
     row = pd.Series(dict(diverged_rate=0.75, diverged_step_count=2.0, diverged_state_count=1.0))
-    assert plots.diverged_text(row) == "75 % diverged: step 2, state 1"
-    assert plots.diverged_text(row.drop(["diverged_step_count", "diverged_state_count"])) == "75 % diverged"
-    assert plots.diverged_text(pd.Series({**row, "diverged_state_count": 0.0})) == "75 % diverged: step"
-    assert plots.diverged_text(pd.Series({**row, "diverged_step_count": np.nan})) == "75 % diverged"
+    assert labels.diverged_text(row) == "75 % diverged: step 2, state 1"
+    assert labels.diverged_text(row.drop(["diverged_step_count", "diverged_state_count"])) == "75 % diverged"
+    assert labels.diverged_text(pd.Series({**row, "diverged_state_count": 0.0})) == "75 % diverged: step"
+    assert labels.diverged_text(pd.Series({**row, "diverged_step_count": np.nan})) == "75 % diverged"
 
 
 def test_the_step_sentence_of_an_adaptive_gain_reads_the_causes():

@@ -17,7 +17,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.text import Text
 
 import etc_jax as ej
-from etc_jax.sweep import plots
+from etc_jax.sweep import labels, plots
 from etc_jax.sweep.report import STEP_LIMIT, _step_sentence
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -545,11 +545,11 @@ def test_paired_broadcasts_leave_out_the_pairs_where_a_run_diverged():
 
 def test_figures_and_titles_name_the_event_mode_only_when_there_are_several():
     both = dict(SETTING, events=["grid", "located"], max_events_per_step=32)
-    assert plots.block_title("g", 4, 0.001, SETTING, "grid") == "g, N = 4"
-    assert plots.block_title("g", 4, 0.001, both, "located") == "g, N = 4, located events"
-    assert plots.block_stem("g", 4, 0.001, both, "located") == "tradeoff_g_N4_located"
-    assert "grid and located events (at most 32 per step)" in plots.setting_line(both)
-    assert "events" not in plots.setting_line(SETTING)
+    assert labels.block_title("g", 4, 0.001, SETTING, "grid") == "g, N = 4"
+    assert labels.block_title("g", 4, 0.001, both, "located") == "g, N = 4, located events"
+    assert labels.block_stem("g", 4, 0.001, both, "located") == "tradeoff_g_N4_located"
+    assert "grid and located events (at most 32 per step)" in labels.setting_line(both)
+    assert "events" not in labels.setting_line(SETTING)
     # One panel per mode: a table with both modes gives two columns of panels.
     summary = pd.concat([synthetic_summary().assign(events=m) for m in ("grid", "located")])
     fig = plots.parameter_curves(summary, "rho", both)

@@ -214,11 +214,11 @@ def test_the_report_tables_show_the_recomputed_numbers(sweep):
     # from runs.csv: rates and Wilson intervals in percent, medians with their
     # bootstrap intervals, e(T), the paired differences and their pairs.
     import doc_blocks
-    from etc_jax.sweep import plots, report
+    from etc_jax.sweep import labels, report
 
     runs, summary = written(sweep)
     meta = json.loads((sweep / "meta.json").read_text())
-    text = report.sweep_report(summary, runs, meta, plots.setting_of(meta["config"]), [])
+    text = report.sweep_report(summary, runs, meta, labels.setting_of(meta["config"]), [])
     expected = S.recompute(runs, ["rho"], "adaptive", CONFIG["seed"])
     sections = dict(part.split("\n", 1) for part in text.split("\n### ")[1:])
     for _, row in expected.iterrows():

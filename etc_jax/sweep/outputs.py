@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 import pandas as pd
 
-from . import plots
+from . import labels, plots
 from .report import sweep_report
 
 __all__ = ["SweepTables", "load_sweep", "replot", "write_figures_and_report"]
@@ -65,7 +65,7 @@ def _remove_old_figures(out: Path, keep):
 
 def write_figures_and_report(out: Path, runs, agents, summary, meta) -> list[str]:
     """Draw every figure (PNG and SVG) and write REPORT.md into `out`; the figure file names."""
-    setting = plots.setting_of(meta["config"])
+    setting = labels.setting_of(meta["config"])
     figures = plots.all_figures(summary, agents, setting, seed=meta["config"]["seed"])
     # A sweep with [channel] blocks: one figure per channel effect (needs runs.csv).
     figures.update(plots.channel_figures(runs))

@@ -12,9 +12,9 @@ import pandas as pd
 
 from ..reports.markdown import fmt, percent, table
 from ..reports.stats import Rate
-from ..simulator import grid_steps
-from .plots import _grid_text, blocks, point_label, setting_line, stem_of, title_of, varying_channel_columns
-from .plots import percent as percent_text
+from ..time_grid import grid_steps
+from .labels import blocks, grid_text, point_label, setting_line, stem_of, title_of, varying_channel_columns
+from .labels import percent as percent_text
 from .tables import BOOTSTRAP_RESAMPLES, partner_label
 
 __all__ = ["sweep_report", "STEP_LIMIT", "MOST"]
@@ -135,7 +135,7 @@ def _block_table(block, grid, reference):
 def _grid_values(rows, grid):
     parts = []
     for _, row in rows.iterrows():
-        parts.append(_grid_text(row, grid, sep=" = "))
+        parts.append(grid_text(row, grid, sep=" = "))
     return parts
 
 
