@@ -1,4 +1,4 @@
-"""`python tests/held_sweep.py ARGS`: `python -m benchmarks.sweep ARGS`, except that
+"""`python tests/held_sweep.py ARGS`: `etc-jax sweep ARGS`, except that
 after writing its first chunk file the sweep waits (a sleep, which a signal ends).
 
 Tests that interrupt a sweep once a chunk is on disk run this, so that the signal
@@ -14,7 +14,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from benchmarks import sweep  # noqa: E402
+from etc_jax.cli import run  # noqa: E402
 from etc_jax.sweep import runner  # noqa: E402
 
 write_csv = runner._atomic_csv
@@ -33,4 +33,4 @@ if __name__ == "__main__":
     # multithreaded (JAX) process to run Python before exec can deadlock.
     signal.signal(signal.SIGINT, signal.default_int_handler)
     runner._atomic_csv = write_then_wait
-    sys.exit(sweep.run(sys.argv[1:]))
+    sys.exit(run("sweep", sys.argv[1:]))

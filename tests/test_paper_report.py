@@ -1,4 +1,4 @@
-"""Smoke test of `python -m benchmarks.paper` on a tiny setting, and of the report's pieces."""
+"""Smoke test of `etc-jax paper` on a tiny setting, and of the report's pieces."""
 
 import json
 import re
@@ -6,7 +6,7 @@ import re
 import numpy as np
 import pytest
 
-from benchmarks import paper
+from etc_jax.cli import paper
 from etc_jax.reports import claims, stats
 
 FIGURES = (
@@ -43,11 +43,11 @@ def test_bad_options_are_one_line_before_anything_runs(argv, message, capsys):
         paper.parse(argv)
     assert stop.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert message in err[-1] and err[-1].startswith("python -m benchmarks.paper: error: ")
+    assert message in err[-1] and err[-1].startswith("etc-jax paper: error: ")
 
 
 def test_the_conditioning_command_checks_its_horizon_first(capsys):
-    from benchmarks import conditioning
+    from etc_jax.cli import conditioning
 
     for T, message in (("0.5", "--T must be at least 1 s"), ("1e9", "--T: T / dt = 1000000000.0 / 0.001 is")):
         with pytest.raises(SystemExit):
