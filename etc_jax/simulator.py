@@ -380,22 +380,24 @@ def _common_batch(a, b, what="the mechanism parameters"):
     return a if a is not None else b
 
 
+@functools.cache  # at most once per process, whatever the warning filters say
 def _hint_host_devices():
-    """A one-time hint (a warning, shown once per process by the default filter)
-    when JAX runs on one CPU device on a multi-core machine."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
+    """A one-time hint (a warning, one line naming the call) when JAX runs on one
+    CPU device on a multi-core machine and nobody chose the device count."""
+    # Chosen: by use_host_devices(n) or jax_num_cpu_devices (the commands call
+    # use_host_devices() first), by environment variables (e.g. a Dask worker's
+    # share of the cores), or nothing to choose on one core.
+    if jax.config.jax_num_cpu_devices != -1 or sharding.default_host_devices() is None:
+        return
     devices = jax.local_devices()
-    # No hint where the user has chosen a device count (environment variables,
-    # e.g. a Dask worker's share of the cores).
-    chosen = sharding.default_host_devices() in (None, 1)
-    if cores > 1 and not chosen and len(devices) == 1 and devices[0].platform == "cpu":
+    if len(devices) == 1 and devices[0].platform == "cpu":
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # not on Linux
+            cores = os.cpu_count() or 1
         warnings.warn(
-            f"etc_jax runs on one CPU device but {cores} cores are available; call "
-            f"etc_jax.use_host_devices() before JAX's first computation to use them "
-            f"(README, 'Devices')", HostDevicesHint, stacklevel=2)
+            f"etc_jax runs on one CPU device of {cores} cores: call etc_jax.use_host_devices() before "
+            f"JAX's first computation to use them all", HostDevicesHint, stacklevel=3)
 
 
 class HostDevicesHint(UserWarning):
