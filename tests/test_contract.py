@@ -16,7 +16,7 @@ import pytest
 import etc_jax as ej
 from etc_jax.mechanisms import BaselineControlled, measurement_error, sampled_errors
 from etc_jax.sweep import ConfigError, parse_config, run_sweep
-from etc_jax.sweep.runner import config_hash
+from etc_jax.sweep.runner import config_hash, resume_key
 
 import reference as ref
 from test_hand_steps import DT, K, L, V, V0, X, X0, run_reference, scenario
@@ -221,14 +221,15 @@ def test_the_resume_hash_covers_each_plugin_source(tmp_path, monkeypatch):
     source.write_text(rule.format(level=0.1))
     config = parse_config({"name": "h", "topology": {"family": "paper:G1"},
                            "mechanism": [{"kind": "hashed_rule:HashedRule"}]}, source="h.toml")
-    before = config_hash(config)
-    assert config_hash(config) == before
+    before, own = resume_key(config), config_hash(config)
+    assert resume_key(config) == before
     source.write_text(rule.format(level=0.2))
-    assert config_hash(config) != before
+    assert resume_key(config) != before
     # Located runs round differently with and without `use_loop_kernels` (the conftest's).
-    after = config_hash(config)
+    after = resume_key(config)
     monkeypatch.setenv("XLA_FLAGS", "")
-    assert config_hash(config) != after
+    assert resume_key(config) != after
+    assert config_hash(config) == own  # the config's own hash: the config alone
 
 
 # -- errors -------------------------------------------------------------------------------

@@ -230,6 +230,6 @@ def test_command_line_with_two_workers(one_process, compile_cache, tmp_path):
                           text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert f"dist: {8 * 3} runs" in proc.stdout
-    meta = pd.read_json(out / "meta.json", typ="series")
+    meta = pd.read_json(out / "run.json", typ="series")  # how the run went
     assert meta["executor"]["kind"] == "dask" and meta["executor"]["workers"] == 2
     assert_same_tables(one_process, tables_of(out))

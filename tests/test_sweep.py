@@ -1,6 +1,7 @@
 """The sweep runner: config errors, common random numbers, chunk-size invariance,
 resume after a crash (also after kill -9), tables and plots."""
 
+import hashlib
 import json
 import os
 import shutil
@@ -14,6 +15,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+import etc_jax as ej
 from etc_jax.sweep import ConfigError, check_default_gains, load_config, parse_config, report, run_sweep, runner
 from etc_jax.sweep.tables import AGENT_COLUMNS, RUN_COLUMNS
 
@@ -271,14 +273,16 @@ def test_tables_have_the_documented_columns_and_rows(reference_run):
     assert (summary["events"] == "grid").all()
     assert (summary["zeno_suspected_rate"] == 0).all() and (summary["event_overflow_total"] == 0).all()
     meta = json.loads((reference_run.out_dir / "meta.json").read_text())
-    for key in ("config", "versions", "devices", "dtype", "git_commit", "wall_seconds", "scenarios_per_second"):
-        assert key in meta
-    # The first run's report gives the time to the tables (it is written before the
-    # figures are done); meta.json the whole run's too.
-    assert 0 < meta["tables_seconds"] <= meta["wall_seconds"]
-    report = (reference_run.out_dir / "REPORT.md").read_text()
-    assert f"{meta['tables_seconds']:.0f} s wall time to the tables, before the figures and this report" in report
+    assert set(meta) == {"config", "config_file", "config_hash", "source_version", "dtype", "scenarios", "figures"}
     assert meta["scenarios"] == len(runs)
+    # How the run went: run.json (not committed), the report says where.
+    run = json.loads((reference_run.out_dir / "run.json").read_text())
+    for key in ("versions", "devices", "git_commit", "wall_seconds", "scenarios_per_second", "source", "resume_key"):
+        assert key in run
+    assert 0 < run["tables_seconds"] <= run["wall_seconds"]
+    assert run["source"].startswith(ej.__version__) and meta["source_version"] == ej.__version__
+    report = (reference_run.out_dir / "REPORT.md").read_text()
+    assert f"with etc-jax {ej.__version__}; the commit" in report and "run.json" in report
 
 
 def test_runs_agree_with_a_direct_simulation(reference_run):
@@ -574,9 +578,16 @@ def test_git_state_says_when_the_package_differs_from_its_commit(tmp_path):
     assert runner.git_state(outside) == (None, None)
 
 
-def test_report_says_when_a_run_came_from_a_modified_package(reference_run):
-    meta = json.loads((reference_run.out_dir / "meta.json").read_text())
-    assert "git_modified" in meta
-    for modified, said in ((False, False), (True, True), (None, False)):
-        line = report._run_line(dict(meta, git_commit="0123456789abcdef", git_modified=modified))
-        assert line.endswith("; git 0123456789" + (" with uncommitted changes to the package" if said else "") + ".")
+def test_the_committed_files_are_the_same_at_every_rerun(reference_run, tmp_path):
+    # A rerun (here from scratch, elsewhere) writes meta.json and REPORT.md byte for
+    # byte alike: nothing in them changes with the time, machine or commit. The
+    # config's own hash is the same whatever the source; the resume key covers it.
+    again = run_sweep(tiny(), tmp_path, progress=False)
+    for name in ("meta.json", "REPORT.md", "summary.csv"):
+        assert (tmp_path / name).read_bytes() == (reference_run.out_dir / name).read_bytes(), name
+    meta = json.loads((tmp_path / "meta.json").read_text())
+    content = json.dumps({"config": tiny().as_dict()}, sort_keys=True).encode()
+    assert meta["config_hash"] == hashlib.sha256(content).hexdigest()[:16]
+    assert f"(hash `{meta['config_hash']}`, of the config alone)" in (tmp_path / "REPORT.md").read_text()
+    assert again.meta["resume_key"] != meta["config_hash"]
+    assert (tmp_path / "chunks" / again.meta["resume_key"]).is_dir()

@@ -39,7 +39,7 @@ from .outputs import write_figures_and_report
 from .plan import (build_channel, call_key, chunk_ranges, group_chunk, mechanism_parameters, pack_calls, plan,
                    sample_parts)
 
-__all__ = ["run_sweep", "SweepResult", "SweepInterrupted", "config_hash"]
+__all__ = ["run_sweep", "SweepResult", "SweepInterrupted", "config_hash", "resume_key"]
 
 _PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
@@ -73,16 +73,25 @@ def _plugin_digests(config: SweepConfig) -> dict:
 
 
 def config_hash(config: SweepConfig) -> str:
-    """Covers the config as run, the package's source, every plugin's source file and
+    """The config's own hash: of the config as run, alone (REPORT.md and meta.json
+    give it). The same on every machine and at every commit; what else a sweep's
+    numbers depend on is in `resume_key`."""
+    text = json.dumps({"config": config.as_dict()}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def resume_key(config: SweepConfig) -> str:
+    """The name of the folder of a sweep's chunk files, under which a rerun resumes:
+    covers the config as run, the package's source, every plugin's source file and
     the settings that choose how this process compiles a workload
     (`etc_jax.sharding.execution_settings`: whether XLA:CPU compiles loops as one
     kernel, `etc_jax.use_loop_kernels`, and the budgets that set each workload's
     share), under which located runs and some grid runs round differently, so that
-    a resumed sweep never mixes chunks of two settings."""
+    a resumed sweep never mixes chunks of two sources or settings."""
     content = {"config": config.as_dict(), "source": _source_digest(),
                "execution": sharding.execution_settings()}
     plugin_digests = _plugin_digests(config)
-    if plugin_digests:  # absent otherwise, so that configs without plugins keep their hash
+    if plugin_digests:  # absent otherwise, so that configs without plugins keep their key
         content["plugins"] = plugin_digests
     text = json.dumps(content, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -262,6 +271,8 @@ def _piece_tables(config, group, replicates, res, info, params, param_columns):
 
 
 def _environment():
+    """What this run ran on: run.json's, never a committed file's (it changes with
+    the machine, the installed versions and the commit)."""
     versions = {"python": platform.python_version()}
     for package in ("etc-jax", "jax", "jaxlib", "numpy", "pandas", "optax", "matplotlib"):
         try:
@@ -270,6 +281,7 @@ def _environment():
             versions[package] = None
     commit, modified = git_state(_PACKAGE_DIR)
     return {
+        "source": source_version(),
         "versions": versions,
         "devices": [str(d) for d in jax.devices()],
         "platform": platform.platform(),
@@ -279,6 +291,21 @@ def _environment():
         "git_modified": modified,
         "execution": sharding.execution_settings(),
     }
+
+
+def source_version() -> str:
+    """The package's version, and where it runs from a git checkout, `git describe`
+    of it (`0.1.0 (git <commit>-dirty)`: the commit, and -dirty where tracked
+    files differ from it)."""
+    from .. import __version__
+
+    try:
+        described = subprocess.run(["git", "describe", "--always", "--dirty", "--tags"], capture_output=True,
+                                   text=True, cwd=_PACKAGE_DIR, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return __version__
+    text = described.stdout.strip()
+    return f"{__version__} (git {text})" if described.returncode == 0 and text else __version__
 
 
 def git_state(directory):
@@ -315,8 +342,7 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     chunk_root = out / "chunks"
     if not resume and chunk_root.exists():
         shutil.rmtree(chunk_root)
-    digest = config_hash(config)
-    chunk_dir = chunk_root / digest
+    chunk_dir = chunk_root / resume_key(config)
     chunk_dir.mkdir(parents=True, exist_ok=True)
     grid_columns, param_columns = _columns(config)
 
@@ -404,12 +430,20 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     agents = pd.concat([pd.read_csv(a) for _, a in files], ignore_index=True)
     channel_keys = [c for c in grid_columns if c.startswith("channel_")]
     summary = tables.summarize(runs, grid_columns, config.reference, config.seed, paired_on=channel_keys)
+    # meta.json holds what the numbers are of, the same at every rerun (a committed
+    # reference stays unchanged); run.json, which git ignores, how this run went.
+    from .. import __version__
+
     meta = {
         "config": config.as_dict(),
         "config_file": config.source,
-        "config_hash": digest,
+        "config_hash": config_hash(config),
+        "source_version": __version__,
         "dtype": config.dtype,
         "scenarios": int(len(runs)),
+    }
+    run = {
+        "resume_key": chunk_dir.name,
         "chunks": len(work),
         "chunks_reused": reused,
         "calls": len(calls),
@@ -421,9 +455,10 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     _atomic_csv(runs, out / "runs.csv")
     _atomic_csv(agents, out / "agents.csv")
     _atomic_csv(summary, out / "summary.csv")
-    # The report, written with the figures, gives this; meta.json has both.
-    meta["tables_seconds"] = time.perf_counter() - started
+    run["tables_seconds"] = time.perf_counter() - started
     meta["figures"] = write_figures_and_report(out, runs, agents, summary, meta)
-    meta["wall_seconds"] = time.perf_counter() - started
+    run["wall_seconds"] = time.perf_counter() - started
     _atomic_write(out / "meta.json", lambda tmp: tmp.write_text(json.dumps(meta, indent=2, default=str)))
+    _atomic_write(out / "run.json", lambda tmp: tmp.write_text(json.dumps(run, indent=2, default=str)))
+    meta = {**meta, **run}
     return SweepResult(out, runs, agents, summary, meta)
