@@ -172,7 +172,7 @@ def test_load_sweep_returns_the_tables_and_meta(interrupted_and_resumed):
     on_disk = tables(root / "out")
     for name in ("runs", "agents", "summary"):
         pd.testing.assert_frame_equal(getattr(loaded, name), on_disk[name], obj=name)
-    assert loaded.meta["config"]["name"] == "small" and loaded.meta["chunks"] == 6
+    assert loaded.meta["config"]["name"] == "small" and loaded.meta["scenarios"] == 16 * 3
     assert len(loaded.runs) == 16 * 3 and len(loaded.agents) == 16 * 3 * 6
     with pytest.raises(ValueError, match=r"nowhere/summary.csv: not found"):
         ej.load_sweep(root / "nowhere")
