@@ -98,5 +98,5 @@ def main(argv=None, prog="etc-jax sweep"):
             meta = result.meta
             rate = meta["scenarios_per_second"]
             print(f"{config.name}: {meta['scenarios']} runs in {meta['wall_seconds']:.1f} s "
-                  f"({'%.0f scenarios/s' % rate if rate else 'all chunks reused'}) -> {result.out_dir}")
+                  f"({f'{rate:.3g} scenarios/s' if rate else 'all chunks reused'}) -> {result.out_dir}")
     return 0
