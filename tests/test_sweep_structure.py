@@ -12,9 +12,6 @@ import etc_jax.sweep
 PACKAGE = Path(etc_jax.sweep.__file__).parent
 # Private names taken from another module until that module's caller moves to the
 # public one (each: importing module, imported module, name).
-ALLOWED_PRIVATE = {("report", "plots", "_grid_text")}  # -> labels.grid_text
-
-
 def _imports(module: str, tree: ast.AST):
     """(sweep module imported, names taken from it) of every import in `tree`."""
     for node in ast.walk(tree):
@@ -75,7 +72,7 @@ def test_the_sweep_modules_import_one_another_without_a_cycle():
 
 def test_no_sweep_module_takes_a_private_name_from_another():
     _, _, private = _graph()
-    assert [p for p in private if p not in ALLOWED_PRIVATE] == []
+    assert private == []
 
 
 def test_the_checks_see_a_cycle_and_a_private_name():

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..sweep.runner import _environment
+from ..sweep.provenance import environment as run_environment
 from .battery import Battery
 from .figure import scorecard_figure
 from .protocol import TUNE_SHARE, Entry, score_case
@@ -78,7 +78,7 @@ def score(entries: list[Entry], battery: Battery, out, *, quick=False, tune=Fals
         card = pd.concat([earlier[~earlier["mechanism"].isin(labels)], card], ignore_index=True)
     board = leaderboard(card)
     mode = ("quick" if quick else "full") + (", tuned" if tune else ", given parameters")
-    environment = _environment()
+    environment = run_environment()
     meta = {"battery": battery.name, "battery_version": battery.version, "battery_hash": battery.hash,
             "mode": mode, "quick": quick, "tune": tune, "tune_share": TUNE_SHARE,
             "mechanisms": [{"label": e.label, "kind": e.kind, "parameters": dict(e.parameters)} for e in entries],

@@ -1,10 +1,12 @@
 """What a sweep's results came from: the package's source, the plugins' sources,
 the execution settings, the git commit and the machine.
 
-`config_hash` names a sweep's chunk folder (a changed config, code or setting
-never mixes with old chunks); `source_digest` is also what a Dask worker reports,
-so that the client refuses chunks computed by other code (`executor`);
-`environment` is the part of meta.json that says where the sweep ran.
+`config_hash` is the config's own hash (meta.json and REPORT.md give it);
+`resume_key` names a sweep's chunk folder (a changed config, code or setting never
+mixes with old chunks); `source_digest` is also what a Dask worker reports, so that
+the client refuses chunks computed by other code (`executor`); `environment` is
+run.json's record of where and with what the sweep ran (never a committed file's:
+it changes with the machine, the installed versions and the commit).
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from pathlib import Path
 from .. import plugins, sharding
 from .config import SweepConfig
 
-__all__ = ["PACKAGE_DIR", "source_digest", "plugin_digests", "config_hash", "git_state", "environment"]
+__all__ = ["PACKAGE_DIR", "source_digest", "plugin_digests", "config_hash", "resume_key", "git_state",
+           "source_version", "environment"]
 
 # The etc_jax package folder: its source files are hashed, its checkout's commit recorded.
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
@@ -45,16 +48,25 @@ def plugin_digests(config: SweepConfig) -> dict:
 
 
 def config_hash(config: SweepConfig) -> str:
-    """Covers the config as run, the package's source, every plugin's source file and
+    """The config's own hash: of the config as run, alone (REPORT.md and meta.json
+    give it). The same on every machine and at every commit; what else a sweep's
+    numbers depend on is in `resume_key`."""
+    text = json.dumps({"config": config.as_dict()}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def resume_key(config: SweepConfig) -> str:
+    """The name of the folder of a sweep's chunk files, under which a rerun resumes:
+    covers the config as run, the package's source, every plugin's source file and
     the settings that choose how this process compiles a workload
     (`etc_jax.sharding.execution_settings`: whether XLA:CPU compiles loops as one
     kernel, `etc_jax.use_loop_kernels`, and the budgets that set each workload's
     share), under which located runs and some grid runs round differently, so that
-    a resumed sweep never mixes chunks of two settings."""
+    a resumed sweep never mixes chunks of two sources or settings."""
     content = {"config": config.as_dict(), "source": source_digest(),
                "execution": sharding.execution_settings()}
     digests = plugin_digests(config)
-    if digests:  # absent otherwise, so that configs without plugins keep their hash
+    if digests:  # absent otherwise, so that configs without plugins keep their key
         content["plugins"] = digests
     text = json.dumps(content, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -78,8 +90,24 @@ def git_state(directory):
     return head.stdout.strip(), (bool(status.stdout.strip()) if status.returncode == 0 else None)
 
 
+def source_version() -> str:
+    """The package's version, and where it runs from a git checkout, `git describe`
+    of it (`0.1.0 (git <commit>-dirty)`: the commit, and -dirty where tracked
+    files differ from it)."""
+    from .. import __version__
+
+    try:
+        described = subprocess.run(["git", "describe", "--always", "--dirty", "--tags"], capture_output=True,
+                                   text=True, cwd=PACKAGE_DIR, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return __version__
+    text = described.stdout.strip()
+    return f"{__version__} (git {text})" if described.returncode == 0 and text else __version__
+
+
 def environment() -> dict:
-    """Versions, devices, machine, commit and execution settings, for meta.json."""
+    """Source version, versions, devices, machine, commit and execution settings,
+    for run.json."""
     import jax
 
     versions = {"python": platform.python_version()}
@@ -90,6 +118,7 @@ def environment() -> dict:
             versions[package] = None
     commit, modified = git_state(PACKAGE_DIR)
     return {
+        "source": source_version(),
         "versions": versions,
         "devices": [str(d) for d in jax.devices()],
         "platform": platform.platform(),

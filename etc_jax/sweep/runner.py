@@ -34,9 +34,9 @@ from .executor import LocalExecutor
 from .outputs import write_figures_and_report
 from .plan import (Group, build_channel, build_mechanism, call_key, chunk_ranges, group_chunk, pack_calls, plan,
                    sample_parts)
-from .provenance import config_hash, environment
+from .provenance import config_hash, environment, resume_key
 
-__all__ = ["run_sweep", "SweepResult", "SweepInterrupted", "config_hash"]
+__all__ = ["run_sweep", "SweepResult", "SweepInterrupted", "config_hash", "resume_key"]
 
 
 @dataclasses.dataclass
@@ -391,8 +391,7 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     chunk_root = out / "chunks"
     if not resume and chunk_root.exists():
         shutil.rmtree(chunk_root)
-    digest = config_hash(config)
-    chunk_dir = chunk_root / digest
+    chunk_dir = chunk_root / resume_key(config)
     chunk_dir.mkdir(parents=True, exist_ok=True)
     grid_columns, param_columns = _columns(config)
 
@@ -414,12 +413,20 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     bar.close()
 
     runs, agents, summary = _assemble(config, chunks, grid_columns)
+    # meta.json holds what the numbers are of, the same at every rerun (a committed
+    # reference stays unchanged); run.json, which git ignores, how this run went.
+    from .. import __version__
+
     meta = {
         "config": config.as_dict(),
         "config_file": config.source,
-        "config_hash": digest,
+        "config_hash": config_hash(config),
+        "source_version": __version__,
         "dtype": config.dtype,
         "scenarios": int(len(runs)),
+    }
+    run = {
+        "resume_key": chunk_dir.name,
         "chunks": len(chunks),
         "chunks_reused": len(reused),
         "calls": len(work.calls),
@@ -434,9 +441,10 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     if config.keep_events:
         events = pd.concat([pd.read_csv(c.events_path) for c in chunks], ignore_index=True)
         _atomic_write(out / EVENTS_FILE, lambda tmp: events.to_csv(tmp, index=False, compression="gzip"))
-    # The report, written with the figures, gives this; meta.json has both.
-    meta["tables_seconds"] = time.perf_counter() - started
+    run["tables_seconds"] = time.perf_counter() - started
     meta["figures"] = write_figures_and_report(out, runs, agents, summary, meta) if figures else []
-    meta["wall_seconds"] = time.perf_counter() - started
+    run["wall_seconds"] = time.perf_counter() - started
     _atomic_write(out / "meta.json", lambda tmp: tmp.write_text(json.dumps(meta, indent=2, default=str)))
+    _atomic_write(out / "run.json", lambda tmp: tmp.write_text(json.dumps(run, indent=2, default=str)))
+    meta = {**meta, **run}
     return SweepResult(out, runs, agents, summary, meta)
