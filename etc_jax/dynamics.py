@@ -26,10 +26,10 @@ with the leader's scalar state it uses the leader's. Trade-off taken: the choice
 made on the shape of x, so the simulator calls the same `f` for leader and
 followers and needs to know nothing of per-agent parameters.
 
-Pass a model as ``Scenario.from_arrays(..., dynamics=MyModel(...))``. The class
-attribute ``name`` registers it under that name for sweep configs
-(``[dynamics] model = "pendulum"``); a model outside the package is named there by
-import path, ``model = "my_module:MyModel"``.
+Pass a model as ``Scenario.from_arrays(..., dynamics=MyModel(...))``. The built-in
+models are registered under their class attribute ``name`` in `MODELS`, the names
+sweep configs write (``[dynamics] model = "pendulum"``); a model outside the package
+is named there by import path, ``model = "my_module:MyModel"``.
 """
 
 from __future__ import annotations
@@ -40,13 +40,11 @@ from typing import Any, ClassVar
 import jax.numpy as jnp
 import numpy as np
 
-from . import plugins
 from ._pytree import check_numeric, concrete, pytree_dataclass
+from .registry import Registry, subclass_of
 
 __all__ = ["Pendulum", "DoubleIntegrator", "Duffing", "VanDerPol", "Dynamics", "check_dynamics",
-           "registry", "get"]
-
-_REGISTRY: dict[str, type] = {}
+           "MODELS", "registry", "get"]
 
 
 class Dynamics:
@@ -75,17 +73,8 @@ class Dynamics:
         if missing:
             raise TypeError(f"dynamics {cls.__name__} must implement {', '.join(missing)}")
         name = cls.__dict__.get("name")
-        if name is None:
-            return
-        if not isinstance(name, str) or not name:
+        if name is not None and (not isinstance(name, str) or not name):
             raise TypeError(f"{cls.__name__}.name must be a non-empty string, got {name!r}")
-        known = _REGISTRY.get(name)
-        if known is not None and known.__qualname__ != cls.__qualname__:
-            raise ValueError(
-                f"dynamics name {name!r} of {cls.__qualname__} is already registered "
-                f"by {known.__module__}.{known.__qualname__}"
-            )
-        _REGISTRY[name] = cls
 
     def __post_init__(self):
         check_numeric(self)  # types, and lists or tuples as arrays (leaves, not nodes)
@@ -254,22 +243,19 @@ class VanDerPol(Dynamics):
         return jnp.where(mu == 0, 1.0, jnp.inf)
 
 
+MODELS: Registry[type] = Registry(
+    "dynamics model", "models", subclass_of(Dynamics), "a Dynamics subclass", "my_module:MyModel"
+).register_all({cls.name: cls for cls in (Pendulum, DoubleIntegrator, Duffing, VanDerPol)})
+
+
 def registry() -> dict[str, type]:
-    """name -> dynamics class, for every registered model."""
-    return dict(_REGISTRY)
+    """name -> dynamics class, for the built-in models."""
+    return MODELS.as_dict()
 
 
 def get(model: str) -> type:
     """The dynamics class registered under `model`, or named by "module:Class"."""
-    if plugins.is_import_path(model):
-        cls = plugins.load(model)
-        if not (isinstance(cls, type) and issubclass(cls, Dynamics)):
-            raise ValueError(f"{model!r} is not a Dynamics subclass (got {cls!r})")
-        return cls
-    if model not in _REGISTRY:
-        raise ValueError(f"unknown dynamics model {model!r}; known models: {', '.join(sorted(_REGISTRY))} "
-                         "(or name a class by import path, 'my_module:MyModel')")
-    return _REGISTRY[model]
+    return MODELS.get(model)
 
 
 def check_dynamics(dynamics):

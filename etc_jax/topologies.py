@@ -70,16 +70,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import plugins
+from .registry import Registry
 
-__all__ = ["FAMILIES", "DIRECTED_FAMILIES", "REDRAWS", "Topology", "random_topology",
+__all__ = ["FAMILIES", "DIRECTED_FAMILIES", "BUILDERS", "DIRECTED_BUILDERS", "REDRAWS", "Topology", "random_topology",
            "random_topologies", "is_connected", "reached_from_leader", "check_builder",
            "prefers_edge_list", "edge_list_width", "EDGE_LIST_MIN_AGENTS", "EDGE_LIST_MAX_DENSITY"]
 
-FAMILIES = ("erdos_renyi", "geometric", "small_world", "ring", "path", "star", "random_tree")
 # Families whose parameter p matters; the others ignore it.
 USES_P = ("erdos_renyi", "geometric", "small_world")
-# Families that can be drawn directed.
-DIRECTED_FAMILIES = ("erdos_renyi", "geometric", "small_world", "random_tree")
 # Candidates drawn before falling back to repairing a disconnected graph.
 REDRAWS = 8
 # Directed geometric graphs: probability of each direction of a pair within range.
@@ -198,7 +196,11 @@ def _random_tree(u, n, p, neighbours):
     return _from_edges(n, label[child], label[parent])
 
 
-_BUILDERS = {
+# The families by name, each an adjacency builder from uniforms; an import path names
+# a builder from a key instead (the module docstring), resolved by `BUILDERS.get`.
+BUILDERS: Registry = Registry(
+    "topology family", "families", callable, "a callable topology builder", "my_graphs:build"
+).register_all({
     "erdos_renyi": _erdos_renyi,
     "geometric": _geometric,
     "small_world": _small_world,
@@ -206,20 +208,13 @@ _BUILDERS = {
     "path": _path,
     "star": _star,
     "random_tree": _random_tree,
-}
-
-
-def _plugin_builder(family):
-    """The builder named by import path, as a callable; a ValueError if it is not one."""
-    builder = plugins.load(family)
-    if not callable(builder):
-        raise ValueError(f"{family!r} is not a callable topology builder (got {builder!r})")
-    return builder
+})
+FAMILIES = BUILDERS.names()
 
 
 def _plugin_candidates(family, key, n, p, neighbours):
     """REDRAWS adjacency candidates of a plugin family, made undirected and 0/1."""
-    build = _plugin_builder(family)
+    build = BUILDERS.get(family)
     keys = jax.random.split(key, REDRAWS)
     raw = jax.vmap(lambda k: jnp.asarray(build(k, n, p, neighbours)))(keys)
     return jax.vmap(lambda a: _symmetric((a > 0) | (a.T > 0)))(raw)
@@ -227,7 +222,7 @@ def _plugin_candidates(family, key, n, p, neighbours):
 
 def check_builder(family, n_agents, p, neighbours):
     """Trace a plugin builder once (no compute) and check what it returns."""
-    build = _plugin_builder(family)
+    build = BUILDERS.get(family)
     try:
         out = jax.eval_shape(lambda k: jnp.asarray(build(k, n_agents, p, neighbours)), jax.random.key(0))
     except Exception as err:  # noqa: BLE001 - any failure of user code, reported in one line
@@ -318,12 +313,16 @@ def _random_tree_directed(u, n, p, neighbours, root):
     return jnp.zeros((n, n), jnp.float32).at[label[child], label[parent]].set(1.0)
 
 
-_DIRECTED_BUILDERS = {
+DIRECTED_BUILDERS: Registry = Registry(
+    "directed topology family", "families", callable, "a callable topology builder", "my_graphs:build"
+).register_all({
     "erdos_renyi": _erdos_renyi_directed,
     "geometric": _geometric_directed,
     "small_world": _small_world_directed,
     "random_tree": _random_tree_directed,
-}
+})
+# Families that can be drawn directed.
+DIRECTED_FAMILIES = DIRECTED_BUILDERS.names()
 
 
 def _directed_uniforms(family, n, neighbours):
@@ -368,7 +367,7 @@ def _random_digraph(key, family, n, p, neighbours, weights, informed, leader_wei
     pinning = jnp.zeros((n,), jnp.float32).at[chosen_agents].set(leader_w)
     pinned = pinning > 0
 
-    build = _DIRECTED_BUILDERS[family]
+    build = DIRECTED_BUILDERS.get(family)
     root = chosen_agents[0]
     candidates = jax.vmap(lambda v: build(v, n, p, neighbours, root))(u_graph.reshape(REDRAWS, per_candidate))
     reachable = jax.vmap(lambda a: jnp.all(reached_from_leader(a, pinned)))(candidates)
@@ -404,7 +403,7 @@ def random_topology(key, family: str, n_agents: int, *, p=0.5, neighbours: int =
         # Keys of their own, so that the built-in families' streams stay as they were.
         candidates = _plugin_candidates(family, jax.random.fold_in(key, 1), n, p, neighbours)
     else:
-        build = _BUILDERS[family]
+        build = BUILDERS.get(family)
         candidates = jax.vmap(lambda v: build(v, n, p, neighbours))(u_graph.reshape(REDRAWS, per_candidate))
     connected = jax.vmap(is_connected)(candidates)
     any_connected = jnp.any(connected)

@@ -268,7 +268,10 @@ def test_an_unhashable_option_and_an_annotated_kind():
         def trigger_function(self, sc, s, since):
             return measurement_error(s)
     assert "kind" not in {f.name for f in dataclasses.fields(Annotated)}
-    assert ej.mechanisms.get("annotated_kind") is Annotated
+    # Defining a class registers nothing: only the package's own rules are config names.
+    with pytest.raises(ValueError, match=r"unknown mechanism kind 'annotated_kind'; known kinds: adaptive"):
+        ej.mechanisms.get("annotated_kind")
+    assert ej.mechanisms.MECHANISMS.register("annotated_kind", Annotated).get("annotated_kind") is Annotated
 
 
 def test_dynamics_subclass_is_a_pytree_and_needs_f_and_lipschitz():

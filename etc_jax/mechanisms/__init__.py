@@ -1,8 +1,10 @@
 """Event-triggering mechanisms: one module per rule, one interface (see `base`).
 
-`registry()` maps each `kind` name (as used in sweep configs) to its class; it
-imports every module of this folder, so a new rule needs only its own file. A
-rule outside the package is named by import path, "my_module:MyRule" (`get`).
+`MECHANISMS` is the registry of the built-in rules, each under its `kind` (the
+name sweep configs write), listed explicitly below: a new built-in rule is its own
+file plus one line here. A rule outside the package is named by import path,
+"my_module:MyRule" (`get`); a class with a `kind` that is not registered is not a
+config name.
 
 Everything a rule of one's own needs is exported here: the base classes
 (`Mechanism`, `BaselineControlled`, `AbsoluteFloor`, `AdaptiveProtocol`, `Dwell`),
@@ -11,7 +13,6 @@ the `Tradeoff` declaration, the `Snapshot` a trigger sees, the held-value and st
 (`baseline_control`, `spectral_gain`) and `static_field` for a fixed option.
 """
 
-from .. import plugins
 from .._pytree import static_field
 from ._absolute_floor import AbsoluteFloor
 from ._baseline import (
@@ -27,7 +28,7 @@ from ._baseline import control as baseline_control
 from .adaptive import AdaptiveETM, AdaptiveProtocol, AdaptiveState, HeldPosition, position_error
 from .adaptive_local import AdaptiveLocalETM
 from ._dwell import Dwell
-from .base import Mechanism, Snapshot, Tradeoff, missing_members, registry, relative_error
+from .base import Mechanism, Snapshot, Tradeoff, missing_members, relative_error
 from .constant_threshold import ConstantThresholdETM
 from .continuous import Continuous
 from .dynamic import DynamicETM
@@ -37,20 +38,24 @@ from .open_loop import OpenLoop
 from .periodic import Periodic
 from .petc import PETC
 from .time_regularised import TimeRegularisedETM
+from ..registry import Registry, subclass_of
+
+_BUILT_IN = (AdaptiveETM, AdaptiveLocalETM, ConstantThresholdETM, Continuous, DynamicETM,
+             DynamicRegularisedETM, ExponentialETM, OpenLoop, Periodic, PETC, TimeRegularisedETM)
+
+MECHANISMS: Registry[type] = Registry(
+    "mechanism kind", "kinds", subclass_of(Mechanism), "a Mechanism subclass", "my_module:MyRule"
+).register_all({cls.kind: cls for cls in _BUILT_IN})
 
 
 def get(kind: str) -> type:
     """The mechanism class registered under `kind`, or named by "module:Class"."""
-    if plugins.is_import_path(kind):
-        cls = plugins.load(kind)
-        if not (isinstance(cls, type) and issubclass(cls, Mechanism)):
-            raise ValueError(f"{kind!r} is not a Mechanism subclass (got {cls!r})")
-        return cls
-    known = registry()
-    if kind not in known:
-        raise ValueError(f"unknown mechanism kind {kind!r}; known kinds: {', '.join(sorted(known))} "
-                         "(or name a class by import path, 'my_module:MyRule')")
-    return known[kind]
+    return MECHANISMS.get(kind)
+
+
+def registry() -> dict[str, type]:
+    """kind name -> class, for the built-in rules."""
+    return MECHANISMS.as_dict()
 
 
 __all__ = [
@@ -68,6 +73,7 @@ __all__ = [
     "ExponentialETM",
     "GAIN_MARGIN",
     "HeldPosition",
+    "MECHANISMS",
     "Mechanism",
     "OpenLoop",
     "PETC",

@@ -28,9 +28,10 @@ The simulator calls only these methods:
 each agent's last broadcast. Every method is pure and must be branch-free in
 traced values (use `jnp.where`), since it runs inside one `lax.scan` under `vmap`.
 
-A subclass that sets a class attribute `kind` is a rule: it is registered under
-that name (sweep configs name it, or name any class by import path,
-"my_module:MyRule"), and it must implement `broadcast`, `trigger_function` and
+A subclass that sets a class attribute `kind` is a rule: `kind` is its name in
+tables and, for the built-in rules, the name sweep configs write (the package
+registers those explicitly, `etc_jax.mechanisms.MECHANISMS`; any other class is
+named by import path, "my_module:MyRule"), and it must implement `broadcast`, `trigger_function` and
 `derivatives` (inheriting them counts), else a TypeError at class definition names
 what is missing. A subclass without `kind` is a base for other rules (like
 `BaselineControlled`); constructing one that still lacks a member is the same
@@ -54,7 +55,7 @@ import numpy as np
 
 from .._pytree import array_module, check_numeric, concrete, pytree_dataclass
 
-__all__ = ["Mechanism", "Snapshot", "Tradeoff", "TRADEOFF_SCALES", "relative_error", "received", "registry",
+__all__ = ["Mechanism", "Snapshot", "Tradeoff", "TRADEOFF_SCALES", "relative_error", "received",
            "missing_members"]
 
 # Class-level settings of a rule, never dataclass fields (even when annotated).
@@ -80,8 +81,6 @@ class Tradeoff(NamedTuple):
     high: float
     scale: str = "log"
 
-_REGISTRY: dict[str, type] = {}
-_MISSING: dict[type, tuple] = {}  # class -> its unimplemented members (a cache)
 
 
 class Snapshot(NamedTuple):
@@ -153,13 +152,6 @@ class Mechanism:
             raise TypeError(
                 f"mechanism {cls.__name__} (kind {kind!r}) must implement {', '.join(missing)}"
             )
-        known = _REGISTRY.get(kind)
-        if known is not None and known.__qualname__ != cls.__qualname__:
-            raise ValueError(
-                f"mechanism kind {kind!r} of {cls.__qualname__} is already registered "
-                f"by {known.__module__}.{known.__qualname__}"
-            )
-        _REGISTRY[kind] = cls
 
     def __post_init__(self):
         missing = missing_members(type(self))
@@ -340,25 +332,9 @@ def _own_fields_first(cls):
 
 def missing_members(cls) -> tuple[str, ...]:
     """The members marked `abc.abstractmethod` that `cls` does not implement."""
-    missing = _MISSING.get(cls)
-    if missing is None:
-        fields = getattr(cls, "__dataclass_fields__", {})
-        missing = _MISSING[cls] = tuple(sorted(
-            name for name in dir(cls)
-            if name not in fields and getattr(getattr(cls, name, None), "__isabstractmethod__", False)
-        ))
-    return missing
+    fields = getattr(cls, "__dataclass_fields__", {})
+    return tuple(sorted(
+        name for name in dir(cls)
+        if name not in fields and getattr(getattr(cls, name, None), "__isabstractmethod__", False)
+    ))
 
-
-def registry() -> dict[str, type]:
-    """kind name -> mechanism class, for every module in this folder (and any rule
-    with a `kind` defined elsewhere and already imported)."""
-    import importlib
-    import pkgutil
-
-    from . import __path__ as package_path
-
-    for info in pkgutil.iter_modules(package_path):
-        if not info.name.startswith("_") and info.name != "base":
-            importlib.import_module(f"{__package__}.{info.name}")
-    return dict(_REGISTRY)
