@@ -33,7 +33,7 @@ from ._pytree import concrete, pytree_dataclass, static_field
 from .dynamics import Pendulum, check_dynamics
 
 __all__ = ["Scenario", "EdgeLaplacian", "Switching", "check_graph", "check_edges", "default_float",
-           "dynamics_gain_problem", "SWITCHING_ORDERS", "DIRECTED_SWITCHING_GAIN_PROBLEM"]
+           "SWITCHING_ORDERS"]
 
 
 def default_float():
@@ -215,10 +215,7 @@ class Scenario:
     for a model's parameter with one value per follower.
 
     `directed`: the Laplacian may be non-symmetric (L_ij < 0: agent i receives
-    from j). `default_gain_problem`: why the baseline controller's spectral default
-    gain is not available for these dynamics ("" when it is), found on concrete
-    values by `from_arrays`, so that a rule asking for that gain inside a trace can
-    say so before anything runs.
+    from j).
 
     `laplacian` may instead be an `EdgeLaplacian` (`from_edges`); which one is part
     of the pytree's structure, so code dispatching on it is not a traced branch.
@@ -247,7 +244,6 @@ class Scenario:
     dynamics: Any = Pendulum()
     switching: Any = None
     directed: bool = static_field(False)
-    default_gain_problem: str = static_field("")
     dense_product: str = static_field("matmul")
 
     @property
@@ -435,8 +431,7 @@ class Scenario:
             for name, value in arrays.items()
         }
         dyn = _dynamics_leaves(dynamics, n, batch, dtype)
-        return cls(dynamics=dyn, directed=directed,
-                   default_gain_problem=dynamics_gain_problem(dyn, batch), **out)
+        return cls(dynamics=dyn, directed=directed, **out)
 
 
     @classmethod
@@ -513,10 +508,8 @@ class Scenario:
                               dwell=_device(np.broadcast_to(dw, lead), dtype),
                               key=jnp.asarray(keys, jnp.uint32), order=order)
         dyn = _dynamics_leaves(dynamics, n, batch, dtype)
-        problem = dynamics_gain_problem(dyn, batch) or _switching_gain_problem(lap4, pin3, eps, directed,
-                                                                                batch is not None)
         return cls(laplacian=laps[0], pinning=pins[0], dynamics=dyn, switching=switching, directed=directed,
-                   default_gain_problem=problem, **states)
+                   **states)
 
     @classmethod
     def from_edges(cls, *, edges, weights, pinning, x, v, leader_x, leader_v, directed=False,
@@ -582,8 +575,7 @@ class Scenario:
             directed=bool(directed),
         )
         dyn = _dynamics_leaves(dynamics, n, batch, dtype)
-        return cls(laplacian=laplacian, dynamics=dyn, directed=bool(directed),
-                   default_gain_problem=dynamics_gain_problem(dyn, batch), **out)
+        return cls(laplacian=laplacian, dynamics=dyn, directed=bool(directed), **out)
 
 
 def _as_edge_array(edges):
@@ -858,62 +850,6 @@ def _dynamics_leaves(dynamics, n, batch, dtype):
 
 def _field(path):
     return getattr(path[0], "name", None) if path else None
-
-
-def dynamics_gain_problem(dynamics, batch=None) -> str:
-    """Why margin * 2 rho_f / lambda_min(...) cannot serve as a default gain for
-    these dynamics: rho_f = 0 (an open loop) or no global Lipschitz constant;
-    "" when it can. Evaluated once on concrete values, per scenario (`batch`: the
-    number of scenarios along the dynamics' leading axis, None for one)."""
-    if batch is not None and jax.tree_util.tree_leaves(dynamics):
-        rho = jax.vmap(lambda d: d.lipschitz)(dynamics)
-    else:
-        rho = dynamics.lipschitz
-    rho = np.broadcast_to(np.asarray(rho, dtype=np.float64), (1,) if batch is None else (batch,))
-    model = type(dynamics).__name__
-
-    def where(b):
-        return f" in scenario {b}" if batch is not None else ""
-
-    if not np.all(np.isfinite(rho)):
-        b = int(np.argwhere(~np.isfinite(rho))[0, 0])
-        return (f"{model}'s f has no global Lipschitz constant{where(b)}, so the spectral default "
-                "gain margin * 2 rho_f / lambda_min(...) is not defined")
-    if np.any(rho <= 0):
-        b = int(np.argwhere(rho <= 0)[0, 0])
-        return (f"the Lipschitz constant rho_f of {model}'s f is {rho[b]:g}{where(b)}, so the "
-                "spectral default gain margin * 2 rho_f / lambda_min(...) would be 0 (an open loop)")
-    return ""
-
-
-# Why switching digraphs have no spectral default gain (`_switching_gain_problem`); a
-# sweep config says so before anything runs (`etc_jax.sweep.config`).
-DIRECTED_SWITCHING_GAIN_PROBLEM = ("a directed switching scenario has no common spectral default gain (each "
-                                   "digraph's condition uses its own weights P_j, which give no common Lyapunov "
-                                   "function)")
-
-
-def _switching_gain_problem(lap4, pin3, eps, directed, batched) -> str:
-    """Why the spectral default gain is not defined for these switching graphs ("" when
-    it is). The default is the largest over the graphs of each one's spectral gain,
-    margin * 2 rho_f / lambda_min(H_j + H_j^T): with V = e^T e common to every graph,
-    each graph alone must then have H_j + H_j^T positive definite, i.e. reach every
-    follower from the leader. A digraph's condition weighs each graph by its own P_j,
-    which gives no common Lyapunov function, so there is no default for digraphs."""
-    if directed:
-        return DIRECTED_SWITCHING_GAIN_PROBLEM
-    size, k_graphs, n = pin3.shape
-    scale = np.maximum(1.0, np.abs(lap4).max(axis=(2, 3)))[:, :, None, None]
-    links = (lap4 < -16 * n * eps * scale).reshape(-1, n, n).astype(np.float32)
-    reached = _reachable((pin3 > 0).reshape(-1, n), links)
-    if reached.all():
-        return ""
-    flat, missing = _first_unreached(reached)
-    b, j = divmod(flat, k_graphs)
-    where = f"scenario {b}, " if batched else ""
-    return (f"{where}graph {j} alone does not reach agents {(missing + 1).tolist()} from the leader, so "
-            "no spectral gain holds for every graph (the default is the largest over graphs of margin * "
-            "2 rho_f / lambda_min(H_j + H_j^T), defined when each graph alone reaches every follower)")
 
 
 def check_graph(laplacian, pinning, *, eps=None, directed=False, reach=True, label=None):

@@ -216,6 +216,7 @@ def simulate(
     n_steps = grid_steps(T, dt)
     # A switching scenario's dwell is a multiple of dt in both modes (switches at grid times).
     scenario.check_step(dt)
+    mechanism.check_scenario(scenario)
     method = _check_method(method, rtol, atol, max_substeps, scenario.dtype)
     if not isinstance(events, str) or events not in EVENTS:
         raise ValueError(f"events={events!r} is not an option; choose one of {EVENTS}")

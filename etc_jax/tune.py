@@ -79,6 +79,7 @@ def _loss_fn(base, scenarios, settings: TuneSettings, *, T, dt, tol, method):
     def loss(free, temperature):
         values = {name: settings.boxes[name].to_value(free[name]) for name in names}
         mech = dataclasses.replace(base, **values).prepared(n, scenarios.dtype, batch)
+        mech.check_scenario(scenarios)  # host-side, on the concrete scenarios (e.g. gain=None)
         run = jax.vmap(lambda sc, m: smooth_rollout(sc, m, dt, temperature, settings.target, tol,
                                                     n_steps=n_steps, method=method))
         metrics = run(scenarios, mech)

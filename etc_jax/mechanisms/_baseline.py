@@ -19,9 +19,14 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .. import _spectrum
+from ..scenario import EdgeLaplacian
+from ..scenario import _first_unreached as first_unreached
+from ..scenario import _reachable as reachable
 from .base import Mechanism
 
 # The default margin over the reference's sufficient gain condition (docs/model.md).
@@ -59,7 +64,7 @@ def spectral_gain(sc, margin):
     if sc.switching is not None:
         # Switching graphs: V = e^T e is common to every graph, so the gain must meet
         # each graph's bound: the largest of them (undirected only; the scenario says
-        # why there is none otherwise, see `Scenario.default_gain_problem`).
+        # why there is none otherwise, see `gain_problem`).
         if sc.directed:
             raise ValueError("spectral_gain: a directed switching scenario has no common spectral gain; "
                              "pass gain=")
@@ -77,15 +82,86 @@ def spectral_gain(sc, margin):
 
 
 def bind_gain(mechanism, sc):
-    """The mechanism with gain=None replaced by the spectral default for `sc`; a
-    ValueError asking for `gain` where the dynamics give no such default (found on
-    concrete values by `Scenario.from_arrays`, raised here while tracing)."""
+    """The mechanism with gain=None replaced by the spectral default for `sc` (defined
+    where `gain_problem(sc)` is "", which `BaselineControlled.check_scenario` checks
+    on the host before anything is traced)."""
     if mechanism.gain is not None:
         return mechanism
-    if sc.default_gain_problem:
-        raise ValueError(f"{type(mechanism).__name__}(gain=None): {sc.default_gain_problem}; "
-                         "pass an explicit positive gain=")
     return dataclasses.replace(mechanism, gain=spectral_gain(sc, mechanism.margin))
+
+
+def dynamics_gain_problem(dynamics, batch=None) -> str:
+    """Why margin * 2 rho_f / lambda_min(...) cannot serve as a default gain for
+    these dynamics: rho_f = 0 (an open loop) or no global Lipschitz constant;
+    "" when it can. Evaluated once on concrete values, per scenario (`batch`: the
+    number of scenarios along the dynamics' leading axis, None for one)."""
+    if batch is not None and jax.tree_util.tree_leaves(dynamics):
+        rho = jax.vmap(lambda d: d.lipschitz)(dynamics)
+    else:
+        rho = dynamics.lipschitz
+    rho = np.broadcast_to(np.asarray(rho, dtype=np.float64), (1,) if batch is None else (batch,))
+    model = type(dynamics).__name__
+
+    def where(b):
+        return f" in scenario {b}" if batch is not None else ""
+
+    if not np.all(np.isfinite(rho)):
+        b = int(np.argwhere(~np.isfinite(rho))[0, 0])
+        return (f"{model}'s f has no global Lipschitz constant{where(b)}, so the spectral default "
+                "gain margin * 2 rho_f / lambda_min(...) is not defined")
+    if np.any(rho <= 0):
+        b = int(np.argwhere(rho <= 0)[0, 0])
+        return (f"the Lipschitz constant rho_f of {model}'s f is {rho[b]:g}{where(b)}, so the "
+                "spectral default gain margin * 2 rho_f / lambda_min(...) would be 0 (an open loop)")
+    return ""
+
+
+# Why switching digraphs have no spectral default gain (`switching_gain_problem`); a
+# sweep config says so before anything runs (`BaselineControlled.default_gain_problem`).
+DIRECTED_SWITCHING_GAIN_PROBLEM = ("a directed switching scenario has no common spectral default gain (each "
+                                   "digraph's condition uses its own weights P_j, which give no common Lyapunov "
+                                   "function)")
+
+
+def switching_gain_problem(sc) -> str:
+    """Why the spectral default gain is not defined for the switching graphs of `sc`
+    ("" when it is). The default is the largest over the graphs of each one's spectral
+    gain, margin * 2 rho_f / lambda_min(H_j + H_j^T): with V = e^T e common to every
+    graph, each graph alone must then have H_j + H_j^T positive definite, i.e. reach
+    every follower from the leader. A digraph's condition weighs each graph by its own
+    P_j, which gives no common Lyapunov function, so there is no default for digraphs."""
+    if sc.directed:
+        return DIRECTED_SWITCHING_GAIN_PROBLEM
+    n, batched = sc.n_agents, sc.batch_size is not None
+    size = sc.batch_size or 1
+    dense = [lap.dense() if isinstance(lap, EdgeLaplacian) else lap for lap in sc.switching.laplacians]
+    lap4 = np.stack([np.broadcast_to(np.asarray(lap, np.float64), (size, n, n)) for lap in dense], axis=1)
+    pin3 = np.stack([np.broadcast_to(np.asarray(pin, np.float64), (size, n))
+                     for pin in sc.switching.pinnings], axis=1)
+    k_graphs = lap4.shape[1]
+    eps = float(np.finfo(sc.dtype).eps)
+    scale = np.maximum(1.0, np.abs(lap4).max(axis=(2, 3)))[:, :, None, None]
+    links = (lap4 < -16 * n * eps * scale).reshape(-1, n, n).astype(np.float32)
+    reached = reachable((pin3 > 0).reshape(-1, n), links)
+    if reached.all():
+        return ""
+    flat, missing = first_unreached(reached)
+    b, j = divmod(flat, k_graphs)
+    where = f"scenario {b}, " if batched else ""
+    return (f"{where}graph {j} alone does not reach agents {(missing + 1).tolist()} from the leader, so "
+            "no spectral gain holds for every graph (the default is the largest over graphs of margin * "
+            "2 rho_f / lambda_min(H_j + H_j^T), defined when each graph alone reaches every follower)")
+
+
+def gain_problem(sc) -> str:
+    """Why the spectral default gain is not defined for scenario (or batch) `sc`, ""
+    when it is: its dynamics (`dynamics_gain_problem`) or its switching graphs
+    (`switching_gain_problem`). Host-side, on concrete values."""
+    problem = dynamics_gain_problem(sc.dynamics, sc.batch_size)
+    if not problem and sc.switching is not None:
+        problem = switching_gain_problem(sc)
+    return problem
+
 
 
 def neighbour_sums(sc, s):
@@ -147,6 +223,23 @@ class BaselineControlled(Mechanism):
 
     def broadcast(self, x, v):
         return PositionVelocity(x, v)
+
+    def check_scenario(self, sc):
+        """A ValueError asking for `gain` where `gain=None` and the spectral default is
+        not defined for `sc` (`gain_problem`)."""
+        if self.gain is None:
+            problem = gain_problem(sc)
+            if problem:
+                raise ValueError(f"{type(self).__name__}(gain=None): {problem}; pass an explicit positive gain=")
+
+    @staticmethod
+    def default_gain_problem(dynamics=None, *, directed_switching=False) -> str:
+        """Why a rule with this controller and no `gain` has no spectral default for one
+        `dynamics` model, or for switching digraphs; "" when it may have one (the graphs
+        decide the rest, `check_scenario`). For checks that have no scenario yet (a
+        sweep config)."""
+        problem = "" if dynamics is None else dynamics_gain_problem(dynamics)
+        return problem or (DIRECTED_SWITCHING_GAIN_PROBLEM if directed_switching else "")
 
     def bind(self, sc):
         return bind_gain(self, sc)

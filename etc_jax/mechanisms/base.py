@@ -24,6 +24,9 @@ The simulator calls only these methods:
     min_inter_event_bound()         -> time    the rule's guaranteed smallest time between
                                                two broadcasts of one agent, or None
 
+and, on the host before anything is traced, `check_step(dt)` and `check_scenario(sc)`
+(a ValueError where the rule cannot run on that grid or that scenario).
+
 `s` is a `Snapshot` of time, states and held values; `since` is the time since
 each agent's last broadcast. Every method is pure and must be branch-free in
 traced values (use `jnp.where`), since it runs inside one `lax.scan` under `vmap`.
@@ -210,6 +213,12 @@ class Mechanism:
     def check_step(self, dt: float):
         """Raise ValueError if the rule cannot run on a grid of step dt (e.g. a period
         that is not a multiple of dt); called by `simulate` before compiling."""
+
+    def check_scenario(self, sc):
+        """Raise ValueError if the rule cannot run on scenario (or batch) `sc`, e.g. a
+        default it would compute from the scenario is not defined there (the baseline
+        controller's spectral gain); called by `simulate` on the concrete scenario
+        before compiling."""
 
     def for_agents(self, n_agents: int) -> "Mechanism":
         """This mechanism with any agent-count-dependent default filled in."""

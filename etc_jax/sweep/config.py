@@ -20,7 +20,7 @@ from .._pytree import field_names
 from ..checks import is_not_numeric
 from ..graphs import PAPER_INITIAL_RANGE
 from ..mechanisms import BaselineControlled
-from ..scenario import DIRECTED_SWITCHING_GAIN_PROBLEM, SWITCHING_ORDERS, dynamics_gain_problem
+from ..scenario import SWITCHING_ORDERS
 from ..simulator import EVENTS, MAX_EVENTS_PER_STEP, METHODS, SETTLING_TOLERANCE, grid_steps
 from ..topologies import DIRECTED_FAMILIES, FAMILIES, USES_P, check_builder
 
@@ -248,7 +248,7 @@ def _corners(drawn: dict) -> list[dict]:
 
 def check_default_gains(config: SweepConfig):
     """A ConfigError where a rule with the baseline controller and no `gain` can have
-    no spectral default margin * 2 rho_f / lambda_min(...) (`_baseline.bind_gain`)
+    no spectral default margin * 2 rho_f / lambda_min(...) (`BaselineControlled.check_scenario`)
     and the config alone shows it: dynamics whose rho_f is 0 or infinite at some
     corner of their draws, or switching digraphs. Found while binding, it was a
     traceback after other chunks had run. Not part of `parse_config`: the Lipschitz
@@ -261,16 +261,17 @@ def check_default_gains(config: SweepConfig):
     if not uses_default:
         return
     cls = dynamics_models.get(config.dynamics_model)
+    rule = uses_default[0][1].cls
     problem = ""
     for corner in _corners(config.dynamics_drawn):
-        problem = dynamics_gain_problem(cls(**{**config.dynamics_fixed, **corner}))
+        problem = rule.default_gain_problem(cls(**{**config.dynamics_fixed, **corner}))
         if problem:
             if corner:
                 problem += " (at " + ", ".join(f"dynamics.{n} = {v:g}" for n, v in corner.items()) + ")"
             break
     switching = [t.name() for t in config.topologies if t.directed and t.switching is not None]
     if not problem and switching:
-        problem = f"topology {switching[0]}: {DIRECTED_SWITCHING_GAIN_PROBLEM}"
+        problem = f"topology {switching[0]}: {rule.default_gain_problem(directed_switching=True)}"
     if problem:
         i, spec = uses_default[0]
         raise ConfigError(f"{config.source}: mechanism[{i}].gain is required ({spec.kind}): {problem}; "
