@@ -49,12 +49,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._pytree import check_numeric, concrete, pytree_dataclass
+from .checks import whole_steps
 
-__all__ = ["Channel", "LinkPlan", "Link", "Sample", "ChannelState", "prepare", "DELAY_RTOL"]
+__all__ = ["Channel", "LinkPlan", "Link", "Sample", "ChannelState", "prepare", "FIELDS"]
 
-# How close delay / dt must be to an integer (relative), as for periodic's period.
-DELAY_RTOL = 1e-9
-_FIELDS = ("delay", "dropout", "quantisation", "noise")
+# The channel's parameters, in the order tables and configs list them.
+FIELDS = ("delay", "dropout", "quantisation", "noise")
 
 
 @pytree_dataclass(kw_only=True)
@@ -75,7 +75,7 @@ class Channel:
 
     def __post_init__(self):
         check_numeric(self)
-        for name in _FIELDS:
+        for name in FIELDS:
             value = getattr(self, name)
             if np.ndim(value) > 1:
                 raise ValueError(f"Channel.{name} must be a number or one value per scenario, "
@@ -93,7 +93,7 @@ class Channel:
                 raise ValueError(f"Channel.{name} must be nonnegative, got {v}")
 
     def batch_size(self) -> int | None:
-        sizes = {name: np.shape(getattr(self, name))[0] for name in _FIELDS
+        sizes = {name: np.shape(getattr(self, name))[0] for name in FIELDS
                  if np.ndim(getattr(self, name)) == 1}
         if len(set(sizes.values())) > 1:
             detail = ", ".join(f"{k} has {b}" for k, b in sizes.items())
@@ -153,12 +153,12 @@ def prepare(channel, key, dt, n_steps, batch, dtype):
     size = channel.batch_size()
     if size is not None and size != batch:
         raise ValueError(f"the channel parameters have {size} values but the batch has {batch} scenarios")
-    values = {name: concrete(getattr(channel, name)) for name in _FIELDS}
+    values = {name: concrete(getattr(channel, name)) for name in FIELDS}
     if values["delay"] is None:
         raise ValueError("Channel.delay must be concrete (not traced): it sets the ring buffer's length")
+    steps, whole = whole_steps(values["delay"], dt)
     delay = np.asarray(values["delay"], np.float64)
-    steps = np.round(delay / dt)
-    off = np.abs(delay / dt - steps) > DELAY_RTOL * np.maximum(steps, 1)
+    off = ~whole
     if np.any(off):
         bad = delay[off] if delay.ndim else delay
         raise ValueError(f"Channel.delay must be a multiple of the step dt = {dt}, got {bad}")

@@ -30,6 +30,7 @@ import numpy as np
 from jax import lax
 
 from ._pytree import concrete, pytree_dataclass, static_field
+from .checks import whole_steps
 from .dynamics import Pendulum, check_dynamics
 
 __all__ = ["Scenario", "EdgeLaplacian", "Switching", "check_graph", "check_edges", "default_float",
@@ -195,11 +196,9 @@ class Switching:
         dwell = concrete(self.dwell)
         if dwell is None:
             return
-        ratio = np.asarray(dwell, np.float64) / dt
-        # As Periodic.period, and the rounding of a dwell time stored in float32.
-        rtol = max(1e-9, 8 * float(np.finfo(np.asarray(dwell).dtype).eps))
-        bad = np.abs(ratio - np.round(ratio)) > rtol * np.maximum(1.0, np.abs(ratio))
-        bad |= np.round(ratio) < 1
+        # The one rule of `etc_jax.checks.whole_steps` (a float32 dwell time: 8 epsilons).
+        steps, whole = whole_steps(dwell, dt)
+        bad = ~whole | (steps < 1)
         if np.any(bad):
             value = float(np.asarray(dwell).reshape(-1)[int(np.argmax(np.asarray(bad).reshape(-1)))])
             raise ValueError(f"dwell = {value:g} is not a positive multiple of dt = {dt:g} (graphs switch "

@@ -59,6 +59,7 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 from ._pytree import array_module, on_host
+from .checks import available_cores
 
 __all__ = [
     "BatchPlan",
@@ -375,10 +376,7 @@ def default_host_devices(environ=os.environ) -> int | None:
             raise ValueError(f"ETC_JAX_HOST_DEVICES must be off or a number of devices, "
                              f"got {setting!r}") from None
     else:
-        try:
-            cores = len(os.sched_getaffinity(0))
-        except AttributeError:  # not on Linux
-            cores = os.cpu_count() or 1
+        cores = available_cores()
         count = min(cores, MAX_HOST_DEVICES)
     return count if count > 1 else None
 

@@ -35,7 +35,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import os
 import warnings
 from typing import Any, NamedTuple
 
@@ -51,6 +50,7 @@ from . import metrics as _metrics
 from . import sharding
 from ._batch_last import any_in_batch, per_scenario, vmap_last
 from ._pytree import concrete, on_host
+from .checks import available_cores, is_positive_int
 from .mechanisms.base import Mechanism
 from .options import ExecutionOptions
 from .scenario import Scenario
@@ -220,8 +220,7 @@ def simulate(
     method = _check_method(method, rtol, atol, max_substeps, scenario.dtype)
     if not isinstance(events, str) or events not in EVENTS:
         raise ValueError(f"events={events!r} is not an option; choose one of {EVENTS}")
-    if (isinstance(max_events_per_step, bool) or not isinstance(max_events_per_step, (int, np.integer))
-            or max_events_per_step < 1):
+    if not is_positive_int(max_events_per_step):
         raise ValueError(f"max_events_per_step must be a positive int, got {max_events_per_step!r}")
     max_events_per_step = int(max_events_per_step)
     if events == "grid":
@@ -384,10 +383,7 @@ def _common_batch(a, b, what="the mechanism parameters"):
 def _hint_host_devices():
     """A one-time hint (a warning, shown once per process by the default filter)
     when JAX runs on one CPU device on a multi-core machine."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
+    cores = available_cores()
     devices = jax.local_devices()
     # No hint where the user has chosen a device count (environment variables,
     # e.g. a Dask worker's share of the cores).

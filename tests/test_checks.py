@@ -231,3 +231,20 @@ def test_float32_laplacians_from_jax_pass_the_row_sum_check():
     lap = jnp.diag(adj.sum(1)) - adj  # rows sum to zero only up to float32 rounding
     assert float(jnp.abs(lap.sum(1)).max()) > 0
     scenario_from(lap, np.r_[1.0, np.zeros(39)])
+
+
+def test_whole_steps_has_one_tolerance_and_is_positive_int_refuses_booleans():
+    from etc_jax.checks import STEP_RTOL, is_positive_int, whole_steps
+
+    # 0.07 / 1e-3 is 70.00000000000001 in floating point: a whole 70 steps.
+    steps, whole = whole_steps(0.07, 1e-3)
+    assert steps == 70 and whole
+    # 10.5 steps, and one part in 1e8 off (beyond STEP_RTOL = 1e-9): not whole.
+    assert not whole_steps(0.0105, 1e-3)[1]
+    assert not whole_steps(0.07 * (1 + 1e-8), 1e-3)[1] and STEP_RTOL == 1e-9
+    # A float32 dwell time is 8 float32 epsilons from its float64 value at most.
+    assert whole_steps(np.float32(0.007), 1e-3)[1]
+    np.testing.assert_array_equal(whole_steps(np.array([0.0, 0.002, 0.0025]), 1e-3)[1], [True, True, False])
+    assert [is_positive_int(v) for v in (1, np.int64(3), 0, -2, True, np.bool_(True), 2.0, "3")] == \
+        [True, True, False, False, False, False, False, False]
+

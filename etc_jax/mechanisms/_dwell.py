@@ -44,7 +44,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from .base import Mechanism
-from .periodic import MULTIPLE_RTOL
+from ..checks import STEP_RTOL
 
 # The ramp's slope (units of the trigger per second); see the module docstring.
 RAMP = 1.0
@@ -54,9 +54,9 @@ POLISH_WINDOW = 2e-3
 
 
 def step_rtol(dtype):
-    """How close tau / dt must be to a whole number to count as it: MULTIPLE_RTOL,
+    """How close tau / dt must be to a whole number to count as it: STEP_RTOL,
     or a few rounding errors of `dtype` (float32 input such as 0.005 / 0.001)."""
-    return max(MULTIPLE_RTOL, 64 * float(jnp.finfo(dtype).eps))
+    return max(STEP_RTOL, 64 * float(jnp.finfo(dtype).eps))
 
 
 class Dwell(Mechanism):

@@ -20,23 +20,19 @@ from typing import Any
 import numpy as np
 
 from .._pytree import concrete
+from ..checks import whole_steps
 from . import _baseline
 from .base import Tradeoff
 
-# How close period / dt must be to an integer (relative), to accept rounding in
-# user input such as period = 0.07, dt = 1e-3.
-MULTIPLE_RTOL = 1e-9
-
-
 def check_multiple_of_step(mechanism, name, dt):
     """A ValueError unless the time `mechanism.<name>` (every value of a batch) is
-    a whole number of steps dt, to a relative MULTIPLE_RTOL."""
+    a whole number (>= 1) of steps dt (`etc_jax.checks.whole_steps`)."""
     value = concrete(getattr(mechanism, name))
     if value is None:
         return
+    steps, whole = whole_steps(value, dt)
     value = np.asarray(value, dtype=np.float64)
-    steps = np.round(value / dt)
-    multiple = (steps >= 1) & (np.abs(value / dt - steps) <= MULTIPLE_RTOL * np.maximum(steps, 1))
+    multiple = (steps >= 1) & whole
     if not np.all(multiple):
         bad = value[~multiple] if value.ndim else value
         raise ValueError(

@@ -17,7 +17,8 @@ from pathlib import Path
 from .. import dynamics as dynamics_models
 from .. import mechanisms, plugins
 from .._pytree import field_names
-from ..checks import is_not_numeric
+from ..channel import FIELDS as channel_fields
+from ..checks import is_not_numeric, whole_steps
 from ..graphs import PAPER_INITIAL_RANGE
 from ..mechanisms import BaselineControlled
 from ..scenario import SWITCHING_ORDERS
@@ -31,7 +32,7 @@ PAPER_FAMILIES = ("paper:G1", "paper:G2")
 DTYPES = ("float32", "float64")
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
 # The keys of a [channel] block (etc_jax.Channel's fields); columns channel_<key>.
-CHANNEL_FIELDS = ("delay", "dropout", "quantisation", "noise")
+CHANNEL_FIELDS = channel_fields
 
 
 class ConfigError(ValueError):
@@ -526,8 +527,8 @@ class _Parser:
         dwell = self.number(f"{key}.dwell", raw["dwell"], positive=True)
         order = self.string(f"{key}.order", raw.get("order", "cyclic"), SWITCHING_ORDERS)
         for dt in dts:
-            steps = round(dwell / dt)
-            if steps < 1 or abs(dwell / dt - steps) > 1e-9 * max(steps, 1):  # as Scenario
+            steps, whole = whole_steps(dwell, dt)
+            if steps < 1 or not whole:  # as Scenario
                 self.fail(f"{key}.dwell", f"= {dwell} is not a multiple of dt = {dt}")
         return (graphs, dwell, order)
 
@@ -659,7 +660,7 @@ class _Parser:
     def channel(self, key, raw, dts):
         """A [channel] block: each key a number, a draw or a list (a grid axis); a
         delay (fixed, listed or a choice) must be a multiple of every dt."""
-        from ..channel import DELAY_RTOL, Channel
+        from ..channel import Channel
 
         raw = self.table(key, raw)
         self.known(key, raw, set(CHANNEL_FIELDS))
@@ -689,8 +690,7 @@ class _Parser:
             if name == "delay":
                 for d in values:
                     for dt in dts:
-                        steps = round(d / dt)
-                        if abs(d / dt - steps) > DELAY_RTOL * max(steps, 1):
+                        if not whole_steps(d, dt)[1]:
                             self.fail(where, f"= {d} is not a multiple of dt = {dt}")
         return ChannelSpec(fixed=fixed, drawn=drawn, grid=grid)
 
