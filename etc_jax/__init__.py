@@ -13,6 +13,7 @@ one kernel (`etc_jax.sharding`; the command lines call both).
 from . import sharding
 from . import mechanisms
 from .channel import Channel
+from .event_modes import Grid, Located
 from .dynamics import DoubleIntegrator, Duffing, Pendulum, VanDerPol
 from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario
 from .mechanisms import (
@@ -67,6 +68,8 @@ __all__ = [
     "G1",
     "G2",
     "G2_PRINTED",
+    "Grid",
+    "Located",
     "Mechanism",
     "OpenLoop",
     "PAPER_PINNING",

@@ -50,7 +50,8 @@ from . import metrics as _metrics
 from . import sharding
 from ._batch_last import any_in_batch, per_scenario, vmap_last
 from ._pytree import concrete, on_host
-from .checks import available_cores, is_positive_int
+from .checks import available_cores
+from .event_modes import EVENTS, MAX_EVENTS_PER_STEP, Grid, Located, event_mode
 from .mechanisms.base import Mechanism
 from .options import ExecutionOptions
 from .scenario import Scenario
@@ -72,13 +73,6 @@ __all__ = [
 ]
 
 METHODS = _methods.NAMES
-# When triggers are checked: at grid times only, or located in continuous time.
-EVENTS = ("grid", "located")
-# Located events: at most this many events per grid step and scenario; at the cap
-# the rest of the step falls back to the grid rule and the run is flagged
-# (`zeno_suspected`, `event_overflow`), so that accumulating events cannot hang
-# or slow the batch without bound.
-MAX_EVENTS_PER_STEP = 32
 # Settling: e(t) <= tol for the rest of the horizon (docs/model.md).
 SETTLING_TOLERANCE = 1e-2
 # The most grid steps of a run: step counters and event steps are int32.
@@ -156,8 +150,8 @@ def simulate(
     rtol: float | None = None,
     atol: float | None = None,
     max_substeps: int | None = None,
-    events: str = "grid",
-    max_events_per_step: int = MAX_EVENTS_PER_STEP,
+    events: str | Grid | Located = "grid",
+    max_events_per_step: int | None = None,
     record_every: int | None = None,
     tol: float = SETTLING_TOLERANCE,
     divergence_bound: float = DIVERGENCE_BOUND,
@@ -194,10 +188,11 @@ def simulate(
     draws random numbers (dropout or noise > 0), otherwise ignored; scenario r of
     a batch draws from `fold_in(key, r)` (a single scenario is r = 0).
 
-    `events`: "grid" (default) checks triggers at grid times t_k = k dt only;
-    "located" finds each trigger's instant in continuous time, with at most
-    `max_events_per_step` located events per grid step and scenario (README,
-    "Located events").
+    `events`: `Grid()` or "grid" (default) checks triggers at grid times t_k = k dt
+    only; `Located(max_per_step=32)` or "located" finds each trigger's instant in
+    continuous time, with at most `max_per_step` located events per grid step and
+    scenario (docs/semantics/located-events.md). `max_events_per_step` is the older
+    spelling of `Located(max_per_step=...)`, for the names only.
 
     `method`: "rk4" (default) or "euler", one fixed step per grid step (between
     located events, one step per interval); or "dopri5", Dormand-Prince 5(4) with
@@ -218,11 +213,9 @@ def simulate(
     scenario.check_step(dt)
     mechanism.check_scenario(scenario)
     method = _check_method(method, rtol, atol, max_substeps, scenario.dtype)
-    if not isinstance(events, str) or events not in EVENTS:
-        raise ValueError(f"events={events!r} is not an option; choose one of {EVENTS}")
-    if not is_positive_int(max_events_per_step):
-        raise ValueError(f"max_events_per_step must be a positive int, got {max_events_per_step!r}")
-    max_events_per_step = int(max_events_per_step)
+    mode = event_mode(events, max_events_per_step)
+    events = mode.name
+    max_events_per_step = mode.max_per_step if isinstance(mode, Located) else MAX_EVENTS_PER_STEP
     if events == "grid":
         # Located events need no grid alignment (e.g. a period that is not a multiple of dt).
         mechanism.check_step(dt)

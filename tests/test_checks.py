@@ -248,3 +248,17 @@ def test_whole_steps_has_one_tolerance_and_is_positive_int_refuses_booleans():
     assert [is_positive_int(v) for v in (1, np.int64(3), 0, -2, True, np.bool_(True), 2.0, "3")] == \
         [True, True, False, False, False, False, False, False]
 
+
+def test_event_modes_are_objects_and_the_names_still_work():
+    sc = ej.paper_scenario("G1", seed=0)
+    rule = ej.ConstantThresholdETM(rho=0.1)
+    by_object = ej.simulate(sc, rule, T=0.02, dt=0.01, events=ej.Located(max_per_step=4))
+    by_name = ej.simulate(sc, rule, T=0.02, dt=0.01, events="located", max_events_per_step=4)
+    np.testing.assert_array_equal(by_object.triggers, by_name.triggers)
+    np.testing.assert_array_equal(by_object.final_error, by_name.final_error)
+    with pytest.raises(ValueError, match=r"^Located.max_per_step must be a positive int, got True"):
+        ej.Located(max_per_step=True)
+    with pytest.raises(ValueError, match=r"^max_events_per_step is for events='located'"):
+        ej.simulate(sc, rule, T=0.02, dt=0.01, events=ej.Grid(), max_events_per_step=4)
+    with pytest.raises(ValueError, match=r"^events='exact' is not an option"):
+        ej.simulate(sc, rule, T=0.02, dt=0.01, events="exact")
