@@ -50,6 +50,7 @@ import numpy as np
 
 from ._pytree import check_numeric, concrete, pytree_dataclass
 from .checks import whole_steps
+from .keys import scenario_keys
 
 __all__ = ["Channel", "LinkPlan", "Link", "Sample", "ChannelState", "prepare", "FIELDS"]
 
@@ -168,7 +169,10 @@ def prepare(channel, key, dt, n_steps, batch, dtype):
              for name in ("dropout", "quantisation", "noise")}
     plan = LinkPlan(slots=int(np.max(steps)) + 1, **flags)
     if plan.dropout or plan.noise:
-        keys = _scenario_keys(key, batch)
+        if key is None:
+            raise ValueError("key is required when the channel draws random numbers (dropout or noise > 0): "
+                             "pass key=jax.random.key(seed)")
+        keys = scenario_keys(key, batch)
     else:
         keys = jnp.zeros((batch, 2), jnp.uint32)
     per = lambda a, dt_: jnp.broadcast_to(jnp.asarray(a, dt_), (batch,))  # noqa: E731
@@ -180,27 +184,6 @@ def prepare(channel, key, dt, n_steps, batch, dtype):
         key=keys,
     )
     return plan, links
-
-
-def _scenario_keys(key, batch):
-    """(batch, 2) uint32 key data: fold_in(key, r) for one key, or a batch of keys."""
-    if key is None:
-        raise ValueError("key is required when the channel draws random numbers (dropout or noise > 0): "
-                         "pass key=jax.random.key(seed)")
-    key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        data = jax.random.key_data(key)
-    elif key.dtype == jnp.uint32 and key.ndim >= 1 and key.shape[-1] == 2:
-        data = key
-    else:
-        raise ValueError(f"key must be a jax.random.key (or a batch of them), got dtype {key.dtype} "
-                         f"and shape {key.shape}")
-    if data.ndim == 1:
-        base = jax.random.wrap_key_data(data)
-        return jax.random.key_data(jax.vmap(lambda r: jax.random.fold_in(base, r))(jnp.arange(batch)))
-    if data.ndim != 2 or data.shape[0] != batch:
-        raise ValueError(f"key must be one key or one per scenario ({batch}), got {data.shape[:-1]} keys")
-    return data
 
 
 def _draws(link: Link, k, n, dtype):

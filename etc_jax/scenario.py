@@ -31,6 +31,7 @@ from jax import lax
 
 from ._pytree import concrete, pytree_dataclass, static_field
 from .checks import whole_steps
+from .keys import scenario_keys
 from .dynamics import Pendulum, check_dynamics
 
 __all__ = ["Scenario", "EdgeLaplacian", "Switching", "check_graph", "check_edges", "default_float",
@@ -489,9 +490,7 @@ class Scenario:
             if key is None:
                 raise ValueError('key is required for order="random" (the order is drawn from it): pass '
                                  "key=jax.random.key(seed)")
-            from .channel import _scenario_keys  # the channel's convention: fold_in(key, b)
-
-            data = _scenario_keys(key, size)
+            data = scenario_keys(key, size)  # fold_in(key, b), as the channel's
             stream = jax.vmap(lambda d: jax.random.key_data(
                 jax.random.fold_in(jax.random.wrap_key_data(d), SWITCHING_STREAM)))(data)
             keys = np.asarray(stream).reshape(lead + (2,))
