@@ -15,6 +15,7 @@ from . import mechanisms
 # Plots of the event log; matplotlib is imported by the functions themselves, on first use.
 from . import plots
 from .channel import Channel
+from .event_modes import Grid, Located
 from .dynamics import DoubleIntegrator, Duffing, Pendulum, VanDerPol
 from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario
 from .mechanisms import (
@@ -69,6 +70,8 @@ __all__ = [
     "G1",
     "G2",
     "G2_PRINTED",
+    "Grid",
+    "Located",
     "Mechanism",
     "OpenLoop",
     "PAPER_PINNING",

@@ -49,12 +49,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._pytree import check_numeric, concrete, pytree_dataclass
+from .checks import whole_steps
+from .keys import scenario_keys
 
-__all__ = ["Channel", "LinkPlan", "Link", "Sample", "ChannelState", "prepare", "DELAY_RTOL"]
+__all__ = ["Channel", "LinkPlan", "Link", "Sample", "ChannelState", "prepare", "FIELDS"]
 
-# How close delay / dt must be to an integer (relative), as for periodic's period.
-DELAY_RTOL = 1e-9
-_FIELDS = ("delay", "dropout", "quantisation", "noise")
+# The channel's parameters, in the order tables and configs list them.
+FIELDS = ("delay", "dropout", "quantisation", "noise")
 
 
 @pytree_dataclass(kw_only=True)
@@ -75,7 +76,7 @@ class Channel:
 
     def __post_init__(self):
         check_numeric(self)
-        for name in _FIELDS:
+        for name in FIELDS:
             value = getattr(self, name)
             if np.ndim(value) > 1:
                 raise ValueError(f"Channel.{name} must be a number or one value per scenario, "
@@ -93,7 +94,7 @@ class Channel:
                 raise ValueError(f"Channel.{name} must be nonnegative, got {v}")
 
     def batch_size(self) -> int | None:
-        sizes = {name: np.shape(getattr(self, name))[0] for name in _FIELDS
+        sizes = {name: np.shape(getattr(self, name))[0] for name in FIELDS
                  if np.ndim(getattr(self, name)) == 1}
         if len(set(sizes.values())) > 1:
             detail = ", ".join(f"{k} has {b}" for k, b in sizes.items())
@@ -153,12 +154,12 @@ def prepare(channel, key, dt, n_steps, batch, dtype):
     size = channel.batch_size()
     if size is not None and size != batch:
         raise ValueError(f"the channel parameters have {size} values but the batch has {batch} scenarios")
-    values = {name: concrete(getattr(channel, name)) for name in _FIELDS}
+    values = {name: concrete(getattr(channel, name)) for name in FIELDS}
     if values["delay"] is None:
         raise ValueError("Channel.delay must be concrete (not traced): it sets the ring buffer's length")
+    steps, whole = whole_steps(values["delay"], dt)
     delay = np.asarray(values["delay"], np.float64)
-    steps = np.round(delay / dt)
-    off = np.abs(delay / dt - steps) > DELAY_RTOL * np.maximum(steps, 1)
+    off = ~whole
     if np.any(off):
         bad = delay[off] if delay.ndim else delay
         raise ValueError(f"Channel.delay must be a multiple of the step dt = {dt}, got {bad}")
@@ -168,7 +169,10 @@ def prepare(channel, key, dt, n_steps, batch, dtype):
              for name in ("dropout", "quantisation", "noise")}
     plan = LinkPlan(slots=int(np.max(steps)) + 1, **flags)
     if plan.dropout or plan.noise:
-        keys = _scenario_keys(key, batch)
+        if key is None:
+            raise ValueError("key is required when the channel draws random numbers (dropout or noise > 0): "
+                             "pass key=jax.random.key(seed)")
+        keys = scenario_keys(key, batch)
     else:
         keys = jnp.zeros((batch, 2), jnp.uint32)
     per = lambda a, dt_: jnp.broadcast_to(jnp.asarray(a, dt_), (batch,))  # noqa: E731
@@ -180,27 +184,6 @@ def prepare(channel, key, dt, n_steps, batch, dtype):
         key=keys,
     )
     return plan, links
-
-
-def _scenario_keys(key, batch):
-    """(batch, 2) uint32 key data: fold_in(key, r) for one key, or a batch of keys."""
-    if key is None:
-        raise ValueError("key is required when the channel draws random numbers (dropout or noise > 0): "
-                         "pass key=jax.random.key(seed)")
-    key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        data = jax.random.key_data(key)
-    elif key.dtype == jnp.uint32 and key.ndim >= 1 and key.shape[-1] == 2:
-        data = key
-    else:
-        raise ValueError(f"key must be a jax.random.key (or a batch of them), got dtype {key.dtype} "
-                         f"and shape {key.shape}")
-    if data.ndim == 1:
-        base = jax.random.wrap_key_data(data)
-        return jax.random.key_data(jax.vmap(lambda r: jax.random.fold_in(base, r))(jnp.arange(batch)))
-    if data.ndim != 2 or data.shape[0] != batch:
-        raise ValueError(f"key must be one key or one per scenario ({batch}), got {data.shape[:-1]} keys")
-    return data
 
 
 def _draws(link: Link, k, n, dtype):

@@ -231,3 +231,34 @@ def test_float32_laplacians_from_jax_pass_the_row_sum_check():
     lap = jnp.diag(adj.sum(1)) - adj  # rows sum to zero only up to float32 rounding
     assert float(jnp.abs(lap.sum(1)).max()) > 0
     scenario_from(lap, np.r_[1.0, np.zeros(39)])
+
+
+def test_whole_steps_has_one_tolerance_and_is_positive_int_refuses_booleans():
+    from etc_jax.checks import STEP_RTOL, is_positive_int, whole_steps
+
+    # 0.07 / 1e-3 is 70.00000000000001 in floating point: a whole 70 steps.
+    steps, whole = whole_steps(0.07, 1e-3)
+    assert steps == 70 and whole
+    # 10.5 steps, and one part in 1e8 off (beyond STEP_RTOL = 1e-9): not whole.
+    assert not whole_steps(0.0105, 1e-3)[1]
+    assert not whole_steps(0.07 * (1 + 1e-8), 1e-3)[1] and STEP_RTOL == 1e-9
+    # A float32 dwell time is 8 float32 epsilons from its float64 value at most.
+    assert whole_steps(np.float32(0.007), 1e-3)[1]
+    np.testing.assert_array_equal(whole_steps(np.array([0.0, 0.002, 0.0025]), 1e-3)[1], [True, True, False])
+    assert [is_positive_int(v) for v in (1, np.int64(3), 0, -2, True, np.bool_(True), 2.0, "3")] == \
+        [True, True, False, False, False, False, False, False]
+
+
+def test_event_modes_are_objects_and_the_names_still_work():
+    sc = ej.paper_scenario("G1", seed=0)
+    rule = ej.ConstantThresholdETM(rho=0.1)
+    by_object = ej.simulate(sc, rule, T=0.02, dt=0.01, events=ej.Located(max_per_step=4))
+    by_name = ej.simulate(sc, rule, T=0.02, dt=0.01, events="located", max_events_per_step=4)
+    np.testing.assert_array_equal(by_object.triggers, by_name.triggers)
+    np.testing.assert_array_equal(by_object.final_error, by_name.final_error)
+    with pytest.raises(ValueError, match=r"^Located.max_per_step must be a positive int, got True"):
+        ej.Located(max_per_step=True)
+    with pytest.raises(ValueError, match=r"^max_events_per_step is for events='located'"):
+        ej.simulate(sc, rule, T=0.02, dt=0.01, events=ej.Grid(), max_events_per_step=4)
+    with pytest.raises(ValueError, match=r"^events='exact' is not an option"):
+        ej.simulate(sc, rule, T=0.02, dt=0.01, events="exact")

@@ -15,10 +15,11 @@ import re
 from .. import dynamics as dynamics_models
 from .. import mechanisms, plugins
 from .._pytree import field_names
-from ..checks import is_not_numeric
+from ..channel import FIELDS as channel_fields
+from ..checks import is_not_numeric, whole_steps
 from ..graphs import PAPER_INITIAL_RANGE
 from ..mechanisms import BaselineControlled
-from ..scenario import DIRECTED_SWITCHING_GAIN_PROBLEM, SWITCHING_ORDERS, dynamics_gain_problem
+from ..scenario import SWITCHING_ORDERS
 from ..simulator import EVENTS, MAX_EVENTS_PER_STEP, METHODS, SETTLING_TOLERANCE
 from ..time_grid import grid_steps
 from ..topologies import DIRECTED_FAMILIES, FAMILIES, USES_P, check_builder
@@ -31,7 +32,7 @@ PAPER_FAMILIES = ("paper:G1", "paper:G2")
 DTYPES = ("float32", "float64")
 DISTRIBUTIONS = ("uniform", "loguniform", "choice")
 # The keys of a [channel] block (etc_jax.Channel's fields); columns channel_<key>.
-CHANNEL_FIELDS = ("delay", "dropout", "quantisation", "noise")
+CHANNEL_FIELDS = channel_fields
 
 
 @dataclasses.dataclass(frozen=True)
@@ -223,7 +224,7 @@ def _corners(drawn: dict) -> list[dict]:
 
 def check_default_gains(config: SweepConfig):
     """A ConfigError where a rule with the baseline controller and no `gain` can have
-    no spectral default margin * 2 rho_f / lambda_min(...) (`_baseline.bind_gain`)
+    no spectral default margin * 2 rho_f / lambda_min(...) (`BaselineControlled.check_scenario`)
     and the config alone shows it: dynamics whose rho_f is 0 or infinite at some
     corner of their draws, or switching digraphs. Found while binding, it was a
     traceback after other chunks had run. Not part of `parse_config`: the Lipschitz
@@ -236,16 +237,17 @@ def check_default_gains(config: SweepConfig):
     if not uses_default:
         return
     cls = dynamics_models.get(config.dynamics_model)
+    rule = uses_default[0][1].cls
     problem = ""
     for corner in _corners(config.dynamics_drawn):
-        problem = dynamics_gain_problem(cls(**{**config.dynamics_fixed, **corner}))
+        problem = rule.default_gain_problem(cls(**{**config.dynamics_fixed, **corner}))
         if problem:
             if corner:
                 problem += " (at " + ", ".join(f"dynamics.{n} = {v:g}" for n, v in corner.items()) + ")"
             break
     switching = [t.name() for t in config.topologies if t.directed and t.switching is not None]
     if not problem and switching:
-        problem = f"topology {switching[0]}: {DIRECTED_SWITCHING_GAIN_PROBLEM}"
+        problem = f"topology {switching[0]}: {rule.default_gain_problem(directed_switching=True)}"
     if problem:
         i, spec = uses_default[0]
         raise ConfigError(f"{config.source}: mechanism[{i}].gain is required ({spec.kind}): {problem}; "
@@ -479,8 +481,8 @@ class _Parser(TableReader):
         dwell = self.number(f"{key}.dwell", raw["dwell"], positive=True)
         order = self.string(f"{key}.order", raw.get("order", "cyclic"), SWITCHING_ORDERS)
         for dt in dts:
-            steps = round(dwell / dt)
-            if steps < 1 or abs(dwell / dt - steps) > 1e-9 * max(steps, 1):  # as Scenario
+            steps, whole = whole_steps(dwell, dt)
+            if steps < 1 or not whole:  # as Scenario
                 self.fail(f"{key}.dwell", f"= {dwell} is not a multiple of dt = {dt}")
         return (graphs, dwell, order)
 
@@ -612,7 +614,7 @@ class _Parser(TableReader):
     def channel(self, key, raw, dts):
         """A [channel] block: each key a number, a draw or a list (a grid axis); a
         delay (fixed, listed or a choice) must be a multiple of every dt."""
-        from ..channel import DELAY_RTOL, Channel
+        from ..channel import Channel
 
         raw = self.table(key, raw)
         self.known(key, raw, set(CHANNEL_FIELDS))
@@ -642,8 +644,7 @@ class _Parser(TableReader):
             if name == "delay":
                 for d in values:
                     for dt in dts:
-                        steps = round(d / dt)
-                        if abs(d / dt - steps) > DELAY_RTOL * max(steps, 1):
+                        if not whole_steps(d, dt)[1]:
                             self.fail(where, f"= {d} is not a multiple of dt = {dt}")
         return ChannelSpec(fixed=fixed, drawn=drawn, grid=grid)
 
