@@ -44,6 +44,8 @@ def parser(prog):
     p.add_argument("--against", default=None,
                    help="a score folder whose other rules join the ranking (default: the shipped one of this mode "
                         "when MECHs are given; 'none': rank the given rules alone)")
+    p.add_argument("--cases", default=None,
+                   help="score these cases of the battery only (comma-separated names); the report says so")
     p.add_argument("--reuse", action="store_true",
                    help="rebuild from the runs an earlier score left in --out for the same configs, even where "
                         "the package has changed since (tables, figure and report only)")
@@ -73,6 +75,8 @@ def main(argv=None, prog="etc-jax score") -> int:
             print(unchecked_hash(args.battery))
             return 0
         battery = load_battery(args.battery)
+        if args.cases:
+            battery = battery.subset(args.cases.split(","))
         entries = [e for text in args.mechanisms for e in parse_entry(text)] or builtin_entries()
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
@@ -82,6 +86,7 @@ def main(argv=None, prog="etc-jax score") -> int:
         folder = Path(args.against) if args.against else reference_folder(args.quick, args.tune)
         found = read_scorecard(folder)
         if found is not None and found[1].get("battery_hash") == battery.hash \
+                and not found[1].get("battery_partial") \
                 and found[1].get("quick") == args.quick and found[1].get("tune") == args.tune:
             against = found
         else:

@@ -84,6 +84,8 @@ def score_report(battery, scorecard: pd.DataFrame, board: pd.DataFrame, meta: di
     if meta["quick"]:
         lines += ["**Quick run** (`--quick`): the battery's cases with fewer replicates "
                   "(each case's `quick_replicates`); intervals are wide.", ""]
+    if getattr(battery, "partial", False):
+        lines += [f"**Part of the battery only**: cases {', '.join(c.name for c in battery.cases)}.", ""]
     builtin = builtin_kinds()
     present = {m["kind"] for m in meta["mechanisms"]} | set(board["mechanism"])
     missing = [kind for kind in builtin if kind not in present]

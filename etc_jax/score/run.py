@@ -80,6 +80,7 @@ def score(entries: list[Entry], battery: Battery, out, *, quick=False, tune=Fals
     mode = ("quick" if quick else "full") + (", tuned" if tune else ", given parameters")
     environment = _environment()
     meta = {"battery": battery.name, "battery_version": battery.version, "battery_hash": battery.hash,
+            "battery_partial": battery.partial,
             "mode": mode, "quick": quick, "tune": tune, "tune_share": TUNE_SHARE,
             "mechanisms": [{"label": e.label, "kind": e.kind, "parameters": dict(e.parameters)} for e in entries],
             "cases": [{"name": c.name, "replicates": c.scored_replicates(quick), "T": c.T, "events": c.events,
