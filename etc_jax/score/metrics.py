@@ -62,7 +62,7 @@ def case_metrics(runs: pd.DataFrame, seed: int = 0) -> list[dict]:
     return [
         _share("settled_share", settled),
         _share("diverged_share", diverged),
-        _share("diverged_step_share", diverged & (runs["diverged_cause"].fillna("").astype(str) == "step").to_numpy()),
+        _share("diverged_step_share", diverged & (runs["diverged_cause"].astype(object) == "step").to_numpy()),
         _share("zeno_share", zeno),
         _median("settling_time_median", runs["settling_time"].to_numpy(float)[settled], rng),
         _median("broadcast_rate_median", runs["broadcast_rate"].to_numpy(float)[good], rng),
