@@ -124,9 +124,11 @@ def score_report(battery, scorecard: pd.DataFrame, board: pd.DataFrame, meta: di
     lines += ["## Metrics", ""] + [f"- `{name}`: {text}" for name, text in METRICS.items()] + [""]
     lines += ["## Meta", "", f"- battery: {battery.name}, version {battery.version}, hash {battery.hash}",
               f"- cases: {len(battery.cases)}; rules: {len(board)}; scored runs: {meta['runs']}",
-              f"- wall seconds: {meta['wall_seconds']:.0f} ({meta['workers'] or 1} "
-              f"worker{'s' if (meta['workers'] or 1) > 1 else ''}, {meta['cpu_count']} cores)",
-              "- seconds per rule: " + ", ".join(f"{m} {s:.0f}" for m, s in meta["seconds_per_rule"].items()),
+              ("- wall seconds: none measured; rebuilt with --reuse from the runs of earlier scores"
+               if meta.get("reused") else
+               f"- wall seconds: {meta['wall_seconds']:.0f} ({meta['workers'] or 1} "
+               f"worker{'s' if (meta['workers'] or 1) > 1 else ''}, {meta['cpu_count']} cores); seconds per rule: "
+               + ", ".join(f"{m} {s:.0f}" for m, s in meta["seconds_per_rule"].items())),
               f"- etc-jax commit: {meta['git_commit']}" + (" (modified)" if meta.get("git_modified") else ""), ""]
     return "\n".join(lines)
 

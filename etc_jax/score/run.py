@@ -87,7 +87,7 @@ def score(entries: list[Entry], battery: Battery, out, *, quick=False, tune=Fals
                        "seed": c.seed, "tuning_seed": c.tuning_seed, "tuning_replicates": c.tuning_count(quick)}
                       for c in battery.cases],
             "runs": int(sum(len(r.runs) for r in results)), "tuning": tuning, "seconds_per_rule": seconds,
-            "workers": workers, "cpu_count": os.cpu_count(), "command": command,
+            "workers": workers, "cpu_count": os.cpu_count(), "command": command, "reused": reuse,
             "git_commit": environment["git_commit"], "git_modified": environment["git_modified"],
             "versions": environment["versions"]}
     card.to_csv(out / "scorecard.csv", index=False)
