@@ -84,6 +84,8 @@ def score_report(battery, scorecard: pd.DataFrame, board: pd.DataFrame, meta: di
     if meta["quick"]:
         lines += ["**Quick run** (`--quick`): the battery's cases with fewer replicates "
                   "(each case's `quick_replicates`); intervals are wide.", ""]
+    if getattr(battery, "partial", False):
+        lines += [f"**Part of the battery only**: cases {', '.join(c.name for c in battery.cases)}.", ""]
     builtin = builtin_kinds()
     present = {m["kind"] for m in meta["mechanisms"]} | set(board["mechanism"])
     missing = [kind for kind in builtin if kind not in present]
@@ -122,9 +124,11 @@ def score_report(battery, scorecard: pd.DataFrame, board: pd.DataFrame, meta: di
     lines += ["## Metrics", ""] + [f"- `{name}`: {text}" for name, text in METRICS.items()] + [""]
     lines += ["## Meta", "", f"- battery: {battery.name}, version {battery.version}, hash {battery.hash}",
               f"- cases: {len(battery.cases)}; rules: {len(board)}; scored runs: {meta['runs']}",
-              f"- wall seconds: {meta['wall_seconds']:.0f} ({meta['workers'] or 1} "
-              f"worker{'s' if (meta['workers'] or 1) > 1 else ''}, {meta['cpu_count']} cores)",
-              "- seconds per rule: " + ", ".join(f"{m} {s:.0f}" for m, s in meta["seconds_per_rule"].items()),
+              ("- wall seconds: none measured; rebuilt with --reuse from the runs of earlier scores"
+               if meta.get("reused") else
+               f"- wall seconds: {meta['wall_seconds']:.0f} ({meta['workers'] or 1} "
+               f"worker{'s' if (meta['workers'] or 1) > 1 else ''}, {meta['cpu_count']} cores); seconds per rule: "
+               + ", ".join(f"{m} {s:.0f}" for m, s in meta["seconds_per_rule"].items())),
               f"- etc-jax commit: {meta['git_commit']}" + (" (modified)" if meta.get("git_modified") else ""), ""]
     return "\n".join(lines)
 

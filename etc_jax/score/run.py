@@ -80,13 +80,14 @@ def score(entries: list[Entry], battery: Battery, out, *, quick=False, tune=Fals
     mode = ("quick" if quick else "full") + (", tuned" if tune else ", given parameters")
     environment = run_environment()
     meta = {"battery": battery.name, "battery_version": battery.version, "battery_hash": battery.hash,
+            "battery_partial": battery.partial,
             "mode": mode, "quick": quick, "tune": tune, "tune_share": TUNE_SHARE,
             "mechanisms": [{"label": e.label, "kind": e.kind, "parameters": dict(e.parameters)} for e in entries],
             "cases": [{"name": c.name, "replicates": c.scored_replicates(quick), "T": c.T, "events": c.events,
                        "seed": c.seed, "tuning_seed": c.tuning_seed, "tuning_replicates": c.tuning_count(quick)}
                       for c in battery.cases],
             "runs": int(sum(len(r.runs) for r in results)), "tuning": tuning, "seconds_per_rule": seconds,
-            "workers": workers, "cpu_count": os.cpu_count(), "command": command,
+            "workers": workers, "cpu_count": os.cpu_count(), "command": command, "reused": reuse,
             "git_commit": environment["git_commit"], "git_modified": environment["git_modified"],
             "versions": environment["versions"]}
     card.to_csv(out / "scorecard.csv", index=False)
