@@ -148,3 +148,18 @@ def test_every_subfolder_page_is_checked():
     pages = subfolder_pages()
     assert any(p.parent.name == "tutorials" for p in pages) and len(pages) >= 10
     assert sum(len(doc_blocks.blocks(p)) for p in pages) >= 15
+
+
+def test_the_readme_performance_table_is_the_committed_csv():
+    """The README cannot build itself as the site does: its table sits between a
+    perf-table marker and `<!-- /perf-table -->`, and must be what the hook renders
+    from the committed results/perf CSV (regenerate it from the marker after a perf
+    run)."""
+    import re
+
+    text = (ROOT / "README.md").read_text()
+    found = re.findall(r"<!--\s*perf-table:(.*?)-->\n(.*?)\n<!-- /perf-table -->", text, re.S)
+    assert found, "README.md has no perf-table block"
+    hook = site_hook()
+    for spec, shown in found:
+        assert shown.strip() == hook.table(hook.parse_spec(spec)).strip()
