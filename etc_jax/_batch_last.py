@@ -680,7 +680,7 @@ def _scatter(ev, eqn, ins):
     scatter with batching dimensions and one flat scatter of every update made a
     grid step's time grow with the buffer's length (our reading: XLA:CPU's
     scatter copied the buffer each step); this way it hardly does
-    (`benchmarks/event_log_cost.py`). Other scatters fall back."""
+    (`python -m benchmarks.perf --only event_log`). Other scatters fall back."""
     (operand, op_b), (indices, idx_b), (updates, up_b) = ins
     p = eqn.params
     dn = p["dimension_numbers"]

@@ -32,7 +32,7 @@ Trade-offs taken:
   XLA:CPU does not compile a step loop whose body scatters or loops again as one
   kernel (`etc_jax.sharding.use_loop_kernels`), and a located step flushes
   `cap + 1` records per scenario, so a run with the log is slower than one
-  without; `benchmarks/event_log_cost.py` measures by how much. Without
+  without; `python -m benchmarks.perf --only event_log` measures by how much. Without
   `record_events` nothing of this is in the program.
 """
 

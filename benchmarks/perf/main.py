@@ -6,6 +6,7 @@
     python -m benchmarks.perf --only located  # grid beside located events (located.csv)
     python -m benchmarks.perf --only dense    # per-scenario dense graphs, N = 12-50 (dense.csv)
     python -m benchmarks.perf --only integration  # RK4 beside method="dopri5" (integration.csv)
+    python -m benchmarks.perf --only event_log    # simulate with and without record_events (event_log.csv)
 
 Writes `perf.csv` (the side-by-side table, the ablation of the optimisations),
 `scaling.csv` (batch sizes, chunk sizes, agent counts, with peak memory) and three
@@ -183,10 +184,16 @@ def run_integration(out, quick, info):
     print(f"wrote {out / 'integration.csv'}")
 
 
+def run_event_log(out, quick, info):
+    from . import event_log  # in this process: both sides of each ratio side by side
+
+    event_log.run(out, quick)
+
+
 # The parts of `--only`: the first three write perf.csv (main, ablation) and scaling.csv;
 # the others each their own CSV.
 TABLE_PARTS = ("main", "ablation", "scaling")
-PARTS = TABLE_PARTS + ("sparse", "located", "dense", "integration")
+PARTS = TABLE_PARTS + ("sparse", "located", "dense", "integration", "event_log")
 
 
 def main(argv=None, prog="python -m benchmarks.perf"):
@@ -194,7 +201,7 @@ def main(argv=None, prog="python -m benchmarks.perf"):
     parser.add_argument("--quick", action="store_true", help="fewer steps, runs and scaling points")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default results/perf)")
     parser.add_argument("--only", default=None,
-                        help="comma-separated parts: main, ablation, scaling, sparse, located, dense, integration "
+                        help="comma-separated parts: main, ablation, scaling, sparse, located, dense, integration, event_log "
                              "(default: main, ablation, scaling; --quick: main, scaling)")
     parser.add_argument("--replot", action="store_true", help="redraw the plots from the CSV files")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
@@ -221,7 +228,7 @@ def main(argv=None, prog="python -m benchmarks.perf"):
     info = io.machine()
     print(f"{info['cpu']}, {info['cores']} cores; load average {os.getloadavg()[0]:.2f}; {info['versions']}")
     separate = {"sparse": run_sparse, "located": run_located, "dense": run_dense,  # each its own CSV
-                "integration": run_integration}
+                "integration": run_integration, "event_log": run_event_log}
     if not parts & set(TABLE_PARTS):
         for part in PARTS:
             if part in parts and part in separate:

@@ -1,7 +1,7 @@
 """What the event log costs: `simulate` with and without `record_events`, side by side.
 
-    python -m benchmarks.event_log_cost           # N = 6, B = 4096, grid and located
-    python -m benchmarks.event_log_cost --quick   # a small check that it runs
+    python -m benchmarks.perf --only event_log           # N = 6, B = 4096, grid and located
+    python -m benchmarks.perf --only event_log --quick   # a small check that it runs
 
 The workload is the benchmark's target one (`python -m benchmarks.perf`): N = 6
 agents, B = 4096 scenarios, the paper's G1 and G2 alternating over the batch (one
@@ -11,12 +11,13 @@ case runs without the log and with `record_events` (`RECORD_EVENTS` events per
 scenario, more than these horizons produce, so nothing is dropped) in the same
 process, one after the other: one warm-up call (compilation) and the median of
 several calls. `ratio` is the time with the log over the time without.
-Writes `results/perf/event_log.csv` (`results/perf/quick/` with --quick).
+Writes `results/perf/event_log.csv` (`results/perf/quick/` with --quick). The
+cases run in this one process (the part's command), so the two sides of a ratio
+share the machine's state.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import datetime
 import os
@@ -27,7 +28,6 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
 DT = 1e-3
 BATCH, AGENTS = 4096, 6
 RECORD_EVENTS = 4096
@@ -107,18 +107,10 @@ def with_ratios(rows: list[dict]) -> list[dict]:
     return [dict(r, ratio=r["run_s"] / base[r["mechanism"], r["events"]]) for r in rows]
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(prog="python -m benchmarks.event_log_cost", description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true", help="a small batch and few steps: checks that it runs")
-    parser.add_argument("--out", type=Path, default=None, help="the output folder (default results/perf[/quick])")
-    args = parser.parse_args(argv)
-    import etc_jax as ej
-
-    ej.use_host_devices()
-    ej.use_loop_kernels()
-    out = args.out or ROOT / "results" / "perf" / ("quick" if args.quick else "")
+def run(out: Path, quick: bool) -> list[dict]:
+    """Every case, then the ratios; writes `out / "event_log.csv"` and prints each ratio."""
     rows = []
-    for case in cases(args.quick):
+    for case in cases(quick):
         rows.append(measure(case))
         r = rows[-1]
         print(f"{r['mechanism']:>18} {r['events']:>7} log={r['record_events']!s:>5}: {r['run_s']:.4g} s "
@@ -133,8 +125,5 @@ def main(argv=None):
     for r in rows:
         if r["record_events"] is not None:
             print(f"{r['mechanism']} {r['events']}: with the log {r['ratio']:.2f}x the time without")
+    print(f"wrote {out / 'event_log.csv'}")
     return rows
-
-
-if __name__ == "__main__":
-    main()
