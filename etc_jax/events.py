@@ -210,16 +210,8 @@ def dense_output(y0, h, ks, theta):
     no further right-hand side evaluation, an error O(h^4) inside the step. Euler:
     the Euler step of length theta h.
     """
-    if len(ks) == 1:
-        weights = (theta,)
-    else:
-        t2 = theta * theta
-        t3 = t2 * theta
-        b1 = theta - 1.5 * t2 + (2.0 / 3.0) * t3
-        b2 = t2 - (2.0 / 3.0) * t3
-        b4 = -0.5 * t2 + (2.0 / 3.0) * t3
-        weights = (b1, b2, b2, b4)
-    return jax.tree_util.tree_map(lambda yi, *k: yi + h * sum(w * kj for w, kj in zip(weights, k)), y0, *ks)
+    method = _methods.Euler() if len(ks) == 1 else _methods.RK4()
+    return method.dense(y0, h, ks, theta)
 
 
 def _extension(sc, mech, dt, k, h0, y0, held, last_event, offset, ks):

@@ -96,6 +96,19 @@ def pages(root: Path) -> list[Path]:
     return [p for pattern in PAGES for p in sorted(Path(root).glob(pattern))]
 
 
+def check(block: Block):
+    """Run `block` as a user runs it (float32, JAX's default); fail where it prints
+    without showing its output, or prints other than what its ```text block shows."""
+    import jax
+
+    assert block.shown is not None or "print(" not in block.code, f"{block}: prints but shows no output"
+    with jax.enable_x64(False):
+        printed = run(block)
+    if block.shown is not None:
+        problem = mismatch(printed, block.shown, block.rules)
+        assert problem is None, f"{block}: {problem}\nprinted:\n{printed}"
+
+
 def run(block: Block) -> str:
     """Run the block in a fresh namespace; what it printed."""
     printed = io.StringIO()

@@ -26,13 +26,7 @@ def test_documentation_examples_print_what_they_show(tmp_path, monkeypatch):
     found = [b for page in doc_blocks.pages(ROOT) for b in doc_blocks.blocks(page)]
     assert len(found) >= 10 and sum(b.shown is not None for b in found) >= 8
     for block in found:
-        # Every block that prints shows what it prints.
-        assert block.shown is not None or "print(" not in block.code, f"{block}: prints but shows no output"
-        with jax.enable_x64(False):
-            printed = doc_blocks.run(block)
-        if block.shown is not None:
-            problem = doc_blocks.mismatch(printed, block.shown, block.rules)
-            assert problem is None, f"{block}: {problem}\nprinted:\n{printed}"
+        doc_blocks.check(block)  # every block that prints shows what it prints
 
 
 def test_the_output_convention_compares_to_the_digits_shown(tmp_path):

@@ -14,7 +14,6 @@ import sys
 import textwrap
 from pathlib import Path
 
-import jax
 import pytest
 
 import doc_blocks
@@ -136,12 +135,7 @@ def test_pages_print_what_they_show(page, tmp_path, monkeypatch):
                     ignore=shutil.ignore_patterns("runs.csv", "agents.csv", "chunks"))
     monkeypatch.chdir(tmp_path)
     for block in doc_blocks.blocks(page):
-        assert block.shown is not None or "print(" not in block.code, f"{block}: prints but shows no output"
-        with jax.enable_x64(False):
-            printed = doc_blocks.run(block)
-        if block.shown is not None:
-            problem = doc_blocks.mismatch(printed, block.shown, block.rules)
-            assert problem is None, f"{block}: {problem}\nprinted:\n{printed}"
+        doc_blocks.check(block)
 
 
 def test_every_subfolder_page_is_checked():
