@@ -280,6 +280,8 @@ def to_host(records: Records, dt: float, n_agents: int) -> HostLog:
     shifts = np.arange(_BITS, dtype=np.uint32)
     for s in range(b):
         used = int(min(count[s], capacity))
+        if used == 0:  # no event at all (e.g. the open loop): nothing to expand
+            continue
         bits = (agents[s, :used, :, None] >> shifts) & 1  # (records, W, 32)
         mask = bits.reshape(used, -1)[:, :n_agents].astype(bool)
         rec, who = np.nonzero(mask)  # record order, then agent

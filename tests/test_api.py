@@ -24,7 +24,8 @@ def test_documentation_examples_print_what_they_show(tmp_path, monkeypatch):
                     ignore=shutil.ignore_patterns("runs.csv", "agents.csv", "chunks"))
     monkeypatch.chdir(tmp_path)
     found = [b for page in doc_blocks.pages(ROOT) for b in doc_blocks.blocks(page)]
-    assert len(found) >= 10 and sum(b.shown is not None for b in found) >= 8
+    # (the tutorials' and other subfolder pages' blocks are tests/test_docs.py's)
+    assert len(found) >= 5 and sum(b.shown is not None for b in found) >= 4
     for block in found:
         doc_blocks.check(block)  # every block that prints shows what it prints
 

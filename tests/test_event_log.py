@@ -176,3 +176,11 @@ def test_keep_events_in_a_sweep(tmp_path, no_sweep_figures):
     counts = events.groupby(["rho", "replicate"]).size()
     kept = runs[runs["replicate"] < 2].set_index(["rho", "replicate"])["triggers_total"]
     pd.testing.assert_series_equal(counts.sort_index(), kept.sort_index(), check_names=False)
+
+
+def test_a_run_without_events_has_an_empty_log():
+    # The open loop never broadcasts: its log has no entry, counts nothing and
+    # drops nothing (a scenario with no record at all once failed to expand).
+    sc = ej.paper_scenario("G1", seed=0)
+    res = ej.simulate(sc, ej.OpenLoop(), T=0.02, dt=1e-3, record_events=8, devices=1)
+    assert len(res.events) == 0 and int(res.event_log.dropped) == 0 and int(np.sum(res.triggers)) == 0

@@ -46,6 +46,7 @@ _BUILT_IN = (AdaptiveETM, AdaptiveLocalETM, ConstantThresholdETM, Continuous, Dy
 MECHANISMS: Registry[type] = Registry(
     "mechanism kind", "kinds", subclass_of(Mechanism), "a Mechanism subclass", "my_module:MyRule"
 ).register_all({cls.kind: cls for cls in _BUILT_IN})
+"""The built-in rules by `kind` (a `Registry`); `get` also resolves "module:Class"."""
 
 
 def get(kind: str) -> type:

@@ -228,7 +228,14 @@ class BaselineControlled(Mechanism):
         """A ValueError asking for `gain` where `gain=None` and the spectral default is
         not defined for `sc` (`gain_problem`)."""
         if self.gain is None:
-            problem = gain_problem(sc)
+            # A host check: evaluated now even where `simulate` is traced (under
+            # `jax.eval_shape`, or inside a tuner's loss) with a concrete scenario.
+            # A scenario that is itself traced cannot be checked here.
+            try:
+                with jax.ensure_compile_time_eval():
+                    problem = gain_problem(sc)
+            except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+                return
             if problem:
                 raise ValueError(f"{type(self).__name__}(gain=None): {problem}; pass an explicit positive gain=")
 
