@@ -22,6 +22,7 @@ from etc_jax.sweep import ConfigError, parse_config, run_sweep
 
 import reference as ref
 from test_hand_steps import DT, K, L, V, V0, X, X0, scenario
+from test_mechanism_library import assert_state, fired_per_step
 
 GAIN = 3.0
 VMAP = ej.ExecutionOptions(batch_last=False)
@@ -154,19 +155,6 @@ def run_by_hand(rhs, fires, y, steps):
     return y, np.array(log)
 
 
-def fired_per_step(res):
-    return np.asarray(res.trajectory.broadcasts)[..., 1:, :] > 0
-
-
-def assert_state(res, expected, index, names=()):
-    fs = res.final_state
-    got = {"x": fs.x, "v": fs.v, "x0": fs.leader_x, "v0": fs.leader_v, "energy": res.control_energy}
-    got.update({n: getattr(fs.mechanism, n) for n in names})
-    for name in ("x", "v", "x0", "v0", "energy", *names):
-        np.testing.assert_allclose(np.asarray(got[name])[index], expected[name], rtol=1e-12, atol=1e-14,
-                                   err_msg=name)
-
-
 STEPS = 7
 SIGMAS = np.array([1e-4, 1e-3])
 
@@ -185,7 +173,7 @@ def test_time_regularised_steps_by_hand():
             return static & (since >= tau)
 
         expected, log = run_by_hand(baseline, fires, dict(BASE), STEPS)
-        assert_state(res, expected, b)
+        assert_state(res, expected, index=b)
         np.testing.assert_array_equal(fired_per_step(res)[b], log, err_msg=f"sigma = {sigma}")
         since, static = (np.array(a) for a in zip(*seen))
         # The case tests the dwell both ways: the static rule holds inside the dwell
@@ -214,7 +202,7 @@ def test_petc_steps_by_hand():
             return static & (k % 3 == 0)
 
         expected, log = run_by_hand(baseline, fires, dict(BASE), STEPS)
-        assert_state(res, expected, b)
+        assert_state(res, expected, index=b)
         np.testing.assert_array_equal(fired_per_step(res)[b], log, err_msg=f"sigma = {sigma}")
         # Only at t = 0, 3 dt, 6 dt.
         assert set(np.flatnonzero(log.any(axis=1))) <= {0, 3, 6}
@@ -249,7 +237,7 @@ def test_dynamic_regularised_steps_by_hand():
 
         expected, log = run_by_hand(lambda z, h: ref.dynamic_rhs(L, K, GAIN, p, z, h), fires,
                                     dict(BASE, eta=np.full(3, eta0)), STEPS)
-        assert_state(res, expected, b, ["eta"])
+        assert_state(res, expected, ["eta"], index=b)
         np.testing.assert_array_equal(fired_per_step(res)[b], log, err_msg=f"sigma = {sigma}")
         for i in range(3):
             assert np.all(np.diff(np.flatnonzero(log[:, i])) >= 3)
