@@ -70,7 +70,7 @@ def test_a_shipped_battery_must_keep_its_released_hash(tmp_path, monkeypatch):
     # A changed shipped case fails even where battery.toml records the new hash.
     shipped = tmp_path / "battery"
     folder = copy_battery(shipped, source=TINY, name="v1")
-    monkeypatch.setattr(battery_module, "SHIPPED_BATTERIES", shipped)
+    monkeypatch.setattr(battery_module, "battery_root", lambda: shipped)
     monkeypatch.setattr(battery_module, "RELEASED", {1: unchecked_hash(folder)})
     load_battery("v1")
     set_line(folder / "paper_g1.toml", "T = 2.0", "T = 3.0")

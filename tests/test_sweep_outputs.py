@@ -49,6 +49,9 @@ def test_help_lists_the_shipped_configs_and_the_config_reference(tmp_path):
         assert text in top.stdout, text
     sweep = cli(["sweep", "--help"], tmp_path)
     assert sweep.returncode == 0 and "monte_carlo" in sweep.stdout and "docs/config.md" in sweep.stdout
+    # A battery's case files are not configs to sweep: the listings name the battery.
+    assert "battery/v1/" not in top.stdout and "battery/v1/" not in sweep.stdout
+    assert "shipped batteries (etc-jax score --battery NAME): v1" in top.stdout
 
 
 @pytest.mark.parametrize("command, some_options", [

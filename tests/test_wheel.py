@@ -96,6 +96,12 @@ def test_the_installed_command_runs_from_an_empty_folder(installed, tmp_path):
     replot = subprocess.run([bin_dir / "etc-jax", "sweep", "default", "--replot"], cwd=tmp_path, env=env,
                             capture_output=True, text=True, timeout=300)
     assert replot.returncode == 2 and "results/default/summary.csv: not found" in replot.stderr, replot.stderr
+    # The shipped battery, from the package data: loaded, its hash checked against
+    # the released one (nothing simulated).
+    from etc_jax.score.battery import RELEASED
+
+    hashed = _run([bin_dir / "etc-jax", "score", "--battery-hash"], tmp_path, env).stdout.strip()
+    assert hashed == RELEASED[1], hashed
     # A run: tables, report and figures under results/<name>/ of the working folder.
     (tmp_path / "tiny.toml").write_text(TINY)
     _run([bin_dir / "etc-jax", "sweep", "tiny.toml", "--quiet"], tmp_path, env)

@@ -1,10 +1,9 @@
 """The shipped configs: the repository's `sweeps/` folder, wherever it is.
 
-A wheel carries `sweeps/` as package data, at `etc_jax/_configs/` (pyproject.toml
-and setup.py map the folder there at build time; there is one copy, in the
-repository). A source checkout, imported from the tree or installed editable,
-has no `etc_jax/_configs/`: the configs are the checkout's own `sweeps/`, so
-that an edit there is what the next command runs.
+A wheel carries `sweeps/` as package data, at `etc_jax/_configs/`; a source
+checkout's configs are its own `sweeps/` (`etc_jax.sweep.shipped.config_root`).
+Battery cases (`battery/`) are not sweep configs: `etc-jax score --battery NAME`
+runs them, and the listings here leave them out.
 
 A shipped config is named by its path below that folder without `.toml`:
 `default`, `monte_carlo`, `tune/constant_threshold`.
@@ -14,25 +13,24 @@ from __future__ import annotations
 
 from pathlib import Path
 
-_PACKAGE = Path(__file__).resolve().parents[1]
+from etc_jax.sweep.shipped import config_root
+
 CONFIG_REFERENCE = "docs/config.md"
-
-
-def config_root() -> Path:
-    """The folder of the shipped configs: the installed package's `_configs/`, or
-    the source checkout's `sweeps/`."""
-    packaged = _PACKAGE / "_configs"
-    return packaged if packaged.is_dir() else _PACKAGE.parent / "sweeps"
+# The folder of the shipped batteries: their files are cases of `etc-jax score`,
+# not configs to sweep or tune.
+BATTERIES = "battery"
 
 
 def shipped_configs(folder: str = "") -> list[str]:
-    """The names of the shipped configs below `folder` (every one by default),
-    sorted: those of the top folder first, then each subfolder's."""
+    """The names of the shipped sweep and tuning configs below `folder` (every one by
+    default; battery cases never), sorted: those of the top folder first, then each
+    subfolder's."""
     root = config_root()
     base = root / folder
     if not base.is_dir():
         return []
     names = [p.relative_to(root).with_suffix("").as_posix() for p in base.rglob("*.toml")]
+    names = [name for name in names if name.split("/")[0] != BATTERIES]
     return sorted(names, key=lambda name: (name.count("/"), name))
 
 
@@ -84,5 +82,8 @@ def listing() -> str:
     folders: dict[str, list[str]] = {}
     for name in names:
         folders.setdefault(name.rpartition("/")[0], []).append(name)
+    batteries = sorted(p.parent.name for p in (config_root() / BATTERIES).glob("*/battery.toml"))
     return "\n".join(["shipped configs (etc-jax sweep NAME, etc-jax tune tune/NAME):"]
-                     + [f"  {', '.join(group)}" for group in folders.values()])
+                     + [f"  {', '.join(group)}" for group in folders.values()]
+                     + ([f"shipped batteries (etc-jax score --battery NAME): {', '.join(batteries)}"]
+                        if batteries else []))

@@ -27,11 +27,18 @@ import tomllib
 from pathlib import Path
 
 from ..sweep.config import CHANNEL_FIELDS, ConfigError, SweepConfig, parse_config
+from ..sweep.shipped import config_root
 from .metrics import METRICS
 
-__all__ = ["Battery", "Case", "RELEASED", "SHIPPED_BATTERIES", "load_battery", "battery_hash", "shipped_batteries"]
+__all__ = ["Battery", "Case", "RELEASED", "battery_root", "load_battery", "battery_hash", "shipped_batteries"]
 
-SHIPPED_BATTERIES = Path(__file__).resolve().parents[2] / "sweeps" / "battery"
+
+def battery_root() -> Path:
+    """The folder of the shipped batteries: `battery/` of the shipped configs (the
+    wheel's package data or a checkout's sweeps/, `etc_jax.sweep.shipped`)."""
+    return config_root() / "battery"
+
+
 # The hash each released version of a shipped battery has: a shipped battery whose
 # cases changed while its version stayed fails to load, even where its
 # battery.toml records the new hash. A new version adds its line here.
@@ -107,9 +114,10 @@ class Battery:
 
 def shipped_batteries() -> list[str]:
     """The names of the batteries shipped in sweeps/battery/ (e.g. ["v1"])."""
-    if not SHIPPED_BATTERIES.is_dir():
+    root = battery_root()
+    if not root.is_dir():
         return []
-    return sorted(p.name for p in SHIPPED_BATTERIES.iterdir() if (p / "battery.toml").is_file())
+    return sorted(p.name for p in root.iterdir() if (p / "battery.toml").is_file())
 
 
 def battery_hash(cases) -> str:
@@ -194,7 +202,7 @@ def load_battery(name_or_path="v1") -> Battery:
     every case parses, and the hash of its cases is the one battery.toml records."""
     folder = Path(name_or_path)
     if not (folder / "battery.toml").is_file():
-        shipped = SHIPPED_BATTERIES / str(name_or_path)
+        shipped = battery_root() / str(name_or_path)
         if not (shipped / "battery.toml").is_file():
             raise ValueError(f"battery {str(name_or_path)!r}: not a folder with battery.toml nor a shipped "
                              f"battery ({', '.join(shipped_batteries()) or 'none found'})")
@@ -216,7 +224,7 @@ def load_battery(name_or_path="v1") -> Battery:
         raise ConfigError(f"{folder / 'battery.toml'}: the cases' hash is {digest} but version {version} records "
                           f"{recorded!r}: a changed case, seed or metric needs a new version; bump version and "
                           f"set hash = \"{digest}\"")
-    if folder.resolve().parent == SHIPPED_BATTERIES.resolve():
+    if folder.resolve().parent == battery_root().resolve():
         if folder.name != f"v{version}":
             raise ConfigError(f"{folder / 'battery.toml'}: a shipped battery's folder is v<version>, "
                               f"got {folder.name!r} for version {version}")
@@ -232,5 +240,5 @@ def unchecked_hash(name_or_path) -> str:
     """The hash of a battery folder's cases as they are (what battery.toml should record)."""
     folder = Path(name_or_path)
     if not (folder / "battery.toml").is_file():
-        folder = SHIPPED_BATTERIES / str(name_or_path)
+        folder = battery_root() / str(name_or_path)
     return battery_hash(tuple(_case(p) for p in sorted(folder.glob("*.toml")) if p.name != "battery.toml"))

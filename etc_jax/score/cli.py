@@ -17,14 +17,22 @@ import shlex
 import sys
 from pathlib import Path
 
+from etc_jax.sweep.shipped import score_root
+
 __all__ = ["main"]
 
-RESULTS = Path(__file__).resolve().parents[2] / "results" / "score"
+# Written below the working folder, as `etc-jax sweep` writes results/<name>/.
+RESULTS = Path("results") / "score"
+
+
+def mode_name(quick: bool, tune: bool) -> str:
+    return ("quick-" if quick else "") + ("tuned" if tune else "given")
 
 
 def reference_folder(quick: bool, tune: bool) -> Path:
-    """The shipped scorecard of every built-in rule for a mode (results/score/...)."""
-    return RESULTS / (("quick-" if quick else "") + ("tuned" if tune else "given"))
+    """The shipped scorecard of every built-in rule for a mode: the one the package
+    carries (a wheel), or the source checkout's results/score/<mode>."""
+    return score_root() / mode_name(quick, tune)
 
 
 def parser(prog):
@@ -39,7 +47,8 @@ def parser(prog):
     p.add_argument("--tune", action="store_true",
                    help="choose each rule's trade-off value per case on tuning replicates, then score afresh")
     p.add_argument("--out", default=None,
-                   help="output folder (default: results/score/<mode>, or results/score/custom with MECHs)")
+                   help="output folder (default: results/score/<mode> of the working folder, or results/score/custom "
+                        "with MECHs)")
     p.add_argument("--workers", type=int, default=None, help="run the sweeps on N local Dask worker processes")
     p.add_argument("--against", default=None,
                    help="a score folder whose other rules join the ranking (default: the shipped one of this mode "
@@ -93,7 +102,7 @@ def main(argv=None, prog="etc-jax score") -> int:
             print(f"note: no scorecard of battery {battery.name} ({battery.hash}) in this mode in {folder}; "
                   "ranking the given rules alone (run `etc-jax score` with no MECH into that folder first)",
                   file=sys.stderr)
-    out = args.out or (RESULTS / "custom" if args.mechanisms else reference_folder(args.quick, args.tune))
+    out = args.out or RESULTS / ("custom" if args.mechanisms else mode_name(args.quick, args.tune))
     etc_jax.use_host_devices()  # before JAX's first computation
     etc_jax.use_loop_kernels()
     command = " ".join([prog, *map(shlex.quote, argv if argv is not None else sys.argv[1:])])
