@@ -246,6 +246,16 @@ def test_cell_scores_and_rank_by_hand():
 
 # -- end to end ------------------------------------------------------------------------
 
+def compiled_code_maps():
+    """Anonymous executable memory maps of this process (XLA:CPU's compiled code),
+    or None where /proc is not there."""
+    try:
+        with open("/proc/self/maps") as f:
+            return sum(1 for line in f if len(line.split()) == 5 and line.split()[1] == "r-xp")
+    except OSError:
+        return None
+
+
 @pytest.fixture(scope="module")
 def one_case(tmp_path_factory):
     folder = tmp_path_factory.mktemp("battery") / "one"
@@ -261,8 +271,13 @@ def test_a_plugin_and_a_tuned_rule_are_scored_and_ranked(one_case, tmp_path):
     import json
 
     case = one_case.cases[0]
+    before = compiled_code_maps()
     result = score(parse_entry("plugins.relative_position:RelativePosition") + parse_entry("periodic"),
                    one_case, tmp_path, quick=True, tune=True, progress=False)
+    # The programs a case compiled are released after it (each holds memory maps of
+    # its machine code; a whole battery in one process reached the kernel's limit).
+    if before is not None:
+        assert compiled_code_maps() <= before + 30, (before, compiled_code_maps())
     for name in ("scorecard.csv", "leaderboard.csv", "scorecard.png", "scorecard.svg", "REPORT.md", "meta.json"):
         assert (tmp_path / name).is_file()
     # The tuned rule: tuning runs on the tuning seed, then fresh replicates on the case's seed.

@@ -15,6 +15,7 @@ import re
 import time
 from pathlib import Path
 
+import jax
 import pandas as pd
 
 from ..sweep.provenance import environment as run_environment
@@ -69,6 +70,12 @@ def score(entries: list[Entry], battery: Battery, out, *, quick=False, tune=Fals
             res = score_case(entry, case, work=out / "chunks" / _folder(entry.label) / case.name, quick=quick,
                              tune=tune, executor=executor, progress=False, reuse=reuse)
             results.append(res)
+            # Each case compiles its own programs, and a process keeps every compiled
+            # program (its machine code in memory maps of its own) until the caches
+            # are cleared: the whole battery for every rule, in one process, reached
+            # the kernel's limit of maps per process (vm.max_map_count, 65530) and
+            # crashed inside LLVM. Cases share no program, so clearing costs nothing.
+            jax.clear_caches()
             if tune:
                 tuning.append({"mechanism": entry.label, "case": case.name, "tuning": res.tuning})
         seconds[entry.label] = time.perf_counter() - t0
