@@ -233,3 +233,27 @@ def test_command_line_with_two_workers(one_process, compile_cache, tmp_path):
     meta = pd.read_json(out / "run.json", typ="series")  # how the run went
     assert meta["executor"]["kind"] == "dask" and meta["executor"]["workers"] == 2
     assert_same_tables(one_process, tables_of(out))
+
+
+def test_score_with_two_workers_gives_the_one_process_scorecard(compile_cache, tmp_path, no_sweep_figures):
+    # `etc-jax score --workers N` runs each case's sweep on the cluster: the
+    # scorecard and the leaderboard are those of the one-process score.
+    from etc_jax.score.battery import load_battery, unchecked_hash
+    from etc_jax.score.protocol import parse_entry
+    from etc_jax.score.run import score
+
+    folder = tmp_path / "battery"
+    folder.mkdir()
+    case = (ROOT / "tests" / "battery_tiny" / "paper_g1.toml").read_text()
+    (folder / "g1.toml").write_text(case.replace('name = "paper_g1"', 'name = "g1"').replace("T = 2.0", "T = 1.0"))
+    (folder / "battery.toml").write_text('version = 1\nhash = "x"\n')
+    (folder / "battery.toml").write_text(f'version = 1\nhash = "{unchecked_hash(folder)}"\n')
+    battery = load_battery(folder)
+    entries = parse_entry("constant_threshold:rho=0.1") + parse_entry("exponential")
+    score(entries, battery, tmp_path / "one", quick=True, progress=False)
+    with DaskExecutor.local(2, environ=compile_cache) as executor:
+        score(entries, battery, tmp_path / "two", quick=True, executor=executor, workers=2, progress=False)
+    for name in ("scorecard", "leaderboard"):
+        one, two = (pd.read_csv(tmp_path / side / f"{name}.csv") for side in ("one", "two"))
+        assert len(one) > 0
+        pd.testing.assert_frame_equal(one, two, check_exact=True, obj=name)
