@@ -75,6 +75,7 @@ nav:
       - The default sweep: results/default/REPORT.md
       - The Monte Carlo sweep: results/monte_carlo/REPORT.md
       - Imperfect channels: results/robustness/REPORT.md
+      - ETC-Bench, quick scorecard: results/score/quick-given/REPORT.md
   - Tutorials:
       - The paper's example: tutorials/paper-example.md
       - Your own sweep: tutorials/your-sweep.md
