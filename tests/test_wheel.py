@@ -18,7 +18,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SOURCES = ("etc_jax", "benchmarks", "sweeps", "pyproject.toml", "setup.py", "MANIFEST.in", "README.md")
+SOURCES = ("etc_jax", "benchmarks", "sweeps", "results/score", "pyproject.toml", "setup.py", "MANIFEST.in",
+           "README.md")
 TINY = ('name = "tiny"\nseed = 1\nreplicates = 4\nT = 0.2\ndt = 0.001\n'
         '[topology]\nfamily = "paper:G1"\n[[mechanism]]\nkind = "adaptive"\n')
 
@@ -54,7 +55,8 @@ def installed(tmp_path_factory):
     source.mkdir()
     for name in SOURCES:
         if (ROOT / name).is_dir():
-            shutil.copytree(ROOT / name, source / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+            shutil.copytree(ROOT / name, source / name,
+                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "chunks"))
         else:
             shutil.copy2(ROOT / name, source / name)
     # Neither the checkout nor the editable install of it may stand in for the wheel.
@@ -79,6 +81,11 @@ def test_the_wheel_ships_the_package_and_the_configs_but_no_benchmarks(installed
     packed = {n[len("etc_jax/_configs/"):]: zipfile.ZipFile(wheel).read(n)
               for n in names if n.startswith("etc_jax/_configs/")}
     assert packed == shipped
+    # The committed scorecards that `etc-jax score MECH` ranks against, and only their tables.
+    scores = {p.relative_to(ROOT / "results" / "score").as_posix()
+              for p in (ROOT / "results" / "score").glob("*/*")
+              if p.name in ("scorecard.csv", "leaderboard.csv", "meta.json")}
+    assert scores and {n[len("etc_jax/_scores/"):] for n in names if n.startswith("etc_jax/_scores/")} == scores
     assert "etc_jax/cli/__init__.py" in names
     entry = zipfile.ZipFile(wheel).read(next(n for n in names if n.endswith("entry_points.txt"))).decode()
     assert "etc-jax = etc_jax.cli:main" in entry
