@@ -203,6 +203,18 @@ def test_a_tradeoff_point_with_flagged_runs_has_its_own_marker_and_its_share():
     assert any("flagged at the event cap" in t.get_text() for t in fig.legends[0].get_texts())
 
 
+def test_a_tradeoff_legend_explains_only_what_is_drawn():
+    # The stiff sweep's figure: one rule drawn; one whose every run diverged (and hit
+    # the cap on the way) is named under the panel, not in the legend, and neither the
+    # cross of a mostly diverged point nor the star of a flagged one is drawn.
+    block = P.table([P.point("adaptive", count=64, diverged=64, flagged=58, step=64),
+                     P.point("ct", 0.1, count=64, diverged=5, triggers=50000.0)])
+    fig = plots.tradeoff(block, P.SETTING, "t")
+    entries = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert entries == ["ct"], entries
+    assert "adaptive" in fig.axes[0].get_xlabel()
+
+
 def test_a_curve_point_with_flagged_runs_is_ringed_and_its_share_given():
     fig = plots.parameter_curves(P.issue_block(), "rho", P.SETTING)
     top, rates = fig.axes[:2]

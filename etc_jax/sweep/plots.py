@@ -295,6 +295,8 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     gone = []  # the rows of the points not shown on the left (every run diverged)
     handles, labels = [], []
     diverging = set()  # id() of the labels that say how many of their point's runs diverged
+    drawn = set()  # the markers of the points drawn: the legend explains only those
+    drawn_points = []  # a mechanism gets a legend entry where some point of it is drawn
     # On the settling-time axis too, labels point inwards (to the left of a point in
     # the right half of the times shown), so that none is cut at the panel's edge.
     shown = block.loc[block["settled_count"] > 0, "settling_time_median"]
@@ -303,7 +305,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     for i, mech in enumerate(order):
         rows = block[block["mechanism"] == mech]
         marker = MARKERS[i % len(MARKERS)]
-        handles.append(Line2D([], [], color=colour[mech], marker=marker, ls="", label=mech))
+        before = len(drawn_points)
         for j, (_, row) in enumerate(rows.iterrows()):
             dx, dy = OFFSETS[j % len(OFFSETS)]
             align = dict(ha="left" if dx > 0 else "right", fontsize=6, textcoords="offset points",
@@ -320,6 +322,8 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                          ms=7 if most_diverged else 9 if flagged else 6, capsize=2, lw=0.8, ls="")
             flag = f"{percent(_flagged_rate(row))} flagged" if flagged else ""
             if np.isfinite(row["triggers_ok_median"]):
+                drawn.add(style["marker"])
+                drawn_points.append(mech)
                 left.errorbar(
                     row["settled_rate"], row["triggers_ok_median"],
                     xerr=_errors([row["settled_rate"]], [row["settled_rate_low"]], [row["settled_rate_high"]]),
@@ -335,6 +339,8 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                 not_left.append(name)
                 gone.append(row)
             if row["settled_count"] > 0 and np.isfinite(row["settling_time_median"]):
+                drawn.add(style["marker"])
+                drawn_points.append(mech)
                 right.errorbar(
                     row["settling_time_median"], row["triggers_settled_median"],
                     xerr=_errors([row["settling_time_median"]], [row["settling_time_ci_low"]],
@@ -348,6 +354,8 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                                                     xytext=(-abs(dx) if later else abs(dx), dy))))
             else:
                 not_right.append(name)
+        if len(drawn_points) > before:
+            handles.append(Line2D([], [], color=colour[mech], marker=marker, ls="", label=mech))
     _scale(left, block["triggers_ok_median"])
     _scale(right, block.loc[block["settled_count"] > 0, "triggers_settled_median"])
     left.set_xlim(-0.04, 1.04)
@@ -364,8 +372,10 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     _note(right, _wrap(["not shown, no run settled:"] + _compact(not_right), 80) if not_right else [])
     for ax in (left, right):
         ax.grid(alpha=0.3, which="both")
-    handles.append(Line2D([], [], color="k", marker="x", ls="", label=f"more than {MAJORITY:.0%} of runs diverged".replace("%", " %")))
-    if (block.apply(_flagged_rate, axis=1) > 0).any():
+    if "x" in drawn:
+        handles.append(Line2D([], [], color="k", marker="x", ls="",
+                              label=f"more than {MAJORITY:.0%} of runs diverged".replace("%", " %")))
+    if FLAGGED_MARKER in drawn:
         handles.append(Line2D([], [], color="k", marker=FLAGGED_MARKER, ms=9, ls="",
                               label="some runs flagged at the event cap (zeno_suspected or event_overflow): "
                                     "counts include them"))
