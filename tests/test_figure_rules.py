@@ -97,6 +97,24 @@ def test_a_curve_that_never_settles_is_grey_in_its_panel_and_in_the_legend():
     assert "never settles here: ct" in rates.get_xlabel()
 
 
+def test_curves_greyed_together_keep_markers_of_their_own():
+    # step_size_check: no rule settles, every curve grey and dotted; told apart by
+    # their markers, in the panel and in the legend.
+    block = P.table([P.point("ct", r, settled=0, triggers=50.0 / r) for r in (0.01, 0.1, 0.5)]
+                    + [P.point("open_loop", r, settled=0, triggers=1.0) for r in (0.01, 0.1, 0.5)])
+    fig = plots.parameter_curves(block, "rho", P.SETTING)
+    top = fig.axes[0]
+    shapes = {}
+    for line in top.get_lines():
+        if line.get_linestyle() == "None" and line.get_markerfacecolor() != "none" and len(line.get_xdata()):
+            shapes.setdefault(line.get_color(), set()).add(line.get_marker())
+    assert len(shapes) == 2 and all(len(s) == 1 for s in shapes.values())
+    (a,), (b,) = shapes.values()
+    assert a != b
+    entries = {t.get_text(): h for t, h in zip(fig.legends[0].get_texts(), fig.legends[0].legend_handles)}
+    assert entries["ct (never settles)"].get_marker() != entries["open_loop (never settles)"].get_marker()
+
+
 # -- legend entries are the lines drawn -----------------------------------------------------
 
 

@@ -533,6 +533,9 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
     # A curve that never settles in a panel is grey there, each curve its own grey (its
     # markers and rates stay its own), the same in every panel.
     grey_of = {name: str(round(0.35 + 0.07 * (k % 6), 2)) for k, name in enumerate(shade)}
+    # Each curve its own marker too: curves greyed together (every rule of a sweep that
+    # never settles) stay told apart by it, in the panels and in the legend.
+    marker_of = {name: MARKERS[k % len(MARKERS)] for k, name in enumerate(shade)}
     # The curves' legend is the figure's, below the panels (in a panel it covered
     # curves); a panel keeps the legend of its reference lines, whose labels are its own.
     curve_handles = {}
@@ -571,8 +574,9 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
             top.fill_between(gx, lo, hi, color=c, alpha=0.18, lw=0)
             settled = group["settled_rate"].to_numpy() >= 0.5
             ok = ~np.isnan(gy)
-            top.plot(gx[ok & settled], gy[ok & settled], ls="", marker="o", ms=5, color=c)
-            top.plot(gx[ok & ~settled], gy[ok & ~settled], ls="", marker="o", ms=5, mfc="white", color=c)
+            mark = marker_of[name]
+            top.plot(gx[ok & settled], gy[ok & settled], ls="", marker=mark, ms=5, color=c)
+            top.plot(gx[ok & ~settled], gy[ok & ~settled], ls="", marker=mark, ms=5, mfc="white", color=c)
             if never and ok.any():
                 never_here.append(name)
             flagged = group.apply(_flagged_rate, axis=1).to_numpy() > 0
@@ -582,7 +586,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
                 flagged_here.append(f"{name} at {x} = " + ", ".join(
                     f"{v:g} ({percent(r)})" for v, r in zip(gx[flagged & ok], group["flagged_rate"].to_numpy()[flagged & ok])))
             ever_settles[name] = ever_settles.get(name, False) or not never
-            curve_handles.setdefault(name, Line2D([], [], color=shade[name], lw=1.2, marker="o", ms=4, label=name))
+            curve_handles.setdefault(name, Line2D([], [], color=shade[name], lw=1.2, marker=mark, ms=4, label=name))
             # A majority-diverged point gets no count (the few runs left say little), and nothing
             # that could be read as one: a shaded column marks it, once however many curves
             # diverged there; the rates panel says whose. Only for a curve drawn in this panel:
@@ -593,7 +597,7 @@ def parameter_curves(summary: pd.DataFrame, x: str, setting, *, column="triggers
                 bad_x.extend(np.asarray(gx, float)[bad])
             elif drawn[name]:
                 absent.append(name)
-            bottom.plot(gx, group["settled_rate"], color=c, marker="o", ms=3.5, lw=1.0)
+            bottom.plot(gx, group["settled_rate"], color=c, marker=mark, ms=3.5, lw=1.0)
             bottom.plot(gx, group["diverged_rate"], color=c, marker="x", ms=4, lw=1.0, ls=":")
         if bad_x:
             shaded_any = True
