@@ -24,9 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _spectrum
-from ..scenario import EdgeLaplacian
-from ..scenario import _first_unreached as first_unreached
-from ..scenario import _reachable as reachable
+from ..scenario import EdgeLaplacian, first_unreached, reachable
 from .base import Mechanism
 
 # The default margin over the reference's sufficient gain condition (docs/model.md).
