@@ -107,10 +107,7 @@ class MechanismSpec:
         return mechanisms.get(self.kind)
 
     def grid_points(self) -> list[dict]:
-        points = [{}]
-        for name, values in self.grid.items():
-            points = [{**pt, name: v} for pt in points for v in values]
-        return points
+        return grid_product(self.grid)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,10 +120,7 @@ class ChannelSpec:
     grid: dict
 
     def grid_points(self) -> list[dict]:
-        points = [dict(self.fixed)]
-        for name, values in self.grid.items():
-            points = [{**pt, name: v} for pt in points for v in values]
-        return points
+        return grid_product(self.grid, base=self.fixed)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,13 +207,21 @@ def parse_config(data: dict, source: str = "<config>") -> SweepConfig:
     return _Parser(source).config(data)
 
 
+def grid_product(grid: dict, base: dict | None = None) -> list[dict]:
+    """The cartesian product of a grid {name: values}: one dict per combination, each
+    `base`'s entries and one value per name, the first name varying slowest (the
+    order of nested loops, as `itertools.product`); [base] for an empty grid. The
+    one product of the configs: mechanism grids, channel grids, corners of draws."""
+    points = [dict(base or {})]
+    for name, values in grid.items():
+        points = [{**pt, name: v} for pt in points for v in values]
+    return points
+
+
 def _corners(drawn: dict) -> list[dict]:
     """Every combination of the draws' bounds ({} without draws): where a check of
     the values drawn is made before anything runs."""
-    corners = [{}]
-    for name, draw in drawn.items():
-        corners = [{**c, name: v} for c in corners for v in draw.bounds()]
-    return corners
+    return grid_product({name: draw.bounds() for name, draw in drawn.items()})
 
 
 def check_default_gains(config: SweepConfig):
