@@ -50,7 +50,7 @@ def main(argv=None):
 
     from etc_jax.sweep import load_config
     from etc_jax.sweep.plan import build_mechanism, plan, sample_scenarios
-    from etc_jax.topologies import edge_list_width, prefers_edge_list
+    from etc_jax.problem.topologies import edge_list_width, prefers_edge_list
 
     config = load_config(args.config)
     sizes = {int(s) for s in args.sizes.split(",")}

@@ -20,7 +20,7 @@ from jax import lax
 
 import etc_jax as ej
 from benchmarks.perf import sparse_workload
-from etc_jax.batch_last import vmap_last
+from etc_jax.execution.batch_last import vmap_last
 
 fam, n, b, iters = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 arr = sparse_workload(1, n, fam)

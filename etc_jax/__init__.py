@@ -7,17 +7,17 @@
 Importing etc_jax changes no JAX setting. On a multi-core CPU, call
 `ej.use_host_devices()` first (before JAX's first computation) to run on one host
 device per core, and `ej.use_loop_kernels()` to compile each simulation loop as
-one kernel (`etc_jax.sharding`; the command lines call both).
+one kernel (`etc_jax.execution.sharding`; the command lines call both).
 """
 
-from . import sharding
+from .execution import sharding
 from . import mechanisms
 # Plots of the event log; matplotlib is imported by the functions themselves, on first use.
 from . import plots
-from .channel import Channel
-from .event_modes import Grid, Located
-from .dynamics import DoubleIntegrator, Duffing, Pendulum, VanDerPol
-from .graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario
+from .problem.channel import Channel
+from .simulation.event_modes import Grid, Located
+from .problem.dynamics import DoubleIntegrator, Duffing, Pendulum, VanDerPol
+from .problem.graphs import G1, G2, G2_PRINTED, PAPER_PINNING, draw_initial_state, paper_graph, paper_scenario
 from .mechanisms import (
     AdaptiveETM,
     AdaptiveLocalETM,
@@ -32,12 +32,12 @@ from .mechanisms import (
     Periodic,
     TimeRegularisedETM,
 )
-from .scenario import EdgeLaplacian, Scenario, check_graph
-from .options import ExecutionOptions
-from .sharding import use_host_devices, use_loop_kernels
-from .simulator import FinalState, SimulationResult, Trajectory, bind_batch, execution_plan, simulate, step_function
-
-__version__ = "0.1.0"
+from .problem.scenario import EdgeLaplacian, Scenario, check_graph
+from .execution.options import ExecutionOptions
+from .execution.sharding import use_host_devices, use_loop_kernels
+from .simulation.simulator import (FinalState, SimulationResult, Trajectory, bind_batch, execution_plan, simulate,
+                                   step_function)
+from .core.version import __version__
 
 
 def load_sweep(path):

@@ -6,7 +6,7 @@
     ax.figure.savefig("events.png")
 
 Each function takes a `SimulationResult` with an event log, its
-`etc_jax.event_log.HostLog`, or the long table (`res.events`, or a sweep's
+`etc_jax.simulation.event_log.HostLog`, or the long table (`res.events`, or a sweep's
 events.csv.gz read with pandas), draws on `ax` (a matplotlib Axes) or on a new
 `matplotlib.figure.Figure` (no pyplot, so no GUI backend is chosen), and returns
 the Axes. matplotlib is imported only here: `import etc_jax` does not need it,
@@ -22,7 +22,7 @@ __all__ = ["event_raster", "inter_event_histogram", "inter_event_gaps"]
 
 def _table(source):
     """The long event table of a result, a `HostLog` or a table."""
-    from . import event_log
+    from .simulation import event_log
 
     if hasattr(source, "columns"):
         return source

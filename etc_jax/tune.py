@@ -5,7 +5,7 @@ Objective, over a fixed training batch of random scenarios:
     loss = mean broadcast fraction + penalty * mean late excess
 
 where the broadcast fraction is the soft broadcast count per agent per step
-(`etc_jax.smooth`) and the late excess is the mean over t >= target of
+(`etc_jax.simulation.smooth`) and the late excess is the mean over t >= target of
 log1p(relu(e(t)/tol - 1)), zero exactly when a run settles (e <= tol) by the
 target time. Each tuned parameter lives in a box [low, high] through a sigmoid
 (or, for a `log` box, a sigmoid in log space); Adam moves the unconstrained
@@ -27,8 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .simulator import grid_steps, simulate
-from .smooth import smooth_rollout
+from .simulation.simulator import grid_steps, simulate
+from .simulation.smooth import smooth_rollout
 
 __all__ = ["Box", "TuneSettings", "TRAIN_OFFSET", "fit"]
 

@@ -2,7 +2,7 @@
 comparisons need it. Tests of the float32 default switch x64 off locally.
 
 Each device computes shares of 16 scenarios (ETC_JAX_CHUNK_PER_DEVICE=16; the
-default is up to 512, `etc_jax.sharding`): a share is one program shape per
+default is up to 512, `etc_jax.execution.sharding`): a share is one program shape per
 workload, so a call of one scenario computes a whole share, and a located program
 whose share is larger than its work queue compiles the queue's instants too. The
 suite makes hundreds of small calls, which thus compile and run about as cheaply

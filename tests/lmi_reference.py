@@ -1,6 +1,6 @@
 """Theorem 1's matrix Pi written out entry by entry from the paper's eq. (5-a).
 
-Nothing here imports etc_jax: `etc_jax.lmi` (tests/test_lmi.py) and the paper
+Nothing here imports etc_jax: `etc_jax.theory.lmi` (tests/test_lmi.py) and the paper
 report's Theorem 1 numbers (tests/test_paper_report.py) are checked against it.
 """
 

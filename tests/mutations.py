@@ -49,17 +49,17 @@ MUTANTS = (
     # The located cascade cut to one round: a neighbour whose trigger crosses zero at
     # someone's broadcast then fires at a located instant just after, which uses up
     # the cap of located events per step.
-    Mutant("cascade_one_round", "etc_jax/events.py",
+    Mutant("cascade_one_round", "etc_jax/simulation/events.py",
            "& (c[1] <= n)", "& (c[1] < 1)",
            ("tests/test_trigger_semantics.py", "tests/test_located.py"),
            "the located cascade runs one round only"),
     # The hard gate fires where the trigger function is > 0, not >= 0.
-    Mutant("gate_strict", "etc_jax/step.py",
+    Mutant("gate_strict", "etc_jax/simulation/step.py",
            "return value >= 0", "return value > 0",
            ("tests/test_trigger_semantics.py", "tests/test_triggers.py", "tests/test_hand_steps.py"),
            "the grid's hard gate fires where E > 0 instead of E >= 0"),
     # Dropout loses a broadcast where u < 1.1 p.
-    Mutant("dropout_loose", "etc_jax/channel.py",
+    Mutant("dropout_loose", "etc_jax/problem/channel.py",
            "(u < link.dropout)", "(u < 1.1 * link.dropout)",
            ("tests/test_channel.py",),
            "dropout loses a broadcast where u < 1.1 p"),
@@ -74,7 +74,7 @@ MUTANTS = (
            ("tests/test_sweep_statistics.py",),
            "summary.csv's settled_rate computed as 1 - diverged_rate"),
     # More of the same kinds, beside the table of the issue that started this list.
-    Mutant("dropout_stream", "etc_jax/channel.py",
+    Mutant("dropout_stream", "etc_jax/problem/channel.py",
            "jax.random.uniform(jax.random.fold_in(step_key, 0)", "jax.random.uniform(jax.random.fold_in(step_key, 2)",
            ("tests/test_channel.py",),
            "dropout uniforms drawn from another stream than the documented fold_in(., 0)"),
@@ -110,7 +110,7 @@ MUTANTS = (
            'runs = m["rho_grid"][f"{g}/{form}/{dt:g}"]["runs"]', 'runs = m["rho_grid"][f"G1/{form}/{dt:g}"]["runs"]',
            ("tests/test_paper_report.py::test_figures_draw_the_measurements",),
            "the paper's rho figure draws G1's counts in both panels"),
-    Mutant("lmi_kappa", "etc_jax/lmi.py",
+    Mutant("lmi_kappa", "etc_jax/theory/lmi.py",
            "jnp.maximum(rho * (varpi + eta / 2 + alpha / (2 * beta)), eta / 2), alpha / (2 * beta)",
            "jnp.maximum(rho * (varpi + eta / 2 + alpha / (2 * beta)), eta / 4), alpha / (2 * beta)",
            ("tests/test_paper_report.py::test_theorem_1_numbers_are_those_of_the_hand_built_matrix",),

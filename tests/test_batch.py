@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import etc_jax as ej
-from etc_jax import simulator as simulate_module
-from etc_jax._batch_last import vmap_last
+from etc_jax.simulation import simulator as simulate_module
+from etc_jax.execution._batch_last import vmap_last
 
 T, DT = 0.4, 2e-3
 

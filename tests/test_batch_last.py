@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from jax import lax
 
-from etc_jax._batch_last import any_in_batch, vector_cos, vector_sin, vmap_last
+from etc_jax.execution._batch_last import any_in_batch, vector_cos, vector_sin, vmap_last
 
 B = 5
 

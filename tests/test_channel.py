@@ -315,9 +315,9 @@ def test_quantisation_hand_computed_first_step_and_held_multiples():
     np.testing.assert_allclose(np.asarray(res.final_state.x), x1, rtol=1e-12)
     np.testing.assert_allclose(np.asarray(res.final_state.v), v1, rtol=1e-12)
     # Held values after some steps, from the step core itself.
-    from etc_jax import channel as ch
-    from etc_jax.step import HardGate, grid_step, initial_carry
-    from etc_jax.options import ExecutionOptions
+    from etc_jax.problem import channel as ch
+    from etc_jax.simulation.step import HardGate, grid_step, initial_carry
+    from etc_jax.execution.options import ExecutionOptions
     import jax.numpy as jnp
     mech = ej.ConstantThresholdETM(rho=0.1, gain=2.0).prepared(6, sc.dtype, None)
     plan, links = ch.prepare(ej.Channel(quantisation=delta, delay=2 * dt), None, dt, 10, 1, sc.dtype)

@@ -234,7 +234,7 @@ def test_float32_laplacians_from_jax_pass_the_row_sum_check():
 
 
 def test_whole_steps_has_one_tolerance_and_is_positive_int_refuses_booleans():
-    from etc_jax.checks import STEP_RTOL, is_positive_int, whole_steps
+    from etc_jax.core.checks import STEP_RTOL, is_positive_int, whole_steps
 
     # 0.07 / 1e-3 is 70.00000000000001 in floating point: a whole 70 steps.
     steps, whole = whole_steps(0.07, 1e-3)

@@ -276,7 +276,7 @@ def test_an_unhashable_option_and_an_annotated_kind():
 
 
 def test_dynamics_subclass_is_a_pytree_and_needs_f_and_lipschitz():
-    from etc_jax.dynamics import Dynamics
+    from etc_jax.problem.dynamics import Dynamics
 
     with pytest.raises(TypeError, match=r"dynamics NoLipschitz must implement lipschitz"):
         class NoLipschitz(Dynamics):
@@ -286,7 +286,7 @@ def test_dynamics_subclass_is_a_pytree_and_needs_f_and_lipschitz():
 
     with pytest.raises(ValueError, match=r"Spring.stiffness must be a number"):
         Spring(stiffness="2")
-    assert ej.dynamics.get("pendulum") is ej.Pendulum
+    assert ej.problem.dynamics.get("pendulum") is ej.Pendulum
     leaves = jax.tree_util.tree_leaves(Spring(stiffness=3.0))
     assert leaves == [3.0, 0.5]
 

@@ -1,4 +1,4 @@
-"""The event log (`simulate(record_events=K)`, `etc_jax.event_log`) against
+"""The event log (`simulate(record_events=K)`, `etc_jax.simulation.event_log`) against
 independent references: the plain-numpy simulator's broadcasts step by step
 (benchmarks/numpy_sim.py) on the grid, the scipy continuous-time reference's event
 times (located_reference.py) for located events, and the channel's own draws
@@ -48,7 +48,7 @@ def test_grid_log_is_the_hand_stepped_runs_broadcasts_and_a_batch_changes_none()
 
     # Scenario 2 alone, with a log of 10: the first 10 of its events in the batch,
     # the rest counted and warned about; beside a trajectory sampled every step.
-    with pytest.warns(ej.simulator.EventLogFull, match="1 scenario"):
+    with pytest.warns(ej.simulation.simulator.EventLogFull, match="1 scenario"):
         alone = ej.simulate(_scenario(arrays, 2), mech, T=T, dt=DT, record_events=10, record_every=1)
     tr = alone.trajectory
     steps, agents = np.nonzero(np.asarray(tr.broadcasts)[1:])  # broadcasts in [t_j, t_{j+1})
@@ -104,7 +104,7 @@ def test_channel_losses_and_delayed_deliveries():
     res = ej.simulate(sc, ej.ConstantThresholdETM(rho=0.1), T=T, dt=DT, channel=channel, key=key,
                       record_events=4000)
     table = res.events
-    kinds = {kind: table[table["kind"] == kind] for kind in ej.event_log.KINDS}
+    kinds = {kind: table[table["kind"] == kind] for kind in ej.simulation.event_log.KINDS}
     np.testing.assert_array_equal(kinds["broadcast"].groupby("agent").size().to_numpy(), res.triggers)
     lost_per_agent = kinds["lost"].groupby("agent").size().reindex(range(6), fill_value=0).to_numpy()
     np.testing.assert_array_equal(lost_per_agent, res.lost)

@@ -7,8 +7,8 @@ import pytest
 from scipy.linalg import expm
 
 import etc_jax as ej
-from etc_jax import topologies as tp
-from etc_jax.dynamics import DoubleIntegrator, Duffing, VanDerPol
+from etc_jax.problem import topologies as tp
+from etc_jax.problem.dynamics import DoubleIntegrator, Duffing, VanDerPol
 from etc_jax.sweep import plan as sweep_plan
 from etc_jax.sweep.config import ConfigError, parse_config
 
@@ -55,11 +55,11 @@ def test_each_model_f_is_its_formula_for_followers_and_leader(model, followers, 
 
 
 def test_models_are_named_for_configs():
-    builtin = {m: c for m, c in ej.dynamics.registry().items() if c.__module__ == "etc_jax.dynamics"}
+    builtin = {m: c for m, c in ej.problem.dynamics.registry().items() if c.__module__ == "etc_jax.problem.dynamics"}
     assert {m: c.name for m, c in builtin.items()} == {
         "pendulum": "pendulum", "double_integrator": "double_integrator", "duffing": "duffing",
         "van_der_pol": "van_der_pol"}
-    assert ej.dynamics.get("duffing") is Duffing
+    assert ej.problem.dynamics.get("duffing") is Duffing
 
 
 def test_lipschitz_constants():

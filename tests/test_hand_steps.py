@@ -98,7 +98,7 @@ def test_one_program_runs_every_horizon_and_step_by_hand():
     # The number of steps is an argument of the compiled program, not part of it:
     # these horizons and steps add no compilation, and each runs its own number of
     # steps of the hand computation.
-    from etc_jax import simulator
+    from etc_jax.simulation import simulator
 
     a, rho = 3.0, 0.05
     mech = ej.ConstantThresholdETM(rho=rho, gain=a)

@@ -18,7 +18,7 @@ with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")  # every warning every time: the hint must count itself
     for _ in range(3):
         ej.simulate(ej.paper_scenario("G1", 0), ej.OpenLoop(), T=0.01, dt=1e-3)
-hints = [str(w.message) for w in caught if issubclass(w.category, ej.simulator.HostDevicesHint)]
+hints = [str(w.message) for w in caught if issubclass(w.category, ej.simulation.simulator.HostDevicesHint)]
 print(len(hints))
 for text in hints:
     print(text)

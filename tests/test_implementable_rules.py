@@ -16,7 +16,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import etc_jax as ej
-from etc_jax import events, graphs, topologies
+from etc_jax.simulation import events
+from etc_jax.problem import graphs, topologies
 from etc_jax.mechanisms import BaselineControlled, Tradeoff, _dwell, measurement_error
 from etc_jax.sweep import ConfigError, parse_config, run_sweep
 

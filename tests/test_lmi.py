@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import etc_jax as ej
-from etc_jax import lmi
+from etc_jax.theory import lmi
 from lmi_reference import hand_pi
 
 # A 2-agent H = L + diag(k) with L = [[1, -1], [-1, 1]], k = (2, 1).

@@ -13,7 +13,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import etc_jax as ej
-from etc_jax import graphs, topologies
+from etc_jax.problem import graphs, topologies
 import located_reference as R
 from reference import baseline_rhs, spectral_gain
 

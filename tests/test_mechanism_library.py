@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import etc_jax as ej
-from etc_jax._pytree import pytree_dataclass
+from etc_jax.core._pytree import pytree_dataclass
 from etc_jax.mechanisms import _baseline
 from etc_jax.mechanisms.adaptive import position_error
 

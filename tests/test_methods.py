@@ -1,4 +1,4 @@
-"""The integration methods of `etc_jax.methods` alone, on scalar ODEs with closed forms.
+"""The integration methods of `etc_jax.simulation.methods` alone, on scalar ODEs with closed forms.
 
 Orders are measured as error ratios when h halves (2^(p+1) for a local error of
 order p + 1); the dense output is checked inside the step against the exact
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import etc_jax as ej
-from etc_jax import methods
+from etc_jax.simulation import methods
 
 DOPRI = methods.Dopri5()
 

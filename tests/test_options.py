@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import etc_jax as ej
-from etc_jax._batch_last import BatchLastFallback, vmap_last
+from etc_jax.execution._batch_last import BatchLastFallback, vmap_last
 from etc_jax.mechanisms import registry
 
 T, DT = 1.0, 2e-3
@@ -59,7 +59,7 @@ def test_switches_of_larger_networks_change_no_result_beyond_rounding(mechanism)
     # 40 agents, one Erdos-Renyi graph per scenario: the Laplacian product is the
     # blocked loop (blocks of 16, the last overlapping) and RK4's stages a loop;
     # against one reduction and straight-line stages.
-    from etc_jax import topologies
+    from etc_jax.problem import topologies
 
     n, b = 40, 6
     top = topologies.random_topologies(jax.random.split(jax.random.PRNGKey(3), b), "erdos_renyi", n, p=0.1,
@@ -100,7 +100,8 @@ def test_tracing_alone_finds_a_fallback(monkeypatch):
     # product), a traced-only simulation raises.
     from jax.extend.core import primitives
 
-    from etc_jax import _batch_last, simulator
+    from etc_jax.execution import _batch_last
+    from etc_jax.simulation import simulator
 
     sc = scenarios(4)
     monkeypatch.delitem(_batch_last._RULES, primitives.dot_general_p)

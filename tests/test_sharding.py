@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 import etc_jax as ej
-from etc_jax import sharding, simulator
-from etc_jax.topologies import random_topologies
+from etc_jax.execution import sharding
+from etc_jax.simulation import simulator
+from etc_jax.problem.topologies import random_topologies
 
 ROOT = Path(__file__).resolve().parents[1]
 T, DT = 0.3, 2e-3
@@ -205,7 +206,7 @@ _TWO_DEVICES = r"""
 import jax, numpy as np
 jax.config.update("jax_enable_x64", True)
 import etc_jax as ej
-from etc_jax import sharding
+from etc_jax.execution import sharding
 assert len(jax.devices()) == 2, jax.devices()
 rng = np.random.default_rng(1)
 n = 35  # three shares of 16, the last one completed with dead scenarios
@@ -216,7 +217,7 @@ sc = ej.Scenario.from_arrays(laplacian=np.stack([g[0] for g in graphs]), pinning
 rhos = np.linspace(0, 0.3, n)
 for make in (lambda r: ej.AdaptiveETM(d0=0.05 + r), lambda r: ej.ConstantThresholdETM(rho=r)):
     run = lambda sc, r, **kw: ej.simulate(sc, make(r), T=0.3, dt=2e-3, record_every=50, **kw)
-    plan = lambda **kw: ej.simulator.execution_plan(sc, make(rhos), T=0.3, dt=2e-3, record_every=50, **kw)
+    plan = lambda **kw: ej.simulation.simulator.execution_plan(sc, make(rhos), T=0.3, dt=2e-3, record_every=50, **kw)
     one = run(sc, rhos, devices=1)
     assert plan(devices=1) == sharding.BatchPlan(batch=35, share=16, devices=1, calls=3), plan(devices=1)
     two = run(sc, rhos, devices=2)
@@ -394,7 +395,7 @@ with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("default")
     for _ in range(2):
         ej.simulate(ej.paper_scenario("G1", 0), ej.OpenLoop(), T=0.01, dt=1e-3)
-print(sum(issubclass(w.category, ej.simulator.HostDevicesHint) for w in caught))
+print(sum(issubclass(w.category, ej.simulation.simulator.HostDevicesHint) for w in caught))
 """
     cores = len(os.sched_getaffinity(0))
     # Nobody chose a device count: hint once (twice simulated, one warning).
@@ -409,7 +410,7 @@ def test_the_per_device_program_calls_no_lapack():
     # jaxlib's batched LAPACK kernels block on XLA:CPU's intra-op pool; two devices
     # running them at once on two cores could deadlock. The constant-threshold
     # rule's spectral gain (an eigvalsh) is bound before the batch is split.
-    from etc_jax import simulator
+    from etc_jax.simulation import simulator
 
     sc = ej.paper_scenario("G1", 0)
     mech = ej.ConstantThresholdETM(rho=0.1).prepared(6, sc.dtype, None)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import etc_jax as ej
-from etc_jax import _batch_last, _spectrum
+from etc_jax.execution import _batch_last
+from etc_jax.theory import _spectrum
 from etc_jax.mechanisms import registry
 
 T, DT = 0.5, 1e-3
@@ -270,7 +271,7 @@ def test_with_edge_list_matches_dense_for_graphs_of_different_sizes():
 
 
 def test_sweep_uses_edge_lists_only_from_the_measured_size():
-    from etc_jax.topologies import EDGE_LIST_MIN_AGENTS, prefers_edge_list
+    from etc_jax.problem.topologies import EDGE_LIST_MIN_AGENTS, prefers_edge_list
 
     assert not prefers_edge_list(12, 3)  # small graphs stay dense
     assert not prefers_edge_list(50, 7)  # the Monte Carlo's largest small worlds too
@@ -279,7 +280,7 @@ def test_sweep_uses_edge_lists_only_from_the_measured_size():
 
 
 def test_sweep_slot_widths_round_up_by_at_most_half():
-    from etc_jax.topologies import edge_list_width
+    from etc_jax.problem.topologies import edge_list_width
 
     assert [edge_list_width(d) for d in range(1, 14)] == [1, 2, 3, 4, 6, 6, 8, 8, 12, 12, 12, 12, 16]
     assert [edge_list_width(d) for d in (17, 24, 25, 33, 49)] == [24, 24, 32, 48, 64]
@@ -292,7 +293,7 @@ def test_sweep_tables_with_edge_lists_equal_dense_ones(tmp_path, monkeypatch):
     gain's iterative estimate is within RTOL of eigvalsh, and the states follow)."""
     import pandas as pd
 
-    from etc_jax import topologies
+    from etc_jax.problem import topologies
     from etc_jax.sweep import parse_config, run_sweep
 
     config = parse_config({

@@ -219,7 +219,7 @@ def test_a_period_need_not_be_a_multiple_of_dt_with_located_events_only():
 
 
 def test_events_is_a_grid_axis_like_dt():
-    from etc_jax.simulator import MAX_EVENTS_PER_STEP
+    from etc_jax.simulation.simulator import MAX_EVENTS_PER_STEP
     from etc_jax.sweep.plan import plan
 
     assert tiny().events == ("grid",) and tiny().max_events_per_step == MAX_EVENTS_PER_STEP

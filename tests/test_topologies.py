@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import etc_jax as ej
-from etc_jax import topologies as tp
+from etc_jax.problem import topologies as tp
 
 KEYS = jax.vmap(jax.random.key)(jnp.arange(16))
 

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import etc_jax as ej
-from etc_jax._pytree import pytree_dataclass
+from etc_jax.core._pytree import pytree_dataclass
 from etc_jax.mechanisms import _baseline
 from etc_jax.mechanisms.base import Mechanism
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import etc_jax as ej
-from etc_jax.smooth import smooth_rollout
+from etc_jax.simulation.smooth import smooth_rollout
 from etc_jax.sweep import ConfigError, parse_config
 from etc_jax.tune import Box, fit, load_tune_config, run_tuning
 

@@ -40,7 +40,7 @@ def located_cases(quick):
     # 100 steps (0.1 s, the densest events of a run: the first ones): a located
     # step of the whole batch costs what its busiest scenario costs (up to the cap
     # of events), about 0.02-0.15 s per step of 4096 scenarios on two CPU cores.
-    from etc_jax.simulator import MAX_EVENTS_PER_STEP
+    from etc_jax.simulation.simulator import MAX_EVENTS_PER_STEP
 
     steps = 20 if quick else 100
     base = dict(impl="etc_jax", batch=MAIN_BATCH, agents=MAIN_AGENTS, graph="per_scenario", dtype="float32",
@@ -169,7 +169,7 @@ def scaling_cases(quick):
                               label=f"etc_jax, {devices} host device{'s' if devices > 1 else ''}"))
     # Small calls at the smallest share beside the default one: a call computes a
     # whole share (one program shape per workload), so a call of one scenario pays
-    # for the share's lanes (`etc_jax.sharding.share_size`).
+    # for the share's lanes (`etc_jax.execution.sharding.share_size`).
     for b in [b for b in batches if b <= 256]:
         steps = int(max(100, min(2000, 2**22 // b)))
         cases.append(dict(base, mechanism="adaptive", batch=b, steps=steps, devices=2, sweep="batch",

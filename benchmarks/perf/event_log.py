@@ -54,7 +54,7 @@ def workload(batch, seed=0):
     """The scenarios: G1 and G2 alternating (one Laplacian per scenario), initial
     states uniform in [-1, 1] (the arrays of `benchmarks.perf`'s target workload)."""
     import etc_jax as ej
-    from etc_jax.graphs import G1, G2, PAPER_PINNING
+    from etc_jax.problem.graphs import G1, G2, PAPER_PINNING
 
     rng = np.random.default_rng(seed)
     laps = np.stack([(G1, G2)[i % 2] for i in range(batch)])

@@ -20,7 +20,7 @@ def count_flops(case):
     import jax.numpy as jnp
 
     import etc_jax as ej
-    from etc_jax.batch_last import vector_sin
+    from etc_jax.execution.batch_last import vector_sin
 
     sin_cost = count_jaxpr(jax.make_jaxpr(vector_sin)(jnp.float32(0.5)).jaxpr, 1.0)["flops"]
     out = dict(sin_flops=sin_cost)

@@ -206,7 +206,7 @@ def main(argv=None, prog="python -m benchmarks.perf"):
     parser.add_argument("--replot", action="store_true", help="redraw the plots from the CSV files")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    from etc_jax import sharding
+    from etc_jax.execution import sharding
 
     # Each worker's device count comes from its XLA_FLAGS (`_run_case`), which this keeps;
     # its loop kernels from ETC_JAX_LOOP_KERNELS (`spawn`).

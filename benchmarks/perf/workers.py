@@ -20,7 +20,7 @@ def run_worker(case):
     impl = case["impl"]
     out = dict(load_start=load_start)
     out.update(IMPLEMENTATIONS[impl](case))
-    from etc_jax import sharding
+    from etc_jax.execution import sharding
 
     out["loop_kernels"] = sharding.loop_kernel_bytes() or False  # the threshold, or False: none
     out["load_end"] = os.getloadavg()[0]
@@ -33,7 +33,7 @@ def spawn(case, timeout=300, retry=True):
     env.pop("XLA_FLAGS", None)
     env.update(case.get("env", {}))  # e.g. ETC_JAX_CHUNK_PER_DEVICE, the largest share
     # The worker asks for loop kernels itself (`main`) unless the case says not to;
-    # a number is the threshold in bytes (`etc_jax.sharding.use_loop_kernels`).
+    # a number is the threshold in bytes (`etc_jax.execution.sharding.use_loop_kernels`).
     loops = case.get("loop_kernels", True)
     env["ETC_JAX_LOOP_KERNELS"] = "on" if loops is True else "off" if loops is False else str(loops)
     if case.get("devices", 1) > 1:

@@ -19,7 +19,7 @@ RHO = 0.1
 # and the relative baseline's rho where it chatters.
 EXPONENTIAL = dict(c0=0.01, c1=0.1, rate=0.5)
 CHATTERING_RHO = 0.05
-# The smallest share (`etc_jax.sharding.LANES`), what a call of one scenario
+# The smallest share (`etc_jax.execution.sharding.LANES`), what a call of one scenario
 # computed before shares had one size per workload; rows with it beside the
 # default show what a small call costs now.
 SMALLEST_SHARE = 16
@@ -35,7 +35,7 @@ def workload(batch, agents, graph="per_scenario", seed=0):
     rng = np.random.default_rng(seed)
     count = 1 if graph == "shared" else batch
     if agents == 6:
-        from etc_jax.graphs import G1, G2, PAPER_PINNING
+        from etc_jax.problem.graphs import G1, G2, PAPER_PINNING
         laps = np.stack([(G1, G2)[i % 2] for i in range(count)])
         pins = np.stack([PAPER_PINNING[("G1", "G2")[i % 2]] for i in range(count)])
     else:

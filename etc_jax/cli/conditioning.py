@@ -132,16 +132,16 @@ def main(argv=None, prog="etc-jax conditioning"):
     p.add_argument("--T", type=float, default=10.0, help="horizon in seconds (counts at every whole second)")
     p.add_argument("--ulps", type=int, nargs="+", default=[1, 1000],
                    help="perturbation sizes in units in the last place")
-    p.add_argument("--events", nargs="+", default=["grid", "located"], choices=list(ej.simulator.EVENTS),
+    p.add_argument("--events", nargs="+", default=["grid", "located"], choices=list(ej.simulation.simulator.EVENTS),
                    help="event modes")
     args = p.parse_args(argv)
     # As `etc-jax paper`, which runs `measure` for its report: the same programs.
     ej.use_host_devices()  # one host device per core, before JAX's first computation
-    ej.use_loop_kernels()  # each simulation loop one XLA:CPU kernel (etc_jax.sharding)
+    ej.use_loop_kernels()  # each simulation loop one XLA:CPU kernel (etc_jax.execution.sharding)
     if not (math.isfinite(args.T) and args.T >= 1):
         p.error(f"--T must be at least 1 s (the counts are read at every whole second), got {args.T}")
     try:
-        ej.simulator.grid_steps(args.T, DT)
+        ej.simulation.simulator.grid_steps(args.T, DT)
     except ValueError as err:
         p.error(f"--T: {err}")
     if args.copies < 2:

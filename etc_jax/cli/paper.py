@@ -40,8 +40,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import etc_jax as ej  # noqa: E402
-from etc_jax import lmi  # noqa: E402
-from etc_jax.simulator import grid_steps  # noqa: E402
+from etc_jax.theory import lmi  # noqa: E402
+from etc_jax.simulation.simulator import grid_steps  # noqa: E402
 from etc_jax.reports import claims, figures, paper_report  # noqa: E402
 
 GRAPHS = ("G1", "G2")
@@ -81,7 +81,7 @@ class Setting:
     # The located reruns' horizon (grid runs beside them use the same): a located
     # step costs what its events cost, so the paper's 30 s would take long on a CPU.
     located_T: float = 5.0
-    max_events_per_step: int = ej.simulator.MAX_EVENTS_PER_STEP
+    max_events_per_step: int = ej.simulation.simulator.MAX_EVENTS_PER_STEP
 
     @property
     def dts(self):
@@ -280,8 +280,8 @@ def parameters():
         "lmi_paper_point": {k: v for k, v in lmi.PAPER_PARAMS.items() if k != "c_hat"},
         "lmi_search": {"box": lmi.SEARCH_BOX, "temperature": lmi.SOFT_MAX_TEMPERATURE,
                        "free": list(lmi.SEARCH_FREE)},
-        "tolerance": ej.simulator.SETTLING_TOLERANCE,
-        "divergence_bound": ej.simulator.DIVERGENCE_BOUND,
+        "tolerance": ej.simulation.simulator.SETTLING_TOLERANCE,
+        "divergence_bound": ej.simulation.simulator.DIVERGENCE_BOUND,
     }
 
 
@@ -577,7 +577,7 @@ def parse(argv=None, prog="etc-jax paper"):
 def main(argv=None, prog="etc-jax paper"):
     out, setting = parse(argv, prog)
     ej.use_host_devices()  # one host device per core, before JAX's first computation
-    ej.use_loop_kernels()  # each simulation loop one XLA:CPU kernel (etc_jax.sharding)
+    ej.use_loop_kernels()  # each simulation loop one XLA:CPU kernel (etc_jax.execution.sharding)
     t0 = time.perf_counter()
     measurements, traces = measure(setting)
     measurements["timings"]["total"] = time.perf_counter() - t0

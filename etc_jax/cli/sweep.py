@@ -57,7 +57,7 @@ def main(argv=None, prog="etc-jax sweep"):
     from etc_jax.sweep.executor import open_executor
 
     etc_jax.use_host_devices()  # one host device per core, before JAX's first computation
-    etc_jax.use_loop_kernels()  # each simulation loop one XLA:CPU kernel (etc_jax.sharding)
+    etc_jax.use_loop_kernels()  # each simulation loop one XLA:CPU kernel (etc_jax.execution.sharding)
 
     if args.workers is not None and args.scheduler is not None:
         parser.error("give --workers (a local Dask cluster) or --scheduler (an existing one), not both")

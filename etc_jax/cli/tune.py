@@ -35,7 +35,7 @@ def main(argv=None, prog="etc-jax tune"):
     from etc_jax.tune import load_tune_config, run_tuning
 
     etc_jax.use_host_devices()  # one host device per core, before JAX's first computation
-    etc_jax.use_loop_kernels()  # each simulation loop one XLA:CPU kernel (etc_jax.sharding)
+    etc_jax.use_loop_kernels()  # each simulation loop one XLA:CPU kernel (etc_jax.execution.sharding)
 
     try:
         config, settings = load_tune_config(resolve_config(args.config))

@@ -13,7 +13,7 @@ the `Tradeoff` declaration, the `Snapshot` a trigger sees, the held-value and st
 (`baseline_control`, `spectral_gain`) and `static_field` for a fixed option.
 """
 
-from .._pytree import static_field
+from ..core._pytree import static_field
 from ._absolute_floor import AbsoluteFloor
 from ._baseline import (
     GAIN_MARGIN,
@@ -38,7 +38,7 @@ from .open_loop import OpenLoop
 from .periodic import Periodic
 from .petc import PETC
 from .time_regularised import TimeRegularisedETM
-from ..registry import Registry, subclass_of
+from ..core.registry import Registry, subclass_of
 
 _BUILT_IN = (AdaptiveETM, AdaptiveLocalETM, ConstantThresholdETM, Continuous, DynamicETM,
              DynamicRegularisedETM, ExponentialETM, OpenLoop, Periodic, PETC, TimeRegularisedETM)

@@ -23,8 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _spectrum
-from ..scenario import EdgeLaplacian, first_unreached, reachable
+from ..theory import _spectrum
+from ..problem.scenario import EdgeLaplacian, first_unreached, reachable
 from .base import Mechanism
 
 # The default margin over the reference's sufficient gain condition (docs/model.md).
@@ -56,7 +56,7 @@ def spectral_gain(sc, margin):
 
     Edge-list scenarios (`Scenario.from_edges`): the same quantities without an
     N x N matrix, lambda_min by an iterative lower-bound estimate and p by a sparse
-    solve (`etc_jax._spectrum`); NaN (a NaN gain) where the estimate does not
+    solve (`etc_jax.theory._spectrum`); NaN (a NaN gain) where the estimate does not
     converge: pass `gain` then.
     """
     if sc.switching is not None:

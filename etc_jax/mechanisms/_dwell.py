@@ -15,7 +15,7 @@ of steps counts as that number, for the rounding of input such as tau = 0.005,
 dt = 1e-3), and before it the trigger is -inf (weight 0 for the smoothed gate too).
 
 With located events the gated trigger must stay continuous in time for the root
-finder and the polish (`etc_jax.events`), so it is
+finder and the polish (`etc_jax.simulation.events`), so it is
 
     min(E_i, RAMP (since_i - tau))
 
@@ -44,12 +44,12 @@ import jax.numpy as jnp
 from jax import lax
 
 from .base import Mechanism
-from ..checks import STEP_RTOL
+from ..core.checks import STEP_RTOL
 
 # The ramp's slope (units of the trigger per second); see the module docstring.
 RAMP = 1.0
 # The band after tau, in grid steps, where the polish sees the ramp only: at
-# least the locator's polish limit (`etc_jax.events.POLISH_LIMIT`, 1e-3).
+# least the locator's polish limit (`etc_jax.simulation.events.POLISH_LIMIT`, 1e-3).
 POLISH_WINDOW = 2e-3
 
 

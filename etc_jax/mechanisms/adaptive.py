@@ -28,7 +28,7 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from .._pytree import static_field
+from ..core._pytree import static_field
 from ._absolute_floor import AbsoluteFloor
 from .base import received, relative_error
 

@@ -56,7 +56,7 @@ from typing import Any, ClassVar, NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from .._pytree import array_module, check_numeric, concrete, pytree_dataclass
+from ..core._pytree import array_module, check_numeric, concrete, pytree_dataclass
 
 __all__ = ["Mechanism", "Snapshot", "Tradeoff", "TRADEOFF_SCALES", "relative_error", "received",
            "missing_members"]
@@ -267,7 +267,7 @@ class Mechanism:
         for name, base in mech._param_ndims():
             value = getattr(mech, name)
             # numpy where the value is concrete: jax.numpy would compile a cast and a
-            # broadcast per parameter shape (`etc_jax._pytree.on_host`).
+            # broadcast per parameter shape (`etc_jax.core._pytree.on_host`).
             xp = array_module(value)
             value = xp.asarray(value, dtype)
             shape = jnp.shape(value)[jnp.ndim(value) - base:]

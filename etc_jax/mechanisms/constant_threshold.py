@@ -18,7 +18,7 @@ from __future__ import annotations
 from typing import Any
 
 
-from .._pytree import static_field
+from ..core._pytree import static_field
 from . import _baseline
 from ._absolute_floor import AbsoluteFloor
 from .base import Tradeoff

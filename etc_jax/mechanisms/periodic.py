@@ -19,14 +19,14 @@ from typing import Any
 
 import numpy as np
 
-from .._pytree import concrete
-from ..checks import whole_steps
+from ..core._pytree import concrete
+from ..core.checks import whole_steps
 from . import _baseline
 from .base import Tradeoff
 
 def check_multiple_of_step(mechanism, name, dt):
     """A ValueError unless the time `mechanism.<name>` (every value of a batch) is
-    a whole number (>= 1) of steps dt (`etc_jax.checks.whole_steps`)."""
+    a whole number (>= 1) of steps dt (`etc_jax.core.checks.whole_steps`)."""
     value = concrete(getattr(mechanism, name))
     if value is None:
         return

@@ -549,7 +549,7 @@ and the share of replicates with a one-step gap, per dt:
 
 ## Theorem 1: is Pi < 0?
 
-Pi is built by `etc_jax.lmi.pi_matrix` from the printed blocks of eq. (5-a) (scalars times I_N;
+Pi is built by `etc_jax.theory.lmi.pi_matrix` from the printed blocks of eq. (5-a) (scalars times I_N;
 "*" the transpose of the mirrored block; a diagonal block that is not symmetric replaced by its
 symmetric part, which leaves the quadratic form unchanged). The construction was checked
 against the printed blocks twice and against an entry-by-entry hand computation on two agents

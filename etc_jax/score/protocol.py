@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .. import mechanisms, plugins
+from .. import mechanisms
+from ..core import plugins
 from ..sweep.config import ConfigError, read_toml
 from ..sweep.runner import run_sweep
 from .battery import Case

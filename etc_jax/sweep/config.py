@@ -12,17 +12,18 @@ import dataclasses
 import math
 import re
 
-from .. import dynamics as dynamics_models
-from .. import mechanisms, plugins
-from .._pytree import field_names
-from ..channel import FIELDS as channel_fields
-from ..checks import is_not_numeric, whole_steps
-from ..graphs import PAPER_INITIAL_RANGE
+from ..problem import dynamics as dynamics_models
+from .. import mechanisms
+from ..core import plugins
+from ..core._pytree import field_names
+from ..problem.channel import FIELDS as channel_fields
+from ..core.checks import is_not_numeric, whole_steps
+from ..problem.graphs import PAPER_INITIAL_RANGE
 from ..mechanisms import BaselineControlled
-from ..scenario import SWITCHING_ORDERS
-from ..simulator import EVENTS, MAX_EVENTS_PER_STEP, METHODS, SETTLING_TOLERANCE
-from ..time_grid import grid_steps
-from ..topologies import DIRECTED_FAMILIES, FAMILIES, USES_P, check_builder
+from ..problem.scenario import SWITCHING_ORDERS
+from ..simulation.simulator import EVENTS, MAX_EVENTS_PER_STEP, METHODS, SETTLING_TOLERANCE
+from ..simulation.time_grid import grid_steps
+from ..problem.topologies import DIRECTED_FAMILIES, FAMILIES, USES_P, check_builder
 from .reader import ConfigError, TableReader, read_toml
 
 __all__ = ["ConfigError", "SweepConfig", "TopologySpec", "MechanismSpec", "ChannelSpec", "Draw", "load_config",
@@ -616,7 +617,7 @@ class _Parser(TableReader):
     def channel(self, key, raw, dts):
         """A [channel] block: each key a number, a draw or a list (a grid axis); a
         delay (fixed, listed or a choice) must be a multiple of every dt."""
-        from ..channel import Channel
+        from ..problem.channel import Channel
 
         raw = self.table(key, raw)
         self.known(key, raw, set(CHANNEL_FIELDS))

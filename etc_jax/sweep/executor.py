@@ -65,7 +65,7 @@ def host_devices_per_worker(workers: int, cores: int | None = None) -> int:
 def _run_on_worker(fn, args):
     """A chunk as a Dask task: its result, the worker's compute seconds, the
     digest of the etc_jax source the worker runs and its execution settings
-    (`etc_jax.sharding.execution_settings`: loop kernels and the budgets that set
+    (`etc_jax.execution.sharding.execution_settings`: loop kernels and the budgets that set
     each workload's share; both checked by the client: chunk files are named by
     the client's source and settings, so a worker running other code, or rounding
     otherwise, must not contribute). The worker's device count is not among them:
@@ -73,7 +73,7 @@ def _run_on_worker(fn, args):
     # The worker's share of the cores (ETC_JAX_HOST_DEVICES in its environment, set
     # by `DaskExecutor.local`) and its loop kernels, before its first JAX
     # computation; harmless later on.
-    from ..sharding import execution_settings, use_host_devices, use_loop_kernels
+    from ..execution.sharding import execution_settings, use_host_devices, use_loop_kernels
 
     use_host_devices()
     try:
@@ -124,7 +124,7 @@ class DaskExecutor:
         task (each worker compiles a group's shape when it first meets it)."""
         from distributed import as_completed
 
-        from ..sharding import execution_settings
+        from ..execution.sharding import execution_settings
 
         expected, settings = provenance.source_digest(), execution_settings()
         # Earlier chunks first (higher priority): the chunks of a group arrive

@@ -50,8 +50,8 @@ def method_text(setting):
     method = setting["method"]
     if method != "dopri5":
         return method
-    # Imported here: etc_jax.methods imports JAX, which a figure alone does not need.
-    from ..methods import DEFAULT_ATOL, DEFAULT_RTOL
+    # Imported here: etc_jax.simulation.methods imports JAX, which a figure alone does not need.
+    from ..simulation.methods import DEFAULT_ATOL, DEFAULT_RTOL
 
     rtol = setting.get("rtol") if setting.get("rtol") is not None else DEFAULT_RTOL
     atol = setting.get("atol") if setting.get("atol") is not None else DEFAULT_ATOL

@@ -29,12 +29,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import dynamics as dynamics_models
-from .. import sharding, topologies
-from ..graphs import draw_initial_state, paper_graph
-from ..scenario import Scenario
-from ..simulator import TEMPORARIES_PER_AGENT
-from ..topologies import edge_list_width, prefers_edge_list, random_topologies
+from ..problem import dynamics as dynamics_models
+from ..execution import sharding
+from ..problem import topologies
+from ..problem.graphs import draw_initial_state, paper_graph
+from ..problem.scenario import Scenario
+from ..simulation.simulator import TEMPORARIES_PER_AGENT
+from ..problem.topologies import edge_list_width, prefers_edge_list, random_topologies
 from .config import Draw, MechanismSpec, SweepConfig, TopologySpec
 
 __all__ = ["Group", "plan", "chunk_ranges", "group_chunk", "call_key", "pack_calls", "chunk_bytes_per_scenario",
@@ -411,7 +412,7 @@ def build_channel(config: SweepConfig, group: Group, channel_index, replicates):
     """
     if group.channel is None:
         return None, None, {}
-    from ..channel import Channel
+    from ..problem.channel import Channel
 
     block, points = group.channel
     spec = config.channels[block]

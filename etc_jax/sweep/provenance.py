@@ -19,7 +19,8 @@ import subprocess
 from importlib import metadata
 from pathlib import Path
 
-from .. import plugins, sharding
+from ..core import plugins
+from ..execution import sharding
 from .config import SweepConfig
 
 __all__ = ["PACKAGE_DIR", "source_digest", "plugin_digests", "config_hash", "resume_key", "git_state",
@@ -59,7 +60,7 @@ def resume_key(config: SweepConfig) -> str:
     """The name of the folder of a sweep's chunk files, under which a rerun resumes:
     covers the config as run, the package's source, every plugin's source file and
     the settings that choose how this process compiles a workload
-    (`etc_jax.sharding.execution_settings`: whether XLA:CPU compiles loops as one
+    (`etc_jax.execution.sharding.execution_settings`: whether XLA:CPU compiles loops as one
     kernel, `etc_jax.use_loop_kernels`, and the budgets that set each workload's
     share), under which located runs and some grid runs round differently, so that
     a resumed sweep never mixes chunks of two sources or settings."""
@@ -94,7 +95,7 @@ def source_version() -> str:
     """The package's version, and where it runs from a git checkout, `git describe`
     of it (`0.1.0 (git <commit>-dirty)`: the commit, and -dirty where tracked
     files differ from it)."""
-    from .. import __version__
+    from ..core.version import __version__
 
     try:
         described = subprocess.run(["git", "describe", "--always", "--dirty", "--tags"], capture_output=True,

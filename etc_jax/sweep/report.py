@@ -12,7 +12,7 @@ import pandas as pd
 
 from ..reports.markdown import fmt, percent, table
 from ..reports.stats import Rate
-from ..time_grid import grid_steps
+from ..simulation.time_grid import grid_steps
 from .labels import blocks, grid_text, point_label, setting_line, stem_of, title_of, varying_channel_columns
 from .labels import percent as percent_text
 from .tables import BOOTSTRAP_RESAMPLES, partner_label

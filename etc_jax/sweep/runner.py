@@ -26,8 +26,8 @@ import jax
 import numpy as np
 import pandas as pd
 
-from .. import event_log
-from ..simulator import simulate
+from ..simulation import event_log
+from ..simulation.simulator import simulate
 from . import tables
 from .config import CHANNEL_FIELDS, SweepConfig, check_default_gains
 from .executor import LocalExecutor
@@ -415,7 +415,7 @@ def run_sweep(config: SweepConfig, out_dir=None, *, resume=True, progress=True, 
     runs, agents, summary = _assemble(config, chunks, grid_columns)
     # meta.json holds what the numbers are of, the same at every rerun (a committed
     # reference stays unchanged); run.json, which git ignores, how this run went.
-    from .. import __version__
+    from ..core.version import __version__
 
     meta = {
         "config": config.as_dict(),

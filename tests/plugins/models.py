@@ -9,7 +9,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from etc_jax.dynamics import Dynamics
+from etc_jax.problem.dynamics import Dynamics
 
 
 class Spring(Dynamics):
@@ -28,7 +28,7 @@ class Spring(Dynamics):
 
 def complete_minus_one(key, n_agents, p, neighbours):
     """The complete graph less the edges of one random agent but one (so it stays
-    connected): a builder following the contract of etc_jax.topologies."""
+    connected): a builder following the contract of etc_jax.problem.topologies."""
     dropped = jax.random.randint(key, (), 0, n_agents)
     keep = jnp.arange(n_agents) == (dropped + 1) % n_agents
     agent = jnp.arange(n_agents)

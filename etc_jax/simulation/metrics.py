@@ -5,7 +5,7 @@ A metric has three methods, all pure:
 - `init(start) -> state`: its state at t = 0 (a pytree; `()` for none), from a
   `Start` (scenario, bound mechanism, initial state and error);
 - `update(state, info) -> state`: after each grid step, from an
-  `etc_jax.step.StepInfo` (who fired, the new state and its error, divergence);
+  `etc_jax.simulation.step.StepInfo` (who fired, the new state and its error, divergence);
 - `finalize(state, end) -> dict`: its fields of `SimulationResult`, from an `End`.
 
 Adding a metric is one object here (added to `exact_metrics`) and its field(s) in
@@ -62,7 +62,7 @@ class InterEvent(NamedTuple):
     """`min_inter_event` (smallest gap between two broadcasts of one agent; inf if
     none) and `resolution_limited` ((N,) broadcasts one step after the previous).
 
-    `located`: events located in continuous time (`etc_jax.events`); the gap is a
+    `located`: events located in continuous time (`etc_jax.simulation.events`); the gap is a
     true time, from the step's `StepInfo.min_gap`, and `resolution_limited`
     counts broadcasts less than dt after the agent's previous one
     (`StepInfo.short_gaps`: those the grid could not have resolved).
@@ -222,12 +222,12 @@ class Integration(NamedTuple):
     The step that diverged is judged once, at the end of the run: with an
     error-controlled method, by whether that grid step had a sub-step forced
     unresolved (its estimate failed or the bound of sub-steps was reached); with
-    a fixed step (RK4, Euler), by `etc_jax.step.step_check` from the state the
+    a fixed step (RK4, Euler), by `etc_jax.simulation.step.step_check` from the state the
     freeze kept (the step's start) and the held values of that step.
     """
 
-    method: Any  # an `etc_jax.methods` object
-    located: bool = False  # events located in continuous time (`etc_jax.events`)
+    method: Any  # an `etc_jax.simulation.methods` object
+    located: bool = False  # events located in continuous time (`etc_jax.simulation.events`)
 
     def init(self, start):
         return (jnp.zeros((), jnp.int32), jnp.asarray(-1, jnp.int32), jnp.zeros((), bool))
@@ -254,7 +254,7 @@ class Integration(NamedTuple):
 
 def exact_metrics(tol, located: bool = False, method="rk4") -> tuple:
     """The metrics of `SimulationResult`, with settling tolerance `tol`;
-    `located`: for events located in continuous time (`etc_jax.events`);
-    `method`: the integration method (`etc_jax.methods`, or its name)."""
+    `located`: for events located in continuous time (`etc_jax.simulation.events`);
+    `method`: the integration method (`etc_jax.simulation.methods`, or its name)."""
     return (Triggers(), InterEvent(located), Settling(tol), MaxError(), FinalError(), Divergence(),
             ControlEnergy(), CouplingGain(), EventCap(), Integration(methods.get(method), located))

@@ -22,7 +22,7 @@ integration step and the grid of the metrics; inside one grid step:
    scenario advances there and goes back to 1. Without a root it advances to
    t_{k+1} and the step is done; E at t_{k+1} is carried as the next step's
    trigger (`StepCarry.ahead`), so nothing is evaluated twice.
-   With an error-controlled method (`etc_jax.methods.Dopri5`, docs/integration.md)
+   With an error-controlled method (`etc_jax.simulation.methods.Dopri5`, docs/integration.md)
    the search is controlled sub-steps from tau toward t_{k+1} (`_search_substeps`),
    the triggers sampled on each accepted sub-step's dense output; the first
    sub-step with a crossing bracketed ends it, the root is refined along that
@@ -47,7 +47,7 @@ follow=True)`, the plain ODE) and the count is one broadcast per agent and grid
 step, as on the grid.
 
 Branch-free: the loops are `lax.while_loop`s whose condition is "this scenario
-still has work"; under a batch (`jax.vmap` or `etc_jax._batch_last`) they run
+still has work"; under a batch (`jax.vmap` or `etc_jax.execution._batch_last`) they run
 while some scenario of the batch has work, each scenario's updates masked. By
 default a run is a scan over grid steps (`located_step`). Every scenario's step
 starts with its cascade at t_k and its search (`_begin`: 1 and the first half of
@@ -87,7 +87,7 @@ from jax.custom_batching import custom_vmap
 
 from . import event_log as _event_log
 from . import methods as _methods
-from ._batch_last import per_scenario
+from ..execution._batch_last import per_scenario
 from .step import (StepCarry, StepInfo, fire, freeze, initial_carry as _grid_initial_carry, integrate,
                    integrate_substeps, rhs, stage_loop as _stage_loop, stages, trigger_values)
 
@@ -183,7 +183,7 @@ class _Instant(NamedTuple):
     substeps: Any = None  # () int32 sub-step attempts in this step (bounded by `Dopri5.max_substeps`)
     unresolved: Any = None  # () a forced sub-step of this step failed its tolerance
     h_next: Any = None  # () the controller's proposal for the next sub-step
-    # With an event log (`etc_jax.event_log`; None without): the step's instants so far.
+    # With an event log (`etc_jax.simulation.event_log`; None without): the step's instants so far.
     records: Any = None
 
 
@@ -457,7 +457,7 @@ class _Setting(NamedTuple):
     sc: Any  # the scenario of the current grid step (`Scenario.at_step`)
     mech: Any
     gate: Any
-    method: Any  # an `etc_jax.methods` object
+    method: Any  # an `etc_jax.simulation.methods` object
     dt: Any
     cap: int
     stage_loop: bool  # the search's RK4 stages as a loop (`_search`)

@@ -10,7 +10,7 @@ so the held values leak toward the current ones in proportion to how close the
 trigger is to firing. As tau -> 0 this is the exact rule; annealing tau from large
 to small trades smooth gradients early for fidelity late. At t = 0 every agent
 broadcasts fully, as in the exact simulator. The step is the exact simulator's
-own (`etc_jax.step.grid_step`) with a `SigmoidGate` in place of the hard mask, so
+own (`etc_jax.simulation.step.grid_step`) with a `SigmoidGate` in place of the hard mask, so
 the triggers, held values, RK4/Euler integration and divergence freeze have one
 definition; only the metrics (`SoftBroadcasts`, `LateExcess`) and the freeze bound
 differ.
@@ -35,7 +35,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from . import methods
-from .options import ExecutionOptions
+from ..execution.options import ExecutionOptions
 from .step import End, SigmoidGate, grid_step, initial_carry, ode_error
 
 __all__ = ["SmoothMetrics", "smooth_rollout"]

@@ -40,8 +40,8 @@ from typing import Any, ClassVar
 import jax.numpy as jnp
 import numpy as np
 
-from ._pytree import check_numeric, concrete, pytree_dataclass
-from .registry import Registry, subclass_of
+from ..core._pytree import check_numeric, concrete, pytree_dataclass
+from ..core.registry import Registry, subclass_of
 
 __all__ = ["Pendulum", "DoubleIntegrator", "Duffing", "VanDerPol", "Dynamics", "check_dynamics",
            "MODELS", "registry", "get"]

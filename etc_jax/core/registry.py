@@ -5,7 +5,7 @@ A `Registry` maps names to objects (classes, or builder functions). It is a valu
 built-in names are exactly the ones their package lists explicitly, and a class
 defined anywhere else (a test, a notebook) is never a name unless it is registered
 in a registry that is then passed on. Anything outside the package is named by
-import path instead, "module:attribute" (`etc_jax.plugins`), which `get` resolves
+import path instead, "module:attribute" (`etc_jax.core.plugins`), which `get` resolves
 and checks like a registered name.
 
     MECHANISMS = Registry("mechanism kind", "kinds", is_mechanism, "a Mechanism subclass",

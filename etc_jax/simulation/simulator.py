@@ -1,15 +1,15 @@
 """The fixed-step simulator: one `lax.scan` over steps, triggers as masks, a batch at once.
 
 Semantics (README, Modelling choices, "Fixed-step semantics"): one grid step is
-`etc_jax.step.grid_step` with the exact `HardGate` (fire where the trigger
-function is >= 0), shared with the smoothed simulator (`etc_jax.smooth`), and the
-metrics of `SimulationResult` are the small objects of `etc_jax.metrics`, updated
+`etc_jax.simulation.step.grid_step` with the exact `HardGate` (fire where the trigger
+function is >= 0), shared with the smoothed simulator (`etc_jax.simulation.smooth`), and the
+metrics of `SimulationResult` are the small objects of `etc_jax.simulation.metrics`, updated
 after every step. On the grid t_k = k dt, k = 0..n-1 with n = round(T / dt).
 
 The simulator knows only the Mechanism interface (`etc_jax.mechanisms.base`) and
 the dynamics' `f(x, v)`; it imports no particular mechanism. `_simulate_one` is
 written for one scenario; `_run_batch` runs it over a batch. How it runs (not
-what it computes) is set by `ExecutionOptions` (`etc_jax.options`).
+what it computes) is set by `ExecutionOptions` (`etc_jax.execution.options`).
 
 Trade-offs taken:
 - Metrics live in the scan carry, so memory is O(B N) plus the Laplacians; a
@@ -20,13 +20,13 @@ Trade-offs taken:
 - The batch axis is the last (minor) axis of every array inside the scan, not the
   first as `jax.vmap` would have it: with N = 6 agents the minor axis would
   otherwise be 6 long, and XLA:CPU vectorises along the minor axis.
-  `etc_jax._batch_last.vmap_last` evaluates the one-scenario program that way
+  `etc_jax.execution._batch_last.vmap_last` evaluates the one-scenario program that way
   (and writes small matrix products and sums over agents out, so that they fuse).
 - Leaves shared by the batch (one Laplacian for all scenarios, as in a sweep over
   initial states) are passed once, not once per scenario.
 - A single scenario runs as a batch of one, so single and batched runs go through
   the same program. Batches are split over devices and chunks by
-  `etc_jax.sharding`, in shares of one size per workload, so neither changes
+  `etc_jax.execution.sharding`, in shares of one size per workload, so neither changes
   any number.
 """
 
@@ -43,19 +43,19 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from . import channel as _channel
+from ..problem import channel as _channel
 from . import event_log as _event_log
 from . import events as _events
 from . import methods as _methods
 from . import metrics as _metrics
-from . import sharding
-from ._batch_last import any_in_batch, per_scenario, vmap_last
-from ._pytree import concrete, on_host
-from .checks import available_cores
+from ..execution import sharding
+from ..execution._batch_last import any_in_batch, per_scenario, vmap_last
+from ..core._pytree import concrete, on_host
+from ..core.checks import available_cores
 from .event_modes import EVENTS, MAX_EVENTS_PER_STEP, Grid, Located, event_mode
-from .mechanisms.base import Mechanism
-from .options import ExecutionOptions
-from .scenario import Scenario
+from ..mechanisms.base import Mechanism
+from ..execution.options import ExecutionOptions
+from ..problem.scenario import Scenario
 from .step import End, HardGate, grid_step, initial_carry, tracking_error
 from .time_grid import MAX_STEPS, grid_steps  # noqa: F401 (MAX_STEPS: simulator.MAX_STEPS as before)
 
@@ -136,7 +136,7 @@ class SimulationResult(NamedTuple):
     final_state: FinalState
     extra: dict  # the mechanism's own final metrics (per agent)
     trajectory: Trajectory | None
-    # `simulate(record_events=K)`: the run's events (`etc_jax.event_log.HostLog`:
+    # `simulate(record_events=K)`: the run's events (`etc_jax.simulation.event_log.HostLog`:
     # times, agents, kinds, count, dropped); None without. docs/semantics/event-log.md.
     event_log: Any = None
 
@@ -148,7 +148,7 @@ class SimulationResult(NamedTuple):
     @property
     def events(self):
         """The event log as a long pandas DataFrame (`scenario`, `agent`, `time`,
-        `kind`; `etc_jax.event_log.frame`); needs `simulate(..., record_events=K)`."""
+        `kind`; `etc_jax.simulation.event_log.frame`); needs `simulate(..., record_events=K)`."""
         if self.event_log is None:
             raise ValueError("this result has no event log: pass record_events=K to simulate")
         return _event_log.frame(self.event_log)
@@ -188,7 +188,7 @@ def simulate(
     Execution (the results do not depend on it, bit for bit): each device computes
     its part of a call as a share of a fixed number of scenarios, which depends on
     the workload alone (what one scenario needs, and the budgets
-    `etc_jax.sharding.chunk_per_device`, `cache_per_device` and `memory_budget`,
+    `etc_jax.execution.sharding.chunk_per_device`, `cache_per_device` and `memory_budget`,
     read from the environment); the last share is completed with dead scenarios.
     The shares are split over `devices` (default: every local JAX device) and run
     in calls of at most `max_batch` scenarios, in whole shares (at least one share:
@@ -212,7 +212,7 @@ def simulate(
     `method`: "rk4" (default) or "euler", one fixed step per grid step (between
     located events, one step per interval); or "dopri5", Dormand-Prince 5(4) with
     error control in sub-steps inside each grid step, to relative and absolute
-    tolerances `rtol` and `atol` (defaults `etc_jax.methods.DEFAULT_RTOL`, 1e-6,
+    tolerances `rtol` and `atol` (defaults `etc_jax.simulation.methods.DEFAULT_RTOL`, 1e-6,
     and `DEFAULT_ATOL`, 1e-8), at most `max_substeps` attempts per grid step
     (default `DEFAULT_MAX_SUBSTEPS`, 256): past it the rest of the step is one
     sub-step without error control, counted in `unresolved_steps`. rtol, atol and
@@ -307,7 +307,7 @@ def execution_plan(scenario: Scenario, mechanism: Mechanism, T: float = 30.0, dt
     """How `simulate` with these arguments runs its batch, without running it: the
     share of scenarios each device computes per call (one program shape per
     workload: docs/execution.md), the devices per call and the calls
-    (`etc_jax.sharding.BatchPlan`). A diagnostic; the results never depend on it."""
+    (`etc_jax.execution.sharding.BatchPlan`). A diagnostic; the results never depend on it."""
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a Scenario, got {type(scenario).__name__}")
     if not isinstance(mechanism, Mechanism):
@@ -368,7 +368,7 @@ def _cause_names(code):
 
 
 def _check_method(method, rtol, atol, max_substeps, dtype):
-    """The `etc_jax.methods` object of `simulate`'s method arguments, or a one-line
+    """The `etc_jax.simulation.methods` object of `simulate`'s method arguments, or a one-line
     ValueError naming the problem."""
     if not isinstance(method, str) or method not in METHODS:
         raise ValueError(f"method={method!r} is not an option; choose one of {METHODS}")
@@ -477,12 +477,12 @@ def _simulate_one(sc, mech, dt, tol, bound, n_steps, *, method, record_every, op
                   links=None, located=None, live=None, record_events=None):
     """One scenario of `n_steps` steps (an int, or traced where the program does
     not depend on it); `mech` is bound to it already (`Mechanism.bind`, `_bind_batch`);
-    `plan`, `links`: its channel (`etc_jax.channel.prepare`), or None; `located`:
-    None on the grid, else the cap of located events per step (`etc_jax.events`);
-    `live`: False for a dead scenario completing a share (`etc_jax.sharding`),
+    `plan`, `links`: its channel (`etc_jax.problem.channel.prepare`), or None; `located`:
+    None on the grid, else the cap of located events per step (`etc_jax.simulation.events`);
+    `live`: False for a dead scenario completing a share (`etc_jax.execution.sharding`),
     which starts diverged: its steps change nothing, it has no located events,
     and a share of dead ones stops at once (`_run_steps`); `record_events`: the
-    capacity of an event log (`etc_jax.event_log.EventLog`), or None."""
+    capacity of an event log (`etc_jax.simulation.event_log.EventLog`), or None."""
     options = ExecutionOptions() if options is None else options
     method = _methods.get(method)
     gate = HardGate()
@@ -565,7 +565,7 @@ def _run_batch(sc_batched, sc_shared, mech, live, constants, *, static_steps, me
                options, devices, plan=None, located=None, record_events=None):
     """The batch on `devices`: leaves of `sc_batched` and `mech` (the mechanism and
     the channel's links) have the batch axis first, as `live` (False: a dead
-    scenario, `etc_jax.sharding.run_batched`); `sc_shared` holds the scenario
+    scenario, `etc_jax.execution.sharding.run_batched`); `sc_shared` holds the scenario
     leaves shared by the whole batch; `constants`: dt, tol, the divergence bound
     and the number of steps.
 
@@ -682,7 +682,7 @@ def step_function(scenario: Scenario, mechanism: Mechanism, dt, tol=SETTLING_TOL
                   method: str = "rk4", options: ExecutionOptions | None = None):
     """One grid step of one scenario as `simulate` takes it on the grid (events =
     "grid", the ideal channel): ``(step, carry)`` with ``step(carry)`` the step
-    t_k -> t_{k+1} (`etc_jax.step.grid_step`: the new carry and the gate's weights
+    t_k -> t_{k+1} (`etc_jax.simulation.step.grid_step`: the new carry and the gate's weights
     at t_k) and ``carry`` the carry at t_0. For looking at the step itself (its
     jaxpr, its operation count: ``jax.make_jaxpr(lambda c: step(c))(carry)``),
     not for running a scenario (`simulate` does, in one compiled loop).

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from .._pytree import pytree_dataclass, static_field
+from ...core._pytree import pytree_dataclass, static_field
 from .checks import first_unreached
 
 __all__ = ["EdgeLaplacian", "check_edges", "edge_list_of", "neighbour_lists"]

@@ -8,7 +8,7 @@ A numeric parameter (a pytree leaf of a parameter dataclass) must be a number, a
 array of numbers, or a traced value. A string such as ``rho="0.05"`` would
 otherwise end in a TypeError from deep inside numpy, or, inside a list, be
 converted to a float without a word; a boolean would silently count as 0 or 1.
-Both are refused, before any compute: by `etc_jax._pytree.check_numeric` when a
+Both are refused, before any compute: by `etc_jax.core._pytree.check_numeric` when a
 mechanism or a dynamics model is constructed, and by the sweep config reader.
 """
 

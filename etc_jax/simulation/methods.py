@@ -21,7 +21,7 @@ simulator passes the held values of a mechanism inside `f`: none of this knows
 of agents, triggers or grids.
 
 RK4's arithmetic here is the simulator's from before these classes (the
-straight-line stages and `rk4_loop`, moved unchanged from `etc_jax.step`), so
+straight-line stages and `rk4_loop`, moved unchanged from `etc_jax.simulation.step`), so
 method="rk4" results did not move by a bit.
 """
 
@@ -261,7 +261,7 @@ def get(method, rtol=None, atol=None, max_substeps=None):
 
 def rk4_loop(rhs_, t, y, h, held, keep_stages=False):
     """Classic RK4 with its four stages as a loop of four iterations: y at t + h,
-    or with `keep_stages` (the stages k_1..k_4, y at t + h) as `etc_jax.step.stages`
+    or with `keep_stages` (the stages k_1..k_4, y at t + h) as `etc_jax.simulation.step.stages`
     returns.
 
     The same operations as the straight-line form: stage inputs y + (c h) k with

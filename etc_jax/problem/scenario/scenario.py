@@ -8,7 +8,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from .._pytree import pytree_dataclass, static_field
+from ...core._pytree import pytree_dataclass, static_field
 from ..dynamics import Pendulum
 from . import constructors
 from .edges import EdgeLaplacian, edge_list_of

@@ -69,8 +69,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import plugins
-from .registry import Registry
+from ..core import plugins
+from ..core.registry import Registry
 
 __all__ = ["FAMILIES", "DIRECTED_FAMILIES", "BUILDERS", "DIRECTED_BUILDERS", "REDRAWS", "Topology", "random_topology",
            "random_topologies", "is_connected", "reached_from_leader", "check_builder",

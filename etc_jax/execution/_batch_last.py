@@ -266,7 +266,7 @@ def per_scenario(tree, like):
     broadcasts before the loop fuse differently with what computes the initial
     carry (the numbers bit for bit the same). Tracing is where it matters, most
     where the body holds a `custom_vmap` rule, which traces Python each time, as
-    the located step's queue does (`etc_jax.events._instants`)."""
+    the located step's queue does (`etc_jax.simulation.events._instants`)."""
     del like
     return tree
 
@@ -673,7 +673,7 @@ def _gather(ev, eqn, ins):
 
 def _scatter(ev, eqn, ins):
     """A scatter that sets rows of a per-scenario buffer (the event log's write at
-    a per-scenario index, `etc_jax.event_log.append`), batch axis last, on the
+    a per-scenario index, `etc_jax.simulation.event_log.append`), batch axis last, on the
     buffer seen as one flat array (row, rest, scenario in row-major order): the
     updates that land (in range) are written one by one, each a
     dynamic_update_slice of one element, in a loop of as many iterations. Both a

@@ -16,15 +16,15 @@ at each t_k:
    step, the held values constant during it; `advance` does it for a grid step and
    freezes a scenario that diverged (a non-finite state or an error above the
    bound) at its last finite state. An error-controlled method
-   (`etc_jax.methods.Dopri5`) takes the grid step in sub-steps instead
+   (`etc_jax.simulation.methods.Dopri5`) takes the grid step in sub-steps instead
    (`integrate_substeps`; docs/integration.md), the proposed sub-step carried
    from step to step (`StepCarry.substep`).
-4. every metric (`etc_jax.metrics.Metric`) is updated from a `StepInfo`.
+4. every metric (`etc_jax.simulation.metrics.Metric`) is updated from a `StepInfo`.
 
-`grid_step` composes these; the exact simulator (`etc_jax.simulator`) and the
-smoothed one (`etc_jax.smooth`) differ only in the gate and in their metrics.
+`grid_step` composes these; the exact simulator (`etc_jax.simulation.simulator`) and the
+smoothed one (`etc_jax.simulation.smooth`) differ only in the gate and in their metrics.
 
-Located events (`etc_jax.events`): inside a grid step, bounded loops (`fire` the
+Located events (`etc_jax.simulation.events`): inside a grid step, bounded loops (`fire` the
 agents whose trigger holds, re-evaluate for a cascade, find the earliest root of
 a trigger along the continuous extension of one RK4 step from `stages`,
 `integrate` to it over a sub-interval, go on to the step's end, `freeze` there)
@@ -33,7 +33,7 @@ replace the single fire-then-integrate of `grid_step`, reusing `trigger_values`,
 takes the sub-interval length `h` separately from the grid step `dt` that
 triggers see.
 
-An imperfect channel (`etc_jax.channel`, built): with a `channel.Link` given,
+An imperfect channel (`etc_jax.problem.channel`, built): with a `channel.Link` given,
 what a broadcast changes is two things, what the sender holds (`held`) and what
 its neighbours received (`StepCarry.channel`: delayed, dropped, quantised), and
 the mechanism sees the agents' noisy measurements; `channel.fire` replaces `fire`
@@ -66,10 +66,10 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import channel as _channel
+from ..problem import channel as _channel
 from . import methods as _methods
-from .mechanisms.base import Snapshot
-from .options import ExecutionOptions
+from ..mechanisms.base import Snapshot
+from ..execution.options import ExecutionOptions
 
 __all__ = [
     "Ode",
@@ -119,11 +119,11 @@ class StepCarry(NamedTuple):
     ahead: Any  # (N,) the gate at this step's grid time, when evaluated one step ahead
     metrics: tuple  # one state per metric, in the order of the metrics given
     channel: Any = None  # `channel.ChannelState`, or None on the ideal channel
-    # Located events (`etc_jax.events`): (N,) time of each agent's last broadcast
+    # Located events (`etc_jax.simulation.events`): (N,) time of each agent's last broadcast
     # after the start of its step `last_event` (seconds, in [0, dt]); None on the
     # grid, where broadcasts happen at grid times only.
     event_offset: Any = None
-    # An error-controlled method (`etc_jax.methods.Dopri5`): the controller's proposal
+    # An error-controlled method (`etc_jax.simulation.methods.Dopri5`): the controller's proposal
     # for the next sub-step (seconds), carried from grid step to grid step; None with
     # a fixed-step method, whose carry and programs stay as they were.
     substep: Any = None
@@ -139,7 +139,7 @@ class StepInfo(NamedTuple):
     error: Any  # e(t_{k+1}) of the advanced state, before the divergence freeze
     diverged: Any  # diverged at or before this step
     blew_up: Any  # diverged in this step
-    # Located events (`etc_jax.events`); None on the grid, where `fire` and
+    # Located events (`etc_jax.simulation.events`); None on the grid, where `fire` and
     # `last_event` say it all (one broadcast at most per agent and step):
     overflow: Any = None  # () the step reached the cap of located events (bool)
     events: Any = None  # (N,) int32 broadcasts of each agent in [t_k, t_{k+1})
@@ -148,10 +148,10 @@ class StepInfo(NamedTuple):
     # An error-controlled method: () bool, some sub-step of the step was forced
     # without meeting the tolerance (`methods.solve`); None with a fixed step.
     unresolved: Any = None
-    # An imperfect channel (`etc_jax.channel`); None on the ideal channel:
+    # An imperfect channel (`etc_jax.problem.channel`); None on the ideal channel:
     lost: Any = None  # (N,) bool broadcasts of this step lost by the channel
     delay_steps: Any = None  # () int32 the channel's delay D in steps
-    # Located events with an event log (`etc_jax.event_log.StepRecords`): the
+    # Located events with an event log (`etc_jax.simulation.event_log.StepRecords`): the
     # step's instants and who fired at each; None otherwise.
     records: Any = None
 
@@ -176,7 +176,7 @@ class SigmoidGate(NamedTuple):
     """The smoothed rule: weight sigmoid(trigger_function / temperature) in (0, 1).
 
     `frozen`: the gate reads the state through `lax.stop_gradient` (see
-    `etc_jax.smooth.smooth_rollout` for why).
+    `etc_jax.simulation.smooth.smooth_rollout` for why).
     """
 
     temperature: Any
@@ -242,7 +242,7 @@ def _axpy(y, a, k):
 def integrate(sc, mech, method, t, y: Ode, h, held, options: ExecutionOptions, dt=None,
               sample=None, follow=False) -> Ode:
     """y at t + h from y at t by one RK4 (or Euler) step, held values constant
-    (`method`: a name or an `etc_jax.methods` object of a fixed-step method).
+    (`method`: a name or an `etc_jax.simulation.methods` object of a fixed-step method).
 
     `dt` is the grid step that the mechanism sees (`Snapshot.dt`); default h. A
     sub-interval of a grid step (located events) passes h < dt. `sample`: the
@@ -260,7 +260,7 @@ def integrate(sc, mech, method, t, y: Ode, h, held, options: ExecutionOptions, d
 def integrate_substeps(sc, mech, method, t, y: Ode, span, held, h, budget, active, dt=None, sample=None,
                        follow=False) -> _methods.Solve:
     """y at t + span from y at t in sub-steps of an error-controlled `method`
-    (`etc_jax.methods.solve`), held values constant: the first sub-step of proposed
+    (`etc_jax.simulation.methods.solve`), held values constant: the first sub-step of proposed
     length `h`, at most `budget` attempts, the last forced to t + span; nothing is
     integrated where `active` is False (a diverged scenario). `dt`, `sample`,
     `follow` as in `integrate`."""
@@ -312,11 +312,11 @@ def stage_loop(options: ExecutionOptions, method, sc) -> bool:
 def stages(sc, mech, method, t, y: Ode, h, held, dt=None, sample=None, follow=False, loop=False):
     """(the stages k_j, y at t + h) of one RK4 (or Euler: one stage) step, the
     straight-line form of `integrate`; located events keep the stages for the
-    step's continuous extension (`etc_jax.events.dense_output`). `loop`: RK4's
+    step's continuous extension (`etc_jax.simulation.events.dense_output`). `loop`: RK4's
     stages as `_rk4_loop`'s loop of four iterations, which also returns them (see
     `_rk4_loop`: the same operations, rounded alike up to the last bits). An
     error-controlled method (`methods.Dopri5`): (its dense data, y at t + h) of one
-    step without error control. `method`: a name or an `etc_jax.methods` object."""
+    step without error control. `method`: a name or an `etc_jax.simulation.methods` object."""
     method = _methods.get(method)
     rhs_ = functools.partial(rhs, sc, mech, h if dt is None else dt, sample=sample, follow=follow)
     if loop and method.name == "rk4":
@@ -336,7 +336,7 @@ def stages(sc, mech, method, t, y: Ode, h, held, dt=None, sample=None, follow=Fa
     )
 
 
-# RK4's stages as a loop (moved to `etc_jax.methods`, unchanged).
+# RK4's stages as a loop (moved to `etc_jax.simulation.methods`, unchanged).
 _rk4_loop = _methods.rk4_loop
 
 

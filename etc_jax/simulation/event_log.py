@@ -28,9 +28,9 @@ Trade-offs taken:
   one; a cascade's rounds share their instant's record). The price: K records can
   hold more than K events, which the host trims to K.
 - The write is a scatter at a per-scenario index (in the batch-last evaluator of
-  grid runs, a loop over the updates that land: `etc_jax._batch_last._scatter`).
+  grid runs, a loop over the updates that land: `etc_jax.execution._batch_last._scatter`).
   XLA:CPU does not compile a step loop whose body scatters or loops again as one
-  kernel (`etc_jax.sharding.use_loop_kernels`), and a located step flushes
+  kernel (`etc_jax.execution.sharding.use_loop_kernels`), and a located step flushes
   `cap + 1` records per scenario, so a run with the log is slower than one
   without; `python -m benchmarks.perf --only event_log` measures by how much. Without
   `record_events` nothing of this is in the program.
@@ -92,7 +92,7 @@ class Records(NamedTuple):
 
 
 class StepRecords(NamedTuple):
-    """One located step's records, in order (`etc_jax.events`): at most `cap + 1`."""
+    """One located step's records, in order (`etc_jax.simulation.events`): at most `cap + 1`."""
 
     offset: Any  # (M,) offset of each instant into the step
     agents: Any  # (M, W) uint32 who fired there
@@ -144,7 +144,7 @@ def _flat_writes(buffer, index, values, size):
     """`buffer` (size, K, *rest) with rows `index` (size, M) of each scenario set to
     `values` (size, M, *rest) where in range: the updates that land written one by
     one (a dynamic_update_slice of one element each) on the buffer seen flat, in a
-    loop of as many iterations (see `etc_jax._batch_last._scatter`, the same
+    loop of as many iterations (see `etc_jax.execution._batch_last._scatter`, the same
     under the batch-last evaluator)."""
     rows, rest = buffer.shape[1], math.prod(buffer.shape[2:])
     m = index.shape[1]

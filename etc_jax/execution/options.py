@@ -22,9 +22,9 @@ class ExecutionOptions:
     """Execution switches of the simulator (defaults: the fastest measured).
 
     - `batch_last`: the batch axis is the last axis inside the scan
-      (`etc_jax._batch_last.vmap_last`); False: `jax.vmap` (batch axis first).
+      (`etc_jax.execution._batch_last.vmap_last`); False: `jax.vmap` (batch axis first).
     - `vector_math`: sin/cos from elementwise arithmetic, which vectorises, instead
-      of libm calls (`etc_jax._batch_last.vector_sin`; only with `batch_last`):
+      of libm calls (`etc_jax.execution._batch_last.vector_sin`; only with `batch_last`):
       about 1 ulp apart from libm.
     - `stage_loop`: RK4's four stages as a loop of four iterations, for at most
       `stage_loop_max_agents` agents. Measured with one Laplacian per scenario
@@ -32,11 +32,11 @@ class ExecutionOptions:
       rules with the baseline controller from N = 6 to 64 and changes the
       adaptive ETM by at most 8% up to N = 50 (1.2x faster at 12); at 64 it costs
       the adaptive ETM 16%, at 100 it halves it. With `events="located"` the
-      search's RK4 step too (`etc_jax.events._search`): 1.1-1.2x at N = 6
+      search's RK4 step too (`etc_jax.simulation.events._search`): 1.1-1.2x at N = 6
       (measured side by side), its rounding that of straight-line stages up to
       the last bits (the constant-threshold rule's float32 states by 4.8e-7).
     - `trigger_ahead`: the trigger of step k evaluated at the end of step k-1
-      (`etc_jax.step.exact_step`): the same values, computed once per step.
+      (`etc_jax.simulation.step.exact_step`): the same values, computed once per step.
     - `scan_unroll`: `unroll` of the scan over steps.
     - `unroll_contraction`: the largest Laplacian contraction or sum over agents
       that the batch-last evaluator writes out as elementwise sums.
@@ -62,7 +62,7 @@ class ExecutionOptions:
       2.3 times slower than `jax.vmap` (N = 6, B = 1024, float32, measured side by
       side; README, "Located events beside the grid").
     - `located_one_loop`: with `events="located"`, one loop over located instants
-      for the whole run (`etc_jax.events.located_run`: the scenarios of a batch do
+      for the whole run (`etc_jax.simulation.events.located_run`: the scenarios of a batch do
       not wait for each other at every grid step, but every iteration is one for
       the whole batch); False: a scan over grid steps with a loop over the
       instants of each step inside (`located_step`). The same numbers either way;
@@ -70,7 +70,7 @@ class ExecutionOptions:
       2-5x slower than the default queue on the target workload (README,
       "Located events beside the grid").
     - `located_queue`: in `located_step`, the number of scenarios that the loop over
-      a step's instants takes at a time (`etc_jax.events._instants`): a step without
+      a step's instants takes at a time (`etc_jax.simulation.events._instants`): a step without
       events is done by its search alone and only the busy scenarios enter the
       loop; 0: the whole batch in the loop, masked. The same numbers either way.
       Measured at N = 6, B = 4096, float32 (README, "Located events beside the
@@ -93,7 +93,7 @@ class ExecutionOptions:
       rule's and the chattering baseline's the same side by side; the price is a
       third compilation of the instant, 4-9 s more per located program whose
       device batch is larger than `located_queue`. The same numbers either way.
-    - `strict_batch_last`: raise `etc_jax._batch_last.BatchLastFallback` where a
+    - `strict_batch_last`: raise `etc_jax.execution._batch_last.BatchLastFallback` where a
       primitive has no batch-last rule instead of falling back to `jax.vmap`
       (a diagnostic: a fallback is correct, only slower).
     """

@@ -32,7 +32,7 @@ Trade-offs taken:
 - The delayed broadcasts are a ring buffer of the last max(D) + 1 "delivered"
   values (what receivers would hold with no delay), read and written with one-hot
   masks rather than dynamic indices: every operation stays elementwise over the
-  batch (`etc_jax._batch_last`), at O(max(D) N) per step.
+  batch (`etc_jax.execution._batch_last`), at O(max(D) N) per step.
 - The PRNG primitives have no batch-last rule, so they run through `jax.vmap`
   inside the batch-last program (correct, somewhat slower); only a channel that
   draws (dropout or noise > 0 somewhere in the batch) contains them.
@@ -48,8 +48,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._pytree import check_numeric, concrete, pytree_dataclass
-from .checks import whole_steps
+from ..core._pytree import check_numeric, concrete, pytree_dataclass
+from ..core.checks import whole_steps
 from .keys import scenario_keys
 
 __all__ = ["Channel", "LinkPlan", "Link", "Sample", "ChannelState", "prepare", "FIELDS"]

@@ -8,8 +8,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._pytree import concrete, pytree_dataclass, static_field
-from ..checks import whole_steps
+from ...core._pytree import concrete, pytree_dataclass, static_field
+from ...core.checks import whole_steps
 
 __all__ = ["Switching", "SWITCHING_ORDERS", "SWITCHING_STREAM", "cycle_words"]
 
@@ -105,7 +105,7 @@ class Switching:
         dwell = concrete(self.dwell)
         if dwell is None:
             return
-        # The one rule of `etc_jax.checks.whole_steps` (a float32 dwell time: 8 epsilons).
+        # The one rule of `etc_jax.core.checks.whole_steps` (a float32 dwell time: 8 epsilons).
         steps, whole = whole_steps(dwell, dt)
         bad = ~whole | (steps < 1)
         if np.any(bad):

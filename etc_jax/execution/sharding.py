@@ -58,8 +58,8 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
-from ._pytree import array_module, on_host
-from .checks import available_cores
+from ..core._pytree import array_module, on_host
+from ..core.checks import available_cores
 
 __all__ = [
     "BatchPlan",

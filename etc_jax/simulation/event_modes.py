@@ -1,5 +1,5 @@
 """When triggers are checked: `Grid()` (at grid times t_k = k dt) or `Located(...)`
-(each trigger's instant found in continuous time, `etc_jax.events`).
+(each trigger's instant found in continuous time, `etc_jax.simulation.events`).
 
     ej.simulate(sc, rule, T, dt, events=ej.Located(max_per_step=16))
     ej.simulate(sc, rule, T, dt, events="grid")       # the same as ej.Grid()
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from .checks import is_positive_int
+from ..core.checks import is_positive_int
 
 __all__ = ["Grid", "Located", "EVENTS", "MAX_EVENTS_PER_STEP", "event_mode"]
 

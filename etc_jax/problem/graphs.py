@@ -1,6 +1,6 @@
 """The paper's graphs, and drawing initial states from a seed.
 
-The random topology families of the sweep runner live in `etc_jax.topologies`.
+The random topology families of the sweep runner live in `etc_jax.problem.topologies`.
 """
 
 from __future__ import annotations

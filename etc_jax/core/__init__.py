@@ -1,0 +1,1 @@
+"""Foundations (pytrees, input checks, the Registry, plugins): imports nothing else of etc_jax."""

@@ -1,0 +1,1 @@
+"""How a batch runs (devices, chunks, the batch-last evaluator), never what it computes: may import only core."""

@@ -1,0 +1,1 @@
+"""What is simulated (scenarios, graphs, topologies, dynamics, channels): may import only core and execution."""

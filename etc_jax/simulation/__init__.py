@@ -1,0 +1,1 @@
+"""simulate() and its step: may import only core, execution, problem, theory and mechanisms."""
