@@ -8,6 +8,10 @@ Importing etc_jax changes no JAX setting. On a multi-core CPU, call
 `ej.use_host_devices()` first (before JAX's first computation) to run on one host
 device per core, and `ej.use_loop_kernels()` to compile each simulation loop as
 one kernel (`etc_jax.execution.sharding`; the command lines call both).
+
+The package is layered (docs/architecture.md): core, execution, problem, theory,
+mechanisms and simulation are subpackages, each importing only those before it;
+this module may import every layer up to the sweep job.
 """
 
 from .execution import sharding

@@ -11,6 +11,8 @@ events.csv.gz read with pandas), draws on `ax` (a matplotlib Axes) or on a new
 `matplotlib.figure.Figure` (no pyplot, so no GUI backend is chosen), and returns
 the Axes. matplotlib is imported only here: `import etc_jax` does not need it,
 and `ej.plots` loads this module on first use.
+
+Layer rule (analysis, with etc_jax.reports): may import the library's layers, never a job.
 """
 
 from __future__ import annotations

@@ -15,6 +15,8 @@ penalty * fraction not settled by the target) and the best one is kept.
 
 Training replicates are numbered from TRAIN_OFFSET, so that they never coincide
 with the evaluation replicates 0..R-1 (the ones a sweep of the same config uses).
+
+Layer rule (jobs, with etc_jax.score): may import everything but the command lines.
 """
 
 from __future__ import annotations

@@ -14,6 +14,8 @@ exit status 130.
 
 A command is a module with `main(argv, prog) -> int | None` (None: 0); one entry
 of `COMMANDS` adds one.
+
+Layer rule: may import everything; nothing in the package imports it.
 """
 
 from __future__ import annotations

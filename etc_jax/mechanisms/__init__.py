@@ -11,6 +11,8 @@ Everything a rule of one's own needs is exported here: the base classes
 the `Tradeoff` declaration, the `Snapshot` a trigger sees, the held-value and state tuples, the error helpers
 (`relative_error`, `sampled_errors`, `measurement_error`, `relative_slack`), the baseline controller
 (`baseline_control`, `spectral_gain`) and `static_field` for a fixed option.
+
+Layer rule: may import only core, execution, problem and theory, never the simulator.
 """
 
 from ..core._pytree import static_field

@@ -7,6 +7,8 @@
 The battery (`battery`), the protocol (`protocol`), the metrics (`metrics`), the
 scorecard and leaderboard (`scorecard`), the figure and the report; the command
 line is `etc-jax score` (`cli.main`). Documented in docs/benchmark.md.
+
+Layer rule (jobs, with etc_jax.tune): may import everything but the command lines.
 """
 
 from .battery import Battery, Case, battery_hash, load_battery

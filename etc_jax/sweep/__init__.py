@@ -2,6 +2,9 @@
 
     from etc_jax.sweep import load_config, run_sweep
     result = run_sweep(load_config("sweeps/default.toml"))
+
+Layer rule: may import the library's layers and the analysis layer (reports, plots), never
+the public names' module (etc_jax/__init__.py), score, tune or the command lines.
 """
 
 from .config import ConfigError, SweepConfig, check_default_gains, load_config, parse_config
