@@ -149,3 +149,19 @@ def test_the_checker_allows_the_same_layer_and_the_layers_below():
     assert upward_imports(modules) == []
     assert imported_modules("etc_jax.simulation.step", False, modules["etc_jax.simulation.step"][1], modules) == {
         "etc_jax.simulation.methods", "etc_jax.core.checks", "etc_jax.problem.scenario"}
+
+
+def test_the_architecture_page_draws_the_layer_graph_of_the_code():
+    # docs/architecture.md's mermaid graph: one arrow per pair of layers with an import.
+    import re
+
+    modules = package_modules()
+    code = set()
+    for name, (is_package, source) in modules.items():
+        for target in imported_modules(name, is_package, source, modules):
+            if layer_of(name) != layer_of(target):
+                code.add((layer_of(name), layer_of(target)))
+    page = (PACKAGE.parent / "docs" / "architecture.md").read_text()
+    (block,) = re.findall(r"```mermaid\n(.*?)```", page, re.S)
+    drawn = {(a, b) for a, b in re.findall(r"^\s*(\w+)(?:\[[^\]]*\])?\s*-->\s*(\w+)", block, re.M)}
+    assert drawn == code, f"missing: {sorted(code - drawn)}; not in the code: {sorted(drawn - code)}"
