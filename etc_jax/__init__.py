@@ -41,7 +41,7 @@ from .execution.options import ExecutionOptions
 from .execution.sharding import use_host_devices, use_loop_kernels
 from .simulation.simulator import (FinalState, SimulationResult, Trajectory, bind_batch, execution_plan, simulate,
                                    step_function)
-from .core.version import __version__
+from .core.version import __version__  # noqa: F401 (etc_jax.__version__)
 
 
 def load_sweep(path):

@@ -23,11 +23,16 @@ one state helper of `states`), `edges` (the edge-list Laplacian), `switching`
 (switching topologies), `checks` (the checks of a dense graph).
 """
 
-from .checks import check_graph, first_unreached, reachable
-from .edges import EdgeLaplacian, check_edges, edge_list_of
+from .checks import check_graph
+from .edges import EdgeLaplacian, check_edges
 from .scenario import Scenario
 from .states import default_float
-from .switching import SWITCHING_ORDERS, SWITCHING_STREAM, Switching, cycle_words
+from .switching import SWITCHING_ORDERS, Switching
+
+# Helpers that other modules use, importable from the package too (not in __all__).
+from .checks import first_unreached, reachable  # noqa: F401
+from .edges import edge_list_of  # noqa: F401
+from .switching import SWITCHING_STREAM, cycle_words  # noqa: F401
 
 __all__ = ["Scenario", "EdgeLaplacian", "Switching", "check_graph", "check_edges", "default_float",
            "SWITCHING_ORDERS"]
