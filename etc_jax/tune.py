@@ -5,7 +5,7 @@ Objective, over a fixed training batch of random scenarios:
     loss = mean broadcast fraction + penalty * mean late excess
 
 where the broadcast fraction is the soft broadcast count per agent per step
-(`etc_jax.smooth`) and the late excess is the mean over t >= target of
+(`etc_jax.simulation.smooth`) and the late excess is the mean over t >= target of
 log1p(relu(e(t)/tol - 1)), zero exactly when a run settles (e <= tol) by the
 target time. Each tuned parameter lives in a box [low, high] through a sigmoid
 (or, for a `log` box, a sigmoid in log space); Adam moves the unconstrained
@@ -15,6 +15,8 @@ penalty * fraction not settled by the target) and the best one is kept.
 
 Training replicates are numbered from TRAIN_OFFSET, so that they never coincide
 with the evaluation replicates 0..R-1 (the ones a sweep of the same config uses).
+
+Layer rule (jobs, with etc_jax.score): may import everything but the command lines.
 """
 
 from __future__ import annotations
@@ -27,8 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from .simulator import grid_steps, simulate
-from .smooth import smooth_rollout
+from .simulation.simulator import grid_steps, simulate
+from .simulation.smooth import smooth_rollout
 
 __all__ = ["Box", "TuneSettings", "TRAIN_OFFSET", "fit"]
 

@@ -11,9 +11,11 @@ Everything a rule of one's own needs is exported here: the base classes
 the `Tradeoff` declaration, the `Snapshot` a trigger sees, the held-value and state tuples, the error helpers
 (`relative_error`, `sampled_errors`, `measurement_error`, `relative_slack`), the baseline controller
 (`baseline_control`, `spectral_gain`) and `static_field` for a fixed option.
+
+Layer rule: may import only core, execution, problem and theory, never the simulator.
 """
 
-from .._pytree import static_field
+from ..core._pytree import static_field
 from ._absolute_floor import AbsoluteFloor
 from ._baseline import (
     GAIN_MARGIN,
@@ -38,7 +40,7 @@ from .open_loop import OpenLoop
 from .periodic import Periodic
 from .petc import PETC
 from .time_regularised import TimeRegularisedETM
-from ..registry import Registry, subclass_of
+from ..core.registry import Registry, subclass_of
 
 _BUILT_IN = (AdaptiveETM, AdaptiveLocalETM, ConstantThresholdETM, Continuous, DynamicETM,
              DynamicRegularisedETM, ExponentialETM, OpenLoop, Periodic, PETC, TimeRegularisedETM)

@@ -12,17 +12,18 @@ import dataclasses
 import math
 import re
 
-from .. import dynamics as dynamics_models
-from .. import mechanisms, plugins
-from .._pytree import field_names
-from ..channel import FIELDS as channel_fields
-from ..checks import is_not_numeric, whole_steps
-from ..graphs import PAPER_INITIAL_RANGE
+from ..problem import dynamics as dynamics_models
+from .. import mechanisms
+from ..core import plugins
+from ..core._pytree import field_names
+from ..problem.channel import FIELDS as channel_fields
+from ..core.checks import is_not_numeric, whole_steps
+from ..problem.graphs import PAPER_INITIAL_RANGE
 from ..mechanisms import BaselineControlled
-from ..scenario import SWITCHING_ORDERS
-from ..simulator import EVENTS, MAX_EVENTS_PER_STEP, METHODS, SETTLING_TOLERANCE
-from ..time_grid import grid_steps
-from ..topologies import DIRECTED_FAMILIES, FAMILIES, USES_P, check_builder
+from ..problem.scenario import SWITCHING_ORDERS
+from ..simulation.simulator import EVENTS, MAX_EVENTS_PER_STEP, METHODS, SETTLING_TOLERANCE
+from ..simulation.time_grid import grid_steps
+from ..problem.topologies import DIRECTED_FAMILIES, FAMILIES, USES_P, check_builder
 from .reader import ConfigError, TableReader, read_toml
 
 __all__ = ["ConfigError", "SweepConfig", "TopologySpec", "MechanismSpec", "ChannelSpec", "Draw", "load_config",
@@ -107,10 +108,7 @@ class MechanismSpec:
         return mechanisms.get(self.kind)
 
     def grid_points(self) -> list[dict]:
-        points = [{}]
-        for name, values in self.grid.items():
-            points = [{**pt, name: v} for pt in points for v in values]
-        return points
+        return grid_product(self.grid)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,10 +121,7 @@ class ChannelSpec:
     grid: dict
 
     def grid_points(self) -> list[dict]:
-        points = [dict(self.fixed)]
-        for name, values in self.grid.items():
-            points = [{**pt, name: v} for pt in points for v in values]
-        return points
+        return grid_product(self.grid, base=self.fixed)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,13 +208,21 @@ def parse_config(data: dict, source: str = "<config>") -> SweepConfig:
     return _Parser(source).config(data)
 
 
+def grid_product(grid: dict, base: dict | None = None) -> list[dict]:
+    """The cartesian product of a grid {name: values}: one dict per combination, each
+    `base`'s entries and one value per name, the first name varying slowest (the
+    order of nested loops, as `itertools.product`); [base] for an empty grid. The
+    one product of the configs: mechanism grids, channel grids, corners of draws."""
+    points = [dict(base or {})]
+    for name, values in grid.items():
+        points = [{**pt, name: v} for pt in points for v in values]
+    return points
+
+
 def _corners(drawn: dict) -> list[dict]:
     """Every combination of the draws' bounds ({} without draws): where a check of
     the values drawn is made before anything runs."""
-    corners = [{}]
-    for name, draw in drawn.items():
-        corners = [{**c, name: v} for c in corners for v in draw.bounds()]
-    return corners
+    return grid_product({name: draw.bounds() for name, draw in drawn.items()})
 
 
 def check_default_gains(config: SweepConfig):
@@ -614,7 +617,7 @@ class _Parser(TableReader):
     def channel(self, key, raw, dts):
         """A [channel] block: each key a number, a draw or a list (a grid axis); a
         delay (fixed, listed or a choice) must be a multiple of every dt."""
-        from ..channel import Channel
+        from ..problem.channel import Channel
 
         raw = self.table(key, raw)
         self.known(key, raw, set(CHANNEL_FIELDS))
