@@ -1,4 +1,4 @@
-"""Theorem 1's matrix Pi (seed eq. (5-a)) and a gradient search for Pi < 0.
+"""Theorem 1's matrix Pi (the paper's eq. (5-a)) and a gradient search for Pi < 0.
 
 The paper proves consensus when a symmetric 4N x 4N matrix Pi, built from
 H = L + diag(k), the protocol gains alpha, beta, gamma and the Lyapunov
