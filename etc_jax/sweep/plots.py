@@ -379,7 +379,8 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
         handles.append(Line2D([], [], color="k", marker=FLAGGED_MARKER, ms=9, ls="",
                               label="some runs flagged at the event cap (zeno_suspected or event_overflow): "
                                     "counts include them"))
-    fig.legend(handles=handles, fontsize=7, loc="outside lower center", ncol=min(6, len(handles)))
+    if handles:  # none where no point is drawn: the notes under the panels name every rule
+        fig.legend(handles=handles, fontsize=7, loc="outside lower center", ncol=min(6, len(handles)))
     heading = (f"{setting['name']}: {title}: broadcasts and outcome, with 95 % bootstrap intervals of the "
                f"medians\n{setting_line(setting)}")
     fig.suptitle(heading, fontsize=9)
