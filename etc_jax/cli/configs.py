@@ -13,12 +13,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from etc_jax.sweep.shipped import config_root
+from etc_jax.sweep.shipped import BATTERIES, config_root
 
 CONFIG_REFERENCE = "docs/config.md"
-# The folder of the shipped batteries: their files are cases of `etc-jax score`,
-# not configs to sweep or tune.
-BATTERIES = "battery"
 
 
 def shipped_configs(folder: str = "") -> list[str]:
@@ -82,7 +79,9 @@ def listing() -> str:
     folders: dict[str, list[str]] = {}
     for name in names:
         folders.setdefault(name.rpartition("/")[0], []).append(name)
-    batteries = sorted(p.parent.name for p in (config_root() / BATTERIES).glob("*/battery.toml"))
+    from etc_jax.score.battery import shipped_batteries
+
+    batteries = shipped_batteries()
     return "\n".join(["shipped configs (etc-jax sweep NAME, etc-jax tune tune/NAME):"]
                      + [f"  {', '.join(group)}" for group in folders.values()]
                      + ([f"shipped batteries (etc-jax score --battery NAME): {', '.join(batteries)}"]

@@ -27,16 +27,10 @@ import tomllib
 from pathlib import Path
 
 from ..sweep.config import CHANNEL_FIELDS, ConfigError, SweepConfig, parse_config
-from ..sweep.shipped import config_root
+from ..sweep.shipped import battery_root
 from .metrics import METRICS
 
 __all__ = ["Battery", "Case", "RELEASED", "battery_root", "load_battery", "battery_hash", "shipped_batteries"]
-
-
-def battery_root() -> Path:
-    """The folder of the shipped batteries: `battery/` of the shipped configs (the
-    wheel's package data or a checkout's sweeps/, `etc_jax.sweep.shipped`)."""
-    return config_root() / "battery"
 
 
 # The hash each released version of a shipped battery has: a shipped battery whose

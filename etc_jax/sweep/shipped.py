@@ -13,7 +13,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["config_root", "score_root"]
+__all__ = ["BATTERIES", "battery_root", "config_root", "score_root"]
+
+# The subfolder of the shipped configs that holds the batteries: its files are cases
+# of `etc-jax score`, not configs to sweep or tune.
+BATTERIES = "battery"
 
 _PACKAGE = Path(__file__).resolve().parents[1]
 
@@ -27,6 +31,11 @@ def config_root() -> Path:
     """The folder of the shipped configs (sweeps, tuning, batteries): the installed
     package's `_configs/`, or the source checkout's `sweeps/`."""
     return _data_root("_configs", "sweeps")
+
+
+def battery_root() -> Path:
+    """The folder of the shipped batteries, one subfolder per version (`v1/`)."""
+    return config_root() / BATTERIES
 
 
 def score_root() -> Path:
