@@ -296,7 +296,6 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     handles, labels = [], []
     diverging = set()  # id() of the labels that say how many of their point's runs diverged
     drawn = set()  # the markers of the points drawn: the legend explains only those
-    drawn_points = []  # a mechanism gets a legend entry where some point of it is drawn
     # On the settling-time axis too, labels point inwards (to the left of a point in
     # the right half of the times shown), so that none is cut at the panel's edge.
     shown = block.loc[block["settled_count"] > 0, "settling_time_median"]
@@ -305,7 +304,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
     for i, mech in enumerate(order):
         rows = block[block["mechanism"] == mech]
         marker = MARKERS[i % len(MARKERS)]
-        before = len(drawn_points)
+        shown_here = False  # a mechanism gets a legend entry where some point of it is drawn
         for j, (_, row) in enumerate(rows.iterrows()):
             dx, dy = OFFSETS[j % len(OFFSETS)]
             align = dict(ha="left" if dx > 0 else "right", fontsize=6, textcoords="offset points",
@@ -323,7 +322,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
             flag = f"{percent(_flagged_rate(row))} flagged" if flagged else ""
             if np.isfinite(row["triggers_ok_median"]):
                 drawn.add(style["marker"])
-                drawn_points.append(mech)
+                shown_here = True
                 left.errorbar(
                     row["settled_rate"], row["triggers_ok_median"],
                     xerr=_errors([row["settled_rate"]], [row["settled_rate_low"]], [row["settled_rate_high"]]),
@@ -340,7 +339,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                 gone.append(row)
             if row["settled_count"] > 0 and np.isfinite(row["settling_time_median"]):
                 drawn.add(style["marker"])
-                drawn_points.append(mech)
+                shown_here = True
                 right.errorbar(
                     row["settling_time_median"], row["triggers_settled_median"],
                     xerr=_errors([row["settling_time_median"]], [row["settling_time_ci_low"]],
@@ -354,7 +353,7 @@ def tradeoff(block: pd.DataFrame, setting, title) -> Figure | None:
                                                     xytext=(-abs(dx) if later else abs(dx), dy))))
             else:
                 not_right.append(name)
-        if len(drawn_points) > before:
+        if shown_here:
             handles.append(Line2D([], [], color=colour[mech], marker=marker, ls="", label=mech))
     _scale(left, block["triggers_ok_median"])
     _scale(right, block.loc[block["settled_count"] > 0, "triggers_settled_median"])
